@@ -1,0 +1,105 @@
+//! CPU backend: realizations in parallel over a rayon pool, one Dijkstra and
+//! one weight buffer per worker. Results are integers merged per chunk, so
+//! they do not depend on the thread count or the scheduling.
+
+use std::ops::Range;
+
+use rayon::prelude::*;
+
+use super::{Backend, Job};
+use crate::ensemble::{Accumulator, Tally};
+use crate::error::{Error, Result};
+use crate::path::{Path, trace};
+use crate::solver::{Dijkstra, Solver};
+
+/// Realizations per work item: large enough to amortise merging, small
+/// enough to balance two cores and keep the progress bar moving.
+const CHUNK: u64 = 32;
+
+/// Dijkstra on a thread pool.
+pub struct CpuBackend {
+    pool: rayon::ThreadPool,
+}
+
+impl CpuBackend {
+    /// A backend with `threads` workers (0 = one per core).
+    pub fn new(threads: usize) -> Result<Self> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("shearzone-cpu-{i}"))
+            .build()
+            .map_err(|e| Error::Runtime(format!("cannot start {threads} threads: {e}")))?;
+        Ok(CpuBackend { pool })
+    }
+}
+
+/// Per-thread scratch.
+struct Worker {
+    solver: Dijkstra,
+    weights: Vec<f32>,
+    path: Path,
+    tally: Tally,
+}
+
+/// Solves realization `k` of `job` into `w.tally`.
+fn solve_one(job: &Job<'_>, k: u64, w: &mut Worker) {
+    let lat = job.lattice;
+    w.weights.resize(lat.bonds.len(), 0.0);
+    job.medium.fill_weights(k, &lat.base_cost, &mut w.weights);
+    let dist = w.solver.solve(lat, &w.weights);
+    match trace(lat, &w.weights, dist, &mut w.path) {
+        Ok(()) => {
+            let tally = &mut w.tally;
+            job.crossings
+                .rasterize(&w.path.steps, |c, s| tally.diff.push((c, s)));
+            tally
+                .exits
+                .push((k, lat.pos[w.path.exit as usize][0] as f32));
+            tally.n += 1;
+        }
+        Err(_) => w.tally.flagged.push(k),
+    }
+}
+
+impl Backend for CpuBackend {
+    fn describe(&self) -> String {
+        format!("cpu (Dijkstra, {} threads)", self.threads())
+    }
+
+    fn name(&self) -> &'static str {
+        "cpu"
+    }
+
+    fn threads(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+
+    fn run(
+        &mut self,
+        job: Job<'_>,
+        range: Range<u64>,
+        acc: &Accumulator,
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
+        let chunks = acc.chunks(range, CHUNK);
+        self.pool.install(|| {
+            chunks.par_iter().for_each_init(
+                || Worker {
+                    solver: Dijkstra::new(),
+                    weights: Vec::new(),
+                    path: Path::default(),
+                    tally: Tally::default(),
+                },
+                |w, r| {
+                    w.tally.reset(acc.batch_of(r.start));
+                    for k in r.clone() {
+                        solve_one(&job, k, w);
+                    }
+                    acc.merge(&w.tally);
+                    progress(r.end - r.start);
+                },
+            );
+        });
+        Ok(())
+    }
+}

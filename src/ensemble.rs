@@ -1,0 +1,242 @@
+//! Ensemble: integer accumulators over realizations. Counts are kept as
+//! per-row crossing differences per batch (i64), exit positions per
+//! realization (while N <= 10⁶) and always as a histogram, plus exactly
+//! summed exit moments. Every accumulator is an integer, so merging in any
+//! order on any number of threads or devices gives identical results, and
+//! memory does not grow with N beyond the per-realization exits.
+
+use std::ops::Range;
+use std::sync::Mutex;
+
+use crate::raster::{Grid, prefix_rows};
+use crate::scenario::Scenario;
+
+/// Keep per-realization exits up to this many realizations.
+pub const MAX_STORED_EXITS: u64 = 1_000_000;
+
+/// Exit positions are summed as round(y · 2²⁴) in i128: exact and order-free.
+const EXIT_SCALE: f64 = 16_777_216.0;
+
+/// Contributions of some realizations that all belong to one batch.
+#[derive(Debug, Default)]
+pub struct Tally {
+    /// Batch index.
+    pub batch: u32,
+    /// Realizations tallied.
+    pub n: u64,
+    /// (flat cell index, ±1) crossing differences.
+    pub diff: Vec<(u32, i32)>,
+    /// (realization, exit y in cm).
+    pub exits: Vec<(u64, f32)>,
+    /// Realizations whose path could not be traced.
+    pub flagged: Vec<u64>,
+}
+
+impl Tally {
+    /// Empties the tally for reuse with another batch.
+    pub fn reset(&mut self, batch: u32) {
+        self.batch = batch;
+        self.n = 0;
+        self.diff.clear();
+        self.exits.clear();
+        self.flagged.clear();
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct Moments {
+    n: u64,
+    sum: i128,
+    sum_sq: i128,
+}
+
+#[derive(Debug)]
+struct Inner {
+    diff: Vec<i64>,
+    moments: Vec<Moments>,
+    exits: Option<Vec<f32>>,
+    hist: Vec<u64>,
+    flagged: Vec<u64>,
+}
+
+/// Thread-safe accumulator for a whole run.
+#[derive(Debug)]
+pub struct Accumulator {
+    grid: Grid,
+    realizations: u64,
+    batches: u32,
+    inner: Mutex<Inner>,
+}
+
+/// Per-batch exit statistics.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct BatchExit {
+    /// Realizations in the batch (flagged ones excluded).
+    pub n: u64,
+    /// Mean exit y (cm).
+    pub mean_cm: f64,
+    /// Standard deviation of the exit y (cm).
+    pub std_cm: f64,
+}
+
+/// The finished ensemble.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnsembleResult {
+    /// Evaluation grid.
+    pub grid: Grid,
+    /// Realizations that entered the counts.
+    pub realizations: u64,
+    /// Counts of realizations in which each cell lies right of the path, per
+    /// batch, `[batch][row][col]` flattened.
+    pub right_counts: Vec<Vec<u64>>,
+    /// Exit y per realization (NaN for flagged ones), if N <= 10⁶.
+    pub exits: Option<Vec<f32>>,
+    /// Histogram of exit y over the grid's columns.
+    pub exit_histogram: Vec<u64>,
+    /// Exit statistics per batch.
+    pub batch_exits: Vec<BatchExit>,
+    /// Exit statistics over all realizations.
+    pub exit: BatchExit,
+    /// Realizations whose path could not be traced (not in the counts).
+    pub flagged: Vec<u64>,
+}
+
+impl Accumulator {
+    /// An empty accumulator for the scenario's ensemble on `grid`.
+    pub fn new(sc: &Scenario, grid: Grid) -> Self {
+        let n = sc.ensemble.realizations;
+        let b = sc.ensemble.batches;
+        Accumulator {
+            grid,
+            realizations: n,
+            batches: b,
+            inner: Mutex::new(Inner {
+                diff: vec![0; b as usize * grid.cells()],
+                moments: vec![Moments::default(); b as usize],
+                exits: (n <= MAX_STORED_EXITS).then(|| vec![f32::NAN; n as usize]),
+                hist: vec![0; grid.ny],
+                flagged: Vec::new(),
+            }),
+        }
+    }
+
+    /// The evaluation grid.
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+
+    /// Batch of realization k: contiguous blocks of N/B realizations.
+    pub fn batch_of(&self, k: u64) -> u32 {
+        (u128::from(k) * u128::from(self.batches) / u128::from(self.realizations)) as u32
+    }
+
+    /// Splits `range` into pieces of at most `chunk` realizations that never
+    /// straddle a batch boundary.
+    pub fn chunks(&self, range: Range<u64>, chunk: u64) -> Vec<Range<u64>> {
+        let mut out = Vec::new();
+        let mut s = range.start;
+        while s < range.end {
+            let b = u64::from(self.batch_of(s)) + 1;
+            let batch_end = (u128::from(b) * u128::from(self.realizations))
+                .div_ceil(u128::from(self.batches)) as u64;
+            let e = (s + chunk).min(range.end).min(batch_end.max(s + 1));
+            out.push(s..e);
+            s = e;
+        }
+        out
+    }
+
+    /// Adds a tally. Order of calls does not matter.
+    pub fn merge(&self, t: &Tally) {
+        let cells = self.grid.cells();
+        let mut g = self.inner.lock().expect("accumulator lock");
+        let base = t.batch as usize * cells;
+        for &(c, s) in &t.diff {
+            g.diff[base + c as usize] += i64::from(s);
+        }
+        let mut m = g.moments[t.batch as usize];
+        for &(k, y) in &t.exits {
+            let q = (f64::from(y) * EXIT_SCALE).round() as i128;
+            m.n += 1;
+            m.sum += q;
+            m.sum_sq += q * q;
+            let col = ((f64::from(y) - self.grid.y0) / self.grid.dy).floor();
+            let col = col.clamp(0.0, (self.grid.ny - 1) as f64) as usize;
+            if let Some(ex) = g.exits.as_mut() {
+                ex[k as usize] = y;
+            }
+            g.hist[col] += 1;
+        }
+        g.moments[t.batch as usize] = m;
+        g.flagged.extend_from_slice(&t.flagged);
+    }
+
+    /// Adds a batch's dense differences (e.g. read back from a GPU), given as
+    /// wrapping u32 two's-complement values.
+    pub fn merge_dense_wrapping(&self, batch: u32, diff: &[u32]) {
+        let cells = self.grid.cells();
+        assert_eq!(diff.len(), cells);
+        let mut g = self.inner.lock().expect("accumulator lock");
+        let base = batch as usize * cells;
+        for (acc, &d) in g.diff[base..base + cells].iter_mut().zip(diff) {
+            *acc += i64::from(d as i32);
+        }
+    }
+
+    /// Finishes the run.
+    pub fn finish(self) -> EnsembleResult {
+        let grid = self.grid;
+        let mut g = self.inner.into_inner().expect("accumulator lock");
+        g.flagged.sort_unstable();
+        let right_counts: Vec<Vec<u64>> = g
+            .diff
+            .chunks(grid.cells())
+            .map(|d| prefix_rows(d, grid.ny))
+            .collect();
+        let stats = |m: Moments| {
+            let n = m.n as f64;
+            let mean = m.sum as f64 / n / EXIT_SCALE;
+            let var = (m.sum_sq as f64 / n - (m.sum as f64 / n).powi(2)).max(0.0)
+                / (EXIT_SCALE * EXIT_SCALE);
+            // Sample standard deviation (n − 1).
+            let std = if m.n > 1 {
+                (var * n / (n - 1.0)).sqrt()
+            } else {
+                0.0
+            };
+            BatchExit {
+                n: m.n,
+                mean_cm: if m.n > 0 { mean } else { f64::NAN },
+                std_cm: std,
+            }
+        };
+        let total = g.moments.iter().fold(Moments::default(), |a, m| Moments {
+            n: a.n + m.n,
+            sum: a.sum + m.sum,
+            sum_sq: a.sum_sq + m.sum_sq,
+        });
+        EnsembleResult {
+            grid,
+            realizations: total.n,
+            right_counts,
+            exits: g.exits,
+            exit_histogram: g.hist,
+            batch_exits: g.moments.iter().map(|&m| stats(m)).collect(),
+            exit: stats(total),
+            flagged: g.flagged,
+        }
+    }
+}
+
+impl EnsembleResult {
+    /// Counts summed over batches, `[row][col]` flattened.
+    pub fn total_right_counts(&self) -> Vec<u64> {
+        let mut tot = vec![0u64; self.grid.cells()];
+        for b in &self.right_counts {
+            for (t, &c) in tot.iter_mut().zip(b) {
+                *t += c;
+            }
+        }
+        tot
+    }
+}

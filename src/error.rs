@@ -1,0 +1,90 @@
+//! The library's error type: every failure a user can cause or meet, as a value.
+//!
+//! Scenario errors name the field, the offending value and what is allowed, so
+//! the binary can print them verbatim and exit with code 2. Runtime failures
+//! (I/O, GPU) map to exit code 1.
+
+use std::path::PathBuf;
+
+/// Result alias used throughout the crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Everything that can go wrong in shearzone.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// A scenario field has an invalid value.
+    #[error("invalid scenario: `{field}` = {value}: {allowed}")]
+    Scenario {
+        /// Dotted path of the field, e.g. `noise.delta`.
+        field: String,
+        /// The value as the user wrote it (or as it was computed from the input).
+        value: String,
+        /// What would have been accepted.
+        allowed: String,
+    },
+    /// The scenario file could not be parsed (syntax, unknown key, wrong type).
+    #[error("invalid scenario{}: {message}", origin.as_ref().map(|o| format!(" in {o}")).unwrap_or_default())]
+    Parse {
+        /// File name or `preset NAME`, when known.
+        origin: Option<String>,
+        /// The parser's message (it names the key and the line).
+        message: String,
+    },
+    /// Bad command-line usage that clap cannot catch on its own.
+    #[error("{0}")]
+    Usage(String),
+    /// A file or directory could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The path involved.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The output directory exists and is not empty.
+    #[error("output directory {} exists and is not empty (use --force to replace it)", .0.display())]
+    OutputExists(PathBuf),
+    /// No GPU adapter could be found or opened.
+    #[error("no GPU adapter: {0}")]
+    NoAdapter(String),
+    /// The GPU failed at run time (device lost, validation error, out of memory).
+    #[error("GPU failure: {0}")]
+    Gpu(String),
+    /// Any other runtime failure (figure rendering, serialisation).
+    #[error("{0}")]
+    Runtime(String),
+}
+
+impl Error {
+    /// Shorthand for a [`Error::Scenario`].
+    pub fn scenario(
+        field: impl Into<String>,
+        value: impl std::fmt::Display,
+        allowed: impl Into<String>,
+    ) -> Self {
+        Error::Scenario {
+            field: field.into(),
+            value: value.to_string(),
+            allowed: allowed.into(),
+        }
+    }
+
+    /// Wraps an I/O error with the path it concerns.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// True for errors caused by the user's input (exit code 2), false for
+    /// runtime failures (exit code 1).
+    pub fn is_input_error(&self) -> bool {
+        matches!(
+            self,
+            Error::Scenario { .. } | Error::Parse { .. } | Error::Usage(_) | Error::OutputExists(_)
+        )
+    }
+}

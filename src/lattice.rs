@@ -1,0 +1,525 @@
+//! Lattice: the cell's cross-section as a graph. Nodes carry positions (cm),
+//! bonds carry the noise-free cost c0 = μ · p · ℓ evaluated at the bond midpoint,
+//! and the adjacency is stored as CSR. The solver never learns which family the
+//! graph came from.
+//!
+//! Conventions every lattice obeys:
+//! - the source is the split node (y = split, z = 0), placed exactly;
+//! - the sinks are the nodes of the top row z = H, placed exactly, in
+//!   increasing y of the unmirrored construction (the exit tie rule picks the
+//!   lowest sink rank);
+//! - bonds between two top nodes are removed (p = 0 there under gravity, and
+//!   they never change which side of the path a point lies on);
+//! - every bottom node except the source loses all its bonds, so the slip line
+//!   leaves the bottom only at the split;
+//! - each bond is stored lower endpoint first (z[a] <= z[b]); the rasterizer
+//!   uses that orientation for crossing signs.
+
+use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
+use spade::{DelaunayTriangulation, HasPosition, Point2, Triangulation};
+
+use crate::medium::philox_key_stream;
+use crate::scenario::{LatticeKind, Scenario};
+
+/// One CSR adjacency entry.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Adj {
+    /// Neighbour node.
+    pub node: u32,
+    /// Bond joining the two nodes (index into [`Lattice::bonds`]).
+    pub bond: u32,
+}
+
+/// A lattice with noise-free bond costs, ready for any solver.
+#[derive(Clone, Debug)]
+pub struct Lattice {
+    /// Family it was built from.
+    pub kind: LatticeKind,
+    /// Nominal spacing a (cm).
+    pub spacing: f64,
+    /// Node positions (y, z) in cm.
+    pub pos: Vec<[f64; 2]>,
+    /// Bond endpoints, lower node first.
+    pub bonds: Vec<[u32; 2]>,
+    /// Noise-free bond cost c0 = μ p ℓ (f32, > 0).
+    pub base_cost: Vec<f32>,
+    /// CSR row offsets (len = nodes + 1).
+    pub offsets: Vec<u32>,
+    /// CSR entries, each row sorted by neighbour index.
+    pub adj: Vec<Adj>,
+    /// The split node.
+    pub source: u32,
+    /// Top-row nodes, in tie-break order.
+    pub sinks: Vec<u32>,
+    /// For each node its rank in `sinks`, or `u32::MAX`.
+    pub sink_rank: Vec<u32>,
+}
+
+/// Marks a node that is not a sink in [`Lattice::sink_rank`].
+pub const NOT_SINK: u32 = u32::MAX;
+
+impl Lattice {
+    /// Builds point set `index` of the scenario's lattice (regular lattices
+    /// ignore `index`: they are the same for every realization).
+    pub fn build(sc: &Scenario, index: u64) -> Lattice {
+        let a = sc.lattice.spacing_cm;
+        let (w, h) = (sc.cell.width_cm, sc.cell.height_cm);
+        let split = sc.cell.split_cm;
+        let points = match sc.lattice.kind {
+            LatticeKind::Isotropic => isotropic(w, h, split, a, sc.ensemble.seed, index),
+            LatticeKind::Triangular12 => triangular12(w, h, split, a),
+            LatticeKind::Square8 => square(w, h, split, a, 1),
+            LatticeKind::Square16 => square(w, h, split, a, 2),
+            LatticeKind::Square32 => square(w, h, split, a, 3),
+        };
+        assemble(sc, points)
+    }
+
+    /// Number of nodes.
+    pub fn nodes(&self) -> usize {
+        self.pos.len()
+    }
+
+    /// Neighbours of node `v`.
+    #[inline]
+    pub fn neighbours(&self, v: u32) -> &[Adj] {
+        let (s, e) = (
+            self.offsets[v as usize] as usize,
+            self.offsets[v as usize + 1] as usize,
+        );
+        &self.adj[s..e]
+    }
+
+    /// True when the lattice is the same for every realization.
+    pub fn is_fixed(kind: LatticeKind) -> bool {
+        kind != LatticeKind::Isotropic
+    }
+}
+
+/// Nodes and candidate bonds of one lattice family before assembly.
+struct PointSet {
+    pos: Vec<[f64; 2]>,
+    bonds: Vec<[u32; 2]>,
+    source: u32,
+    /// Nodes at z = 0 (only the source keeps bonds).
+    bottom: Vec<bool>,
+    /// Nodes at z = H, in sink order.
+    top: Vec<u32>,
+}
+
+fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
+    let PointSet {
+        mut pos,
+        bonds: cand,
+        source,
+        bottom,
+        top,
+    } = ps;
+    let n = pos.len();
+    let mut is_top = vec![false; n];
+    for &t in &top {
+        is_top[t as usize] = true;
+    }
+    if sc.cell.mirror {
+        for p in &mut pos {
+            p[0] = -p[0];
+        }
+    }
+    let mut bonds = Vec::with_capacity(cand.len());
+    let mut base_cost = Vec::with_capacity(cand.len());
+    for [u, v] in cand {
+        let (ui, vi) = (u as usize, v as usize);
+        if (is_top[ui] && is_top[vi])
+            || (bottom[ui] && u != source)
+            || (bottom[vi] && v != source)
+        {
+            continue;
+        }
+        let (pu, pv) = (pos[ui], pos[vi]);
+        let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
+        let len = (pv[0] - pu[0]).hypot(pv[1] - pu[1]);
+        let c0 = (sc.friction_at(my, mz) * sc.pressure_at(mz) * len) as f32;
+        debug_assert!(c0 > 0.0, "bond cost must be positive");
+        let lower_first = if pu[1] <= pv[1] { [u, v] } else { [v, u] };
+        bonds.push(lower_first);
+        base_cost.push(c0);
+    }
+    Lattice::from_graph(
+        sc.lattice.kind,
+        sc.lattice.spacing_cm,
+        pos,
+        bonds,
+        base_cost,
+        source,
+        top,
+    )
+}
+
+impl Lattice {
+    /// Assembles a lattice from explicit parts: positions, bonds (lower endpoint
+    /// first), noise-free costs, source and sinks in tie-break order. Builds
+    /// the CSR adjacency with each row sorted by neighbour index, so that the
+    /// predecessor rule's "first entry" is a property of the graph, not of the
+    /// construction order.
+    pub fn from_graph(
+        kind: LatticeKind,
+        spacing: f64,
+        pos: Vec<[f64; 2]>,
+        bonds: Vec<[u32; 2]>,
+        base_cost: Vec<f32>,
+        source: u32,
+        sinks: Vec<u32>,
+    ) -> Lattice {
+        let n = pos.len();
+        let mut degree = vec![0u32; n + 1];
+        for b in &bonds {
+            degree[b[0] as usize] += 1;
+            degree[b[1] as usize] += 1;
+        }
+        let mut offsets = vec![0u32; n + 1];
+        for i in 0..n {
+            offsets[i + 1] = offsets[i] + degree[i];
+        }
+        let mut fill = offsets.clone();
+        let mut adj = vec![Adj { node: 0, bond: 0 }; 2 * bonds.len()];
+        for (bi, b) in bonds.iter().enumerate() {
+            for (x, y) in [(b[0], b[1]), (b[1], b[0])] {
+                adj[fill[x as usize] as usize] = Adj {
+                    node: y,
+                    bond: bi as u32,
+                };
+                fill[x as usize] += 1;
+            }
+        }
+        for i in 0..n {
+            adj[offsets[i] as usize..offsets[i + 1] as usize].sort_unstable_by_key(|e| e.node);
+        }
+        let mut sink_rank = vec![NOT_SINK; n];
+        for (r, &t) in sinks.iter().enumerate() {
+            sink_rank[t as usize] = r as u32;
+        }
+        Lattice {
+            kind,
+            spacing,
+            pos,
+            bonds,
+            base_cost,
+            offsets,
+            adj,
+            source,
+            sinks,
+            sink_rank,
+        }
+    }
+}
+
+/// y positions split + i·a inside [lo, hi] (with a tolerance for rounding).
+fn row_positions(split: f64, a: f64, lo: f64, hi: f64) -> Vec<f64> {
+    let eps = 1e-9 * (hi - lo);
+    let i0 = ((lo - split) / a - 1e-9).ceil() as i64;
+    let i1 = ((hi - split) / a + 1e-9).floor() as i64;
+    (i0..=i1)
+        .map(|i| split + i as f64 * a)
+        .filter(|&y| y >= lo - eps && y <= hi + eps)
+        .map(|y| y.clamp(lo, hi))
+        .collect()
+}
+
+/// Square lattice with all primitive steps of max-norm <= r (8, 16, 32 neighbours).
+fn square(w: f64, h: f64, split: f64, a: f64, r: i64) -> PointSet {
+    let ys = row_positions(split, a, -w / 2.0, w / 2.0);
+    let rows = (h / a).round().max(1.0) as usize;
+    let dz = h / rows as f64;
+    let nx = ys.len();
+    let idx = |i: usize, j: usize| (j * nx + i) as u32;
+    let mut pos = Vec::with_capacity(nx * (rows + 1));
+    for j in 0..=rows {
+        let z = if j == rows { h } else { j as f64 * dz };
+        for &y in &ys {
+            pos.push([y, z]);
+        }
+    }
+    let mut steps = Vec::new();
+    for dy in 0..=r {
+        for dx in -r..=r {
+            if (dy > 0 || dx > 0) && gcd(dx.unsigned_abs(), dy.unsigned_abs()) == 1 {
+                steps.push((dx, dy));
+            }
+        }
+    }
+    let mut bonds = Vec::new();
+    for j in 0..=rows as i64 {
+        for i in 0..nx as i64 {
+            for &(dx, dy) in &steps {
+                let (i2, j2) = (i + dx, j + dy);
+                if i2 >= 0 && i2 < nx as i64 && j2 <= rows as i64 {
+                    bonds.push([
+                        idx(i as usize, j as usize),
+                        idx(i2 as usize, j2 as usize),
+                    ]);
+                }
+            }
+        }
+    }
+    let src_col = nearest(&ys, split);
+    let mut bottom = vec![false; pos.len()];
+    bottom[..nx].iter_mut().for_each(|b| *b = true);
+    PointSet {
+        pos,
+        bonds,
+        source: idx(src_col, 0),
+        bottom,
+        top: (0..nx).map(|i| idx(i, rows)).collect(),
+    }
+}
+
+/// Triangular lattice, horizontal rows, 6 first plus 6 second neighbours.
+fn triangular12(w: f64, h: f64, split: f64, a: f64) -> PointSet {
+    let rows = (h / (a * 3f64.sqrt() / 2.0)).round().max(1.0) as i64;
+    let dz = h / rows as f64;
+    // Doubled column coordinate: y = split + ix · a/2, ix ≡ row (mod 2).
+    let half = a / 2.0;
+    let lo = ((-w / 2.0 - split) / half - 1e-9).ceil() as i64;
+    let hi = ((w / 2.0 - split) / half + 1e-9).floor() as i64;
+    let width = (hi - lo + 1) as usize;
+    let mut grid = vec![u32::MAX; width * (rows as usize + 1)];
+    let mut pos = Vec::new();
+    let mut bottom = Vec::new();
+    let mut top = Vec::new();
+    for j in 0..=rows {
+        let z = if j == rows { h } else { j as f64 * dz };
+        for ix in lo..=hi {
+            if (ix - j).rem_euclid(2) != 0 {
+                continue;
+            }
+            let y = (split + ix as f64 * half).clamp(-w / 2.0, w / 2.0);
+            let id = pos.len() as u32;
+            grid[j as usize * width + (ix - lo) as usize] = id;
+            pos.push([y, z]);
+            bottom.push(j == 0);
+            if j == rows {
+                top.push(id);
+            }
+        }
+    }
+    let at = |ix: i64, j: i64| -> Option<u32> {
+        (ix >= lo && ix <= hi && (0..=rows).contains(&j))
+            .then(|| grid[j as usize * width + (ix - lo) as usize])
+            .filter(|&v| v != u32::MAX)
+    };
+    let steps = [(2, 0), (1, 1), (-1, 1), (0, 2), (3, 1), (-3, 1)];
+    let mut bonds = Vec::new();
+    for j in 0..=rows {
+        for ix in lo..=hi {
+            if let Some(u) = at(ix, j) {
+                for &(dx, dy) in &steps {
+                    if let Some(v) = at(ix + dx, j + dy) {
+                        bonds.push([u, v]);
+                    }
+                }
+            }
+        }
+    }
+    let source = at(0, 0).expect("the split is a lattice node of row 0");
+    PointSet {
+        pos,
+        bonds,
+        source,
+        bottom,
+        top,
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Vertex {
+    p: Point2<f64>,
+    id: u32,
+}
+
+impl HasPosition for Vertex {
+    type Scalar = f64;
+    fn position(&self) -> Point2<f64> {
+        self.p
+    }
+}
+
+/// Statistically isotropic lattice: uniform random points of density 1/a²,
+/// plus exact rows of nodes (spacing a) along the bottom, the top and both
+/// walls; bonds are the Delaunay edges and the second neighbours.
+fn isotropic(w: f64, h: f64, split: f64, a: f64, seed: u64, index: u64) -> PointSet {
+    let mut pos: Vec<[f64; 2]> = Vec::new();
+    let mut bottom = Vec::new();
+    let mut top = Vec::new();
+    let (lo, hi) = (-w / 2.0, w / 2.0);
+    let inner = |y: f64| y > lo + 0.5 * a && y < hi - 0.5 * a;
+    // Bottom and top rows through the split, walls at spacing ≈ a.
+    let rows: Vec<f64> = row_positions(split, a, lo, hi)
+        .into_iter()
+        .filter(|&y| inner(y))
+        .collect();
+    let wall_n = (h / a).round().max(1.0) as usize;
+    let mut source = u32::MAX;
+    for &y in &rows {
+        if (y - split).abs() < 1e-9 * w {
+            source = pos.len() as u32;
+        }
+        pos.push([y, 0.0]);
+        bottom.push(true);
+    }
+    // Top row, including the two corners, in increasing y.
+    let mut top_ys = vec![lo];
+    top_ys.extend(rows.iter().copied());
+    top_ys.push(hi);
+    for &y in &top_ys {
+        top.push(pos.len() as u32);
+        pos.push([y, h]);
+        bottom.push(false);
+    }
+    for j in 0..wall_n {
+        let z = j as f64 * h / wall_n as f64;
+        for y in [lo, hi] {
+            pos.push([y, z]);
+            bottom.push(j == 0);
+        }
+    }
+    // Interior points: total density 1/a² over the cell.
+    let total = (w * h / (a * a)).round() as usize;
+    let interior = total.saturating_sub(pos.len());
+    let [k0, k1] = philox_key_stream(seed, index);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64((u64::from(k1) << 32) | u64::from(k0));
+    for _ in 0..interior {
+        let y = rng.random_range(lo..hi);
+        let z = rng.random_range(0.0..h);
+        if z > 0.0 && y > lo {
+            pos.push([y, z]);
+            bottom.push(false);
+        }
+    }
+    let verts: Vec<Vertex> = pos
+        .iter()
+        .enumerate()
+        .map(|(i, p)| Vertex {
+            p: Point2::new(p[0], p[1]),
+            id: i as u32,
+        })
+        .collect();
+    let tri: DelaunayTriangulation<Vertex> =
+        DelaunayTriangulation::bulk_load(verts).expect("finite, distinct points triangulate");
+    let n = pos.len();
+    let mut nbrs: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for e in tri.undirected_edges() {
+        let [p, q] = e.vertices();
+        let (u, v) = (p.data().id, q.data().id);
+        nbrs[u as usize].push(v);
+        nbrs[v as usize].push(u);
+    }
+    let mut bonds = Vec::new();
+    let mut seen: Vec<u32> = Vec::new();
+    for u in 0..n as u32 {
+        seen.clear();
+        for &v in &nbrs[u as usize] {
+            seen.push(v);
+            seen.extend(nbrs[v as usize].iter().copied());
+        }
+        seen.sort_unstable();
+        seen.dedup();
+        for &v in &seen {
+            if v > u {
+                bonds.push([u, v]);
+            }
+        }
+    }
+    debug_assert!(source != u32::MAX);
+    PointSet {
+        pos,
+        bonds,
+        source,
+        bottom,
+        top,
+    }
+}
+
+fn nearest(ys: &[f64], y: f64) -> usize {
+    ys.iter()
+        .enumerate()
+        .min_by(|a, b| (a.1 - y).abs().total_cmp(&(b.1 - y).abs()))
+        .map(|(i, _)| i)
+        .expect("a row has at least one node")
+}
+
+fn gcd(a: u64, b: u64) -> u64 {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lattice(kind: &str, extra: &[&str]) -> Lattice {
+        let mut o = vec![format!("lattice.kind={kind}")];
+        o.extend(extra.iter().map(|s| s.to_string()));
+        let sc = Scenario::preset("refraction", &o).unwrap();
+        Lattice::build(&sc, 0)
+    }
+
+    #[test]
+    fn every_lattice_obeys_the_conventions() {
+        for kind in LatticeKind::ALL {
+            let l = lattice(kind.name(), &[]);
+            let h = 4.5;
+            assert_eq!(l.pos[l.source as usize], [0.0, 0.0], "{kind:?}");
+            assert!(l.sinks.iter().all(|&s| l.pos[s as usize][1] == h));
+            assert!(l.sinks.windows(2).all(|p| l.pos[p[0] as usize][0] < l.pos[p[1] as usize][0]));
+            for (b, &[u, v]) in l.bonds.iter().enumerate() {
+                let (pu, pv) = (l.pos[u as usize], l.pos[v as usize]);
+                assert!(pu[1] <= pv[1]);
+                assert!(!(pu[1] == h && pv[1] == h), "top-top bond");
+                assert!(pu[1] > 0.0 || u == l.source, "bottom node keeps a bond");
+                assert!(l.base_cost[b] > 0.0);
+            }
+            for v in 0..l.nodes() as u32 {
+                assert!(l.neighbours(v).windows(2).all(|p| p[0].node < p[1].node));
+            }
+        }
+    }
+
+    #[test]
+    fn neighbour_counts_match_the_stencils() {
+        for (kind, deg) in [("square8", 8), ("square16", 16), ("square32", 32), ("triangular12", 12)] {
+            let l = lattice(kind, &[]);
+            // An interior node far from the boundary has the full stencil.
+            let c = l
+                .pos
+                .iter()
+                .position(|p| (p[0] - 0.0).abs() < 1e-9 && (p[1] - 2.25).abs() < 0.05)
+                .unwrap() as u32;
+            assert_eq!(l.neighbours(c).len(), deg, "{kind}");
+        }
+    }
+
+    #[test]
+    fn isotropic_lattice_has_paper_scale_size_and_is_reproducible() {
+        let l = lattice("isotropic", &[]);
+        assert!((7000..8200).contains(&l.nodes()), "{}", l.nodes());
+        let per_node = l.bonds.len() as f64 / l.nodes() as f64;
+        assert!((8.0..10.5).contains(&per_node), "{per_node}");
+        let again = lattice("isotropic", &[]);
+        assert_eq!(l.pos, again.pos);
+        assert_eq!(l.bonds, again.bonds);
+        let sc = Scenario::preset("refraction", &[]).unwrap();
+        let other = Lattice::build(&sc, 1);
+        assert_ne!(l.pos, other.pos, "point sets differ between draws");
+    }
+
+    #[test]
+    fn base_cost_is_friction_times_pressure_times_length() {
+        let l = lattice("square8", &["pressure.law=\"uniform\""]);
+        let sc = Scenario::preset("refraction", &["pressure.law=\"uniform\"".into()]).unwrap();
+        for (b, &[u, v]) in l.bonds.iter().enumerate().step_by(97) {
+            let (pu, pv) = (l.pos[u as usize], l.pos[v as usize]);
+            let len = (pv[0] - pu[0]).hypot(pv[1] - pu[1]);
+            let mu = sc.friction_at(0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
+            assert_eq!(l.base_cost[b], (mu * len) as f32);
+        }
+    }
+}

@@ -1,0 +1,33 @@
+//! shearzone: ensembles of optimal slip lines in layered granular media.
+//!
+//! The fluctuating narrow band model: a shear zone in a split-bottom cell is
+//! the path from the split to the free surface that minimises ∫ μ p dl over a
+//! lattice whose bond strengths fluctuate; the ensemble average of many such
+//! paths gives the displacement field and the shear strain.
+//!
+//! Data flows one way; each stage hands a plain value to the next:
+//!
+//! ```text
+//! scenario → lattice → medium → solver → path → raster → ensemble → analysis → output
+//!                                   (backend: cpu | gpu, drives solver..raster)
+//! ```
+//!
+//! Only [`app`] wires the stages together.
+
+pub mod analysis;
+pub mod app;
+pub mod backend;
+pub mod bench;
+pub mod ensemble;
+pub mod error;
+pub mod figure;
+pub mod lattice;
+pub mod medium;
+pub mod output;
+pub mod path;
+pub mod raster;
+pub mod scenario;
+pub mod solver;
+
+pub use error::{Error, Result};
+pub use scenario::Scenario;

@@ -1,0 +1,2 @@
+//! The `shearzone` command line.
+fn main() {}

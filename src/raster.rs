@@ -1,0 +1,134 @@
+//! Rasterizer: which evaluation-grid cells lie on the moving side of a path.
+//!
+//! A cell centre is right of the path when a ray from it toward +y crosses the
+//! path an odd number of times. For a simple path from the bottom to the top
+//! the signed crossing count (upward +1, downward −1) to the right of a point
+//! is 0 or 1 and equals that parity. So each crossing of the row line z_j
+//! contributes ±1 to every cell right of it: one entry `diff[j][k] += ±1` where
+//! k is the first cell whose centre lies right of the crossing; a prefix sum
+//! over k at the end turns the accumulated differences into counts.
+//!
+//! The crossings of every bond with every row line are computed once per
+//! lattice, in f64, into integer (row, k) pairs. A path is then rasterized with
+//! integer additions only, so the CPU and the GPU produce identical counts.
+
+use crate::lattice::Lattice;
+use crate::path::Step;
+use crate::scenario::Scenario;
+
+/// The evaluation grid: ny × nz cells covering the cell, row 0 at the bottom.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Grid {
+    /// Cells across y.
+    pub ny: usize,
+    /// Cells along z.
+    pub nz: usize,
+    /// Cell width (cm).
+    pub dy: f64,
+    /// Cell height (cm).
+    pub dz: f64,
+    /// Left wall y = −W/2.
+    pub y0: f64,
+}
+
+impl Grid {
+    /// The scenario's evaluation grid.
+    pub fn new(sc: &Scenario) -> Self {
+        let (ny, nz) = sc.grid_shape();
+        Grid {
+            ny,
+            nz,
+            dy: sc.cell.width_cm / ny as f64,
+            dz: sc.cell.height_cm / nz as f64,
+            y0: -sc.cell.width_cm / 2.0,
+        }
+    }
+
+    /// y of the centre of column c.
+    pub fn y_center(&self, c: usize) -> f64 {
+        self.y0 + (c as f64 + 0.5) * self.dy
+    }
+
+    /// z of the centre of row j.
+    pub fn z_center(&self, j: usize) -> f64 {
+        (j as f64 + 0.5) * self.dz
+    }
+
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.ny * self.nz
+    }
+}
+
+/// Per-bond crossings with the row lines, in CSR form.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Crossings {
+    /// Offsets into `cells` per bond (len = bonds + 1).
+    pub offsets: Vec<u32>,
+    /// Flat index `row * ny + k` of the first cell right of each crossing;
+    /// crossings right of every centre (k = ny) are dropped.
+    pub cells: Vec<u32>,
+}
+
+impl Crossings {
+    /// Crossing table of `lattice` against `grid`.
+    pub fn new(lattice: &Lattice, grid: &Grid) -> Self {
+        let mut offsets = Vec::with_capacity(lattice.bonds.len() + 1);
+        let mut cells = Vec::new();
+        offsets.push(0);
+        for &[a, b] in &lattice.bonds {
+            let (p, q) = (lattice.pos[a as usize], lattice.pos[b as usize]);
+            let (z1, z2) = (p[1], q[1]);
+            if z2 > z1 {
+                // Rows whose line z_j satisfies z1 <= z_j < z2 (half-open).
+                // Start one row early; the exact test below decides.
+                let j0 = ((z1 / grid.dz - 0.5).ceil().max(1.0)) as usize - 1;
+                let mut j = j0;
+                while j < grid.nz {
+                    let zj = grid.z_center(j);
+                    if zj >= z2 {
+                        break;
+                    }
+                    if zj >= z1 {
+                        let y = p[0] + (zj - z1) * (q[0] - p[0]) / (z2 - z1);
+                        let t = (y - grid.y0) / grid.dy - 0.5;
+                        let k = t.ceil().clamp(0.0, grid.ny as f64) as usize;
+                        if k < grid.ny {
+                            cells.push((j * grid.ny + k) as u32);
+                        }
+                    }
+                    j += 1;
+                }
+            }
+            offsets.push(cells.len() as u32);
+        }
+        Crossings { offsets, cells }
+    }
+
+    /// Adds the path's crossing differences: `add(cell, ±1)`.
+    #[inline]
+    pub fn rasterize(&self, steps: &[Step], mut add: impl FnMut(u32, i32)) {
+        for s in steps {
+            let b = s.bond as usize;
+            let sign = if s.upward { 1 } else { -1 };
+            for &c in &self.cells[self.offsets[b] as usize..self.offsets[b + 1] as usize] {
+                add(c, sign);
+            }
+        }
+    }
+}
+
+/// Turns accumulated differences (row-major, ny per row) into counts of the
+/// cells right of the path: a prefix sum along each row.
+pub fn prefix_rows(diff: &[i64], ny: usize) -> Vec<u64> {
+    let mut out = Vec::with_capacity(diff.len());
+    for row in diff.chunks(ny) {
+        let mut acc = 0i64;
+        for &d in row {
+            acc += d;
+            debug_assert!(acc >= 0);
+            out.push(acc as u64);
+        }
+    }
+    out
+}

@@ -1,0 +1,1012 @@
+//! Scenario: what the user describes (cell, pressure, materials, layout, noise,
+//! lattice, ensemble, evaluation grid), parsed from TOML or a preset, patched by
+//! `--set` overrides and validated once into typed values.
+//!
+//! Everything downstream receives a [`Scenario`] that is known to be valid; no
+//! later stage re-checks user input. Lengths are in cm, angles in degrees, y runs
+//! across the cell (y = 0 at the cell centre), z up from the bottom.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Upper bound on node count accepted before the memory estimate even runs.
+const MAX_NODES: f64 = 50.0e6;
+
+/// Which of the two L-shaped sliders translates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Moving {
+    /// The slider holding the right wall and the y > split half of the bottom.
+    Right,
+    /// The slider holding the left wall and the y < split half of the bottom.
+    Left,
+}
+
+/// How the pressure depends on position.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PressureLaw {
+    /// p = 1 everywhere (no gravity).
+    Uniform,
+    /// p = H − z (gravity, ρg = 1; an overall factor never changes a path).
+    Hydrostatic,
+}
+
+/// The law of the random bond factors ξ.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoiseLaw {
+    /// ξ = 1 + Δ·U(−1, 1), Δ in (0, 1).
+    Uniform,
+}
+
+/// Lattice families.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LatticeKind {
+    /// Random points of density 1/a², Delaunay bonds plus second neighbours.
+    Isotropic,
+    /// Triangular lattice, rows horizontal, first and second neighbours.
+    Triangular12,
+    /// Square lattice, 8 neighbours.
+    Square8,
+    /// Square lattice, 16 neighbours (adds the knight moves).
+    Square16,
+    /// Square lattice, 32 neighbours (all primitive steps up to 3).
+    Square32,
+}
+
+impl LatticeKind {
+    /// Every kind, in the order they are documented.
+    pub const ALL: [LatticeKind; 5] = [
+        LatticeKind::Isotropic,
+        LatticeKind::Triangular12,
+        LatticeKind::Square8,
+        LatticeKind::Square16,
+        LatticeKind::Square32,
+    ];
+
+    /// The name used in TOML and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            LatticeKind::Isotropic => "isotropic",
+            LatticeKind::Triangular12 => "triangular12",
+            LatticeKind::Square8 => "square8",
+            LatticeKind::Square16 => "square16",
+            LatticeKind::Square32 => "square32",
+        }
+    }
+
+    /// Parses a name as written in TOML.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+}
+
+/// Which side of a half-plane interface a region covers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Side {
+    /// The side the normal (sin φ, cos φ) points into (the upper side).
+    Above,
+    /// The other side.
+    Below,
+}
+
+/// The cell: a straight split-bottom cell seen in cross-section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cell {
+    /// Width W (cm); the cell spans y in [−W/2, W/2].
+    pub width_cm: f64,
+    /// Filling height H (cm); the free surface is at z = H.
+    pub height_cm: f64,
+    /// Position of the split line at the bottom (cm).
+    #[serde(default)]
+    pub split_cm: f64,
+    /// Which slider moves.
+    #[serde(default = "default_moving")]
+    pub moving: Moving,
+    /// Reflect the whole scenario y → −y (geometry, lattice, medium and the
+    /// moving slider). A mirrored run gives the mirror image of D exactly.
+    #[serde(default)]
+    pub mirror: bool,
+}
+
+fn default_moving() -> Moving {
+    Moving::Right
+}
+
+/// Pressure section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pressure {
+    /// `uniform` or `hydrostatic`.
+    pub law: PressureLaw,
+}
+
+impl Default for Pressure {
+    fn default() -> Self {
+        Pressure {
+            law: PressureLaw::Hydrostatic,
+        }
+    }
+}
+
+/// A material as written: a friction coefficient or an angle of repose.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialSpec {
+    /// Effective friction coefficient μ (> 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub friction: Option<f64>,
+    /// Angle of repose θr in degrees, μ = tan θr (0 < θr < 90).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub repose_deg: Option<f64>,
+}
+
+/// One region of the material layout; later regions paint over earlier ones.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Region {
+    /// A half-plane bounded by a straight interface of inclination φ that meets
+    /// the free surface at y = `surface_y_cm` and descends toward +y.
+    HalfPlane {
+        /// Material name.
+        material: String,
+        /// Inclination φ of the interface to the horizontal, degrees, (0, 90].
+        phi_deg: f64,
+        /// Where the interface meets the free surface (cm).
+        surface_y_cm: f64,
+        /// Which side of the interface the material fills.
+        #[serde(default = "default_side")]
+        side: Side,
+    },
+    /// A horizontal layer z_min ≤ z < z_max.
+    Layer {
+        /// Material name.
+        material: String,
+        /// Bottom of the layer (cm).
+        z_min_cm: f64,
+        /// Top of the layer (cm).
+        z_max_cm: f64,
+    },
+}
+
+fn default_side() -> Side {
+    Side::Above
+}
+
+impl Region {
+    fn material(&self) -> &str {
+        match self {
+            Region::HalfPlane { material, .. } | Region::Layer { material, .. } => material,
+        }
+    }
+}
+
+/// The material layout: a base material and regions painted over it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Layout {
+    /// Material everywhere no region covers.
+    pub base: String,
+    /// Regions, in painting order.
+    #[serde(default)]
+    pub regions: Vec<Region>,
+}
+
+/// Noise section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Noise {
+    /// Distribution of the bond factors.
+    #[serde(default = "default_noise_law")]
+    pub law: NoiseLaw,
+    /// Fluctuation amplitude Δ in (0, 1).
+    pub delta: f64,
+}
+
+fn default_noise_law() -> NoiseLaw {
+    NoiseLaw::Uniform
+}
+
+impl Default for Noise {
+    fn default() -> Self {
+        Noise {
+            law: NoiseLaw::Uniform,
+            delta: 0.5,
+        }
+    }
+}
+
+/// Lattice section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LatticeSpec {
+    /// Lattice family.
+    #[serde(default = "default_kind")]
+    pub kind: LatticeKind,
+    /// Lattice spacing a (cm); the isotropic lattice has point density 1/a².
+    #[serde(default = "default_spacing")]
+    pub spacing_cm: f64,
+    /// Draw a new random point set every this many realizations (isotropic only).
+    #[serde(default = "default_redraw")]
+    pub redraw_every: u64,
+}
+
+fn default_kind() -> LatticeKind {
+    LatticeKind::Isotropic
+}
+fn default_spacing() -> f64 {
+    0.05
+}
+fn default_redraw() -> u64 {
+    200
+}
+
+impl Default for LatticeSpec {
+    fn default() -> Self {
+        LatticeSpec {
+            kind: default_kind(),
+            spacing_cm: default_spacing(),
+            redraw_every: default_redraw(),
+        }
+    }
+}
+
+/// Ensemble section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnsembleSpec {
+    /// Number of independent random media N.
+    #[serde(default = "default_realizations")]
+    pub realizations: u64,
+    /// Master seed; realization k's medium is a pure function of (seed, k).
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Number of contiguous batches kept apart for error bars.
+    #[serde(default = "default_batches")]
+    pub batches: u32,
+}
+
+fn default_realizations() -> u64 {
+    10_000
+}
+fn default_seed() -> u64 {
+    1
+}
+fn default_batches() -> u32 {
+    10
+}
+
+impl Default for EnsembleSpec {
+    fn default() -> Self {
+        EnsembleSpec {
+            realizations: default_realizations(),
+            seed: default_seed(),
+            batches: default_batches(),
+        }
+    }
+}
+
+/// Evaluation grid section.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridSpec {
+    /// Target cell size (cm); the grid has round(W/cell) × round(H/cell) cells.
+    #[serde(default = "default_cell")]
+    pub cell_cm: f64,
+}
+
+fn default_cell() -> f64 {
+    0.05
+}
+
+impl Default for GridSpec {
+    fn default() -> Self {
+        GridSpec {
+            cell_cm: default_cell(),
+        }
+    }
+}
+
+/// The scenario file as written (all sections), before validation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    #[serde(default)]
+    name: Option<String>,
+    cell: Cell,
+    #[serde(default)]
+    pressure: Pressure,
+    materials: BTreeMap<String, MaterialSpec>,
+    layout: Layout,
+    #[serde(default)]
+    noise: Noise,
+    #[serde(default)]
+    lattice: LatticeSpec,
+    #[serde(default)]
+    ensemble: EnsembleSpec,
+    #[serde(default)]
+    grid: GridSpec,
+}
+
+/// A resolved material.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Material {
+    /// Name as used in the layout.
+    pub name: String,
+    /// Friction coefficient μ.
+    pub friction: f64,
+}
+
+/// A validated scenario. Construct with [`Scenario::from_toml`] or
+/// [`Scenario::preset`]; every field is known to be valid.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Scenario {
+    /// Free-form name (the preset name for presets).
+    pub name: String,
+    /// Cell geometry.
+    pub cell: Cell,
+    /// Pressure law.
+    pub pressure: PressureLaw,
+    /// Materials as written.
+    pub materials: BTreeMap<String, MaterialSpec>,
+    /// Resolved frictions, indexed by material id (sorted by name).
+    #[serde(skip)]
+    pub resolved: Vec<Material>,
+    /// Material layout.
+    pub layout: Layout,
+    #[serde(skip)]
+    base_id: usize,
+    #[serde(skip)]
+    region_ids: Vec<usize>,
+    /// Noise law.
+    pub noise: Noise,
+    /// Lattice.
+    pub lattice: LatticeSpec,
+    /// Ensemble size and seed.
+    pub ensemble: EnsembleSpec,
+    /// Evaluation grid.
+    pub grid: GridSpec,
+}
+
+/// The built-in presets: (name, one-line description, TOML text).
+pub const PRESETS: [(&str, &str, &str); 3] = [
+    (
+        "refraction",
+        "the paper's refraction cell: phi = 74 deg, corundum below, glass above, gravity",
+        include_str!("../presets/refraction.toml"),
+    ),
+    (
+        "deflection",
+        "the paper's deflection cell: phi = 59 deg, glass below, corundum above, gravity",
+        include_str!("../presets/deflection.toml"),
+    ),
+    (
+        "homogeneous",
+        "glass only, gravity: a vertical zone centred on the split",
+        include_str!("../presets/homogeneous.toml"),
+    ),
+];
+
+/// The preset's TOML text, if the name is known.
+pub fn preset_text(name: &str) -> Option<&'static str> {
+    PRESETS.iter().find(|p| p.0 == name).map(|p| p.2)
+}
+
+fn preset_names() -> String {
+    PRESETS
+        .iter()
+        .map(|p| p.0)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+impl Scenario {
+    /// Loads a preset by name, applies `overrides` (`key=value`) and validates.
+    pub fn preset(name: &str, overrides: &[String]) -> Result<Self> {
+        let text = preset_text(name).ok_or_else(|| {
+            Error::scenario("preset", name, format!("one of {}", preset_names()))
+        })?;
+        Self::from_toml(text, Some(&format!("preset {name}")), overrides)
+    }
+
+    /// Parses TOML text, applies `overrides` (`key=value`, TOML values, dotted
+    /// keys, array indices as numbers) and validates.
+    pub fn from_toml(text: &str, origin: Option<&str>, overrides: &[String]) -> Result<Self> {
+        let parse_err = |message: String| Error::Parse {
+            origin: origin.map(str::to_owned),
+            message,
+        };
+        let mut value: toml::Value =
+            toml::from_str(text).map_err(|e| parse_err(e.to_string()))?;
+        for o in overrides {
+            apply_override(&mut value, o)?;
+        }
+        let raw: RawScenario = value
+            .try_into()
+            .map_err(|e: toml::de::Error| parse_err(e.to_string()))?;
+        validate(raw)
+    }
+
+    /// The scenario as TOML text (round-trips through [`Scenario::from_toml`]).
+    pub fn to_toml(&self) -> String {
+        let raw = RawScenario {
+            name: Some(self.name.clone()),
+            cell: self.cell.clone(),
+            pressure: Pressure {
+                law: self.pressure,
+            },
+            materials: self.materials.clone(),
+            layout: self.layout.clone(),
+            noise: self.noise.clone(),
+            lattice: self.lattice.clone(),
+            ensemble: self.ensemble.clone(),
+            grid: self.grid.clone(),
+        };
+        toml::to_string(&raw).expect("a validated scenario serialises")
+    }
+
+    /// Sign applied to y when the scenario is mirrored (−1) or not (+1).
+    pub fn mirror_sign(&self) -> f64 {
+        if self.cell.mirror { -1.0 } else { 1.0 }
+    }
+
+    /// Split position after mirroring (cm).
+    pub fn split_y(&self) -> f64 {
+        self.mirror_sign() * self.cell.split_cm
+    }
+
+    /// The slider that moves after mirroring.
+    pub fn moving(&self) -> Moving {
+        match (self.cell.moving, self.cell.mirror) {
+            (m, false) => m,
+            (Moving::Right, true) => Moving::Left,
+            (Moving::Left, true) => Moving::Right,
+        }
+    }
+
+    /// Material id at (y, z), in the (possibly mirrored) frame.
+    pub fn material_at(&self, y: f64, z: f64) -> usize {
+        let y = self.mirror_sign() * y;
+        let h = self.cell.height_cm;
+        let mut id = self.base_id;
+        for (region, &rid) in self.layout.regions.iter().zip(&self.region_ids) {
+            let inside = match *region {
+                Region::HalfPlane {
+                    phi_deg,
+                    surface_y_cm,
+                    side,
+                    ..
+                } => {
+                    let g = half_plane_g(phi_deg, surface_y_cm, h, y, z);
+                    match side {
+                        Side::Above => g > 0.0,
+                        Side::Below => g < 0.0,
+                    }
+                }
+                Region::Layer {
+                    z_min_cm, z_max_cm, ..
+                } => z >= z_min_cm && z < z_max_cm,
+            };
+            if inside {
+                id = rid;
+            }
+        }
+        id
+    }
+
+    /// Friction coefficient at (y, z).
+    pub fn friction_at(&self, y: f64, z: f64) -> f64 {
+        self.resolved[self.material_at(y, z)].friction
+    }
+
+    /// Pressure at height z.
+    pub fn pressure_at(&self, z: f64) -> f64 {
+        match self.pressure {
+            PressureLaw::Uniform => 1.0,
+            PressureLaw::Hydrostatic => self.cell.height_cm - z,
+        }
+    }
+
+    /// The interfaces of the layout clipped to the cell, as segments
+    /// ((y0, z0), (y1, z1)) in the (possibly mirrored) frame, for figures.
+    pub fn interface_segments(&self) -> Vec<[(f64, f64); 2]> {
+        let (w, h) = (self.cell.width_cm, self.cell.height_cm);
+        let s = self.mirror_sign();
+        let mut out = Vec::new();
+        for region in &self.layout.regions {
+            match *region {
+                Region::HalfPlane {
+                    phi_deg,
+                    surface_y_cm,
+                    ..
+                } => {
+                    if let Some([a, b]) = clip_interface(phi_deg, surface_y_cm, w, h) {
+                        out.push([(s * a.0, a.1), (s * b.0, b.1)]);
+                    }
+                }
+                Region::Layer {
+                    z_min_cm, z_max_cm, ..
+                } => {
+                    for z in [z_min_cm, z_max_cm] {
+                        if z > 0.0 && z < h {
+                            out.push([(-w / 2.0, z), (w / 2.0, z)]);
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Number of evaluation-grid columns (across y) and rows (along z).
+    pub fn grid_shape(&self) -> (usize, usize) {
+        let ny = (self.cell.width_cm / self.grid.cell_cm).round().max(1.0) as usize;
+        let nz = (self.cell.height_cm / self.grid.cell_cm).round().max(1.0) as usize;
+        (ny, nz)
+    }
+}
+
+/// Signed distance to a half-plane interface: positive on the upper side.
+/// The interface passes through (y_t, H) with inclination φ, descending toward +y.
+pub fn half_plane_g(phi_deg: f64, y_t: f64, h: f64, y: f64, z: f64) -> f64 {
+    let (s, c) = phi_deg.to_radians().sin_cos();
+    y * s + z * c - (h * c + y_t * s)
+}
+
+/// The part of a half-plane interface inside the cell [−W/2, W/2] × [0, H].
+fn clip_interface(phi_deg: f64, y_t: f64, w: f64, h: f64) -> Option<[(f64, f64); 2]> {
+    // Parametrise the line by its direction d = (cos φ, −sin φ) through T = (y_t, H).
+    let (s, c) = phi_deg.to_radians().sin_cos();
+    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    for (p, d, lo, hi) in [(y_t, c, -w / 2.0, w / 2.0), (h, -s, 0.0, h)] {
+        if d.abs() < 1e-12 {
+            if p < lo || p > hi {
+                return None;
+            }
+        } else {
+            let (a, b) = ((lo - p) / d, (hi - p) / d);
+            t0 = t0.max(a.min(b));
+            t1 = t1.min(a.max(b));
+        }
+    }
+    (t1 - t0 > 1e-9).then(|| [(y_t + t0 * c, h - t0 * s), (y_t + t1 * c, h - t1 * s)])
+}
+
+fn apply_override(value: &mut toml::Value, assignment: &str) -> Result<()> {
+    let (key, val) = assignment.split_once('=').ok_or_else(|| {
+        Error::Usage(format!(
+            "--set {assignment}: expected KEY=VALUE, e.g. --set noise.delta=0.3"
+        ))
+    })?;
+    let key = key.trim();
+    let val = val.trim();
+    let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {val}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(val.to_owned()));
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(Error::Usage(format!("--set {assignment}: empty key part")));
+    }
+    let mut cur = value;
+    for (i, part) in parts.iter().enumerate() {
+        let last = i + 1 == parts.len();
+        cur = match cur {
+            toml::Value::Table(t) => {
+                if last {
+                    t.insert((*part).to_owned(), parsed);
+                    return Ok(());
+                }
+                t.entry((*part).to_owned())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            }
+            toml::Value::Array(a) => {
+                let idx: usize = part.parse().map_err(|_| {
+                    Error::Usage(format!("--set {assignment}: `{part}` must be an array index"))
+                })?;
+                let len = a.len();
+                let slot = a.get_mut(idx).ok_or_else(|| {
+                    Error::Usage(format!(
+                        "--set {assignment}: index {idx} out of range (array has {len} elements)"
+                    ))
+                })?;
+                if last {
+                    *slot = parsed;
+                    return Ok(());
+                }
+                slot
+            }
+            _ => {
+                return Err(Error::Usage(format!(
+                    "--set {assignment}: `{}` is not a table",
+                    parts[..i].join(".")
+                )));
+            }
+        };
+    }
+    Ok(())
+}
+
+fn check_finite(field: &str, v: f64) -> Result<()> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::scenario(field, v, "a finite number"))
+    }
+}
+
+fn validate(raw: RawScenario) -> Result<Scenario> {
+    let cell = &raw.cell;
+    check_finite("cell.width_cm", cell.width_cm)?;
+    check_finite("cell.height_cm", cell.height_cm)?;
+    check_finite("cell.split_cm", cell.split_cm)?;
+    if !(cell.width_cm > 0.0 && cell.width_cm <= 1000.0) {
+        return Err(Error::scenario(
+            "cell.width_cm",
+            cell.width_cm,
+            "a width in (0, 1000] cm",
+        ));
+    }
+    if !(cell.height_cm > 0.0 && cell.height_cm <= 1000.0) {
+        return Err(Error::scenario(
+            "cell.height_cm",
+            cell.height_cm,
+            "a height in (0, 1000] cm",
+        ));
+    }
+    let (w, h) = (cell.width_cm, cell.height_cm);
+
+    // Lattice first: the split must sit at least one spacing inside the walls.
+    let lat = &raw.lattice;
+    check_finite("lattice.spacing_cm", lat.spacing_cm)?;
+    let a = lat.spacing_cm;
+    let min_side = w.min(h);
+    if !(a > 0.0 && a <= min_side / 4.0) {
+        return Err(Error::scenario(
+            "lattice.spacing_cm",
+            a,
+            format!(
+                "a spacing in (0, {:.4}] cm (a quarter of the smaller cell side)",
+                min_side / 4.0
+            ),
+        ));
+    }
+    let est_nodes = w * h / (a * a) * 1.2 + 2.0 * (w + h) / a;
+    if est_nodes > MAX_NODES || lattice_bytes(est_nodes, lat.kind) > memory_budget() {
+        return Err(Error::scenario(
+            "lattice.spacing_cm",
+            a,
+            format!(
+                "a spacing that fits in memory: {:.3e} nodes would need about {:.1} GiB, \
+                 the budget is {:.1} GiB (half of this machine's memory)",
+                est_nodes,
+                lattice_bytes(est_nodes, lat.kind) / 2f64.powi(30),
+                memory_budget() / 2f64.powi(30)
+            ),
+        ));
+    }
+    if lat.redraw_every == 0 {
+        return Err(Error::scenario(
+            "lattice.redraw_every",
+            0,
+            "at least 1 realization per point set",
+        ));
+    }
+    if !(cell.split_cm.abs() <= w / 2.0 - a) {
+        return Err(Error::scenario(
+            "cell.split_cm",
+            cell.split_cm,
+            format!(
+                "a split inside the cell, at least one lattice spacing from the walls: |split| <= {:.4} cm",
+                w / 2.0 - a
+            ),
+        ));
+    }
+
+    // Materials.
+    if raw.materials.is_empty() {
+        return Err(Error::scenario(
+            "materials",
+            "{}",
+            "at least one material, e.g. [materials.glass] repose_deg = 21.9",
+        ));
+    }
+    let mut resolved = Vec::new();
+    for (name, spec) in &raw.materials {
+        let friction = match (spec.friction, spec.repose_deg) {
+            (Some(mu), None) => {
+                if !(mu.is_finite() && mu > 0.0) {
+                    return Err(Error::scenario(
+                        format!("materials.{name}.friction"),
+                        mu,
+                        "a friction coefficient > 0",
+                    ));
+                }
+                mu
+            }
+            (None, Some(theta)) => {
+                if !(theta.is_finite() && theta > 0.0 && theta < 90.0) {
+                    return Err(Error::scenario(
+                        format!("materials.{name}.repose_deg"),
+                        theta,
+                        "an angle of repose in (0, 90) degrees",
+                    ));
+                }
+                theta.to_radians().tan()
+            }
+            (Some(_), Some(_)) => {
+                return Err(Error::scenario(
+                    format!("materials.{name}"),
+                    "friction and repose_deg",
+                    "exactly one of `friction` or `repose_deg`",
+                ));
+            }
+            (None, None) => {
+                return Err(Error::scenario(
+                    format!("materials.{name}"),
+                    "{}",
+                    "exactly one of `friction` or `repose_deg`",
+                ));
+            }
+        };
+        resolved.push(Material {
+            name: name.clone(),
+            friction,
+        });
+    }
+    let lookup = |field: String, name: &str| -> Result<usize> {
+        resolved.iter().position(|m| m.name == name).ok_or_else(|| {
+            Error::scenario(
+                field,
+                format!("\"{name}\""),
+                format!(
+                    "a material defined under [materials]: {}",
+                    resolved
+                        .iter()
+                        .map(|m| m.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            )
+        })
+    };
+    let base_id = lookup("layout.base".into(), &raw.layout.base)?;
+    let mut region_ids = Vec::new();
+    for (i, region) in raw.layout.regions.iter().enumerate() {
+        let field = |f: &str| format!("layout.regions[{i}].{f}");
+        region_ids.push(lookup(field("material"), region.material())?);
+        match *region {
+            Region::HalfPlane {
+                phi_deg,
+                surface_y_cm,
+                ..
+            } => {
+                if !(phi_deg.is_finite() && phi_deg > 0.0 && phi_deg <= 90.0) {
+                    return Err(Error::scenario(
+                        field("phi_deg"),
+                        phi_deg,
+                        "an inclination in (0, 90] degrees (mirror the cell for the other orientation)",
+                    ));
+                }
+                check_finite(&field("surface_y_cm"), surface_y_cm)?;
+                let corners = [(-w / 2.0, 0.0), (w / 2.0, 0.0), (-w / 2.0, h), (w / 2.0, h)];
+                let g: Vec<f64> = corners
+                    .iter()
+                    .map(|&(y, z)| half_plane_g(phi_deg, surface_y_cm, h, y, z))
+                    .collect();
+                let crosses = g.iter().any(|&v| v > 1e-9) && g.iter().any(|&v| v < -1e-9);
+                if !crosses {
+                    return Err(Error::scenario(
+                        field("surface_y_cm"),
+                        surface_y_cm,
+                        format!(
+                            "an interface that passes through the cell; with phi = {phi_deg} deg \
+                             the line through (surface_y, H) misses [-W/2, W/2] x [0, H]"
+                        ),
+                    ));
+                }
+            }
+            Region::Layer {
+                z_min_cm, z_max_cm, ..
+            } => {
+                check_finite(&field("z_min_cm"), z_min_cm)?;
+                check_finite(&field("z_max_cm"), z_max_cm)?;
+                if !(z_min_cm < z_max_cm && z_max_cm > 0.0 && z_min_cm < h) {
+                    return Err(Error::scenario(
+                        field("z_max_cm"),
+                        z_max_cm,
+                        format!("z_min_cm < z_max_cm and a layer that overlaps [0, {h}] cm"),
+                    ));
+                }
+            }
+        }
+    }
+
+    let delta = raw.noise.delta;
+    // Δ must also stay below 1 after rounding to f32, so that every ξ > 0.
+    if !(delta.is_finite() && delta > 0.0 && delta < 1.0 && (delta as f32) < 1.0) {
+        return Err(Error::scenario(
+            "noise.delta",
+            delta,
+            "a fluctuation amplitude in (0, 1)",
+        ));
+    }
+
+    let ens = &raw.ensemble;
+    if ens.realizations == 0 {
+        return Err(Error::scenario(
+            "ensemble.realizations",
+            0,
+            "at least 1 realization",
+        ));
+    }
+    if ens.batches == 0 || u64::from(ens.batches) > ens.realizations {
+        return Err(Error::scenario(
+            "ensemble.batches",
+            ens.batches,
+            format!(
+                "between 1 and the number of realizations ({})",
+                ens.realizations
+            ),
+        ));
+    }
+    if ens.batches > 1000 {
+        return Err(Error::scenario(
+            "ensemble.batches",
+            ens.batches,
+            "at most 1000 batches",
+        ));
+    }
+    let g = &raw.grid;
+    check_finite("grid.cell_cm", g.cell_cm)?;
+    if !(g.cell_cm > 0.0 && w / g.cell_cm <= 4096.0 && h / g.cell_cm <= 4096.0) {
+        return Err(Error::scenario(
+            "grid.cell_cm",
+            g.cell_cm,
+            format!(
+                "a cell size > 0 giving at most 4096 cells per side (>= {:.4} cm here)",
+                w.max(h) / 4096.0
+            ),
+        ));
+    }
+    if g.cell_cm > min_side / 2.0 {
+        return Err(Error::scenario(
+            "grid.cell_cm",
+            g.cell_cm,
+            format!(
+                "at most half the smaller cell side ({:.4} cm)",
+                min_side / 2.0
+            ),
+        ));
+    }
+
+    Ok(Scenario {
+        name: raw.name.unwrap_or_else(|| "custom".into()),
+        cell: raw.cell,
+        pressure: raw.pressure.law,
+        materials: raw.materials,
+        resolved,
+        layout: raw.layout,
+        base_id,
+        region_ids,
+        noise: raw.noise,
+        lattice: raw.lattice,
+        ensemble: raw.ensemble,
+        grid: raw.grid,
+    })
+}
+
+/// Rough bytes per lattice (graph, per-thread scratch, crossing tables).
+fn lattice_bytes(nodes: f64, kind: LatticeKind) -> f64 {
+    let bonds_per_node = match kind {
+        LatticeKind::Isotropic => 9.5,
+        LatticeKind::Triangular12 => 6.0,
+        LatticeKind::Square8 => 4.0,
+        LatticeKind::Square16 => 8.0,
+        LatticeKind::Square32 => 16.0,
+    };
+    // positions 16 B, CSR offsets, distances, heap: ~48 B per node; per bond:
+    // endpoints, two CSR entries, base cost, weight, crossings: ~48 B. The
+    // isotropic builder keeps the triangulation alive too (~200 B per node).
+    let extra = if kind == LatticeKind::Isotropic {
+        200.0
+    } else {
+        0.0
+    };
+    nodes * (48.0 + extra + bonds_per_node * 48.0)
+}
+
+/// Half of the machine's memory (from /proc/meminfo; 8 GiB if unknown).
+fn memory_budget() -> f64 {
+    let total_kib = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("MemTotal:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|v| v.parse::<f64>().ok())
+        })
+        .unwrap_or(16.0 * 1024.0 * 1024.0);
+    total_kib * 1024.0 / 2.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_round_trip() {
+        for (name, _, _) in PRESETS {
+            let s = Scenario::preset(name, &[]).unwrap();
+            let again = Scenario::from_toml(&s.to_toml(), None, &[]).unwrap();
+            assert_eq!(s, again, "{name}");
+        }
+    }
+
+    #[test]
+    fn overrides_patch_nested_values() {
+        let s = Scenario::preset(
+            "refraction",
+            &[
+                "noise.delta=0.3".into(),
+                "layout.regions.0.phi_deg=60".into(),
+                "lattice.kind=square8".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(s.noise.delta, 0.3);
+        assert_eq!(s.lattice.kind, LatticeKind::Square8);
+        assert!(matches!(s.layout.regions[0], Region::HalfPlane { phi_deg, .. } if phi_deg == 60.0));
+    }
+
+    #[test]
+    fn refraction_layout_puts_glass_above_the_interface() {
+        let s = Scenario::preset("refraction", &[]).unwrap();
+        let glass = s.resolved.iter().position(|m| m.name == "glass").unwrap();
+        let cor = s.resolved.iter().position(|m| m.name == "corundum").unwrap();
+        assert_eq!(s.material_at(0.0, 0.01), cor);
+        // The interface descends toward +y from (0, H): glass fills the upper
+        // right, corundum reaches the surface at y < 0.
+        assert_eq!(s.material_at(1.0, 4.4), glass);
+        assert_eq!(s.material_at(-1.0, 4.4), cor);
+        assert_eq!(s.material_at(2.0, 0.5), glass);
+        let ratio = s.resolved[cor].friction / s.resolved[glass].friction;
+        assert!((ratio - 1.628).abs() < 0.005, "{ratio}");
+    }
+
+    #[test]
+    fn mirror_reflects_materials_and_split() {
+        let a = Scenario::preset("deflection", &["cell.split_cm=0.3".into()]).unwrap();
+        let b = Scenario::preset(
+            "deflection",
+            &["cell.split_cm=0.3".into(), "cell.mirror=true".into()],
+        )
+        .unwrap();
+        assert_eq!(b.split_y(), -0.3);
+        assert_eq!(b.moving(), Moving::Left);
+        for &(y, z) in &[(0.5, 1.0), (-1.2, 4.0), (1.9, 0.2)] {
+            assert_eq!(a.material_at(y, z), b.material_at(-y, z));
+        }
+    }
+
+    #[test]
+    fn interface_is_clipped_to_the_cell() {
+        let s = Scenario::preset("refraction", &[]).unwrap();
+        let segs = s.interface_segments();
+        assert_eq!(segs.len(), 1);
+        let [(y0, z0), (y1, z1)] = segs[0];
+        // Meets the surface at y = 0 and the bottom at y = H / tan 74°.
+        let yb = 4.5 / 74f64.to_radians().tan();
+        let mut ends = [(y0, z0), (y1, z1)];
+        ends.sort_by(|p, q| p.1.total_cmp(&q.1));
+        assert!((ends[0].0 - yb).abs() < 1e-9 && ends[0].1.abs() < 1e-9);
+        assert!(ends[1].0.abs() < 1e-9 && (ends[1].1 - 4.5).abs() < 1e-9);
+    }
+}
