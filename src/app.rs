@@ -1,1 +1,259 @@
-//! todo
+//! App: the one place that wires the stages together. A run builds lattices
+//! (the next one in the background while the current one is solved), lets the
+//! backend fill the accumulator, analyses the ensemble and writes the result
+//! directory.
+
+use std::path::Path;
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::analysis::{Analysis, analyse};
+use crate::backend::{Backend, CpuBackend, Job};
+use crate::ensemble::{Accumulator, EnsembleResult};
+use crate::error::{Error, Result};
+use crate::lattice::Lattice;
+use crate::medium::Medium;
+use crate::output::{
+    BatchSummary, GridSummary, LatticeSummary, RunFiles, Summary, check_target, write_atomically,
+    write_run_files,
+};
+use crate::raster::{Crossings, Grid};
+use crate::scenario::Scenario;
+
+/// Which backend the user asked for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BackendChoice {
+    /// A hardware GPU when there is one, else the CPU.
+    Auto,
+    /// CPU Dijkstra on all (or `--threads`) cores.
+    Cpu,
+    /// The GPU (fails when none can be opened).
+    Gpu,
+}
+
+/// Opens the backend the user asked for. Under `auto` a notice on stderr says
+/// which one was chosen and why.
+pub fn open_backend(
+    choice: BackendChoice,
+    threads: usize,
+    _adapter: Option<&str>,
+    quiet: bool,
+) -> Result<Box<dyn Backend>> {
+    match choice {
+        BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(threads)?)),
+        BackendChoice::Gpu => Err(Error::Runtime(
+            "the GPU backend is not built yet; use --backend cpu".into(),
+        )),
+        BackendChoice::Auto => {
+            let b = CpuBackend::new(threads)?;
+            if !quiet {
+                eprintln!(
+                    "backend auto: using {} (no GPU backend in this build)",
+                    b.describe()
+                );
+            }
+            Ok(Box::new(b))
+        }
+    }
+}
+
+/// A lattice and its crossing table.
+pub struct Prepared {
+    /// The graph.
+    pub lattice: Lattice,
+    /// Its crossings with the grid rows.
+    pub crossings: Crossings,
+}
+
+/// Builds lattice number `index` with its crossing table.
+pub fn prepare(sc: &Scenario, grid: &Grid, index: u64) -> Prepared {
+    let lattice = Lattice::build(sc, index);
+    let crossings = Crossings::new(&lattice, grid);
+    Prepared { lattice, crossings }
+}
+
+/// What an ensemble run measured besides the counts.
+#[derive(Clone, Debug)]
+pub struct RunStats {
+    /// Nodes of the first lattice.
+    pub nodes: usize,
+    /// Bonds of the first lattice.
+    pub bonds: usize,
+    /// Distinct lattices used.
+    pub lattices_drawn: u64,
+    /// Wall time of the ensemble (s).
+    pub elapsed_s: f64,
+}
+
+/// Runs the scenario's ensemble on `backend`.
+pub fn run_ensemble(
+    sc: &Scenario,
+    backend: &mut dyn Backend,
+    progress: &ProgressBar,
+) -> Result<(EnsembleResult, RunStats)> {
+    let start = Instant::now();
+    let grid = Grid::new(sc);
+    let acc = Accumulator::new(sc, grid);
+    let medium = Medium::new(sc);
+    let n = sc.ensemble.realizations;
+    let per_lattice = if Lattice::is_fixed(sc.lattice.kind) {
+        n
+    } else {
+        sc.lattice.redraw_every
+    };
+    let lattices = n.div_ceil(per_lattice);
+    let tick = |k: u64| progress.inc(k);
+    let mut first = None;
+    std::thread::scope(|s| -> Result<()> {
+        let mut current = prepare(sc, &grid, 0);
+        for l in 0..lattices {
+            let next = (l + 1 < lattices).then(|| s.spawn(move || prepare(sc, &grid, l + 1)));
+            if first.is_none() {
+                first = Some((current.lattice.nodes(), current.lattice.bonds.len()));
+            }
+            let job = Job {
+                lattice: &current.lattice,
+                crossings: &current.crossings,
+                medium: &medium,
+            };
+            let range = l * per_lattice..((l + 1) * per_lattice).min(n);
+            backend.run(job, range, &acc, &tick)?;
+            if let Some(h) = next {
+                current = h
+                    .join()
+                    .map_err(|_| Error::Runtime("lattice builder thread panicked".into()))?;
+            }
+        }
+        Ok(())
+    })?;
+    let (nodes, bonds) = first.unwrap_or((0, 0));
+    Ok((
+        acc.finish(),
+        RunStats {
+            nodes,
+            bonds,
+            lattices_drawn: lattices,
+            elapsed_s: start.elapsed().as_secs_f64(),
+        },
+    ))
+}
+
+/// A progress bar on stderr (hidden when `quiet`).
+pub fn progress_bar(total: u64, quiet: bool) -> ProgressBar {
+    let pb = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
+    if quiet {
+        pb.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} realizations, {per_sec}, ETA {eta}",
+        )
+        .expect("static template")
+        .progress_chars("=> "),
+    );
+    pb
+}
+
+/// Options of `shearzone run`.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Backend choice.
+    pub backend: BackendChoice,
+    /// Host threads (0 = all cores).
+    pub threads: usize,
+    /// GPU adapter name filter.
+    pub adapter: Option<String>,
+    /// Replace an existing output directory.
+    pub force: bool,
+    /// No progress bar or notices.
+    pub quiet: bool,
+}
+
+/// Everything a finished run produced.
+pub struct RunOutcome {
+    /// The ensemble.
+    pub ensemble: EnsembleResult,
+    /// Its analysis.
+    pub analysis: Analysis,
+    /// The summary written to `summary.json`.
+    pub summary: Summary,
+}
+
+/// `shearzone run`: runs the ensemble and writes `out`.
+pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<RunOutcome> {
+    // Refuse before the (possibly long) run, and again before the rename.
+    check_target(out, opts.force)?;
+    let mut backend = open_backend(
+        opts.backend,
+        opts.threads,
+        opts.adapter.as_deref(),
+        opts.quiet,
+    )?;
+    let pb = progress_bar(sc.ensemble.realizations, opts.quiet);
+    let (ensemble, stats) = run_ensemble(sc, backend.as_mut(), &pb)?;
+    pb.finish_and_clear();
+    let analysis = analyse(sc, &ensemble);
+    let grid = ensemble.grid;
+    let summary = Summary {
+        version: env!("CARGO_PKG_VERSION"),
+        scenario: sc.clone(),
+        seed: sc.ensemble.seed,
+        realizations: ensemble.realizations,
+        backend: backend.name(),
+        backend_detail: backend.describe(),
+        threads: backend.threads(),
+        lattice: LatticeSummary {
+            kind: sc.lattice.kind.name(),
+            nodes: stats.nodes,
+            bonds: stats.bonds,
+            spacing_cm: sc.lattice.spacing_cm,
+            lattices_drawn: stats.lattices_drawn,
+        },
+        grid: GridSummary {
+            ny: grid.ny,
+            nz: grid.nz,
+            dy_cm: grid.dy,
+            dz_cm: grid.dz,
+        },
+        moving: sc.moving(),
+        top_center_cm: analysis.top_center_cm,
+        top_center_stderr_cm: analysis.top_center_stderr_cm,
+        top_width_cm: analysis.top_width_cm,
+        batches: ensemble
+            .batch_exits
+            .iter()
+            .map(|b| BatchSummary {
+                realizations: b.n,
+                top_center_cm: b.mean_cm,
+                top_width_cm: b.std_cm,
+            })
+            .collect(),
+        flagged_realizations: ensemble.flagged.clone(),
+        elapsed_s: stats.elapsed_s,
+        realizations_per_s: ensemble.realizations as f64 / stats.elapsed_s.max(1e-9),
+    };
+    if !ensemble.flagged.is_empty() && !opts.quiet {
+        eprintln!(
+            "warning: {} realization(s) had no traceable path and were left out (see summary.json)",
+            ensemble.flagged.len()
+        );
+    }
+    write_atomically(out, opts.force, |dir| {
+        write_run_files(
+            dir,
+            &RunFiles {
+                scenario: sc,
+                ensemble: &ensemble,
+                analysis: &analysis,
+                summary: &summary,
+                overlays: &[],
+            },
+        )
+    })?;
+    Ok(RunOutcome {
+        ensemble,
+        analysis,
+        summary,
+    })
+}

@@ -1,1 +1,110 @@
-//! todo
+//! Bench: throughput of a backend on one fixed lattice, in realizations per
+//! second. The lattice is built once and not counted; the timed part is what
+//! an ensemble run repeats per realization (weights, solve, path, rasterize,
+//! accumulate).
+
+use std::time::Instant;
+
+use indicatif::ProgressBar;
+use serde::Serialize;
+
+use crate::app::prepare;
+use crate::backend::{Backend, Job};
+use crate::ensemble::Accumulator;
+use crate::error::Result;
+use crate::medium::Medium;
+use crate::raster::Grid;
+use crate::scenario::{LatticeKind, Scenario};
+
+/// One benchmark result (one JSON line).
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    /// What was measured (preset name or lattice and size).
+    pub config: String,
+    /// `cpu` or `gpu`.
+    pub backend: &'static str,
+    /// Backend description (solver, adapter).
+    pub backend_detail: String,
+    /// Lattice family.
+    pub lattice: &'static str,
+    /// Nodes.
+    pub nodes: usize,
+    /// Bonds.
+    pub bonds: usize,
+    /// Host threads.
+    pub threads: usize,
+    /// Realizations timed.
+    pub realizations: u64,
+    /// Wall time (s).
+    pub seconds: f64,
+    /// Throughput.
+    pub realizations_per_s: f64,
+    /// Time per realization (µs).
+    pub us_per_realization: f64,
+}
+
+/// A scenario whose lattice is `nx` × `ny` nodes of `kind` (square or
+/// triangular) with spacing 0.05 cm, one material, uniform pressure, Δ = 0.5:
+/// the plain benchmark graph with per-bond uniform weights.
+pub fn lattice_scenario(kind: LatticeKind, nx: usize, ny: usize) -> Result<Scenario> {
+    let a = 0.05;
+    let w = (nx.max(2) - 1) as f64 * a;
+    let h = (ny.max(2) - 1) as f64 * a;
+    let split = if nx % 2 == 0 { a / 2.0 } else { 0.0 };
+    let text = format!(
+        "name = \"{name}-{nx}x{ny}\"\n\
+         [cell]\nwidth_cm = {w}\nheight_cm = {h}\nsplit_cm = {split}\n\
+         [pressure]\nlaw = \"uniform\"\n\
+         [materials.m]\nfriction = 1.0\n\
+         [layout]\nbase = \"m\"\n\
+         [noise]\ndelta = 0.5\n\
+         [lattice]\nkind = \"{name}\"\nspacing_cm = {a}\n\
+         [ensemble]\nrealizations = 1000\nbatches = 1\n\
+         [grid]\ncell_cm = {a}\n",
+        name = kind.name()
+    );
+    Scenario::from_toml(&text, Some("bench lattice"), &[])
+}
+
+/// Times `realizations` realizations of the scenario's first lattice.
+pub fn bench(
+    config: &str,
+    sc: &Scenario,
+    backend: &mut dyn Backend,
+    realizations: u64,
+) -> Result<BenchReport> {
+    let mut sc = sc.clone();
+    sc.ensemble.realizations = realizations.max(1);
+    sc.ensemble.batches = 1;
+    let grid = Grid::new(&sc);
+    let prepared = prepare(&sc, &grid, 0);
+    let medium = Medium::new(&sc);
+    let job = Job {
+        lattice: &prepared.lattice,
+        crossings: &prepared.crossings,
+        medium: &medium,
+    };
+    let quiet = ProgressBar::hidden();
+    let tick = |k: u64| quiet.inc(k);
+    // Warm up (first-touch allocations, shader compilation) outside the timing.
+    let warm = Accumulator::new(&sc, grid);
+    backend.run(job, 0..(realizations / 20).clamp(1, 64), &warm, &tick)?;
+    let acc = Accumulator::new(&sc, grid);
+    let start = Instant::now();
+    backend.run(job, 0..sc.ensemble.realizations, &acc, &tick)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let n = sc.ensemble.realizations;
+    Ok(BenchReport {
+        config: config.to_owned(),
+        backend: backend.name(),
+        backend_detail: backend.describe(),
+        lattice: sc.lattice.kind.name(),
+        nodes: prepared.lattice.nodes(),
+        bonds: prepared.lattice.bonds.len(),
+        threads: backend.threads(),
+        realizations: n,
+        seconds,
+        realizations_per_s: n as f64 / seconds,
+        us_per_realization: seconds * 1e6 / n as f64,
+    })
+}

@@ -129,9 +129,7 @@ fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
     let mut base_cost = Vec::with_capacity(cand.len());
     for [u, v] in cand {
         let (ui, vi) = (u as usize, v as usize);
-        if (is_top[ui] && is_top[vi])
-            || (bottom[ui] && u != source)
-            || (bottom[vi] && v != source)
+        if (is_top[ui] && is_top[vi]) || (bottom[ui] && u != source) || (bottom[vi] && v != source)
         {
             continue;
         }
@@ -253,10 +251,7 @@ fn square(w: f64, h: f64, split: f64, a: f64, r: i64) -> PointSet {
             for &(dx, dy) in &steps {
                 let (i2, j2) = (i + dx, j + dy);
                 if i2 >= 0 && i2 < nx as i64 && j2 <= rows as i64 {
-                    bonds.push([
-                        idx(i as usize, j as usize),
-                        idx(i2 as usize, j2 as usize),
-                    ]);
+                    bonds.push([idx(i as usize, j as usize), idx(i2 as usize, j2 as usize)]);
                 }
             }
         }
@@ -382,14 +377,19 @@ fn isotropic(w: f64, h: f64, split: f64, a: f64, seed: u64, index: u64) -> Point
             bottom.push(j == 0);
         }
     }
-    // Interior points: total density 1/a² over the cell.
+    // Interior points: total density 1/a² over the cell. They keep half a
+    // spacing below the free surface: under gravity p → 0 there, and a bond
+    // between two points a hair below the surface would cost less than half an
+    // ulp of the path cost it is added to (f32 absorption, gpu.md §5.2), which
+    // leaves its far end without a strict predecessor.
     let total = (w * h / (a * a)).round() as usize;
     let interior = total.saturating_sub(pos.len());
+    let z_max = h - 0.5 * a;
     let [k0, k1] = philox_key_stream(seed, index);
     let mut rng = Xoshiro256PlusPlus::seed_from_u64((u64::from(k1) << 32) | u64::from(k0));
     for _ in 0..interior {
         let y = rng.random_range(lo..hi);
-        let z = rng.random_range(0.0..h);
+        let z = rng.random_range(0.0..z_max);
         if z > 0.0 && y > lo {
             pos.push([y, z]);
             bottom.push(false);
@@ -469,7 +469,11 @@ mod tests {
             let h = 4.5;
             assert_eq!(l.pos[l.source as usize], [0.0, 0.0], "{kind:?}");
             assert!(l.sinks.iter().all(|&s| l.pos[s as usize][1] == h));
-            assert!(l.sinks.windows(2).all(|p| l.pos[p[0] as usize][0] < l.pos[p[1] as usize][0]));
+            assert!(
+                l.sinks
+                    .windows(2)
+                    .all(|p| l.pos[p[0] as usize][0] < l.pos[p[1] as usize][0])
+            );
             for (b, &[u, v]) in l.bonds.iter().enumerate() {
                 let (pu, pv) = (l.pos[u as usize], l.pos[v as usize]);
                 assert!(pu[1] <= pv[1]);
@@ -485,7 +489,12 @@ mod tests {
 
     #[test]
     fn neighbour_counts_match_the_stencils() {
-        for (kind, deg) in [("square8", 8), ("square16", 16), ("square32", 32), ("triangular12", 12)] {
+        for (kind, deg) in [
+            ("square8", 8),
+            ("square16", 16),
+            ("square32", 32),
+            ("triangular12", 12),
+        ] {
             let l = lattice(kind, &[]);
             // An interior node far from the boundary has the full stencil.
             let c = l

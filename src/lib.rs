@@ -18,6 +18,7 @@ pub mod analysis;
 pub mod app;
 pub mod backend;
 pub mod bench;
+pub mod cli;
 pub mod ensemble;
 pub mod error;
 pub mod figure;

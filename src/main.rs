@@ -1,2 +1,211 @@
-//! The `shearzone` command line.
-fn main() {}
+//! The `shearzone` binary: parses the command line, calls the library, prints
+//! results and errors. Exit codes: 0 success, 2 bad scenario or usage, 1
+//! runtime failure.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use shearzone::app::{self, BackendChoice, RunOptions};
+use shearzone::bench::{bench, lattice_scenario};
+use shearzone::cli::{BenchBackend, Cli, Command, PresetAction, ScenarioArgs};
+use shearzone::scenario::{LatticeKind, PRESETS, preset_text};
+use shearzone::{Error, Result, Scenario};
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match dispatch(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            if e.is_input_error() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+fn load(args: &ScenarioArgs, extra: &[String]) -> Result<Scenario> {
+    let mut overrides = args.set.clone();
+    overrides.extend_from_slice(extra);
+    match (&args.scenario, &args.preset) {
+        (Some(path), _) => {
+            let text = std::fs::read_to_string(path).map_err(|e| Error::Parse {
+                origin: Some(path.display().to_string()),
+                message: e.to_string(),
+            })?;
+            Scenario::from_toml(&text, Some(&path.display().to_string()), &overrides)
+        }
+        (None, Some(name)) => Scenario::preset(name, &overrides),
+        (None, None) => Scenario::preset("refraction", &overrides),
+    }
+}
+
+fn dispatch(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Run {
+            scenario,
+            realizations,
+            seed,
+            backend,
+            adapter,
+            threads,
+            out,
+            force,
+            quiet,
+        } => {
+            let mut extra = Vec::new();
+            if let Some(n) = realizations {
+                extra.push(format!("ensemble.realizations={n}"));
+            }
+            if let Some(s) = seed {
+                if s > i64::MAX as u64 {
+                    return Err(Error::scenario(
+                        "--seed",
+                        s,
+                        "a seed <= 9223372036854775807",
+                    ));
+                }
+                extra.push(format!("ensemble.seed={s}"));
+            }
+            let sc = load(&scenario, &extra)?;
+            if scenario.scenario.is_none() && scenario.preset.is_none() && !quiet {
+                eprintln!("no scenario given: running the `refraction` preset");
+            }
+            let out = out.unwrap_or_else(|| PathBuf::from("results").join(&sc.name));
+            let opts = RunOptions {
+                backend,
+                threads,
+                adapter,
+                force,
+                quiet,
+            };
+            let outcome = app::run(&sc, &out, &opts)?;
+            let s = &outcome.summary;
+            println!(
+                "{}: {} realizations on {} in {:.2} s ({:.0}/s); top centre {:.4} ± {:.4} cm, top width {:.4} cm -> {}",
+                sc.name,
+                s.realizations,
+                s.backend_detail,
+                s.elapsed_s,
+                s.realizations_per_s,
+                s.top_center_cm,
+                s.top_center_stderr_cm,
+                s.top_width_cm,
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Presets { action } => {
+            match action {
+                None => {
+                    for (name, about, _) in PRESETS {
+                        println!("{name:<12} {about}");
+                    }
+                }
+                Some(PresetAction::Show { name }) => {
+                    let text = preset_text(&name).ok_or_else(|| {
+                        Error::scenario(
+                            "preset",
+                            &name,
+                            format!(
+                                "one of {}",
+                                PRESETS.iter().map(|p| p.0).collect::<Vec<_>>().join(", ")
+                            ),
+                        )
+                    })?;
+                    print!("{text}");
+                }
+            }
+            Ok(())
+        }
+        Command::Bench {
+            scenario,
+            lattice,
+            size,
+            backend,
+            adapter,
+            threads,
+            realizations,
+            json,
+        } => {
+            let mut configs = Vec::new();
+            if let (Some(kind), Some(size)) = (lattice, size) {
+                let k = LatticeKind::from_name(&kind).ok_or_else(|| {
+                    Error::scenario(
+                        "--lattice",
+                        &kind,
+                        "one of isotropic, triangular12, square8, square16, square32",
+                    )
+                })?;
+                let (nx, ny) = parse_size(&size)?;
+                configs.push((format!("{kind} {nx}x{ny}"), lattice_scenario(k, nx, ny)?));
+            } else if scenario.scenario.is_some() || scenario.preset.is_some() {
+                let sc = load(&scenario, &[])?;
+                configs.push((sc.name.clone(), sc));
+            } else {
+                configs.push((
+                    "square8 128x128".into(),
+                    lattice_scenario(LatticeKind::Square8, 128, 128)?,
+                ));
+                configs.push(("refraction".into(), Scenario::preset("refraction", &[])?));
+            }
+            let backends: &[BackendChoice] = match backend {
+                BenchBackend::Cpu => &[BackendChoice::Cpu],
+                BenchBackend::Gpu => &[BackendChoice::Gpu],
+                BenchBackend::All => &[BackendChoice::Cpu, BackendChoice::Gpu],
+            };
+            if !json {
+                println!(
+                    "{:<22} {:<34} {:>8} {:>8} {:>7} {:>10} {:>12}",
+                    "config", "backend", "nodes", "bonds", "threads", "real./s", "us/real."
+                );
+            }
+            for (label, sc) in &configs {
+                for &b in backends {
+                    for &t in &threads {
+                        let mut be = app::open_backend(b, t, adapter.as_deref(), true)?;
+                        let r = bench(label, sc, be.as_mut(), realizations)?;
+                        if json {
+                            println!(
+                                "{}",
+                                serde_json::to_string(&r)
+                                    .map_err(|e| Error::Runtime(e.to_string()))?
+                            );
+                        } else {
+                            println!(
+                                "{:<22} {:<34} {:>8} {:>8} {:>7} {:>10.0} {:>12.1}",
+                                r.config,
+                                r.backend_detail,
+                                r.nodes,
+                                r.bonds,
+                                r.threads,
+                                r.realizations_per_s,
+                                r.us_per_realization
+                            );
+                        }
+                    }
+                }
+            }
+            Ok(())
+        }
+    }
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize)> {
+    let bad = || {
+        Error::scenario(
+            "--size",
+            s,
+            "WxH in nodes, each between 3 and 4096, e.g. 128x128",
+        )
+    };
+    let (a, b) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let (a, b): (usize, usize) = (a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?);
+    if !(3..=4096).contains(&a) || !(3..=4096).contains(&b) {
+        return Err(bad());
+    }
+    Ok((a, b))
+}

@@ -94,11 +94,7 @@ impl Medium {
         assert_eq!(base_cost.len(), out.len());
         let (klo, khi) = (k as u32, (k >> 32) as u32);
         let delta = self.delta;
-        for (j, (c0, w)) in base_cost
-            .chunks(4)
-            .zip(out.chunks_mut(4))
-            .enumerate()
-        {
+        for (j, (c0, w)) in base_cost.chunks(4).zip(out.chunks_mut(4)).enumerate() {
             let r = philox4x32([j as u32, klo, khi, STREAM_BONDS], self.key);
             for i in 0..c0.len() {
                 let xi = 1.0 + delta * signed_unit(r[i]);
@@ -150,7 +146,10 @@ mod tests {
         let mut again = vec![0.0; 1001];
         m.fill_weights(7, &c0, &mut again);
         assert_eq!(a, again);
-        assert!(a.iter().all(|&w| w > 0.25 * 0.1 * 0.999 && w < 0.25 * 1.9 * 1.001));
+        assert!(
+            a.iter()
+                .all(|&w| w > 0.25 * 0.1 * 0.999 && w < 0.25 * 1.9 * 1.001)
+        );
         let mean = a.iter().map(|&w| f64::from(w)).sum::<f64>() / a.len() as f64;
         assert!((mean - 0.25).abs() < 0.02, "{mean}");
     }

@@ -400,19 +400,14 @@ pub fn preset_text(name: &str) -> Option<&'static str> {
 }
 
 fn preset_names() -> String {
-    PRESETS
-        .iter()
-        .map(|p| p.0)
-        .collect::<Vec<_>>()
-        .join(", ")
+    PRESETS.iter().map(|p| p.0).collect::<Vec<_>>().join(", ")
 }
 
 impl Scenario {
     /// Loads a preset by name, applies `overrides` (`key=value`) and validates.
     pub fn preset(name: &str, overrides: &[String]) -> Result<Self> {
-        let text = preset_text(name).ok_or_else(|| {
-            Error::scenario("preset", name, format!("one of {}", preset_names()))
-        })?;
+        let text = preset_text(name)
+            .ok_or_else(|| Error::scenario("preset", name, format!("one of {}", preset_names())))?;
         Self::from_toml(text, Some(&format!("preset {name}")), overrides)
     }
 
@@ -423,8 +418,7 @@ impl Scenario {
             origin: origin.map(str::to_owned),
             message,
         };
-        let mut value: toml::Value =
-            toml::from_str(text).map_err(|e| parse_err(e.to_string()))?;
+        let mut value: toml::Value = toml::from_str(text).map_err(|e| parse_err(e.to_string()))?;
         for o in overrides {
             apply_override(&mut value, o)?;
         }
@@ -439,9 +433,7 @@ impl Scenario {
         let raw = RawScenario {
             name: Some(self.name.clone()),
             cell: self.cell.clone(),
-            pressure: Pressure {
-                law: self.pressure,
-            },
+            pressure: Pressure { law: self.pressure },
             materials: self.materials.clone(),
             layout: self.layout.clone(),
             noise: self.noise.clone(),
@@ -609,7 +601,9 @@ fn apply_override(value: &mut toml::Value, assignment: &str) -> Result<()> {
             }
             toml::Value::Array(a) => {
                 let idx: usize = part.parse().map_err(|_| {
-                    Error::Usage(format!("--set {assignment}: `{part}` must be an array index"))
+                    Error::Usage(format!(
+                        "--set {assignment}: `{part}` must be an array index"
+                    ))
                 })?;
                 let len = a.len();
                 let slot = a.get_mut(idx).ok_or_else(|| {
@@ -963,14 +957,20 @@ mod tests {
         .unwrap();
         assert_eq!(s.noise.delta, 0.3);
         assert_eq!(s.lattice.kind, LatticeKind::Square8);
-        assert!(matches!(s.layout.regions[0], Region::HalfPlane { phi_deg, .. } if phi_deg == 60.0));
+        assert!(
+            matches!(s.layout.regions[0], Region::HalfPlane { phi_deg, .. } if phi_deg == 60.0)
+        );
     }
 
     #[test]
     fn refraction_layout_puts_glass_above_the_interface() {
         let s = Scenario::preset("refraction", &[]).unwrap();
         let glass = s.resolved.iter().position(|m| m.name == "glass").unwrap();
-        let cor = s.resolved.iter().position(|m| m.name == "corundum").unwrap();
+        let cor = s
+            .resolved
+            .iter()
+            .position(|m| m.name == "corundum")
+            .unwrap();
         assert_eq!(s.material_at(0.0, 0.01), cor);
         // The interface descends toward +y from (0, H): glass fills the upper
         // right, corundum reaches the surface at y < 0.

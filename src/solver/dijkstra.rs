@@ -108,7 +108,10 @@ impl Solver for Dijkstra {
                 break;
             }
             let dv = f32::from_bits(key);
-            let (s, e) = (offsets[v as usize] as usize, offsets[v as usize + 1] as usize);
+            let (s, e) = (
+                offsets[v as usize] as usize,
+                offsets[v as usize + 1] as usize,
+            );
             for a in &adj[s..e] {
                 let nd = (dv + weights[a.bond as usize]).to_bits();
                 let slot = &mut dist[a.node as usize];
@@ -129,7 +132,9 @@ mod tests {
     #[test]
     fn radix_heap_pops_in_order() {
         let mut h = RadixHeap::new();
-        let mut keys: Vec<u32> = (0..500u32).map(|i| i.wrapping_mul(2_654_435_761) >> 7).collect();
+        let mut keys: Vec<u32> = (0..500u32)
+            .map(|i| i.wrapping_mul(2_654_435_761) >> 7)
+            .collect();
         for &k in &keys {
             h.push(k, k);
         }

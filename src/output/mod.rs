@@ -1,0 +1,281 @@
+//! Output: a result directory that numpy, matplotlib and a person can read
+//! at once. Everything is written into a temporary sibling directory and
+//! renamed into place at the end, so an interrupted or failed run never leaves
+//! a half-written result; an existing non-empty directory is only replaced
+//! with `force`.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use ndarray::{Array1, Array3};
+use ndarray_npy::write_npy;
+use serde::Serialize;
+
+use crate::analysis::Analysis;
+use crate::ensemble::EnsembleResult;
+use crate::error::{Error, Result};
+use crate::figure::{MapSpec, Overlay, draw_map};
+use crate::scenario::Scenario;
+
+/// Lattice facts for the summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct LatticeSummary {
+    /// Lattice family.
+    pub kind: &'static str,
+    /// Nodes of the first lattice drawn.
+    pub nodes: usize,
+    /// Bonds of the first lattice drawn.
+    pub bonds: usize,
+    /// Nominal spacing (cm).
+    pub spacing_cm: f64,
+    /// Number of distinct lattices (point sets) used.
+    pub lattices_drawn: u64,
+}
+
+/// Per-batch statistics for error bars.
+#[derive(Clone, Debug, Serialize)]
+pub struct BatchSummary {
+    /// Realizations in the batch.
+    pub realizations: u64,
+    /// Mean exit position (cm).
+    pub top_center_cm: f64,
+    /// Std of the exit position (cm).
+    pub top_width_cm: f64,
+}
+
+/// `summary.json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    /// shearzone version.
+    pub version: &'static str,
+    /// The validated scenario.
+    pub scenario: Scenario,
+    /// Master seed.
+    pub seed: u64,
+    /// Realizations in the ensemble (excluding flagged ones).
+    pub realizations: u64,
+    /// `cpu` or `gpu`.
+    pub backend: &'static str,
+    /// Backend description (solver, adapter).
+    pub backend_detail: String,
+    /// Host threads.
+    pub threads: usize,
+    /// Lattice facts.
+    pub lattice: LatticeSummary,
+    /// Evaluation grid: columns, rows, cell size (cm).
+    pub grid: GridSummary,
+    /// Which slider moved (after mirroring).
+    pub moving: crate::scenario::Moving,
+    /// Mean exit position at the free surface (cm).
+    pub top_center_cm: f64,
+    /// Its standard error (cm).
+    pub top_center_stderr_cm: f64,
+    /// Std of the exit position (cm).
+    pub top_width_cm: f64,
+    /// Per-batch exit statistics.
+    pub batches: Vec<BatchSummary>,
+    /// Realizations whose path could not be traced (left out of the counts).
+    pub flagged_realizations: Vec<u64>,
+    /// Wall time of the ensemble (s).
+    pub elapsed_s: f64,
+    /// Throughput.
+    pub realizations_per_s: f64,
+}
+
+/// Grid facts for the summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct GridSummary {
+    /// Columns across y.
+    pub ny: usize,
+    /// Rows along z.
+    pub nz: usize,
+    /// Cell width (cm).
+    pub dy_cm: f64,
+    /// Cell height (cm).
+    pub dz_cm: f64,
+}
+
+/// Checks that `dir` may be written: absent, empty, or `force`.
+pub fn check_target(dir: &Path, force: bool) -> Result<()> {
+    match fs::read_dir(dir) {
+        Ok(mut it) => {
+            if it.next().is_some() && !force {
+                return Err(Error::OutputExists(dir.to_path_buf()));
+            }
+            if !dir.is_dir() {
+                return Err(Error::OutputExists(dir.to_path_buf()));
+            }
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if dir.exists() {
+                Err(Error::OutputExists(dir.to_path_buf()))
+            } else {
+                Ok(())
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
+            Err(Error::OutputExists(dir.to_path_buf()))
+        }
+        Err(e) => Err(Error::io(dir, e)),
+    }
+}
+
+/// Writes the directory's files into a temporary directory, then moves it to
+/// `dir` (replacing an existing one only if `force`).
+pub fn write_atomically(
+    dir: &Path,
+    force: bool,
+    fill: impl FnOnce(&Path) -> Result<()>,
+) -> Result<()> {
+    check_target(dir, force)?;
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    fs::create_dir_all(&parent).map_err(|e| Error::io(&parent, e))?;
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    let stamp = format!(
+        "{}-{}",
+        std::process::id(),
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0)
+    );
+    let tmp = parent.join(format!(".{name}.tmp-{stamp}"));
+    fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let result = fill(&tmp).and_then(|()| {
+        check_target(dir, force)?;
+        if dir.exists() {
+            let old = parent.join(format!(".{name}.old-{stamp}"));
+            fs::rename(dir, &old).map_err(|e| Error::io(dir, e))?;
+            fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))?;
+            fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))
+        } else {
+            fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))
+        }
+    });
+    if result.is_err() {
+        let _ = fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+fn npy<A: ndarray_npy::WritableElement, D: ndarray::Dimension>(
+    path: &Path,
+    a: &ndarray::Array<A, D>,
+) -> Result<()> {
+    write_npy(path, a).map_err(|e| Error::Runtime(format!("{}: {e}", path.display())))
+}
+
+fn text(path: &Path, body: &str) -> Result<()> {
+    let mut f = fs::File::create(path).map_err(|e| Error::io(path, e))?;
+    f.write_all(body.as_bytes()).map_err(|e| Error::io(path, e))
+}
+
+/// Everything a run directory holds.
+pub struct RunFiles<'a> {
+    /// The scenario.
+    pub scenario: &'a Scenario,
+    /// The ensemble.
+    pub ensemble: &'a EnsembleResult,
+    /// Its analysis.
+    pub analysis: &'a Analysis,
+    /// The summary.
+    pub summary: &'a Summary,
+    /// Paths drawn over the maps (e.g. the noise-free solution).
+    pub overlays: &'a [Overlay],
+}
+
+/// Writes every file of a run into `dir` (a fresh directory).
+pub fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
+    let a = f.analysis;
+    let g = f.ensemble.grid;
+    let json = serde_json::to_string_pretty(f.summary)
+        .map_err(|e| Error::Runtime(format!("summary.json: {e}")))?;
+    text(&dir.join("summary.json"), &(json + "\n"))?;
+    text(&dir.join("scenario.toml"), &f.scenario.to_toml())?;
+    npy(&dir.join("counts.npy"), &a.counts)?;
+    npy(&dir.join("displacement.npy"), &a.displacement)?;
+    npy(&dir.join("strain.npy"), &a.strain)?;
+    let batches = f.ensemble.right_counts.len();
+    let mut bc = Array3::<u64>::zeros((batches, g.nz, g.ny));
+    for (b, counts) in f.ensemble.right_counts.iter().enumerate() {
+        let n = f.ensemble.batch_exits[b].n;
+        for j in 0..g.nz {
+            for c in 0..g.ny {
+                let r = counts[j * g.ny + c];
+                bc[[b, j, c]] = match f.scenario.moving() {
+                    crate::scenario::Moving::Right => r,
+                    crate::scenario::Moving::Left => n - r,
+                };
+            }
+        }
+    }
+    npy(&dir.join("batch_counts.npy"), &bc)?;
+    npy(
+        &dir.join("exit_histogram.npy"),
+        &Array1::from(f.ensemble.exit_histogram.clone()),
+    )?;
+    if let Some(ex) = &f.ensemble.exits {
+        npy(&dir.join("exits.npy"), &Array1::from(ex.clone()))?;
+    }
+    let mut csv = String::from("z_cm,y_center_cm,width_cm\n");
+    for r in &a.centerline {
+        csv.push_str(&format!("{},{},{}\n", r.z_cm, r.y_center_cm, r.width_cm));
+    }
+    text(&dir.join("centerline.csv"), &csv)?;
+    let mut csv = String::from("y_cm,displacement,strain\n");
+    let top = g.nz - 1;
+    for c in 0..g.ny {
+        csv.push_str(&format!(
+            "{},{},{}\n",
+            g.y_center(c),
+            a.displacement[[top, c]],
+            a.strain[[top, c]]
+        ));
+    }
+    text(&dir.join("top_profile.csv"), &csv)?;
+    let interfaces = f.scenario.interface_segments();
+    let title_d = format!(
+        "Displacement D, {} (N = {})",
+        f.scenario.name, a.realizations
+    );
+    let title_s = format!("Shear strain, {} (N = {})", f.scenario.name, a.realizations);
+    for (file, title, field, bar, clip) in [
+        (
+            "displacement.png",
+            &title_d,
+            &a.displacement,
+            "D (slider travel)",
+            1.0,
+        ),
+        (
+            "strain.png",
+            &title_s,
+            &a.strain,
+            "½|∇D| (1/cm), clipped at 99th pct",
+            0.99,
+        ),
+    ] {
+        draw_map(
+            &dir.join(file),
+            &MapSpec {
+                title,
+                colorbar: bar,
+                field,
+                grid: &g,
+                height_cm: f.scenario.cell.height_cm,
+                interfaces: &interfaces,
+                overlays: f.overlays,
+                clip_quantile: clip,
+            },
+        )?;
+    }
+    Ok(())
+}
