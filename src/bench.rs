@@ -50,7 +50,7 @@ pub fn lattice_scenario(kind: LatticeKind, nx: usize, ny: usize) -> Result<Scena
     let a = 0.05;
     let w = (nx.max(2) - 1) as f64 * a;
     let h = (ny.max(2) - 1) as f64 * a;
-    let split = if nx % 2 == 0 { a / 2.0 } else { 0.0 };
+    let split = if nx.is_multiple_of(2) { a / 2.0 } else { 0.0 };
     let text = format!(
         "name = \"{name}-{nx}x{ny}\"\n\
          [cell]\nwidth_cm = {w}\nheight_cm = {h}\nsplit_cm = {split}\n\

@@ -126,12 +126,21 @@ fn default_moving() -> Moving {
 pub struct Pressure {
     /// `uniform` or `hydrostatic`.
     pub law: PressureLaw,
+    /// Overall factor (ρg for hydrostatic, p itself for uniform). It scales
+    /// every cost alike and so never changes a path; default 1.
+    #[serde(default = "default_pressure_scale")]
+    pub scale: f64,
+}
+
+fn default_pressure_scale() -> f64 {
+    1.0
 }
 
 impl Default for Pressure {
     fn default() -> Self {
         Pressure {
             law: PressureLaw::Hydrostatic,
+            scale: 1.0,
         }
     }
 }
@@ -352,8 +361,8 @@ pub struct Scenario {
     pub name: String,
     /// Cell geometry.
     pub cell: Cell,
-    /// Pressure law.
-    pub pressure: PressureLaw,
+    /// Pressure law and overall factor.
+    pub pressure: Pressure,
     /// Materials as written.
     pub materials: BTreeMap<String, MaterialSpec>,
     /// Resolved frictions, indexed by material id (sorted by name).
@@ -433,7 +442,7 @@ impl Scenario {
         let raw = RawScenario {
             name: Some(self.name.clone()),
             cell: self.cell.clone(),
-            pressure: Pressure { law: self.pressure },
+            pressure: self.pressure.clone(),
             materials: self.materials.clone(),
             layout: self.layout.clone(),
             noise: self.noise.clone(),
@@ -500,10 +509,11 @@ impl Scenario {
 
     /// Pressure at height z.
     pub fn pressure_at(&self, z: f64) -> f64 {
-        match self.pressure {
+        let p = match self.pressure.law {
             PressureLaw::Uniform => 1.0,
             PressureLaw::Hydrostatic => self.cell.height_cm - z,
-        }
+        };
+        self.pressure.scale * p
     }
 
     /// The interfaces of the layout clipped to the cell, as segments
@@ -568,7 +578,7 @@ fn clip_interface(phi_deg: f64, y_t: f64, w: f64, h: f64) -> Option<[(f64, f64);
             t1 = t1.min(a.max(b));
         }
     }
-    (t1 - t0 > 1e-9).then(|| [(y_t + t0 * c, h - t0 * s), (y_t + t1 * c, h - t1 * s)])
+    (t1 - t0 > 1e-9).then_some([(y_t + t0 * c, h - t0 * s), (y_t + t1 * c, h - t1 * s)])
 }
 
 fn apply_override(value: &mut toml::Value, assignment: &str) -> Result<()> {
@@ -693,7 +703,7 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             "at least 1 realization per point set",
         ));
     }
-    if !(cell.split_cm.abs() <= w / 2.0 - a) {
+    if cell.split_cm.abs() > w / 2.0 - a {
         return Err(Error::scenario(
             "cell.split_cm",
             cell.split_cm,
@@ -823,6 +833,14 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
         }
     }
 
+    let ps = raw.pressure.scale;
+    if !(ps.is_finite() && ps > 0.0 && (1e-12..=1e12).contains(&ps)) {
+        return Err(Error::scenario(
+            "pressure.scale",
+            ps,
+            "a positive factor in [1e-12, 1e12]",
+        ));
+    }
     let delta = raw.noise.delta;
     // Δ must also stay below 1 after rounding to f32, so that every ξ > 0.
     if !(delta.is_finite() && delta > 0.0 && delta < 1.0 && (delta as f32) < 1.0) {
@@ -881,10 +899,25 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
         ));
     }
 
+    let cells = (w / g.cell_cm).round().max(1.0) * (h / g.cell_cm).round().max(1.0);
+    let acc_bytes = f64::from(ens.batches) * cells * 8.0;
+    if acc_bytes > 2f64.powi(31) {
+        return Err(Error::scenario(
+            "ensemble.batches",
+            ens.batches,
+            format!(
+                "fewer batches or a coarser grid: {} batches x {cells} cells of accumulators \
+                 need {:.1} GiB, at most 2 GiB allowed",
+                ens.batches,
+                acc_bytes / 2f64.powi(30)
+            ),
+        ));
+    }
+
     Ok(Scenario {
         name: raw.name.unwrap_or_else(|| "custom".into()),
         cell: raw.cell,
-        pressure: raw.pressure.law,
+        pressure: raw.pressure,
         materials: raw.materials,
         resolved,
         layout: raw.layout,

@@ -1,0 +1,334 @@
+//! The binary end to end: a small run writes every documented file, numpy
+//! reads them with the documented shapes and dtypes, runs are byte-identical
+//! across thread counts, and every bad scenario exits with code 2 and names
+//! the field without writing anything.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn shearzone(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_shearzone"))
+        .args(args)
+        .output()
+        .expect("binary runs")
+}
+
+const SMALL: [&str; 8] = [
+    "--set",
+    "ensemble.realizations=300",
+    "--set",
+    "ensemble.batches=5",
+    "--set",
+    "cell.height_cm=3.0",
+    "--set",
+    "lattice.redraw_every=100",
+];
+
+fn run_small(out: &Path, threads: &str) -> Output {
+    let mut args = vec![
+        "run",
+        "--preset",
+        "refraction",
+        "--quiet",
+        "--threads",
+        threads,
+    ];
+    args.extend_from_slice(&SMALL);
+    args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    shearzone(&args)
+}
+
+#[test]
+fn run_writes_every_file_and_is_byte_identical_across_threads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let out = run_small(&a, "1");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(run_small(&b, "2").status.success());
+    for f in [
+        "summary.json",
+        "scenario.toml",
+        "counts.npy",
+        "displacement.npy",
+        "strain.npy",
+        "exits.npy",
+        "batch_counts.npy",
+        "exit_histogram.npy",
+        "centerline.csv",
+        "top_profile.csv",
+        "displacement.png",
+        "strain.png",
+    ] {
+        assert!(a.join(f).is_file(), "{f} missing");
+    }
+    for f in [
+        "counts.npy",
+        "exits.npy",
+        "batch_counts.npy",
+        "centerline.csv",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between 1 and 2 threads"
+        );
+    }
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.join("summary.json")).unwrap()).unwrap();
+    for key in [
+        "version",
+        "scenario",
+        "seed",
+        "realizations",
+        "backend",
+        "threads",
+        "top_center_cm",
+        "top_center_stderr_cm",
+        "top_width_cm",
+        "elapsed_s",
+        "realizations_per_s",
+    ] {
+        assert!(summary.get(key).is_some(), "summary.json lacks {key}");
+    }
+    for key in ["kind", "nodes", "bonds", "spacing_cm", "lattices_drawn"] {
+        assert!(summary["lattice"].get(key).is_some(), "lattice.{key}");
+    }
+    assert_eq!(summary["realizations"], 300);
+    assert_eq!(summary["lattice"]["lattices_drawn"], 3);
+    assert_eq!(summary["backend"], "cpu");
+    let top = summary["top_center_cm"].as_f64().unwrap();
+    assert!(top > 0.3 && top < 1.5, "{top}");
+    // The saved scenario reproduces the run.
+    let c = tmp.path().join("c");
+    let out = shearzone(&[
+        "run",
+        a.join("scenario.toml").to_str().unwrap(),
+        "--quiet",
+        "--out",
+        c.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read(a.join("counts.npy")).unwrap(),
+        std::fs::read(c.join("counts.npy")).unwrap()
+    );
+    numpy_check(&a);
+}
+
+/// numpy loads every .npy with the documented shape and dtype.
+fn numpy_check(dir: &Path) {
+    let probe = Command::new("python3")
+        .args(["-c", "import numpy"])
+        .output();
+    if !probe.map(|o| o.status.success()).unwrap_or(false) {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "numpy is required in CI (.ci/run installs it)"
+        );
+        eprintln!("skipping numpy check: python3 with numpy not found");
+        return;
+    }
+    let script = r#"
+import json, sys, numpy as np
+d = sys.argv[1]
+s = json.load(open(d + "/summary.json"))
+nz, ny, n, b = s["grid"]["nz"], s["grid"]["ny"], s["realizations"], len(s["batches"])
+c = np.load(d + "/counts.npy"); assert c.dtype == np.uint64 and c.shape == (nz, ny), (c.dtype, c.shape)
+D = np.load(d + "/displacement.npy"); assert D.dtype == np.float64 and D.shape == (nz, ny)
+g = np.load(d + "/strain.npy"); assert g.dtype == np.float64 and g.shape == (nz, ny)
+e = np.load(d + "/exits.npy"); assert e.dtype == np.float32 and e.shape == (n,)
+bc = np.load(d + "/batch_counts.npy"); assert bc.dtype == np.uint64 and bc.shape == (b, nz, ny)
+h = np.load(d + "/exit_histogram.npy"); assert h.dtype == np.uint64 and h.shape == (ny,)
+assert np.array_equal(bc.sum(axis=0), c)
+assert np.allclose(D, c / n)
+assert h.sum() == n
+assert abs(float(e.mean()) - s["top_center_cm"]) < 1e-5
+assert D[0, 0] == 0.0 and D[-1, -1] == 1.0   # right slider moves
+print("ok")
+"#;
+    let out = Command::new("python3")
+        .args(["-c", script, dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "numpy check failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn refuses_to_overwrite_unless_forced() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("r");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("precious.txt"), "keep me").unwrap();
+    let o = run_small(&out, "2");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    assert!(out.join("precious.txt").is_file());
+    let mut args = vec!["run", "--preset", "refraction", "--quiet", "--force"];
+    args.extend_from_slice(&SMALL);
+    args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    assert!(shearzone(&args).status.success());
+    assert!(!out.join("precious.txt").exists());
+    assert!(out.join("counts.npy").is_file());
+    // No temporary directories are left behind.
+    let leftovers: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn every_bad_scenario_exits_2_and_names_the_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("never");
+    let bad_friction = tmp.path().join("bad.toml");
+    std::fs::write(
+        &bad_friction,
+        shearzone::scenario::preset_text("homogeneous")
+            .unwrap()
+            .replace("repose_deg = 21.9", "friction = -0.4"),
+    )
+    .unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (
+            &["--set", "materials.glass.repose_deg=0"],
+            "materials.glass.repose_deg",
+        ),
+        (
+            &["--set", "materials.glass={ friction = 0.0 }"],
+            "materials.glass.friction",
+        ),
+        (&["--set", "noise.delta=1.0"], "noise.delta"),
+        (&["--set", "noise.delta=0"], "noise.delta"),
+        (&["--set", "noise.delta=-0.2"], "noise.delta"),
+        (&["--set", "cell.split_cm=2.5"], "cell.split_cm"),
+        (
+            &["--set", "layout.regions.0.surface_y_cm=40"],
+            "layout.regions[0].surface_y_cm",
+        ),
+        (
+            &["--set", "layout.regions.0.phi_deg=120"],
+            "layout.regions[0].phi_deg",
+        ),
+        (
+            &["--set", "layout.regions.0.material=\"mud\""],
+            "layout.regions[0].material",
+        ),
+        (&["--set", "layout.base=\"mud\""], "layout.base"),
+        (
+            &["--set", "ensemble.realizations=0"],
+            "ensemble.realizations",
+        ),
+        (&["--realizations", "0"], "ensemble.realizations"),
+        (
+            &["--set", "lattice.spacing_cm=0.00005"],
+            "lattice.spacing_cm",
+        ),
+        (&["--set", "lattice.spacing_cm=-1"], "lattice.spacing_cm"),
+        (&["--set", "cell.width_cm=-4"], "cell.width_cm"),
+        (&["--set", "cell.colour=3"], "colour"),
+        (&["--set", "cell.width_cm=\"wide\""], "cell.width_cm"),
+        (&["--set", "lattice.kind=\"hexagonal\""], "lattice.kind"),
+        (&["--set", "pressure.law=\"lunar\""], "pressure.law"),
+        (&["--set", "ensemble.batches=0"], "ensemble.batches"),
+        (&["--set", "grid.cell_cm=0"], "grid.cell_cm"),
+        (&["--preset", "nonsense"], "preset"),
+        (&["--set", "novalue"], "KEY=VALUE"),
+    ];
+    for (extra, field) in cases {
+        let mut args = vec!["run", "--quiet", "--out", out.to_str().unwrap()];
+        if !extra.contains(&"--preset") {
+            args.extend_from_slice(&["--preset", "refraction"]);
+        }
+        args.extend_from_slice(extra);
+        let o = shearzone(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(
+            err.contains(field),
+            "{extra:?}: message does not name {field}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{extra:?}: {err}");
+        assert!(!out.exists(), "{extra:?} wrote output");
+    }
+    let o = shearzone(&[
+        "run",
+        bad_friction.to_str().unwrap(),
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("materials.glass.friction"));
+    let o = shearzone(&[
+        "run",
+        "/nonexistent/scenario.toml",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/scenario.toml"));
+}
+
+#[test]
+fn presets_list_and_print_valid_toml() {
+    let o = shearzone(&["presets"]);
+    let list = String::from_utf8_lossy(&o.stdout);
+    for p in ["refraction", "deflection", "homogeneous"] {
+        assert!(list.contains(p));
+        let o = shearzone(&["presets", "show", p]);
+        assert!(o.status.success());
+        let text = String::from_utf8(o.stdout).unwrap();
+        shearzone::Scenario::from_toml(&text, None, &[]).expect("printed preset parses");
+    }
+}
+
+#[test]
+fn bench_prints_one_json_object_per_configuration() {
+    let o = shearzone(&[
+        "bench",
+        "--lattice",
+        "square8",
+        "--size",
+        "32x24",
+        "--threads",
+        "1,2",
+        "--realizations",
+        "50",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    for (l, t) in lines.iter().zip([1, 2]) {
+        assert_eq!(l["threads"], t);
+        assert_eq!(l["nodes"], 32 * 24);
+        assert_eq!(l["lattice"], "square8");
+        assert_eq!(l["realizations"], 50);
+        for k in [
+            "backend",
+            "bonds",
+            "seconds",
+            "realizations_per_s",
+            "us_per_realization",
+        ] {
+            assert!(l.get(k).is_some(), "{k}");
+        }
+    }
+}

@@ -1,0 +1,33 @@
+//! Shared helpers of the integration tests: small scenarios and a quiet CPU
+//! ensemble run.
+
+#![allow(dead_code, reason = "each test binary uses a different subset")]
+
+use indicatif::ProgressBar;
+use shearzone::Scenario;
+use shearzone::app::run_ensemble;
+use shearzone::backend::CpuBackend;
+use shearzone::ensemble::EnsembleResult;
+
+/// A preset with extra `--set` style overrides.
+pub fn scenario(preset: &str, overrides: &[&str]) -> Scenario {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    Scenario::preset(preset, &o).expect("test scenario is valid")
+}
+
+/// Runs the ensemble on the CPU with `threads` threads, no progress bar.
+pub fn run_cpu(sc: &Scenario, threads: usize) -> EnsembleResult {
+    let mut b = CpuBackend::new(threads).expect("thread pool");
+    run_ensemble(sc, &mut b, &ProgressBar::hidden())
+        .expect("CPU run succeeds")
+        .0
+}
+
+/// Moving-side displacement D of row `j` (right slider moving).
+pub fn row_d(res: &EnsembleResult, j: usize) -> Vec<f64> {
+    let g = res.grid;
+    let tot = res.total_right_counts();
+    (0..g.ny)
+        .map(|c| tot[j * g.ny + c] as f64 / res.realizations as f64)
+        .collect()
+}
