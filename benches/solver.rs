@@ -9,7 +9,7 @@ use shearzone::lattice::Lattice;
 use shearzone::medium::Medium;
 use shearzone::path::{Path, trace};
 use shearzone::scenario::{LatticeKind, Scenario};
-use shearzone::solver::{Dijkstra, Solver};
+use shearzone::solver::{Dial, Dijkstra, Solver};
 
 fn graphs() -> Vec<(&'static str, Scenario)> {
     vec![
@@ -44,6 +44,10 @@ fn stages(c: &mut Criterion) {
         let mut dij = Dijkstra::new();
         g.bench_function(BenchmarkId::new("dijkstra", name), |b| {
             b.iter(|| dij.solve(&lat, &w).len())
+        });
+        let mut dial = Dial::new();
+        g.bench_function(BenchmarkId::new("dial", name), |b| {
+            b.iter(|| dial.solve(&lat, &w).len())
         });
         let mut path = Path::default();
         g.bench_function(BenchmarkId::new("solve+trace", name), |b| {

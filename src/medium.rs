@@ -90,18 +90,69 @@ impl Medium {
     }
 
     /// Bond weights w_b = c0_b · ξ_b(k) of realization `k` into `out`.
+    ///
+    /// Bond b takes word b % 4 of Philox block b / 4. Blocks are generated
+    /// eight at a time in lane-parallel form so that the compiler can
+    /// vectorise the multiplications; the values are those of [`philox4x32`].
     pub fn fill_weights(&self, k: u64, base_cost: &[f32], out: &mut [f32]) {
         assert_eq!(base_cost.len(), out.len());
         let (klo, khi) = (k as u32, (k >> 32) as u32);
         let delta = self.delta;
-        for (j, (c0, w)) in base_cost.chunks(4).zip(out.chunks_mut(4)).enumerate() {
-            let r = philox4x32([j as u32, klo, khi, STREAM_BONDS], self.key);
-            for i in 0..c0.len() {
-                let xi = 1.0 + delta * signed_unit(r[i]);
-                w[i] = c0[i] * xi;
+        let mut c0 = base_cost.chunks_exact(32);
+        let mut w = out.chunks_exact_mut(32);
+        let mut block = 0u32;
+        for (c, o) in (&mut c0).zip(&mut w) {
+            let r = philox8(block, klo, khi, self.key);
+            for lane in 0..8 {
+                for i in 0..4 {
+                    let xi = 1.0 + delta * signed_unit(r[i][lane]);
+                    o[4 * lane + i] = c[4 * lane + i] * xi;
+                }
+            }
+            block += 8;
+        }
+        for (j, (c, o)) in c0
+            .remainder()
+            .chunks(4)
+            .zip(w.into_remainder().chunks_mut(4))
+            .enumerate()
+        {
+            let r = philox4x32([block + j as u32, klo, khi, STREAM_BONDS], self.key);
+            for i in 0..c.len() {
+                o[i] = c[i] * (1.0 + delta * signed_unit(r[i]));
             }
         }
     }
+}
+
+/// Eight consecutive Philox blocks (counters `first..first + 8`) of one
+/// realization, word-major: `out[word][lane]`.
+#[inline]
+fn philox8(first: u32, klo: u32, khi: u32, key: [u32; 2]) -> [[u32; 8]; 4] {
+    let mut c0: [u32; 8] = std::array::from_fn(|l| first + l as u32);
+    let mut c1 = [klo; 8];
+    let mut c2 = [khi; 8];
+    let mut c3 = [STREAM_BONDS; 8];
+    let mut k = key;
+    for round in 0..10 {
+        if round > 0 {
+            k[0] = k[0].wrapping_add(W0);
+            k[1] = k[1].wrapping_add(W1);
+        }
+        for l in 0..8 {
+            let p0 = u64::from(M0) * u64::from(c0[l]);
+            let p1 = u64::from(M1) * u64::from(c2[l]);
+            let (hi0, lo0) = ((p0 >> 32) as u32, p0 as u32);
+            let (hi1, lo1) = ((p1 >> 32) as u32, p1 as u32);
+            let n0 = hi1 ^ c1[l] ^ k[0];
+            let n2 = hi0 ^ c3[l] ^ k[1];
+            c0[l] = n0;
+            c1[l] = lo1;
+            c2[l] = n2;
+            c3[l] = lo0;
+        }
+    }
+    [c0, c1, c2, c3]
 }
 
 #[cfg(test)]
@@ -125,6 +176,26 @@ mod tests {
             ),
             [0xd16c_fe09, 0x94fd_cceb, 0x5001_e420, 0x2412_6ea1]
         );
+    }
+
+    #[test]
+    fn lane_parallel_fill_equals_the_scalar_generator() {
+        let sc = Scenario::preset("homogeneous", &[]).unwrap();
+        let m = Medium::new(&sc);
+        for len in [0usize, 3, 31, 32, 33, 100, 1027] {
+            let c0: Vec<f32> = (0..len).map(|i| 0.01 + i as f32 * 1e-3).collect();
+            let mut w = vec![0.0; len];
+            let k = 0x1_0000_0007;
+            m.fill_weights(k, &c0, &mut w);
+            for b in 0..len {
+                let r = philox4x32(
+                    [(b / 4) as u32, k as u32, (k >> 32) as u32, STREAM_BONDS],
+                    m.key,
+                );
+                let xi = 1.0 + m.delta * signed_unit(r[b % 4]);
+                assert_eq!(w[b].to_bits(), (c0[b] * xi).to_bits(), "len {len} bond {b}");
+            }
+        }
     }
 
     #[test]

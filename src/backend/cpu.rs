@@ -1,4 +1,5 @@
-//! CPU backend: realizations in parallel over a rayon pool, one Dijkstra and
+//! CPU backend: realizations in parallel over a rayon pool, one Dijkstra
+//! (Dial's bucket-queue variant, the fastest here on every lattice) and
 //! one weight buffer per worker. Results are integers merged per chunk, so
 //! they do not depend on the thread count or the scheduling.
 
@@ -10,7 +11,7 @@ use super::{Backend, Job};
 use crate::ensemble::{Accumulator, Tally};
 use crate::error::{Error, Result};
 use crate::path::{Path, trace};
-use crate::solver::{Dijkstra, Solver};
+use crate::solver::{Dial, Solver};
 
 /// Realizations per work item: large enough to amortise merging, small
 /// enough to balance two cores and keep the progress bar moving.
@@ -35,7 +36,7 @@ impl CpuBackend {
 
 /// Per-thread scratch.
 struct Worker {
-    solver: Dijkstra,
+    solver: Dial,
     weights: Vec<f32>,
     path: Path,
     tally: Tally,
@@ -63,7 +64,7 @@ fn solve_one(job: &Job<'_>, k: u64, w: &mut Worker) {
 
 impl Backend for CpuBackend {
     fn describe(&self) -> String {
-        format!("cpu (Dijkstra, {} threads)", self.threads())
+        format!("cpu (Dijkstra/Dial, {} threads)", self.threads())
     }
 
     fn name(&self) -> &'static str {
@@ -85,7 +86,7 @@ impl Backend for CpuBackend {
         self.pool.install(|| {
             chunks.par_iter().for_each_init(
                 || Worker {
-                    solver: Dijkstra::new(),
+                    solver: Dial::new(),
                     weights: Vec::new(),
                     path: Path::default(),
                     tally: Tally::default(),

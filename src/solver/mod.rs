@@ -8,11 +8,13 @@
 //! distance does not exceed the exit's (gpu.md §5.1 explains why).
 
 pub mod bellman_ford;
+pub mod dial;
 pub mod dijkstra;
 
 use crate::lattice::Lattice;
 
 pub use bellman_ford::BellmanFord;
+pub use dial::Dial;
 pub use dijkstra::Dijkstra;
 
 /// Distance of a node no path has reached yet.

@@ -1,0 +1,119 @@
+//! Dial's algorithm: Dijkstra with a bucket queue. Bucket i holds the nodes
+//! with tentative distance in [i·δ, (i+1)·δ), δ = the smallest weight of the
+//! realization; a bucket's nodes cannot improve each other (every bond costs at
+//! least δ), so each bucket is settled in one pass and a push or pop is O(1).
+//! Buckets form a ring just longer than the largest weight.
+//!
+//! Bucket indices are computed in f32 and only steer the order of work: if
+//! rounding puts an improved node back into the current bucket, the bucket is
+//! simply drained again, so the final distances are exactly those of any other
+//! correct solver (gpu.md §5.1).
+
+use super::{Solver, UNREACHED};
+use crate::lattice::{Lattice, NOT_SINK};
+
+/// Longest bucket ring; beyond it the bucket width grows (fewer, fuller
+/// buckets, drained repeatedly, still exact).
+const MAX_RING: usize = 1 << 16;
+
+/// Dijkstra with a ring of buckets, stopping after the bucket of the first
+/// settled sink.
+#[derive(Debug, Default)]
+pub struct Dial {
+    dist: Vec<u32>,
+    ring: Vec<Vec<u32>>,
+    work: Vec<u32>,
+}
+
+impl Dial {
+    /// A solver with empty scratch.
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl Solver for Dial {
+    fn name(&self) -> &'static str {
+        "dial"
+    }
+
+    fn solve(&mut self, lattice: &Lattice, weights: &[f32]) -> &[u32] {
+        let n = lattice.nodes();
+        self.dist.clear();
+        self.dist.resize(n, UNREACHED);
+        let (wmin, wmax) = weights
+            .iter()
+            .fold((f32::INFINITY, 0f32), |(a, b), &w| (a.min(w), b.max(w)));
+        if !(wmin > 0.0 && wmax.is_finite()) {
+            // Degenerate (no bonds): only the source is reached.
+            if n > 0 {
+                self.dist[lattice.source as usize] = 0;
+            }
+            return &self.dist;
+        }
+        let mut delta = wmin;
+        let mut ring_len = (wmax / delta).ceil() as usize + 2;
+        if ring_len > MAX_RING {
+            delta = wmax / (MAX_RING - 2) as f32;
+            ring_len = MAX_RING;
+        }
+        let inv = 1.0 / delta;
+        if self.ring.len() < ring_len {
+            self.ring.resize_with(ring_len, Vec::new);
+        }
+        for b in &mut self.ring[..ring_len] {
+            b.clear();
+        }
+        let bucket = |d: u32| (f32::from_bits(d) * inv) as u64;
+        let dist = &mut self.dist[..];
+        let (offsets, adj, sink_rank) = (
+            &lattice.offsets[..],
+            &lattice.adj[..],
+            &lattice.sink_rank[..],
+        );
+        dist[lattice.source as usize] = 0;
+        self.ring[0].push(lattice.source);
+        let mut pending = 1usize; // entries in the ring
+        let mut cur = 0u64;
+        let mut found = false;
+        while pending > 0 {
+            let slot = (cur % ring_len as u64) as usize;
+            if self.ring[slot].is_empty() {
+                if found {
+                    break;
+                }
+                cur += 1;
+                continue;
+            }
+            std::mem::swap(&mut self.work, &mut self.ring[slot]);
+            pending -= self.work.len();
+            for i in 0..self.work.len() {
+                let v = self.work[i];
+                let dv_bits = dist[v as usize];
+                if bucket(dv_bits) != cur {
+                    continue; // stale: improved into a later... or this bucket again
+                }
+                if sink_rank[v as usize] != NOT_SINK {
+                    found = true;
+                }
+                let dv = f32::from_bits(dv_bits);
+                let (s, e) = (
+                    offsets[v as usize] as usize,
+                    offsets[v as usize + 1] as usize,
+                );
+                for a in &adj[s..e] {
+                    let nd = (dv + weights[a.bond as usize]).to_bits();
+                    let slot_d = &mut dist[a.node as usize];
+                    if nd < *slot_d {
+                        *slot_d = nd;
+                        let b = bucket(nd);
+                        self.ring[(b % ring_len as u64) as usize].push(a.node);
+                        pending += 1;
+                    }
+                }
+            }
+            self.work.clear();
+        }
+        &self.dist
+    }
+}
