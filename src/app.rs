@@ -12,13 +12,15 @@ use crate::analysis::{Analysis, analyse};
 use crate::backend::{Backend, CpuBackend, Job};
 use crate::ensemble::{Accumulator, EnsembleResult};
 use crate::error::{Error, Result};
+use crate::figure::Overlay;
 use crate::lattice::Lattice;
 use crate::medium::Medium;
 use crate::output::{
-    BatchSummary, GridSummary, LatticeSummary, RunFiles, Summary, check_target, write_atomically,
-    write_run_files,
+    BatchSummary, ContinuumSummary, GridSummary, LatticeSummary, RunFiles, Summary, check_target,
+    write_atomically, write_run_files,
 };
 use crate::raster::{Crossings, Grid};
+use crate::refraction::{measure, prediction};
 use crate::scenario::Scenario;
 
 /// Which backend the user asked for.
@@ -195,6 +197,16 @@ pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<RunOutcome> {
     pb.finish_and_clear();
     let analysis = analyse(sc, &ensemble);
     let grid = ensemble.grid;
+    let prediction = prediction(sc);
+    let interface = measure(sc, &ensemble);
+    let overlays: Vec<Overlay> = prediction
+        .iter()
+        .map(|p| Overlay {
+            points: p.path.iter().map(|q| (q[0], q[1])).collect(),
+            dashed: true,
+            label: "noise-free path".into(),
+        })
+        .collect();
     let summary = Summary {
         version: env!("CARGO_PKG_VERSION"),
         scenario: sc.clone(),
@@ -229,6 +241,11 @@ pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<RunOutcome> {
                 top_width_cm: b.std_cm,
             })
             .collect(),
+        continuum_top_cm: prediction.as_ref().map(|p| p.top_cm),
+        continuum: prediction.as_ref().map(ContinuumSummary::from),
+        crossing: interface.as_ref().map(|i| i.crossing),
+        snell: interface.as_ref().and_then(|i| i.snell.clone()),
+        snell_unavailable: interface.as_ref().and_then(|i| i.snell_unavailable.clone()),
         flagged_realizations: ensemble.flagged.clone(),
         elapsed_s: stats.elapsed_s,
         realizations_per_s: ensemble.realizations as f64 / stats.elapsed_s.max(1e-9),
@@ -247,7 +264,7 @@ pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<RunOutcome> {
                 ensemble: &ensemble,
                 analysis: &analysis,
                 summary: &summary,
-                overlays: &[],
+                overlays: &overlays,
             },
         )
     })?;

@@ -166,7 +166,8 @@ pub fn draw_map(path: &Path, spec: &MapSpec<'_>) -> Result<()> {
         .disable_x_axis()
         .y_desc(spec.colorbar)
         .y_labels(8)
-        .y_label_formatter(&|v| format!("{v:.3}"))
+        // The trailing spaces keep the last digit clear of the bar.
+        .y_label_formatter(&|v| format!("{v:.2}  "))
         .label_style((FONT, 14))
         .axis_desc_style((FONT, 15))
         .draw()

@@ -19,6 +19,7 @@ pub mod app;
 pub mod backend;
 pub mod bench;
 pub mod cli;
+pub mod continuum;
 pub mod ensemble;
 pub mod error;
 pub mod figure;
@@ -27,7 +28,9 @@ pub mod medium;
 pub mod output;
 pub mod path;
 pub mod raster;
+pub mod refraction;
 pub mod scenario;
+pub mod snell;
 pub mod solver;
 
 pub use error::{Error, Result};

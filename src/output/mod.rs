@@ -75,12 +75,53 @@ pub struct Summary {
     pub top_width_cm: f64,
     /// Per-batch exit statistics.
     pub batches: Vec<BatchSummary>,
+    /// Exit position of the noise-free (continuum) zone (cm), when the layout
+    /// is a base material plus at most one half-plane interface.
+    pub continuum_top_cm: Option<f64>,
+    /// The noise-free solution without its polyline: crossing, angles, cost.
+    pub continuum: Option<ContinuumSummary>,
+    /// `refracted` or `deflected` (measured), when there is an interface.
+    pub crossing: Option<crate::continuum::Crossing>,
+    /// Measured angles and sin α / sin β with its batch error bar.
+    pub snell: Option<crate::refraction::SnellReport>,
+    /// Why `snell` is missing although there is an interface.
+    pub snell_unavailable: Option<String>,
     /// Realizations whose path could not be traced (left out of the counts).
     pub flagged_realizations: Vec<u64>,
     /// Wall time of the ensemble (s).
     pub elapsed_s: f64,
     /// Throughput.
     pub realizations_per_s: f64,
+}
+
+/// The noise-free solution in `summary.json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct ContinuumSummary {
+    /// Exit position (cm).
+    pub top_cm: f64,
+    /// `refracted`, `deflected` or `none`.
+    pub crossing: crate::continuum::Crossing,
+    /// Angle of incidence on the exit side (degrees).
+    pub alpha_deg: Option<f64>,
+    /// Angle of incidence on the split side (degrees).
+    pub beta_deg: Option<f64>,
+    /// Where the zone enters the far material, [y, z] (cm).
+    pub crossing_cm: Option<[f64; 2]>,
+    /// ∫ μ p dl of the path.
+    pub cost: f64,
+}
+
+impl From<&crate::continuum::ContinuumSolution> for ContinuumSummary {
+    fn from(s: &crate::continuum::ContinuumSolution) -> Self {
+        ContinuumSummary {
+            top_cm: s.top_cm,
+            crossing: s.crossing,
+            alpha_deg: s.alpha_deg,
+            beta_deg: s.beta_deg,
+            crossing_cm: s.crossing_cm,
+            cost: s.cost,
+        }
+    }
 }
 
 /// Grid facts for the summary.

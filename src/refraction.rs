@@ -1,0 +1,201 @@
+//! Refraction: an ensemble measured against its interface. Converts a
+//! scenario into the continuum solver's cell (the noise-free prediction),
+//! classifies the measured zone as refracted or deflected, and measures
+//! sin α / sin β with error bars from the per-batch centre lines.
+//!
+//! The continuum solver and the Snell fit work in the frame of physics.md §1
+//! (interface descending toward +y); for a mirrored scenario the y values are
+//! reflected on the way in and out.
+
+use serde::Serialize;
+
+use crate::analysis::centerline;
+use crate::continuum::{self, ContinuumCell, ContinuumSolution, Crossing, Interface};
+use crate::ensemble::EnsembleResult;
+use crate::scenario::{PressureLaw, Region, Scenario, Side, half_plane_g};
+use crate::snell::{self, DEFAULT_MARGIN_CM, SnellGeometry, SnellMethod, SplitSide};
+
+/// The scenario as a two-material continuum cell (unmirrored frame), when its
+/// layout is a base material plus at most one half-plane region.
+pub fn continuum_cell(sc: &Scenario) -> Option<ContinuumCell> {
+    let friction = |name: &str| {
+        sc.resolved
+            .iter()
+            .find(|m| m.name == name)
+            .map(|m| m.friction)
+    };
+    let base = friction(&sc.layout.base)?;
+    let (mu_below, mu_above, interface) = match sc.layout.regions.as_slice() {
+        [] => (base, base, None),
+        [
+            Region::HalfPlane {
+                material,
+                phi_deg,
+                surface_y_cm,
+                side,
+            },
+        ] => {
+            let mu = friction(material)?;
+            let (below, above) = match side {
+                Side::Above => (base, mu),
+                Side::Below => (mu, base),
+            };
+            (
+                below,
+                above,
+                Some(Interface {
+                    phi_deg: *phi_deg,
+                    surface_y: *surface_y_cm,
+                }),
+            )
+        }
+        _ => return None,
+    };
+    Some(ContinuumCell {
+        width: sc.cell.width_cm,
+        height: sc.cell.height_cm,
+        split_y: sc.cell.split_cm,
+        hydrostatic: sc.pressure.law == PressureLaw::Hydrostatic,
+        mu_below,
+        mu_above,
+        interface,
+    })
+}
+
+/// The noise-free solution in the scenario's own (possibly mirrored) frame.
+pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
+    let cell = continuum_cell(sc)?;
+    let mut sol = continuum::solve(&cell).ok()?;
+    let s = sc.mirror_sign();
+    sol.top_cm *= s;
+    if let Some(c) = sol.crossing_cm.as_mut() {
+        c[0] *= s;
+    }
+    for p in &mut sol.path {
+        p[0] *= s;
+    }
+    Some(sol)
+}
+
+/// Snell measurement of an ensemble, as written to `summary.json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct SnellReport {
+    /// Angle of incidence on the far (exit) side (degrees).
+    pub alpha_deg: f64,
+    /// Angle of incidence on the split side (degrees).
+    pub beta_deg: f64,
+    /// sin α / sin β of the whole ensemble.
+    pub ratio: f64,
+    /// Standard error of the ratio from the batches (std / √batches);
+    /// `null` with fewer than 2 measurable batches.
+    pub ratio_stderr: Option<f64>,
+    /// `straight` (no gravity) or `catenary` (gravity).
+    pub method: SnellMethod,
+    /// Batches whose ratio could be measured.
+    pub batches_used: usize,
+}
+
+/// What the ensemble did at the interface.
+#[derive(Clone, Debug, Serialize)]
+pub struct InterfaceReport {
+    /// `refracted` or `deflected`.
+    pub crossing: Crossing,
+    /// Signed depth (cm) of the mean exit point inside the far material.
+    pub exit_depth_far_cm: f64,
+    /// The Snell measurement (refracted zones only; `null` if the centre
+    /// line has too few rows beyond the margins).
+    pub snell: Option<SnellReport>,
+    /// Why `snell` is `null`, if it is.
+    pub snell_unavailable: Option<String>,
+}
+
+/// Measures an ensemble against the scenario's interface; `None` without a
+/// single half-plane interface.
+pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
+    let cell = continuum_cell(sc)?;
+    let iface = cell.interface?;
+    let s = sc.mirror_sign();
+    let h = cell.height;
+    let g = |y: f64, z: f64| half_plane_g(iface.phi_deg, iface.surface_y, h, y, z);
+    let split_side = if g(cell.split_y, 0.0) < 0.0 {
+        SplitSide::Below
+    } else {
+        SplitSide::Above
+    };
+    let far_sign = match split_side {
+        SplitSide::Below => 1.0,
+        SplitSide::Above => -1.0,
+    };
+    // A zone counts as refracted when its mean exit lies inside the far
+    // material by more than two lattice spacings and half the top width;
+    // a deflected zone exits where the interface meets the surface.
+    let exit_depth = far_sign * g(s * res.exit.mean_cm, h);
+    let threshold = (2.0 * sc.lattice.spacing_cm).max(0.5 * res.exit.std_cm);
+    let crossing = if exit_depth > threshold {
+        Crossing::Refracted
+    } else {
+        Crossing::Deflected
+    };
+    let geom = SnellGeometry {
+        height: h,
+        split_y: cell.split_y,
+        interface: iface,
+        hydrostatic: cell.hydrostatic,
+        margin_cm: DEFAULT_MARGIN_CM,
+        split_side,
+    };
+    let grid = res.grid;
+    let fit_counts = |counts: &[u64], n: u64| {
+        let nf = n.max(1) as f64;
+        let d = ndarray::Array2::from_shape_fn((grid.nz, grid.ny), |(j, c)| {
+            counts[j * grid.ny + c] as f64 / nf
+        });
+        let pts: Vec<(f64, f64)> = centerline(&d, &grid)
+            .iter()
+            .map(|r| (r.z_cm, s * r.y_center_cm))
+            .collect();
+        snell::measure(&pts, &geom)
+    };
+    let (snell, snell_unavailable) = if crossing == Crossing::Refracted {
+        match fit_counts(&res.total_right_counts(), res.realizations) {
+            Ok(fit) => {
+                let ratios: Vec<f64> = res
+                    .right_counts
+                    .iter()
+                    .zip(&res.batch_exits)
+                    .filter_map(|(c, b)| fit_counts(c, b.n).ok().map(|f| f.ratio))
+                    .collect();
+                let nb = ratios.len();
+                let stderr = (nb >= 2).then(|| {
+                    let mean = ratios.iter().sum::<f64>() / nb as f64;
+                    let var =
+                        ratios.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (nb - 1) as f64;
+                    (var / nb as f64).sqrt()
+                });
+                (
+                    Some(SnellReport {
+                        alpha_deg: fit.alpha_deg,
+                        beta_deg: fit.beta_deg,
+                        ratio: fit.ratio,
+                        ratio_stderr: stderr,
+                        method: fit.method,
+                        batches_used: nb,
+                    }),
+                    None,
+                )
+            }
+            Err(e) => (None, Some(e.to_string())),
+        }
+    } else {
+        (
+            None,
+            Some("the zone is deflected along the interface".into()),
+        )
+    };
+    Some(InterfaceReport {
+        crossing,
+        exit_depth_far_cm: exit_depth,
+        snell,
+        snell_unavailable,
+    })
+}
