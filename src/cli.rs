@@ -63,6 +63,82 @@ pub enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// The noise-free (continuum) zone of a scenario: exit, angles, path.
+    Continuum {
+        /// Scenario selection.
+        #[command(flatten)]
+        scenario: ScenarioArgs,
+        /// Print JSON instead of a summary.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run one scenario per parameter value and measure the Snell ratio.
+    Sweep {
+        /// Scenario selection.
+        #[command(flatten)]
+        scenario: ScenarioArgs,
+        /// Dotted scenario key to vary (default: the interface inclination).
+        #[arg(long, default_value = "layout.regions.0.phi_deg")]
+        param: String,
+        /// Values: A:B:STEP (inclusive) or a comma-separated list.
+        #[arg(long)]
+        values: String,
+        /// Pressure laws to run.
+        #[arg(long, value_enum, default_value_t = crate::app::sweep::Gravity::Both)]
+        gravity: crate::app::sweep::Gravity,
+        /// Keep the scenario's interface position and width for every φ
+        /// (default: place the crossing well inside the cell).
+        #[arg(long)]
+        fixed_geometry: bool,
+        /// Realizations per point (overrides ensemble.realizations).
+        #[arg(long)]
+        realizations: Option<u64>,
+        /// Output directory (default: results/sweep-<scenario name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace a non-empty output directory.
+        #[arg(long)]
+        force: bool,
+        /// Backend, adapter, threads, quiet.
+        #[command(flatten)]
+        engine: EngineArgs,
+    },
+    /// Find the fluctuation amplitude Δ that gives a top-surface width.
+    Calibrate {
+        /// Scenario selection.
+        #[command(flatten)]
+        scenario: ScenarioArgs,
+        /// The requested top width: std of the exit position (cm).
+        #[arg(long)]
+        target_top_width: f64,
+        /// Bisection steps after the two ends.
+        #[arg(long, default_value_t = 6)]
+        iterations: u32,
+        /// Realizations per evaluation (overrides ensemble.realizations).
+        #[arg(long)]
+        realizations: Option<u64>,
+        /// Backend, adapter, threads, quiet.
+        #[command(flatten)]
+        engine: EngineArgs,
+    },
+    /// Reproduce a figure of the paper.
+    Figure {
+        /// Which figure.
+        #[arg(value_enum)]
+        name: FigureName,
+        /// Output directory (default: results/<figure>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Realizations per panel (default: the presets' 10 000).
+        #[arg(long)]
+        realizations: Option<u64>,
+        /// Replace a non-empty output directory.
+        #[arg(long)]
+        force: bool,
+        /// Backend, adapter, threads, quiet.
+        #[command(flatten)]
+        engine: EngineArgs,
+    },
     /// List the built-in scenarios, or print one as TOML.
     Presets {
         /// `show NAME` prints the preset.
@@ -96,6 +172,31 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// Backend selection shared by the science commands.
+#[derive(Debug, clap::Args)]
+pub struct EngineArgs {
+    /// Backend.
+    #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
+    pub backend: BackendChoice,
+    /// GPU adapter whose name contains this text (e.g. llvmpipe).
+    #[arg(long)]
+    pub adapter: Option<String>,
+    /// Host threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// No progress bar, no notices.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Figures that `shearzone figure` can make.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FigureName {
+    /// The paper's Fig. 5: strain maps of the refraction and deflection
+    /// presets with the noise-free paths, and their top profiles.
+    Fig5,
 }
 
 /// Backends for `bench`.

@@ -6,9 +6,12 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use shearzone::app::sweep::{SweepSpec, parse_values, run_sweep, write_sweep};
 use shearzone::app::{self, BackendChoice, RunOptions};
 use shearzone::bench::{bench, lattice_scenario};
-use shearzone::cli::{BenchBackend, Cli, Command, PresetAction, ScenarioArgs};
+use shearzone::cli::{
+    BenchBackend, Cli, Command, EngineArgs, FigureName, PresetAction, ScenarioArgs,
+};
 use shearzone::scenario::{LatticeKind, PRESETS, preset_text};
 use shearzone::{Error, Result, Scenario};
 
@@ -82,8 +85,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 force,
                 quiet,
             };
-            let outcome = app::run(&sc, &out, &opts)?;
-            let s = &outcome.summary;
+            let (_, s) = app::run(&sc, &out, &opts)?;
             println!(
                 "{}: {} realizations on {} in {:.2} s ({:.0}/s); top centre {:.4} ± {:.4} cm, top width {:.4} cm -> {}",
                 sc.name,
@@ -96,6 +98,140 @@ fn dispatch(cli: Cli) -> Result<()> {
                 s.top_width_cm,
                 out.display()
             );
+            Ok(())
+        }
+        Command::Continuum { scenario, json } => {
+            let sc = load(&scenario, &[])?;
+            let sol = shearzone::refraction::prediction(&sc).ok_or_else(|| {
+                Error::Usage(format!(
+                    "scenario `{}` has no noise-free solution: it needs a base material and at \
+                     most one half-plane region, and a path inside the cell",
+                    sc.name
+                ))
+            })?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&sol)
+                        .map_err(|e| Error::Runtime(e.to_string()))?
+                );
+            } else {
+                let deg = |v: Option<f64>| v.map(|x| format!("{x:.3}°")).unwrap_or("-".into());
+                println!("scenario   {}", sc.name);
+                println!("crossing   {:?}", sol.crossing);
+                println!("top        {:.4} cm", sol.top_cm);
+                println!("alpha      {}", deg(sol.alpha_deg));
+                println!("beta       {}", deg(sol.beta_deg));
+                if let Some([y, z]) = sol.crossing_cm {
+                    println!("crosses at y = {y:.4} cm, z = {z:.4} cm");
+                }
+                println!("cost       {:.6}", sol.cost);
+            }
+            Ok(())
+        }
+        Command::Sweep {
+            scenario,
+            param,
+            values,
+            gravity,
+            fixed_geometry,
+            realizations,
+            out,
+            force,
+            engine,
+        } => {
+            let extra: Vec<String> = realizations
+                .map(|n| vec![format!("ensemble.realizations={n}")])
+                .unwrap_or_default();
+            let sc = load(&scenario, &extra)?;
+            let spec = SweepSpec {
+                param,
+                values: parse_values(&values)?,
+                gravity,
+                auto_geometry: !fixed_geometry,
+            };
+            let out =
+                out.unwrap_or_else(|| PathBuf::from("results").join(format!("sweep-{}", sc.name)));
+            shearzone::output::check_target(&out, force)?;
+            let mut backend = open(&engine)?;
+            let rows = run_sweep(&sc, &spec, backend.as_mut(), engine.quiet)?;
+            let ratio = shearzone::refraction::continuum_cell(&sc)
+                .filter(|c| c.interface.is_some())
+                .map(|c| c.mu_below.max(c.mu_above) / c.mu_below.min(c.mu_above));
+            write_sweep(&out, force, &spec, ratio, &rows)?;
+            for r in &rows {
+                println!(
+                    "{} = {:>8.3}  gravity {:<3}  ratio {}  top {:.4} cm  {}",
+                    spec.param,
+                    r.value,
+                    if r.gravity { "on" } else { "off" },
+                    r.ratio
+                        .map(|x| format!("{x:.4} ± {:.4}", r.ratio_stderr.unwrap_or(f64::NAN)))
+                        .unwrap_or_else(|| "-".into()),
+                    r.top_center_cm,
+                    r.crossing.map(|c| format!("{c:?}")).unwrap_or_default()
+                );
+            }
+            println!("-> {}", out.display());
+            Ok(())
+        }
+        Command::Calibrate {
+            scenario,
+            target_top_width,
+            iterations,
+            realizations,
+            engine,
+        } => {
+            let extra: Vec<String> = realizations
+                .map(|n| vec![format!("ensemble.realizations={n}")])
+                .unwrap_or_default();
+            let sc = load(&scenario, &extra)?;
+            let mut backend = open(&engine)?;
+            let cal = shearzone::app::calibrate::calibrate(
+                &sc,
+                target_top_width,
+                iterations,
+                backend.as_mut(),
+                engine.quiet,
+            )?;
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&cal).map_err(|e| Error::Runtime(e.to_string()))?
+            );
+            Ok(())
+        }
+        Command::Figure {
+            name,
+            out,
+            realizations,
+            force,
+            engine,
+        } => {
+            let FigureName::Fig5 = name;
+            let out = out.unwrap_or_else(|| PathBuf::from("results/fig5"));
+            let mut backend = open(&engine)?;
+            let panels = shearzone::app::fig5::fig5(
+                &out,
+                force,
+                realizations,
+                backend.as_mut(),
+                engine.quiet,
+            )?;
+            for p in &panels {
+                println!(
+                    "{:<11} top centre {:.4} ± {:.4} cm (noise-free {}, paper: simulated {:.2}, measured {:.2}), top width {:.4} cm",
+                    p.preset,
+                    p.top_center_cm,
+                    p.top_center_stderr_cm,
+                    p.continuum_top_cm
+                        .map(|v| format!("{v:.4}"))
+                        .unwrap_or("-".into()),
+                    p.paper_simulation_cm,
+                    p.paper_experiment_cm,
+                    p.top_width_cm
+                );
+            }
+            println!("-> {}", out.display());
             Ok(())
         }
         Command::Presets { action } => {
@@ -192,6 +328,15 @@ fn dispatch(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn open(engine: &EngineArgs) -> Result<Box<dyn shearzone::backend::Backend>> {
+    app::open_backend(
+        engine.backend,
+        engine.threads,
+        engine.adapter.as_deref(),
+        engine.quiet,
+    )
 }
 
 fn parse_size(s: &str) -> Result<(usize, usize)> {

@@ -1,7 +1,12 @@
 //! App: the one place that wires the stages together. A run builds lattices
 //! (the next one in the background while the current one is solved), lets the
 //! backend fill the accumulator, analyses the ensemble and writes the result
-//! directory.
+//! directory. The science jobs built from runs live beside it: φ sweeps,
+//! Δ calibration and the paper's Fig. 5.
+
+pub mod calibrate;
+pub mod fig5;
+pub mod sweep;
 
 use std::path::Path;
 use std::time::Instant;
@@ -10,6 +15,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::analysis::{Analysis, analyse};
 use crate::backend::{Backend, CpuBackend, Job};
+use crate::continuum::ContinuumSolution;
 use crate::ensemble::{Accumulator, EnsembleResult};
 use crate::error::{Error, Result};
 use crate::figure::Overlay;
@@ -20,7 +26,7 @@ use crate::output::{
     write_atomically, write_run_files,
 };
 use crate::raster::{Crossings, Grid};
-use crate::refraction::{measure, prediction};
+use crate::refraction::{InterfaceReport, measure, prediction};
 use crate::scenario::Scenario;
 
 /// Which backend the user asked for.
@@ -172,42 +178,57 @@ pub struct RunOptions {
     pub quiet: bool,
 }
 
-/// Everything a finished run produced.
-pub struct RunOutcome {
+/// An ensemble with everything measured on it.
+pub struct Measured {
     /// The ensemble.
     pub ensemble: EnsembleResult,
-    /// Its analysis.
+    /// Fields and zone statistics.
     pub analysis: Analysis,
-    /// The summary written to `summary.json`.
-    pub summary: Summary,
+    /// The noise-free solution, when the layout allows one.
+    pub prediction: Option<ContinuumSolution>,
+    /// Crossing and Snell measurement, when there is an interface.
+    pub interface: Option<InterfaceReport>,
+    /// Run facts.
+    pub stats: RunStats,
 }
 
-/// `shearzone run`: runs the ensemble and writes `out`.
-pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<RunOutcome> {
-    // Refuse before the (possibly long) run, and again before the rename.
-    check_target(out, opts.force)?;
-    let mut backend = open_backend(
-        opts.backend,
-        opts.threads,
-        opts.adapter.as_deref(),
-        opts.quiet,
-    )?;
-    let pb = progress_bar(sc.ensemble.realizations, opts.quiet);
-    let (ensemble, stats) = run_ensemble(sc, backend.as_mut(), &pb)?;
-    pb.finish_and_clear();
+/// Runs the ensemble and measures it (no files written).
+pub fn measure_run(
+    sc: &Scenario,
+    backend: &mut dyn Backend,
+    progress: &ProgressBar,
+) -> Result<Measured> {
+    let (ensemble, stats) = run_ensemble(sc, backend, progress)?;
     let analysis = analyse(sc, &ensemble);
-    let grid = ensemble.grid;
     let prediction = prediction(sc);
     let interface = measure(sc, &ensemble);
-    let overlays: Vec<Overlay> = prediction
+    Ok(Measured {
+        ensemble,
+        analysis,
+        prediction,
+        interface,
+        stats,
+    })
+}
+
+/// The dashed noise-free path for the maps.
+pub fn prediction_overlay(prediction: Option<&ContinuumSolution>) -> Vec<Overlay> {
+    prediction
         .iter()
         .map(|p| Overlay {
             points: p.path.iter().map(|q| (q[0], q[1])).collect(),
             dashed: true,
             label: "noise-free path".into(),
         })
-        .collect();
-    let summary = Summary {
+        .collect()
+}
+
+/// `summary.json` of a measured run.
+pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary {
+    let (ensemble, analysis, stats) = (&m.ensemble, &m.analysis, &m.stats);
+    let grid = ensemble.grid;
+    let interface = m.interface.as_ref();
+    Summary {
         version: env!("CARGO_PKG_VERSION"),
         scenario: sc.clone(),
         seed: sc.ensemble.seed,
@@ -241,36 +262,49 @@ pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<RunOutcome> {
                 top_width_cm: b.std_cm,
             })
             .collect(),
-        continuum_top_cm: prediction.as_ref().map(|p| p.top_cm),
-        continuum: prediction.as_ref().map(ContinuumSummary::from),
-        crossing: interface.as_ref().map(|i| i.crossing),
-        snell: interface.as_ref().and_then(|i| i.snell.clone()),
-        snell_unavailable: interface.as_ref().and_then(|i| i.snell_unavailable.clone()),
+        continuum_top_cm: m.prediction.as_ref().map(|p| p.top_cm),
+        continuum: m.prediction.as_ref().map(ContinuumSummary::from),
+        crossing: interface.map(|i| i.crossing),
+        snell: interface.and_then(|i| i.snell.clone()),
+        snell_unavailable: interface.and_then(|i| i.snell_unavailable.clone()),
         flagged_realizations: ensemble.flagged.clone(),
         elapsed_s: stats.elapsed_s,
         realizations_per_s: ensemble.realizations as f64 / stats.elapsed_s.max(1e-9),
-    };
-    if !ensemble.flagged.is_empty() && !opts.quiet {
+    }
+}
+
+/// `shearzone run`: runs the ensemble and writes `out`.
+pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<(Measured, Summary)> {
+    // Refuse before the (possibly long) run, and again before the rename.
+    check_target(out, opts.force)?;
+    let mut backend = open_backend(
+        opts.backend,
+        opts.threads,
+        opts.adapter.as_deref(),
+        opts.quiet,
+    )?;
+    let pb = progress_bar(sc.ensemble.realizations, opts.quiet);
+    let m = measure_run(sc, backend.as_mut(), &pb)?;
+    pb.finish_and_clear();
+    let summary = summarize(sc, backend.as_ref(), &m);
+    if !m.ensemble.flagged.is_empty() && !opts.quiet {
         eprintln!(
             "warning: {} realization(s) had no traceable path and were left out (see summary.json)",
-            ensemble.flagged.len()
+            m.ensemble.flagged.len()
         );
     }
+    let overlays = prediction_overlay(m.prediction.as_ref());
     write_atomically(out, opts.force, |dir| {
         write_run_files(
             dir,
             &RunFiles {
                 scenario: sc,
-                ensemble: &ensemble,
-                analysis: &analysis,
+                ensemble: &m.ensemble,
+                analysis: &m.analysis,
                 summary: &summary,
                 overlays: &overlays,
             },
         )
     })?;
-    Ok(RunOutcome {
-        ensemble,
-        analysis,
-        summary,
-    })
+    Ok((m, summary))
 }
