@@ -105,6 +105,7 @@ pub fn draw_map_on<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
+    register_font();
     let g = spec.grid;
     let (y0, y1) = (g.y0, g.y0 + g.ny as f64 * g.dy);
     let h = spec.height_cm;

@@ -332,3 +332,151 @@ fn bench_prints_one_json_object_per_configuration() {
         }
     }
 }
+
+#[test]
+fn continuum_prints_the_documented_json_keys() {
+    let o = shearzone(&["continuum", "--preset", "refraction", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    for k in [
+        "top_cm",
+        "alpha_deg",
+        "beta_deg",
+        "crossing_cm",
+        "cost",
+        "crossing",
+        "path",
+    ] {
+        assert!(v.get(k).is_some(), "{k}");
+    }
+    assert_eq!(v["crossing"], "refracted");
+    assert!((v["top_cm"].as_f64().unwrap() - 0.863).abs() < 0.002);
+    let o = shearzone(&["continuum", "--preset", "deflection", "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["crossing"], "deflected");
+    assert_eq!(v["top_cm"], -1.15);
+}
+
+#[test]
+fn sweep_writes_csv_json_and_figure() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("sw");
+    let o = shearzone(&[
+        "sweep",
+        "--preset",
+        "refraction",
+        "--values",
+        "50,70",
+        "--gravity",
+        "off",
+        "--realizations",
+        "200",
+        "--set",
+        "ensemble.batches=5",
+        "--quiet",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "value,gravity,ratio,stderr,alpha_deg,beta_deg,top_center_cm,top_width_cm,crossing,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm"
+    );
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 2);
+    assert!(rows[0].starts_with("50,off,") && rows[1].starts_with("70,off,"));
+    assert!(out.join("snell.png").is_file() && out.join("sweep.json").is_file());
+    // Bad values are rejected before anything runs.
+    let o = shearzone(&[
+        "sweep",
+        "--preset",
+        "refraction",
+        "--values",
+        "70:40:10",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--values"));
+}
+
+#[test]
+fn calibrate_brackets_the_target_width() {
+    let o = shearzone(&[
+        "calibrate",
+        "--preset",
+        "homogeneous",
+        "--target-top-width",
+        "0.2",
+        "--set",
+        "cell.height_cm=2.0",
+        "--set",
+        "cell.width_cm=3.0",
+        "--realizations",
+        "300",
+        "--iterations",
+        "3",
+        "--quiet",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let d = v["delta"].as_f64().unwrap();
+    assert!(d > 0.02 && d < 0.98, "{d}");
+    assert!(v["delta_uncertainty"].as_f64().unwrap() > 0.0);
+    let evals = v["evaluations"].as_array().unwrap();
+    assert_eq!(evals.len(), 5);
+    // The two ends bracket the target.
+    assert!(evals[0]["top_width_cm"].as_f64().unwrap() < 0.2);
+    assert!(evals[1]["top_width_cm"].as_f64().unwrap() > 0.2);
+    // An unreachable width is a usage error naming the flag.
+    let o = shearzone(&[
+        "calibrate",
+        "--preset",
+        "homogeneous",
+        "--target-top-width",
+        "5",
+        "--set",
+        "cell.height_cm=2.0",
+        "--realizations",
+        "100",
+        "--iterations",
+        "1",
+        "--quiet",
+        "--backend",
+        "cpu",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--target-top-width"));
+}
+
+#[test]
+fn figure_fig5_writes_both_panels() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("f5");
+    let o = shearzone(&[
+        "figure",
+        "fig5",
+        "--realizations",
+        "200",
+        "--quiet",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in ["fig5.png", "fig5_profiles.png", "fig5.json"] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("fig5.json")).unwrap()).unwrap();
+    assert_eq!(v[0]["preset"], "refraction");
+    assert!(v[0]["top_center_cm"].as_f64().unwrap() > 0.5);
+    assert!(v[1]["top_center_cm"].as_f64().unwrap() < -0.9);
+}

@@ -1,0 +1,86 @@
+//! The science layer on real ensembles: the n = 1 control, a no-gravity
+//! refraction measurement against μ_cor/μ_gla, and the deflection threshold.
+//! Each tolerance is derived from the measurement's own batch error bar.
+
+mod common;
+
+use common::{run_cpu, scenario};
+use shearzone::continuum::{Crossing, surface_y_for_crossing};
+use shearzone::refraction::measure;
+
+/// Interface position that puts the noise-free no-gravity crossing at
+/// mid-height for friction ratio `n` (physics.md §5.7).
+fn mid_height_y_t(phi: f64, n: f64) -> f64 {
+    surface_y_for_crossing(4.5, 0.0, phi, n, 2.25, false).expect("valid geometry")
+}
+
+#[test]
+fn equal_frictions_give_ratio_one() {
+    let y_t = mid_height_y_t(60.0, 1.0);
+    let sc = scenario(
+        "refraction",
+        &[
+            "pressure.law=\"uniform\"",
+            "materials.glass.repose_deg=33.2",
+            "layout.regions.0.phi_deg=60",
+            &format!("layout.regions.0.surface_y_cm={y_t}"),
+            "ensemble.realizations=2000",
+            "ensemble.seed=5",
+        ],
+    );
+    let res = run_cpu(&sc, 2);
+    let rep = measure(&sc, &res).expect("scenario has an interface");
+    assert_eq!(rep.crossing, Crossing::Refracted);
+    let s = rep.snell.expect("measurable");
+    let se = s.ratio_stderr.expect("batches");
+    assert!(se < 0.05, "error bar too wide to test anything: {se}");
+    // Ratio 1 within three of its own standard errors.
+    assert!((s.ratio - 1.0).abs() < 3.0 * se, "ratio {} ± {se}", s.ratio);
+}
+
+#[test]
+fn no_gravity_refraction_obeys_snell_with_the_friction_ratio() {
+    let n = 33.2f64.to_radians().tan() / 21.9f64.to_radians().tan();
+    let y_t = mid_height_y_t(60.0, n);
+    let sc = scenario(
+        "refraction",
+        &[
+            "pressure.law=\"uniform\"",
+            "layout.regions.0.phi_deg=60",
+            &format!("layout.regions.0.surface_y_cm={y_t}"),
+            "ensemble.realizations=2000",
+            "ensemble.seed=7",
+        ],
+    );
+    let res = run_cpu(&sc, 2);
+    let s = measure(&sc, &res).unwrap().snell.expect("measurable");
+    let se = s.ratio_stderr.unwrap();
+    // Tolerance: three batch standard errors for the noise, plus 2 % for the
+    // isotropic lattice's residual bias (physics.md §6.3: Delaunay + second
+    // neighbours at Δ = 0.5 measured 1.626–1.645 for a true 1.63).
+    let tol = 3.0 * se + 0.02 * n;
+    assert!(se < 0.05, "{se}");
+    assert!(
+        (s.ratio - n).abs() < tol,
+        "ratio {} ± {se}, expected {n} ± {tol}",
+        s.ratio
+    );
+    assert!((s.alpha_deg - 60.0).abs() < 3.0, "alpha {}", s.alpha_deg);
+}
+
+#[test]
+fn deflection_at_59_degrees_but_refraction_at_30() {
+    let n = "ensemble.realizations=1000";
+    let deflect = scenario("deflection", &[n]);
+    let res = run_cpu(&deflect, 2);
+    let rep = measure(&deflect, &res).unwrap();
+    assert_eq!(rep.crossing, Crossing::Deflected, "{rep:?}");
+    assert!(rep.snell.is_none());
+    // Same cell at phi = 30°: below the critical angle 37.8°, the zone crosses.
+    let shallow = scenario("deflection", &[n, "layout.regions.0.phi_deg=30"]);
+    let res = run_cpu(&shallow, 2);
+    let rep = measure(&shallow, &res).unwrap();
+    assert_eq!(rep.crossing, Crossing::Refracted, "{rep:?}");
+    let pred = shearzone::refraction::prediction(&shallow).unwrap();
+    assert_eq!(pred.crossing, Crossing::Refracted);
+}
