@@ -13,6 +13,22 @@
 //! ```
 //!
 //! Only [`app`] wires the stages together.
+//!
+//! A whole ensemble in a few lines (what `shearzone run` does, minus files):
+//!
+//! ```
+//! use indicatif::ProgressBar;
+//! use shearzone::{Scenario, app::measure_run, backend::CpuBackend};
+//!
+//! let sc = Scenario::preset("refraction", &["ensemble.realizations=200".into()])?;
+//! let mut cpu = CpuBackend::new(0)?;
+//! let m = measure_run(&sc, &mut cpu, &ProgressBar::hidden())?;
+//! // The zone refracts toward the glass side, near the noise-free exit.
+//! let noise_free = m.prediction.as_ref().map(|p| p.top_cm).unwrap();
+//! assert!((noise_free - 0.863).abs() < 1e-3);
+//! assert!((m.analysis.top_center_cm - noise_free).abs() < 0.15);
+//! # Ok::<(), shearzone::Error>(())
+//! ```
 
 pub mod analysis;
 pub mod app;
