@@ -4,6 +4,7 @@
 //! [`Job`] and must add identical integers to the [`Accumulator`].
 
 pub mod cpu;
+pub mod gpu;
 
 use std::ops::Range;
 
@@ -14,6 +15,7 @@ use crate::medium::Medium;
 use crate::raster::Crossings;
 
 pub use cpu::CpuBackend;
+pub use gpu::{GpuBackend, GpuOptions, MemoryVariant};
 
 /// One lattice's work: the graph, its crossing table and the medium.
 #[derive(Clone, Copy, Debug)]

@@ -1,0 +1,306 @@
+// Solve kernel: one workgroup per realization of one lattice.
+//
+// Input:  the lattice packed into `graph` (CSR offsets, CSR entries
+//         (node, bond), lower endpoint per bond, sinks in tie order, sink rank
+//         per node, crossing table per bond; section offsets in `params`),
+//         the bond weights of `params.count` realizations (`weights`,
+//         `params.bonds` f32 per realization, generated on the host).
+// Output: per realization its exit node and a flag (`results`), and the
+//         crossing differences of every traced path added into `diff`
+//         (wrapping u32 = two's-complement i32, one word per grid cell).
+//
+// Rust mirrors: `Params` <-> `backend::gpu::layout::Params`,
+//               `RealizationResult` <-> `backend::gpu::layout::RealizationResult`.
+//
+// The memory variant (memory_workgroup.wgsl or memory_storage.wgsl) is
+// prepended by the host; it provides mem_bind, dist_*, act_* and sync.
+//
+// Determinism (docs gpu.md §5): distances are atomic<u32> bit patterns of
+// non-negative f32, whose integer order is the numeric order, so atomicMin
+// is a float min. Every tentative distance is ONE f32 addition of a stored
+// weight to a stored distance, so any relaxation order converges to the same
+// bits as CPU Dijkstra. The predecessor, exit and backtrack rules below are
+// the ones of src/path.rs, evaluated on the converged distances only.
+
+struct Params {
+    nodes: u32,
+    bonds: u32,
+    sinks: u32,
+    source: u32,
+    // Bitmap words per active set: ceil(nodes / 32).
+    words: u32,
+    // Realizations in this chunk (workgroups beyond it return at once).
+    count: u32,
+    // Cells of the evaluation grid (length of `diff`).
+    cells: u32,
+    // Section offsets into `graph`, in u32 words.
+    off_offsets: u32,
+    off_adj: u32,
+    off_lower: u32,
+    off_sinks: u32,
+    off_sink_rank: u32,
+    off_cross_offsets: u32,
+    off_cross_cells: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+struct RealizationResult {
+    // Exit node (a sink), or NONE.
+    exit: u32,
+    // FLAG_* below; 0 means the workgroup never wrote its result.
+    flag: u32,
+    // Relaxation rounds (barrier steps) the solve took.
+    rounds: u32,
+    // Path steps walked.
+    steps: u32,
+}
+
+// Bits of 1e30: the finite "unreached" sentinel. 1e30 + w == 1e30 for every
+// weight, so it can never satisfy the predecessor test, and it is larger
+// than every real distance. (Inf would be indeterminate under WGSL's
+// finite-math rules.)
+const BIG: u32 = 0x7149F2CAu;
+const NONE: u32 = 0xFFFFFFFFu;
+
+const FLAG_OK: u32 = 1u;
+const FLAG_NO_EXIT: u32 = 2u;
+const FLAG_NO_PREDECESSOR: u32 = 3u;
+const FLAG_STEP_CAP: u32 = 4u;
+
+override WG_SIZE: u32 = 256u;
+// Width of the near bucket (same units as the weights).
+override DELTA: f32 = 1.0;
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> graph: array<u32>;
+@group(0) @binding(2) var<storage, read> weights: array<f32>;
+@group(0) @binding(3) var<storage, read_write> results: array<RealizationResult>;
+@group(0) @binding(4) var<storage, read_write> diff: array<atomic<u32>>;
+
+// Per-round flags: some node is pending / some pending node is near.
+var<workgroup> cnt_any: atomic<u32>;
+var<workgroup> cnt_near: atomic<u32>;
+// Smallest distance among pending far nodes (bits).
+var<workgroup> far_min: atomic<u32>;
+// Smallest distance of any sink so far: an upper bound on the exit's.
+var<workgroup> best_sink: atomic<u32>;
+var<workgroup> exit_rank: atomic<u32>;
+// Round control, read by every invocation through workgroupUniformLoad.
+var<workgroup> ctl: vec4<u32>;
+
+// The predecessor of v under the fixed rule: the first CSR neighbour u with
+// d[u] < d[v] and bits(f32(d[u]) + w) == d[v]. Returns (u, bond) or NONE.
+fn predecessor(v: u32, dv: u32, wbase: u32) -> vec2<u32> {
+    let s = graph[params.off_offsets + v];
+    let e = graph[params.off_offsets + v + 1u];
+    for (var i = s; i < e; i++) {
+        let u = graph[params.off_adj + 2u * i];
+        let b = graph[params.off_adj + 2u * i + 1u];
+        let du = dist_load(u);
+        if du < dv && bitcast<u32>(bitcast<f32>(du) + weights[wbase + b]) == dv {
+            return vec2<u32>(u, b);
+        }
+    }
+    return vec2<u32>(NONE, NONE);
+}
+
+fn add_crossings(b: u32, sign: u32) {
+    let s = graph[params.off_cross_offsets + b];
+    let e = graph[params.off_cross_offsets + b + 1u];
+    for (var i = s; i < e; i++) {
+        atomicAdd(&diff[graph[params.off_cross_cells + i]], sign);
+    }
+}
+
+// Walks back from `exit` for at most `max_steps` steps, adding each step's
+// crossings with `up` (bond traversed lower -> upper endpoint) or `down`.
+// Returns (steps, flag). Walking again with the signs swapped and
+// max_steps = steps undoes a failed walk exactly (integer atomics commute).
+fn walk(exit: u32, wbase: u32, up: u32, down: u32, max_steps: u32) -> vec2<u32> {
+    var v = exit;
+    var steps = 0u;
+    loop {
+        if v == params.source {
+            return vec2<u32>(steps, FLAG_OK);
+        }
+        if steps >= max_steps {
+            return vec2<u32>(steps, FLAG_STEP_CAP);
+        }
+        let p = predecessor(v, dist_load(v), wbase);
+        if p.x == NONE {
+            return vec2<u32>(steps, FLAG_NO_PREDECESSOR);
+        }
+        let upward = graph[params.off_lower + p.y] == p.x;
+        add_crossings(p.y, select(down, up, upward));
+        v = p.x;
+        steps++;
+    }
+    // Unreachable: the loop only returns.
+    return vec2<u32>(steps, FLAG_STEP_CAP);
+}
+
+@compute @workgroup_size(WG_SIZE)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    // 2-D dispatch when a chunk has more workgroups than one dimension allows.
+    let r = wid.x + wid.y * nwg.x;
+    if r >= params.count {
+        return;
+    }
+    mem_bind(r);
+    let n = params.nodes;
+    let words = params.words;
+    let wbase = r * params.bonds;
+    let src = params.source;
+
+    // Explicit initialisation (the pipeline skips zero-filling workgroup memory).
+    for (var i = lid; i < n; i += WG_SIZE) {
+        dist_store(i, BIG);
+    }
+    for (var i = lid; i < 2u * words; i += WG_SIZE) {
+        act_store(i, 0u);
+    }
+    if lid == 0u {
+        atomicStore(&far_min, BIG);
+        atomicStore(&best_sink, BIG);
+        atomicStore(&exit_rank, NONE);
+    }
+    sync();
+    if lid == 0u {
+        dist_store(src, 0u);
+        act_or(src >> 5u, 1u << (src & 31u));
+        atomicStore(&cnt_any, 1u);
+        atomicStore(&cnt_near, 1u);
+    }
+
+    // Near-far rounds: process pending nodes with d < thr, defer the others;
+    // raise thr when no near node is left.
+    var p = 0u;
+    var thr = DELTA;
+    var rounds = 0u;
+    loop {
+        if lid == 0u {
+            ctl = vec4<u32>(
+                atomicExchange(&cnt_any, 0u),
+                atomicExchange(&cnt_near, 0u),
+                atomicExchange(&far_min, BIG),
+                0u,
+            );
+        }
+        // Contains the barrier that ends the previous round; the value is
+        // uniform, so the loop's barriers stay in uniform control flow.
+        let c = workgroupUniformLoad(&ctl);
+        if c.x == 0u {
+            break;
+        }
+        if c.y == 0u {
+            // Jump straight to the cheapest pending node, then one bucket on.
+            thr = max(thr, bitcast<f32>(c.z)) + DELTA;
+        }
+        rounds++;
+        let q = 1u - p;
+        // Nodes above the best sink's distance cannot lie on the exit's path
+        // nor be a predecessor candidate on it (their d exceeds the exit's).
+        let best = atomicLoad(&best_sink);
+        var l_any = false;
+        var l_near = false;
+        var l_min = BIG;
+        for (var wi = lid; wi < words; wi += WG_SIZE) {
+            var m = act_take(p * words + wi);
+            var far = 0u;
+            while m != 0u {
+                let b = firstTrailingBit(m);
+                m &= m - 1u;
+                let v = wi * 32u + b;
+                let dvb = dist_load(v);
+                if dvb > best {
+                    continue;
+                }
+                let dv = bitcast<f32>(dvb);
+                if dv >= thr {
+                    far |= 1u << b;
+                    l_min = min(l_min, dvb);
+                    continue;
+                }
+                let s = graph[params.off_offsets + v];
+                let e = graph[params.off_offsets + v + 1u];
+                for (var i = s; i < e; i++) {
+                    let u = graph[params.off_adj + 2u * i];
+                    let bond = graph[params.off_adj + 2u * i + 1u];
+                    // The single f32 addition of the determinism contract.
+                    let cb = bitcast<u32>(dv + weights[wbase + bond]);
+                    if cb > best {
+                        continue;
+                    }
+                    let old = dist_min(u, cb);
+                    if cb < old {
+                        act_or(q * words + (u >> 5u), 1u << (u & 31u));
+                        l_any = true;
+                        if bitcast<f32>(cb) < thr {
+                            l_near = true;
+                        } else {
+                            l_min = min(l_min, cb);
+                        }
+                        if graph[params.off_sink_rank + u] != NONE {
+                            atomicMin(&best_sink, cb);
+                        }
+                    }
+                }
+            }
+            if far != 0u {
+                act_or(q * words + wi, far);
+                l_any = true;
+            }
+        }
+        // One atomic per invocation and round, not per relaxation.
+        if l_any {
+            atomicOr(&cnt_any, 1u);
+        }
+        if l_near {
+            atomicOr(&cnt_near, 1u);
+        }
+        if l_min != BIG {
+            atomicMin(&far_min, l_min);
+        }
+        p = q;
+        sync();
+    }
+
+    // Exit: the sink with the smallest distance, lowest rank on ties.
+    let best = atomicLoad(&best_sink);
+    if best != BIG {
+        for (var i = lid; i < params.sinks; i += WG_SIZE) {
+            if dist_load(graph[params.off_sinks + i]) == best {
+                atomicMin(&exit_rank, i);
+            }
+        }
+    }
+    sync();
+
+    // Backtrack and rasterize: one invocation (a path is ~100-200 steps).
+    if lid == 0u {
+        var res: RealizationResult;
+        res.rounds = rounds;
+        let rank = atomicLoad(&exit_rank);
+        if rank == NONE {
+            res.exit = NONE;
+            res.flag = FLAG_NO_EXIT;
+            res.steps = 0u;
+        } else {
+            let exit = graph[params.off_sinks + rank];
+            let w = walk(exit, wbase, 1u, NONE, n);
+            if w.y != FLAG_OK && w.x > 0u {
+                // Flagged realizations add nothing (as on the CPU): undo.
+                _ = walk(exit, wbase, NONE, 1u, w.x);
+            }
+            res.exit = exit;
+            res.flag = w.y;
+            res.steps = w.x;
+        }
+        results[r] = res;
+    }
+}

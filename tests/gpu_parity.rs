@@ -1,0 +1,373 @@
+//! GPU parity: the same lattice, medium and realization range on the GPU
+//! and CPU backends give identical ensembles — crossing counts per batch,
+//! exits bit for bit, flagged realizations — on every lattice family, both
+//! pressure laws, both memory variants and chunk sizes that do not divide N.
+//!
+//! Needs an adapter (lavapipe is enough); see tests/common/gpu.rs for the
+//! skip rule. Sizes are tiny: lavapipe is 100–300× slower than the CPU.
+
+use std::ops::Range;
+
+mod common {
+    pub mod gpu;
+}
+
+use common::gpu::{Setup, adapter_filter, backend, square_overrides};
+use shearzone::Error;
+use shearzone::backend::gpu::{
+    GpuBackend, GpuOptions, MemoryVariant, hardware_adapter_available, list_adapters,
+};
+use shearzone::backend::{Backend, CpuBackend};
+use shearzone::ensemble::EnsembleResult;
+use shearzone::lattice::Lattice;
+
+/// Small refraction cells (24 × 20 nodes at a = 0.05 cm), 24 realizations in 5 batches.
+fn small(kind: &str, law: &str) -> Vec<String> {
+    vec![
+        format!("lattice.kind=\"{kind}\""),
+        format!("pressure.law=\"{law}\""),
+        "cell.width_cm=1.2".into(),
+        "cell.height_cm=1.0".into(),
+        "lattice.spacing_cm=0.05".into(),
+        "ensemble.realizations=24".into(),
+        "ensemble.batches=5".into(),
+    ]
+}
+
+fn cpu_result(s: &Setup, range: Range<u64>) -> EnsembleResult {
+    let acc = s.accumulator();
+    let mut cpu = CpuBackend::new(2).unwrap();
+    cpu.run(s.job(), range, &acc, &|_| {}).unwrap();
+    acc.finish()
+}
+
+fn gpu_result(gpu: &mut GpuBackend, s: &Setup, range: Range<u64>) -> EnsembleResult {
+    gpu_runs(gpu, s, std::slice::from_ref(&range))
+}
+
+fn gpu_runs(gpu: &mut GpuBackend, s: &Setup, ranges: &[Range<u64>]) -> EnsembleResult {
+    let acc = s.accumulator();
+    let done = std::sync::atomic::AtomicU64::new(0);
+    for r in ranges {
+        gpu.run(s.job(), r.clone(), &acc, &|n| {
+            done.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
+        })
+        .unwrap_or_else(|e| panic!("gpu run failed: {e}"));
+    }
+    let expected: u64 = ranges.iter().map(|r| r.end - r.start).sum();
+    assert_eq!(
+        done.into_inner(),
+        expected,
+        "progress reports every realization once"
+    );
+    acc.finish()
+}
+
+/// Field-by-field equality (exits compared as bits: flagged ones are NaN).
+fn assert_same(cpu: &EnsembleResult, gpu: &EnsembleResult, what: &str) {
+    assert_eq!(cpu.realizations, gpu.realizations, "{what}: realizations");
+    assert_eq!(cpu.flagged, gpu.flagged, "{what}: flagged");
+    assert_eq!(cpu.right_counts, gpu.right_counts, "{what}: counts");
+    let bits = |r: &EnsembleResult| {
+        r.exits
+            .as_ref()
+            .map(|e| e.iter().map(|x| x.to_bits()).collect::<Vec<_>>())
+    };
+    assert_eq!(bits(cpu), bits(gpu), "{what}: exits");
+    assert_eq!(
+        cpu.exit_histogram, gpu.exit_histogram,
+        "{what}: exit histogram"
+    );
+    // Bits, so that the NaN mean of an empty batch compares equal.
+    let stats = |r: &EnsembleResult| {
+        r.batch_exits
+            .iter()
+            .chain([&r.exit])
+            .map(|b| (b.n, b.mean_cm.to_bits(), b.std_cm.to_bits()))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(stats(cpu), stats(gpu), "{what}: exit statistics");
+}
+
+/// Guards against a vacuous comparison: the run must have produced paths
+/// that cross the grid and exits that vary between realizations.
+fn assert_nontrivial(r: &EnsembleResult, n: u64) {
+    assert_eq!(r.realizations + r.flagged.len() as u64, n);
+    assert!(r.realizations > 0);
+    let total = r.total_right_counts();
+    assert!(total.iter().any(|&c| c > 0) && total.iter().any(|&c| c < r.realizations));
+    let exits = r.exits.as_ref().unwrap();
+    assert!(
+        exits.iter().any(|&y| y != exits[0]),
+        "exits do not vary: {exits:?}"
+    );
+}
+
+fn parity(kind: &str, law: &str, memory: MemoryVariant, batch: u32) {
+    let Some(mut gpu) = backend(memory, Some(batch)) else {
+        return;
+    };
+    let s = Setup::new(
+        &small(kind, law)
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    let n = s.sc.ensemble.realizations;
+    let cpu = cpu_result(&s, 0..n);
+    let got = gpu_result(&mut gpu, &s, 0..n);
+    let what = format!("{kind}/{law}/{memory:?}/batch {batch}");
+    assert_nontrivial(&cpu, n);
+    assert_same(&cpu, &got, &what);
+    let plan = gpu.plan().unwrap();
+    assert_eq!(
+        plan.in_workgroup,
+        memory == MemoryVariant::Workgroup,
+        "{what}"
+    );
+    assert_eq!(plan.batch, batch);
+    let t = gpu.timings();
+    assert_eq!(t.realizations, n);
+    assert!(t.chunks >= n.div_ceil(u64::from(batch)), "{t:?}");
+    assert!(t.rounds >= n, "every realization takes at least one round");
+    assert!(gpu.memory_bytes() > 0);
+}
+
+#[test]
+fn isotropic_hydrostatic_workgroup() {
+    parity("isotropic", "hydrostatic", MemoryVariant::Workgroup, 7);
+}
+
+#[test]
+fn isotropic_uniform_storage() {
+    parity("isotropic", "uniform", MemoryVariant::Storage, 7);
+}
+
+#[test]
+fn triangular_hydrostatic_storage() {
+    parity("triangular12", "hydrostatic", MemoryVariant::Storage, 5);
+}
+
+#[test]
+fn triangular_uniform_workgroup() {
+    parity("triangular12", "uniform", MemoryVariant::Workgroup, 7);
+}
+
+#[test]
+fn square_uniform_workgroup() {
+    parity("square8", "uniform", MemoryVariant::Workgroup, 7);
+}
+
+#[test]
+fn square_hydrostatic_storage() {
+    parity("square8", "hydrostatic", MemoryVariant::Storage, 7);
+}
+
+fn noiseless(kind: &str) -> Vec<String> {
+    let mut o = small(kind, "uniform");
+    // ξ = 1 + δ·v rounds to exactly 1 in f32 for δ = 1e-8: all weights are c0.
+    o.push("noise.delta=1e-8".into());
+    o
+}
+
+#[test]
+fn exact_ties_follow_the_same_rule() {
+    // Without noise every realization is the same medium and equal-cost
+    // paths abound (square and triangular stencils, uniform pressure): the
+    // exit and predecessor tie rules decide the path, and must agree.
+    let Some(mut gpu) = backend(MemoryVariant::Workgroup, Some(5)) else {
+        return;
+    };
+    for kind in ["square8", "triangular12"] {
+        let s = Setup::new(
+            &noiseless(kind)
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
+        let cpu = cpu_result(&s, 0..24);
+        assert_eq!(cpu.realizations, 24, "{kind}");
+        let got = gpu_result(&mut gpu, &s, 0..24);
+        assert_same(&cpu, &got, &format!("{kind} without noise"));
+    }
+}
+
+#[test]
+fn automatic_choices_and_split_runs_match_the_cpu() {
+    // Auto variant and chunk size; the range split over three runs, one of
+    // them crossing batch boundaries, on one backend (lattice cached).
+    let Some(mut gpu) = backend(MemoryVariant::Auto, None) else {
+        return;
+    };
+    let s = Setup::new(
+        &small("isotropic", "hydrostatic")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    let ranges = [0..3, 3..17, 17..24];
+    let cpu = cpu_result(&s, 0..24);
+    let got = gpu_runs(&mut gpu, &s, &ranges);
+    assert_same(&cpu, &got, "auto, split runs");
+    let plan = gpu.plan().unwrap();
+    assert!(
+        plan.in_workgroup,
+        "a 480-node lattice fits workgroup memory"
+    );
+    assert!(
+        plan.batch >= 24,
+        "automatic chunks hold a small ensemble: {}",
+        plan.batch
+    );
+    assert!(gpu.describe().contains(&gpu.adapter().name));
+    assert_eq!(gpu.name(), "gpu");
+}
+
+#[test]
+fn square_64_matches_the_cpu_in_both_variants() {
+    // A 64² square8 lattice (4096 nodes, 16 KiB of distances) with 8
+    // realizations, in both variants, on one lattice switched in between.
+    let mut o = square_overrides(64, 0.05);
+    o.push("ensemble.realizations=8".into());
+    o.push("ensemble.batches=3".into());
+    let s = Setup::new(&o.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(s.lattice.nodes(), 64 * 64);
+    let cpu = cpu_result(&s, 0..8);
+    assert_nontrivial(&cpu, 8);
+    for memory in [MemoryVariant::Workgroup, MemoryVariant::Storage] {
+        let Some(mut gpu) = backend(memory, Some(3)) else {
+            return;
+        };
+        let got = gpu_result(&mut gpu, &s, 0..8);
+        assert_same(&cpu, &got, &format!("square 64², {memory:?}"));
+    }
+}
+
+#[test]
+fn unreachable_sinks_are_flagged_like_the_cpu() {
+    // Remove every bond that touches the top row: no realization has an
+    // exit, both backends flag all of them and count nothing.
+    let Some(mut gpu) = backend(MemoryVariant::Auto, Some(4)) else {
+        return;
+    };
+    let base = Setup::new(
+        &small("square8", "uniform")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    let l = &base.lattice;
+    let keep: Vec<usize> = (0..l.bonds.len())
+        .filter(|&b| {
+            l.bonds[b]
+                .iter()
+                .all(|&v| l.sink_rank[v as usize] == shearzone::lattice::NOT_SINK)
+        })
+        .collect();
+    assert!(keep.len() < l.bonds.len());
+    let cut = Lattice::from_graph(
+        l.kind,
+        l.spacing,
+        l.pos.clone(),
+        keep.iter().map(|&b| l.bonds[b]).collect(),
+        keep.iter().map(|&b| l.base_cost[b]).collect(),
+        l.source,
+        l.sinks.clone(),
+    );
+    let s = Setup::with_lattice(base.sc.clone(), cut);
+    let cpu = cpu_result(&s, 0..24);
+    assert_eq!(cpu.flagged, (0..24).collect::<Vec<u64>>());
+    let got = gpu_result(&mut gpu, &s, 0..24);
+    assert_same(&cpu, &got, "no exit");
+    assert!(got.total_right_counts().iter().all(|&c| c == 0));
+}
+
+#[test]
+fn a_lattice_too_large_for_workgroup_memory_is_a_clear_error() {
+    let Some(mut gpu) = backend(MemoryVariant::Workgroup, Some(2)) else {
+        return;
+    };
+    let limit = gpu.adapter().limits.max_compute_workgroup_storage_size as usize;
+    // A square lattice with more nodes than 4-byte words fit in the limit.
+    let l = ((limit / 4) as f64).sqrt().ceil() as usize + 2;
+    let mut o = square_overrides(l, 0.05);
+    o.push("ensemble.realizations=4".into());
+    o.push("ensemble.batches=1".into());
+    let s = Setup::new(&o.iter().map(String::as_str).collect::<Vec<_>>());
+    let acc = s.accumulator();
+    match gpu.run(s.job(), 0..4, &acc, &|_| {}) {
+        Err(Error::Gpu(msg)) => {
+            assert!(msg.contains("workgroup memory"), "{msg}");
+            assert!(msg.contains(&limit.to_string()), "{msg}");
+            assert!(msg.contains("0 of 4 realizations"), "{msg}");
+        }
+        other => panic!("expected Error::Gpu, got {other:?}"),
+    }
+    // Nothing was submitted, so the backend is still usable.
+    let small = Setup::new(
+        &small("square8", "uniform")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    let acc = small.accumulator();
+    gpu.run(small.job(), 0..2, &acc, &|_| {})
+        .expect("backend usable after a refused lattice");
+}
+
+#[test]
+fn an_oversized_batch_is_refused() {
+    let Some(mut gpu) = backend(MemoryVariant::Storage, Some(u32::MAX)) else {
+        return;
+    };
+    let s = Setup::new(
+        &small("square8", "uniform")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    let acc = s.accumulator();
+    match gpu.run(s.job(), 0..24, &acc, &|_| {}) {
+        Err(Error::Gpu(msg)) => assert!(msg.contains("too large"), "{msg}"),
+        other => panic!("expected Error::Gpu, got {other:?}"),
+    }
+}
+
+#[test]
+fn an_unknown_adapter_name_is_no_adapter() {
+    // Needs no driver: with none installed the message says so.
+    let r = GpuBackend::new(&GpuOptions {
+        adapter: Some("no-such-adapter-zq".into()),
+        ..Default::default()
+    });
+    match r {
+        Err(Error::NoAdapter(msg)) => assert!(
+            msg.contains("no-such-adapter-zq") || msg.contains("no adapter"),
+            "{msg}"
+        ),
+        Err(e) => panic!("expected NoAdapter, got {e}"),
+        Ok(_) => panic!("an adapter matched a made-up name"),
+    }
+}
+
+#[test]
+fn adapter_reports_are_consistent() {
+    let all = list_adapters();
+    assert_eq!(hardware_adapter_available(), all.iter().any(|a| a.hardware));
+    for a in &all {
+        let json = serde_json::to_string(a).unwrap();
+        assert!(
+            json.contains("max_compute_workgroup_storage_size"),
+            "{json}"
+        );
+        assert!(!a.name.is_empty());
+    }
+    if adapter_filter().is_ok() {
+        let Some(gpu) = backend(MemoryVariant::Auto, None) else {
+            return;
+        };
+        let chosen = gpu.adapter();
+        assert!(all.iter().any(|a| a.name == chosen.name));
+        assert!(chosen.limits.max_compute_invocations_per_workgroup >= 256);
+    }
+}

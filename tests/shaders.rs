@@ -1,0 +1,174 @@
+//! Shader checks that need no adapter: every WGSL file under `shaders/` is
+//! part of a solve-kernel variant, each variant parses and validates with
+//! naga (before and after its overrides are applied), and the host mirrors
+//! of the WGSL structs have naga's layout.
+
+use std::mem::{offset_of, size_of};
+
+use naga::back::PipelineConstants;
+use naga::back::pipeline_constants::process_overrides;
+use naga::valid::{Capabilities, ValidationFlags, Validator};
+use shearzone::backend::gpu::layout::{Params, RealizationResult};
+use shearzone::backend::gpu::{
+    MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL, SOLVE_WGSL, WORKGROUP_SIZE, shader_source,
+};
+
+fn validate(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
+    let module =
+        naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{}", e.emit_to_string(src)));
+    let info = Validator::new(ValidationFlags::all(), Capabilities::default())
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{}", e.emit_to_string(src)));
+    (module, info)
+}
+
+#[test]
+fn every_shader_file_belongs_to_a_variant() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/shaders");
+    let known = [SOLVE_WGSL, MEMORY_WORKGROUP_WGSL, MEMORY_STORAGE_WGSL];
+    let mut seen = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "wgsl") {
+            let text = std::fs::read_to_string(&path).unwrap();
+            assert!(
+                known.contains(&text.as_str()),
+                "{} is not used by any variant",
+                path.display()
+            );
+            seen += 1;
+        }
+    }
+    assert_eq!(seen, known.len());
+}
+
+#[test]
+fn both_variants_validate_with_their_overrides() {
+    for in_workgroup in [true, false] {
+        let src = shader_source(in_workgroup);
+        let (module, info) = validate(&src);
+        let mut constants = PipelineConstants::default();
+        constants.insert("WG_SIZE".into(), f64::from(WORKGROUP_SIZE));
+        constants.insert("DELTA".into(), 0.125);
+        if in_workgroup {
+            constants.insert("NODES_CAP".into(), 7680.0);
+            constants.insert("ACT_CAP".into(), 480.0);
+        }
+        let (m, _) = process_overrides(
+            &module,
+            &info,
+            Some((naga::ShaderStage::Compute, "main")),
+            &constants,
+        )
+        .unwrap_or_else(|e| panic!("variant in_workgroup={in_workgroup}: {e}"));
+        // The override-sized workgroup arrays become fixed-size arrays.
+        let wg_arrays: Vec<u32> = m
+            .global_variables
+            .iter()
+            .filter(|(_, g)| g.space == naga::AddressSpace::WorkGroup)
+            .filter_map(|(_, g)| match m.types[g.ty].inner {
+                naga::TypeInner::Array { size, .. } => Some(size),
+                _ => None,
+            })
+            .map(|size| match size {
+                naga::ArraySize::Constant(n) => n.get(),
+                // naga 30 keeps the override handle but evaluates its value.
+                naga::ArraySize::Pending(h) => {
+                    match m.overrides[h].init.map(|e| &m.global_expressions[e]) {
+                        Some(naga::Expression::Literal(naga::Literal::U32(n))) => *n,
+                        other => panic!(
+                            "override {:?} not evaluated: {other:?}",
+                            m.overrides[h].name
+                        ),
+                    }
+                }
+                other => panic!("workgroup array of size {other:?}"),
+            })
+            .collect();
+        if in_workgroup {
+            assert_eq!(wg_arrays, vec![7680, 480]);
+        } else {
+            assert!(
+                wg_arrays.is_empty(),
+                "storage variant keeps distances out of workgroup memory"
+            );
+        }
+        let ep = &m.entry_points[0];
+        assert_eq!(ep.name, "main");
+        assert_eq!(ep.workgroup_size, [WORKGROUP_SIZE, 1, 1]);
+    }
+}
+
+#[test]
+fn an_unknown_override_is_rejected() {
+    // Guards the test above: process_overrides really checks the names.
+    let (module, info) = validate(&shader_source(false));
+    let mut constants = PipelineConstants::default();
+    constants.insert("NODES_CAP".to_string(), 1.0);
+    assert!(process_overrides(&module, &info, None, &constants).is_err());
+}
+
+/// (member name, offset) of struct `name` in the module, plus its span.
+fn wgsl_layout(module: &naga::Module, name: &str) -> (Vec<(String, u32)>, u32) {
+    for (_, ty) in module.types.iter() {
+        if ty.name.as_deref() == Some(name)
+            && let naga::TypeInner::Struct { members, span } = &ty.inner
+        {
+            return (
+                members
+                    .iter()
+                    .map(|m| (m.name.clone().unwrap_or_default(), m.offset))
+                    .collect(),
+                *span,
+            );
+        }
+    }
+    panic!("struct {name} not found");
+}
+
+#[test]
+fn params_mirror_has_the_wgsl_layout() {
+    let (module, _) = validate(&shader_source(true));
+    let (members, span) = wgsl_layout(&module, "Params");
+    assert_eq!(span as usize, size_of::<Params>());
+    let rust = [
+        ("nodes", offset_of!(Params, nodes)),
+        ("bonds", offset_of!(Params, bonds)),
+        ("sinks", offset_of!(Params, sinks)),
+        ("source", offset_of!(Params, source)),
+        ("words", offset_of!(Params, words)),
+        ("count", offset_of!(Params, count)),
+        ("cells", offset_of!(Params, cells)),
+        ("off_offsets", offset_of!(Params, off_offsets)),
+        ("off_adj", offset_of!(Params, off_adj)),
+        ("off_lower", offset_of!(Params, off_lower)),
+        ("off_sinks", offset_of!(Params, off_sinks)),
+        ("off_sink_rank", offset_of!(Params, off_sink_rank)),
+        ("off_cross_offsets", offset_of!(Params, off_cross_offsets)),
+        ("off_cross_cells", offset_of!(Params, off_cross_cells)),
+        ("_pad0", offset_of!(Params, _pad0)),
+        ("_pad1", offset_of!(Params, _pad1)),
+    ];
+    let rust: Vec<(String, u32)> = rust
+        .iter()
+        .map(|(n, o)| (n.to_string(), *o as u32))
+        .collect();
+    assert_eq!(members, rust);
+}
+
+#[test]
+fn realization_result_mirror_has_the_wgsl_layout() {
+    let (module, _) = validate(&shader_source(false));
+    let (members, span) = wgsl_layout(&module, "RealizationResult");
+    assert_eq!(span as usize, size_of::<RealizationResult>());
+    let rust: Vec<(String, u32)> = [
+        ("exit", offset_of!(RealizationResult, exit)),
+        ("flag", offset_of!(RealizationResult, flag)),
+        ("rounds", offset_of!(RealizationResult, rounds)),
+        ("steps", offset_of!(RealizationResult, steps)),
+    ]
+    .iter()
+    .map(|(n, o)| (n.to_string(), *o as u32))
+    .collect();
+    assert_eq!(members, rust);
+}
