@@ -27,7 +27,8 @@ struct Params {
     bonds: u32,
     sinks: u32,
     source: u32,
-    // Bitmap words per active set: ceil(nodes / 32).
+    // Bitmap words per active set: ceil(nodes / 32) rounded up to a power
+    // of two, 1 << word_shift.
     words: u32,
     // Realizations in this chunk (workgroups beyond it return at once).
     count: u32,
@@ -41,7 +42,7 @@ struct Params {
     off_sink_rank: u32,
     off_cross_offsets: u32,
     off_cross_cells: u32,
-    _pad0: u32,
+    word_shift: u32,
     _pad1: u32,
 }
 
@@ -78,6 +79,11 @@ override DELTA: f32 = 1.0;
 @group(0) @binding(3) var<storage, read_write> results: array<RealizationResult>;
 @group(0) @binding(4) var<storage, read_write> diff: array<atomic<u32>>;
 
+// Active bitmaps interleave nodes: node v is bit v >> word_shift of word
+// v & (words - 1). Consecutive node indices (a row of a square lattice,
+// hence a stretch of the front) land in different words, so they are spread
+// over invocations instead of piling up on one.
+
 // Per-round flags: some node is pending / some pending node is near.
 var<workgroup> cnt_any: atomic<u32>;
 var<workgroup> cnt_near: atomic<u32>;
@@ -89,21 +95,11 @@ var<workgroup> exit_rank: atomic<u32>;
 // Round control, read by every invocation through workgroupUniformLoad.
 var<workgroup> ctl: vec4<u32>;
 
-// The predecessor of v under the fixed rule: the first CSR neighbour u with
-// d[u] < d[v] and bits(f32(d[u]) + w) == d[v]. Returns (u, bond) or NONE.
-fn predecessor(v: u32, dv: u32, wbase: u32) -> vec2<u32> {
-    let s = graph[params.off_offsets + v];
-    let e = graph[params.off_offsets + v + 1u];
-    for (var i = s; i < e; i++) {
-        let u = graph[params.off_adj + 2u * i];
-        let b = graph[params.off_adj + 2u * i + 1u];
-        let du = dist_load(u);
-        if du < dv && bitcast<u32>(bitcast<f32>(du) + weights[wbase + b]) == dv {
-            return vec2<u32>(u, b);
-        }
-    }
-    return vec2<u32>(NONE, NONE);
-}
+// Walk state, published to every invocation through workgroupUniformLoad:
+// (current node, steps so far, flag: 0 while walking, 0).
+var<workgroup> walk_state: vec4<u32>;
+// Lowest CSR index among the current node's predecessor candidates.
+var<workgroup> pick: atomic<u32>;
 
 fn add_crossings(b: u32, sign: u32) {
     let s = graph[params.off_cross_offsets + b];
@@ -115,29 +111,66 @@ fn add_crossings(b: u32, sign: u32) {
 
 // Walks back from `exit` for at most `max_steps` steps, adding each step's
 // crossings with `up` (bond traversed lower -> upper endpoint) or `down`.
-// Returns (steps, flag). Walking again with the signs swapped and
-// max_steps = steps undoes a failed walk exactly (integer atomics commute).
-fn walk(exit: u32, wbase: u32, up: u32, down: u32, max_steps: u32) -> vec2<u32> {
-    var v = exit;
-    var steps = 0u;
+// Returns (steps, flag), uniform across the workgroup. Walking again with
+// the signs swapped and max_steps = steps undoes a failed walk exactly
+// (integer atomics commute).
+//
+// The predecessor of v is the first CSR neighbour u with d[u] < d[v] and
+// bits(f32(d[u]) + w) == d[v] (src/path.rs). The workgroup tests all
+// neighbours at once and keeps the lowest CSR index with an atomicMin, so
+// a step costs two barriers instead of deg(v) dependent loads on one lane.
+// Must be called from uniform control flow.
+fn walk(lid: u32, exit: u32, wbase: u32, up: u32, down: u32, max_steps: u32) -> vec2<u32> {
+    if lid == 0u {
+        var flag = 0u;
+        if exit == params.source {
+            flag = FLAG_OK;
+        } else if max_steps == 0u {
+            flag = FLAG_STEP_CAP;
+        }
+        walk_state = vec4<u32>(exit, 0u, flag, 0u);
+        atomicStore(&pick, NONE);
+    }
     loop {
-        if v == params.source {
-            return vec2<u32>(steps, FLAG_OK);
+        let st = workgroupUniformLoad(&walk_state);
+        if st.z != 0u {
+            return st.yz;
         }
-        if steps >= max_steps {
-            return vec2<u32>(steps, FLAG_STEP_CAP);
+        let v = st.x;
+        let dv = dist_load(v);
+        let s = graph[params.off_offsets + v];
+        let e = graph[params.off_offsets + v + 1u];
+        for (var i = s + lid; i < e; i += WG_SIZE) {
+            let u = graph[params.off_adj + 2u * i];
+            let b = graph[params.off_adj + 2u * i + 1u];
+            let du = dist_load(u);
+            if du < dv && bitcast<u32>(bitcast<f32>(du) + weights[wbase + b]) == dv {
+                atomicMin(&pick, i);
+            }
         }
-        let p = predecessor(v, dist_load(v), wbase);
-        if p.x == NONE {
-            return vec2<u32>(steps, FLAG_NO_PREDECESSOR);
+        workgroupBarrier();
+        if lid == 0u {
+            let i = atomicExchange(&pick, NONE);
+            if i == NONE {
+                walk_state.z = FLAG_NO_PREDECESSOR;
+            } else {
+                let u = graph[params.off_adj + 2u * i];
+                let b = graph[params.off_adj + 2u * i + 1u];
+                let upward = graph[params.off_lower + b] == u;
+                add_crossings(b, select(down, up, upward));
+                let steps = st.y + 1u;
+                var flag = 0u;
+                if u == params.source {
+                    flag = FLAG_OK;
+                } else if steps >= max_steps {
+                    flag = FLAG_STEP_CAP;
+                }
+                walk_state = vec4<u32>(u, steps, flag, 0u);
+            }
         }
-        let upward = graph[params.off_lower + p.y] == p.x;
-        add_crossings(p.y, select(down, up, upward));
-        v = p.x;
-        steps++;
     }
     // Unreachable: the loop only returns.
-    return vec2<u32>(steps, FLAG_STEP_CAP);
+    return vec2<u32>(0u, FLAG_STEP_CAP);
 }
 
 @compute @workgroup_size(WG_SIZE)
@@ -154,6 +187,7 @@ fn main(
     mem_bind(r);
     let n = params.nodes;
     let words = params.words;
+    let shift = params.word_shift;
     let wbase = r * params.bonds;
     let src = params.source;
 
@@ -172,7 +206,7 @@ fn main(
     sync();
     if lid == 0u {
         dist_store(src, 0u);
-        act_or(src >> 5u, 1u << (src & 31u));
+        act_or(src & (words - 1u), 1u << (src >> shift));
         atomicStore(&cnt_any, 1u);
         atomicStore(&cnt_near, 1u);
     }
@@ -215,7 +249,7 @@ fn main(
             while m != 0u {
                 let b = firstTrailingBit(m);
                 m &= m - 1u;
-                let v = wi * 32u + b;
+                let v = (b << shift) | wi;
                 let dvb = dist_load(v);
                 if dvb > best {
                     continue;
@@ -238,7 +272,7 @@ fn main(
                     }
                     let old = dist_min(u, cb);
                     if cb < old {
-                        act_or(q * words + (u >> 5u), 1u << (u & 31u));
+                        act_or(q * words + (u & (words - 1u)), 1u << (u >> shift));
                         l_any = true;
                         if bitcast<f32>(cb) < thr {
                             l_near = true;
@@ -281,26 +315,31 @@ fn main(
     }
     sync();
 
-    // Backtrack and rasterize: one invocation (a path is ~100-200 steps).
+    // Backtrack and rasterize, the whole workgroup in lockstep.
+    let rank = atomicLoad(&exit_rank);
+    // Uniform copy of the exit rank (the branch below contains barriers).
     if lid == 0u {
-        var res: RealizationResult;
-        res.rounds = rounds;
-        let rank = atomicLoad(&exit_rank);
-        if rank == NONE {
-            res.exit = NONE;
-            res.flag = FLAG_NO_EXIT;
-            res.steps = 0u;
-        } else {
-            let exit = graph[params.off_sinks + rank];
-            let w = walk(exit, wbase, 1u, NONE, n);
-            if w.y != FLAG_OK && w.x > 0u {
-                // Flagged realizations add nothing (as on the CPU): undo.
-                _ = walk(exit, wbase, NONE, 1u, w.x);
-            }
-            res.exit = exit;
-            res.flag = w.y;
-            res.steps = w.x;
+        walk_state = vec4<u32>(rank, 0u, 0u, 0u);
+    }
+    let urank = workgroupUniformLoad(&walk_state).x;
+    var res: RealizationResult;
+    res.rounds = rounds;
+    if urank == NONE {
+        res.exit = NONE;
+        res.flag = FLAG_NO_EXIT;
+        res.steps = 0u;
+    } else {
+        let exit = graph[params.off_sinks + urank];
+        let w = walk(lid, exit, wbase, 1u, NONE, n);
+        if w.y != FLAG_OK && w.x > 0u {
+            // Flagged realizations add nothing (as on the CPU): undo.
+            _ = walk(lid, exit, wbase, NONE, 1u, w.x);
         }
+        res.exit = exit;
+        res.flag = w.y;
+        res.steps = w.x;
+    }
+    if lid == 0u {
         results[r] = res;
     }
 }

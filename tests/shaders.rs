@@ -52,7 +52,7 @@ fn both_variants_validate_with_their_overrides() {
         constants.insert("DELTA".into(), 0.125);
         if in_workgroup {
             constants.insert("NODES_CAP".into(), 7680.0);
-            constants.insert("ACT_CAP".into(), 480.0);
+            constants.insert("ACT_CAP".into(), 512.0);
         }
         let (m, _) = process_overrides(
             &module,
@@ -86,7 +86,7 @@ fn both_variants_validate_with_their_overrides() {
             })
             .collect();
         if in_workgroup {
-            assert_eq!(wg_arrays, vec![7680, 480]);
+            assert_eq!(wg_arrays, vec![7680, 512]);
         } else {
             assert!(
                 wg_arrays.is_empty(),
@@ -146,7 +146,7 @@ fn params_mirror_has_the_wgsl_layout() {
         ("off_sink_rank", offset_of!(Params, off_sink_rank)),
         ("off_cross_offsets", offset_of!(Params, off_cross_offsets)),
         ("off_cross_cells", offset_of!(Params, off_cross_cells)),
-        ("_pad0", offset_of!(Params, _pad0)),
+        ("word_shift", offset_of!(Params, word_shift)),
         ("_pad1", offset_of!(Params, _pad1)),
     ];
     let rust: Vec<(String, u32)> = rust

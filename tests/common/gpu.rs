@@ -8,6 +8,8 @@
 
 #![allow(dead_code)]
 
+use std::io::Write;
+
 use shearzone::Scenario;
 use shearzone::backend::gpu::{GpuBackend, GpuOptions, MemoryVariant, list_adapters};
 use shearzone::ensemble::Accumulator;
@@ -23,8 +25,9 @@ fn skip(reason: &str) -> Option<GpuBackend> {
     if required() {
         panic!("SHEARZONE_REQUIRE_GPU=1 but no usable GPU adapter: {reason}");
     }
-    println!("skipping: no GPU adapter ({reason})");
-    eprintln!("skipping: no GPU adapter ({reason})");
+    // Straight to the stderr handle: the test harness captures `println!`
+    // and `eprintln!` of passing tests, and a skip must be visible.
+    let _ = writeln!(std::io::stderr(), "skipping: no GPU adapter ({reason})");
     None
 }
 

@@ -26,7 +26,7 @@ pub struct Params {
     pub sinks: u32,
     /// Source node.
     pub source: u32,
-    /// Words per active bitmap: ceil(nodes / 32).
+    /// Words per active bitmap: ceil(nodes / 32) rounded up to a power of two.
     pub words: u32,
     /// Realizations in the current chunk.
     pub count: u32,
@@ -46,9 +46,9 @@ pub struct Params {
     pub off_cross_offsets: u32,
     /// Offset of the crossing table's cell indices.
     pub off_cross_cells: u32,
-    /// Padding to 16-byte multiples (uniform layout).
-    pub _pad0: u32,
-    /// Padding.
+    /// log2(words): node v is bit v >> word_shift of word v & (words − 1).
+    pub word_shift: u32,
+    /// Padding to a 16-byte multiple (uniform layout).
     pub _pad1: u32,
 }
 
@@ -83,9 +83,10 @@ pub fn scratch_words(nodes: u32) -> u64 {
     u64::from(nodes) + 2 * u64::from(bitmap_words(nodes))
 }
 
-/// Words of one active bitmap.
+/// Words of one active bitmap: enough for `nodes` bits, a power of two so
+/// that the kernel's interleaved node -> (word, bit) map is a mask and a shift.
 pub fn bitmap_words(nodes: u32) -> u32 {
-    nodes.div_ceil(32)
+    nodes.div_ceil(32).max(1).next_power_of_two()
 }
 
 /// One lattice packed for the kernel.
@@ -142,6 +143,7 @@ impl GraphImage {
                 sinks,
                 source: lattice.source,
                 words: bitmap_words(nodes),
+                word_shift: bitmap_words(nodes).trailing_zeros(),
                 count: 0,
                 cells,
                 off_offsets,
@@ -151,7 +153,6 @@ impl GraphImage {
                 off_sink_rank,
                 off_cross_offsets,
                 off_cross_cells,
-                _pad0: 0,
                 _pad1: 0,
             },
         })
@@ -187,6 +188,19 @@ mod tests {
         assert_eq!(bitmap_words(1), 1);
         assert_eq!(bitmap_words(32), 1);
         assert_eq!(bitmap_words(33), 2);
+        assert_eq!(bitmap_words(7560), 256);
+        assert_eq!(bitmap_words(0), 1);
         assert_eq!(scratch_words(100), 100 + 2 * 4);
+        // Every node has a distinct (word, bit) under the kernel's map.
+        let n = 7560u32;
+        let w = bitmap_words(n);
+        let mut seen = vec![false; (32 * w) as usize];
+        for v in 0..n {
+            let (word, bit) = (v & (w - 1), v >> w.trailing_zeros());
+            assert!(bit < 32);
+            let slot = (word * 32 + bit) as usize;
+            assert!(!seen[slot]);
+            seen[slot] = true;
+        }
     }
 }

@@ -62,14 +62,21 @@ pub fn shader_source(in_workgroup: bool) -> String {
 pub const WORKGROUP_SIZE: u32 = 256;
 /// Chunks in flight: one being solved while the next is generated.
 const SLOTS: usize = 2;
-/// Device bytes per slot for weights and scratch when the batch is automatic:
-/// ~1 k realizations of the paper-scale lattice, a few ms to tens of ms of
-/// work per submission on a large GPU.
+/// Automatic chunk size: about this many device bytes of weights and scratch
+/// per slot (~900 realizations of the paper-scale lattice) ...
 const SLOT_BUDGET_BYTES: u64 = 256 << 20;
+/// ... but at least this many realizations, so that a chunk fills a large GPU
+/// (an H100 holds ~1000 resident 256-invocation workgroups) ...
+const MIN_AUTO_BATCH: u64 = 2048;
+/// ... as long as a slot stays under this many bytes.
+const SLOT_MAX_BYTES: u64 = 2 << 30;
 /// Upper bound of the automatic chunk size.
 const MAX_AUTO_BATCH: u64 = 1 << 16;
+/// Host bytes of weights generated before they are handed to the driver:
+/// bounds the host buffer independently of the chunk size.
+const HOST_PIECE_BYTES: u64 = 64 << 20;
 /// Δ ≈ this many mean bond costs (docs/gpu.md §1.1: 1–2 w̄ is the sweet spot).
-const DELTA_FACTOR: f64 = 2.0;
+pub const DEFAULT_DELTA_FACTOR: f64 = 2.0;
 /// Workgroup arrays are sized in steps of this many nodes, so that random
 /// lattices of similar size share one compiled pipeline.
 const NODE_BUCKET: u32 = 256;
@@ -106,8 +113,11 @@ pub struct GpuOptions {
 pub struct GpuTimings {
     /// Host: generating bond weights (all cores).
     pub generate_s: f64,
-    /// Host: handing weights and commands to the driver (`write_buffer`, submit).
+    /// Host: handing weights to the driver (`write_buffer`: a copy into
+    /// staging memory; the DMA itself runs on the device queue).
     pub upload_s: f64,
+    /// Host: encoding and submitting chunks.
+    pub submit_s: f64,
     /// Device: solve passes, from timestamp queries if `solve_timestamps`,
     /// else host wall time from submission to completion (overlaps the others).
     pub solve_s: f64,
@@ -207,6 +217,9 @@ pub struct GpuBackend {
     prepared: Option<Prepared>,
     host: Vec<f32>,
     timings: GpuTimings,
+    delta_factor: f64,
+    /// Host bytes generated per `write_buffer` (HOST_PIECE_BYTES; smaller in tests).
+    piece_bytes: u64,
 }
 
 fn gpu_err(what: &str, e: impl std::fmt::Display) -> Error {
@@ -259,9 +272,9 @@ fn bind_group_layout(device: &wgpu::Device, with_scratch: bool) -> wgpu::BindGro
 /// Δ: a power of two near DELTA_FACTOR mean bond costs. Rounding keeps the
 /// number of distinct pipelines small across random lattices; Δ changes
 /// only the order of relaxations, never the converged distances.
-fn near_width(base_cost: &[f32]) -> f32 {
+fn near_width(base_cost: &[f32], factor: f64) -> f32 {
     let mean = base_cost.iter().map(|&c| f64::from(c)).sum::<f64>() / base_cost.len().max(1) as f64;
-    let target = (DELTA_FACTOR * mean).max(f64::from(f32::MIN_POSITIVE));
+    let target = (factor * mean).max(f64::from(f32::MIN_POSITIVE));
     2f64.powi(target.log2().round() as i32) as f32
 }
 
@@ -341,6 +354,8 @@ impl GpuBackend {
                 solve_timestamps: timestamps,
                 ..Default::default()
             },
+            delta_factor: DEFAULT_DELTA_FACTOR,
+            piece_bytes: HOST_PIECE_BYTES,
         })
     }
 
@@ -360,6 +375,16 @@ impl GpuBackend {
             solve_timestamps: self.timings.solve_timestamps,
             ..Default::default()
         };
+    }
+
+    /// Sets Δ to about `factor` mean bond costs (rounded to a power of two)
+    /// for the next lattice prepared; a tuning knob for benchmarks. Δ only
+    /// changes the order of relaxations, never the results.
+    pub fn set_delta_factor(&mut self, factor: f64) {
+        if factor.is_finite() && factor > 0.0 && factor != self.delta_factor {
+            self.delta_factor = factor;
+            self.prepared = None;
+        }
     }
 
     /// The plan for the current lattice (after the first `run`).
@@ -453,7 +478,7 @@ impl GpuBackend {
                 )));
             }
         };
-        let delta = near_width(&job.lattice.base_cost);
+        let delta = near_width(&job.lattice.base_cost, self.delta_factor);
 
         // Chunk size from the device limits.
         let binding = lim.max_storage_buffer_binding_size.min(lim.max_buffer_size);
@@ -493,10 +518,14 @@ impl GpuBackend {
                 )));
             }
             Some(b) => b,
-            None => (SLOT_BUDGET_BYTES / (per_weights + per_scratch + 16))
-                .min(MAX_AUTO_BATCH)
-                .min(cap)
-                .max(1) as u32,
+            None => {
+                let per = per_weights + per_scratch + 16;
+                (SLOT_BUDGET_BYTES / per)
+                    .max(MIN_AUTO_BATCH.min(SLOT_MAX_BYTES / per))
+                    .min(MAX_AUTO_BATCH)
+                    .min(cap)
+                    .max(1) as u32
+            }
         };
 
         let key = PipelineKey {
@@ -679,23 +708,47 @@ impl GpuBackend {
         Ok(())
     }
 
-    /// Generates the weights of `range` into the host buffer, on all cores.
-    fn generate(&mut self, job: &Job<'_>, range: Range<u64>) {
-        let t0 = Instant::now();
+    /// Generates the weights of `range` on all cores and hands them to the
+    /// driver for `slot`, a host piece at a time. Safe while the slot's
+    /// previous chunk still runs: queue writes take effect at the next
+    /// submission, after the work submitted before it.
+    fn upload(&mut self, slot: usize, job: &Job<'_>, range: Range<u64>) -> Result<()> {
+        let prep = self
+            .prepared
+            .as_ref()
+            .ok_or_else(|| Error::Gpu("internal: no lattice prepared".into()))?;
+        let s = &prep.slots[slot];
+        let mut params = prep.image.params;
+        params.count = (range.end - range.start) as u32;
+        self.queue
+            .write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
         let bonds = job.lattice.bonds.len();
-        let count = (range.end - range.start) as usize;
-        self.host.resize(count * bonds, 0.0);
-        if bonds > 0 {
-            let base = &job.lattice.base_cost;
+        if bonds == 0 {
+            return Ok(());
+        }
+        let per = (self.piece_bytes / (4 * bonds as u64)).max(1);
+        let base = &job.lattice.base_cost;
+        let mut k = range.start;
+        while k < range.end {
+            let e = (k + per).min(range.end);
+            let t0 = Instant::now();
+            self.host.resize((e - k) as usize * bonds, 0.0);
             self.host
                 .par_chunks_mut(bonds)
                 .enumerate()
-                .for_each(|(j, w)| job.medium.fill_weights(range.start + j as u64, base, w));
+                .for_each(|(j, w)| job.medium.fill_weights(k + j as u64, base, w));
+            let t1 = Instant::now();
+            let offset = (k - range.start) * 4 * bonds as u64;
+            self.queue
+                .write_buffer(&s.weights, offset, bytemuck::cast_slice(&self.host));
+            self.timings.generate_s += (t1 - t0).as_secs_f64();
+            self.timings.upload_s += t1.elapsed().as_secs_f64();
+            k = e;
         }
-        self.timings.generate_s += t0.elapsed().as_secs_f64();
+        Ok(())
     }
 
-    /// Uploads the host weights into `slot` and submits the chunk.
+    /// Encodes and submits the chunk uploaded into `slot`.
     fn submit(&mut self, slot: usize, range: Range<u64>, batch: u32) -> Result<InFlight> {
         let t0 = Instant::now();
         let prep = self
@@ -704,14 +757,7 @@ impl GpuBackend {
             .ok_or_else(|| Error::Gpu("internal: no lattice prepared".into()))?;
         let s = &prep.slots[slot];
         let count = (range.end - range.start) as u32;
-        let mut params = prep.image.params;
-        params.count = count;
-        self.queue
-            .write_buffer(&s.params, 0, bytemuck::bytes_of(&params));
-        if !self.host.is_empty() {
-            self.queue
-                .write_buffer(&s.weights, 0, bytemuck::cast_slice(&self.host));
-        }
+        let cells = prep.image.params.cells;
         let pipeline = self
             .pipelines
             .get(&prep.key)
@@ -751,13 +797,7 @@ impl GpuBackend {
             enc.copy_buffer_to_buffer(resolve, 0, &s.readback, s.stamps_at, 16);
         }
         enc.copy_buffer_to_buffer(&s.results, 0, &s.readback, 0, results_bytes);
-        enc.copy_buffer_to_buffer(
-            &s.diff,
-            0,
-            &s.readback,
-            s.diff_at,
-            4 * u64::from(params.cells),
-        );
+        enc.copy_buffer_to_buffer(&s.diff, 0, &s.readback, s.diff_at, 4 * u64::from(cells));
         let submission = self.queue.submit([enc.finish()]);
         let mapped = Arc::new(Mutex::new(None));
         {
@@ -770,7 +810,7 @@ impl GpuBackend {
                     }
                 });
         }
-        self.timings.upload_s += t0.elapsed().as_secs_f64();
+        self.timings.submit_s += t0.elapsed().as_secs_f64();
         Ok(InFlight {
             slot,
             range,
@@ -886,8 +926,8 @@ impl GpuBackend {
         let chunks = acc.chunks(range, u64::from(batch));
         let mut inflight: VecDeque<InFlight> = VecDeque::with_capacity(SLOTS);
         for (i, ch) in chunks.iter().enumerate() {
-            // Generate while the device works on the chunks in flight.
-            self.generate(job, ch.clone());
+            // Generate and upload while the device works on the chunks in flight.
+            self.upload(i % SLOTS, job, ch.clone())?;
             if inflight.len() == SLOTS
                 && let Some(f) = inflight.pop_front()
             {
@@ -960,5 +1000,80 @@ impl Backend for GpuBackend {
                  merged before the failure)"
             ))
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Scenario;
+    use crate::backend::CpuBackend;
+    use crate::lattice::Lattice;
+    use crate::medium::Medium;
+    use crate::raster::{Crossings, Grid};
+
+    #[test]
+    fn near_width_is_a_power_of_two_near_the_target() {
+        let d = near_width(&[0.1, 0.3], 2.0);
+        assert_eq!(d, 0.5);
+        let d = near_width(&[0.02; 5], 1.0);
+        assert_eq!(d, 1.0 / 64.0);
+        assert!(near_width(&[], 2.0) > 0.0);
+    }
+
+    /// Weights uploaded in pieces smaller than a chunk land at the right
+    /// offsets: GPU equals CPU with 3-realization pieces in 7-realization chunks.
+    #[test]
+    fn weights_uploaded_in_pieces_match_the_cpu() {
+        let require = std::env::var("SHEARZONE_REQUIRE_GPU").is_ok_and(|v| v == "1");
+        let adapter = std::env::var("SHEARZONE_ADAPTER").ok().or_else(|| {
+            let all = list_adapters();
+            (!all.iter().any(|a| a.hardware)).then(|| all.first().map(|a| a.name.clone()))?
+        });
+        let opts = GpuOptions {
+            adapter,
+            memory: MemoryVariant::Auto,
+            batch: Some(7),
+        };
+        let mut gpu = match GpuBackend::new(&opts) {
+            Ok(g) => g,
+            Err(e) if !require => {
+                use std::io::Write;
+                let _ = writeln!(std::io::stderr(), "skipping: no GPU adapter ({e})");
+                return;
+            }
+            Err(e) => panic!("SHEARZONE_REQUIRE_GPU=1 but: {e}"),
+        };
+        let o: Vec<String> = [
+            "lattice.kind=\"square8\"",
+            "cell.width_cm=1.2",
+            "cell.height_cm=1.0",
+            "ensemble.realizations=16",
+            "ensemble.batches=2",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let sc = Scenario::preset("refraction", &o).unwrap();
+        let lattice = Lattice::build(&sc, 0);
+        let grid = Grid::new(&sc);
+        let crossings = Crossings::new(&lattice, &grid);
+        let medium = Medium::new(&sc);
+        let job = Job {
+            lattice: &lattice,
+            crossings: &crossings,
+            medium: &medium,
+        };
+        gpu.piece_bytes = 3 * 4 * lattice.bonds.len() as u64;
+        let (a, b) = (Accumulator::new(&sc, grid), Accumulator::new(&sc, grid));
+        CpuBackend::new(1)
+            .unwrap()
+            .run(job, 0..16, &a, &|_| {})
+            .unwrap();
+        gpu.run(job, 0..16, &b, &|_| {}).unwrap();
+        let (a, b) = (a.finish(), b.finish());
+        assert_eq!(a.realizations, 16);
+        assert_eq!(a.right_counts, b.right_counts);
+        assert_eq!(a.exits, b.exits);
     }
 }
