@@ -220,6 +220,8 @@ pub struct GpuBackend {
     delta_factor: f64,
     /// Host bytes generated per `write_buffer` (HOST_PIECE_BYTES; smaller in tests).
     piece_bytes: u64,
+    /// Fault injection for tests: fail once this many chunks were merged.
+    fail_after_chunks: Option<u64>,
 }
 
 fn gpu_err(what: &str, e: impl std::fmt::Display) -> Error {
@@ -356,6 +358,7 @@ impl GpuBackend {
             },
             delta_factor: DEFAULT_DELTA_FACTOR,
             piece_bytes: HOST_PIECE_BYTES,
+            fail_after_chunks: None,
         })
     }
 
@@ -835,6 +838,12 @@ impl GpuBackend {
         let t1 = Instant::now();
         self.timings.wait_s += (t1 - t0).as_secs_f64();
         self.check_device()?;
+        if self
+            .fail_after_chunks
+            .is_some_and(|n| self.timings.chunks >= n)
+        {
+            return Err(Error::Gpu("injected failure".into()));
+        }
         match f.mapped.lock().map(|mut g| g.take()) {
             Ok(Some(Ok(()))) => {}
             Ok(Some(Err(e))) => return Err(gpu_err("reading results back", e)),
@@ -920,6 +929,7 @@ impl GpuBackend {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
         merged: &mut u64,
+        submitted: &mut bool,
     ) -> Result<()> {
         self.prepare(job, acc.grid().cells())?;
         let batch = self.prepared.as_ref().map_or(1, |p| p.plan.batch);
@@ -935,6 +945,7 @@ impl GpuBackend {
                 *merged += n;
                 progress(n);
             }
+            *submitted = true;
             let f = self.submit(i % SLOTS, ch.clone(), acc.batch_of(ch.start))?;
             inflight.push_back(f);
         }
@@ -984,15 +995,17 @@ impl Backend for GpuBackend {
         self.check_device()?;
         let total = range.end.saturating_sub(range.start);
         let mut merged = 0u64;
-        let out = self.run_chunks(&job, range, acc, progress, &mut merged);
+        let mut submitted = false;
+        let out = self.run_chunks(&job, range, acc, progress, &mut merged, &mut submitted);
         self.timings.total_s += t0.elapsed().as_secs_f64();
         out.map_err(|e| {
             let msg = match e {
                 Error::Gpu(m) => m,
                 other => return other,
             };
-            if merged > 0 || self.timings.chunks > 0 {
-                // Work was submitted: buffers may still be mapped or in use.
+            if submitted {
+                // Work was submitted: buffers may still be mapped or in use,
+                // and the device state is unknown. Refuse further runs.
                 self.poisoned = Some(msg.clone());
             }
             Error::Gpu(format!(
@@ -1021,10 +1034,8 @@ mod tests {
         assert!(near_width(&[], 2.0) > 0.0);
     }
 
-    /// Weights uploaded in pieces smaller than a chunk land at the right
-    /// offsets: GPU equals CPU with 3-realization pieces in 7-realization chunks.
-    #[test]
-    fn weights_uploaded_in_pieces_match_the_cpu() {
+    /// A GPU backend on the test adapter (see tests/common/gpu.rs), or None.
+    fn test_backend(batch: u32) -> Option<GpuBackend> {
         let require = std::env::var("SHEARZONE_REQUIRE_GPU").is_ok_and(|v| v == "1");
         let adapter = std::env::var("SHEARZONE_ADAPTER").ok().or_else(|| {
             let all = list_adapters();
@@ -1033,39 +1044,74 @@ mod tests {
         let opts = GpuOptions {
             adapter,
             memory: MemoryVariant::Auto,
-            batch: Some(7),
+            batch: Some(batch),
         };
-        let mut gpu = match GpuBackend::new(&opts) {
-            Ok(g) => g,
+        match GpuBackend::new(&opts) {
+            Ok(g) => Some(g),
             Err(e) if !require => {
                 use std::io::Write;
                 let _ = writeln!(std::io::stderr(), "skipping: no GPU adapter ({e})");
-                return;
+                None
             }
             Err(e) => panic!("SHEARZONE_REQUIRE_GPU=1 but: {e}"),
-        };
+        }
+    }
+
+    struct Small {
+        sc: Scenario,
+        lattice: Lattice,
+        grid: Grid,
+        crossings: Crossings,
+        medium: Medium,
+    }
+
+    fn small(n: u64) -> Small {
         let o: Vec<String> = [
             "lattice.kind=\"square8\"",
             "cell.width_cm=1.2",
             "cell.height_cm=1.0",
-            "ensemble.realizations=16",
             "ensemble.batches=2",
         ]
         .iter()
         .map(|s| s.to_string())
+        .chain([format!("ensemble.realizations={n}")])
         .collect();
         let sc = Scenario::preset("refraction", &o).unwrap();
         let lattice = Lattice::build(&sc, 0);
         let grid = Grid::new(&sc);
         let crossings = Crossings::new(&lattice, &grid);
         let medium = Medium::new(&sc);
-        let job = Job {
-            lattice: &lattice,
-            crossings: &crossings,
-            medium: &medium,
+        Small {
+            sc,
+            lattice,
+            grid,
+            crossings,
+            medium,
+        }
+    }
+
+    impl Small {
+        fn job(&self) -> Job<'_> {
+            Job {
+                lattice: &self.lattice,
+                crossings: &self.crossings,
+                medium: &self.medium,
+            }
+        }
+    }
+
+    /// Weights uploaded in pieces smaller than a chunk land at the right
+    /// offsets: GPU equals CPU with 3-realization pieces in 7-realization chunks.
+    #[test]
+    fn weights_uploaded_in_pieces_match_the_cpu() {
+        let Some(mut gpu) = test_backend(7) else {
+            return;
         };
-        gpu.piece_bytes = 3 * 4 * lattice.bonds.len() as u64;
-        let (a, b) = (Accumulator::new(&sc, grid), Accumulator::new(&sc, grid));
+        let t = small(16);
+        let job = t.job();
+        gpu.piece_bytes = 3 * 4 * t.lattice.bonds.len() as u64;
+        let (sc, grid) = (&t.sc, t.grid);
+        let (a, b) = (Accumulator::new(sc, grid), Accumulator::new(sc, grid));
         CpuBackend::new(1)
             .unwrap()
             .run(job, 0..16, &a, &|_| {})
@@ -1075,5 +1121,40 @@ mod tests {
         assert_eq!(a.realizations, 16);
         assert_eq!(a.right_counts, b.right_counts);
         assert_eq!(a.exits, b.exits);
+    }
+
+    /// A failure mid-run keeps what was merged, says how much, and leaves
+    /// the backend refusing further work instead of reusing unknown state.
+    #[test]
+    fn a_failure_keeps_the_merged_chunks_and_reports_them() {
+        let Some(mut gpu) = test_backend(5) else {
+            return;
+        };
+        let t = small(24);
+        gpu.fail_after_chunks = Some(2);
+        let acc = Accumulator::new(&t.sc, t.grid);
+        let done = std::sync::atomic::AtomicU64::new(0);
+        let err = gpu
+            .run(t.job(), 0..24, &acc, &|n| {
+                done.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
+            })
+            .unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, Error::Gpu(_)), "{msg}");
+        assert!(msg.contains("injected failure"), "{msg}");
+        assert!(msg.contains("10 of 24 realizations"), "{msg}");
+        assert_eq!(done.into_inner(), 10);
+        // The two merged chunks are realizations 0..10, exactly as on the CPU.
+        let cpu = Accumulator::new(&t.sc, t.grid);
+        CpuBackend::new(1)
+            .unwrap()
+            .run(t.job(), 0..10, &cpu, &|_| {})
+            .unwrap();
+        let (cpu, got) = (cpu.finish(), acc.finish());
+        assert_eq!(got.realizations + got.flagged.len() as u64, 10);
+        assert_eq!(cpu.right_counts, got.right_counts);
+        gpu.fail_after_chunks = None;
+        let again = gpu.run(t.job(), 0..24, &Accumulator::new(&t.sc, t.grid), &|_| {});
+        assert!(again.is_err_and(|e| e.to_string().contains("unusable")));
     }
 }
