@@ -9,7 +9,8 @@
 //! - `{"kind":"bench", ...}`: realizations_per_s, us_per_realization and the
 //!   time split (generate / upload / solve / wait / readback) per
 //!   configuration: the paper-scale lattice and L×L square8 lattices, GPU in
-//!   each memory variant that fits, plus the CPU path for comparison.
+//!   each memory variant that fits (host-generated weights) and with
+//!   device-generated weights, plus the CPU path for comparison.
 //!
 //! Options: `--adapter NAME` (substring; default: best hardware adapter),
 //! `--parity N` (realizations, default 256), `--seconds S` (target time per
@@ -213,6 +214,7 @@ fn gpu_bench(gpu: &mut GpuBackend, c: &Config, args: &Args, variant: &str) -> Re
         "adapter": gpu.adapter().name,
         "memory": variant,
         "in_workgroup": plan.as_ref().map(|p| p.in_workgroup),
+        "device_weights": plan.as_ref().map(|p| p.device_weights),
         "batch": batch,
         "delta": plan.as_ref().map(|p| p.delta),
         "nodes": c.lattice.nodes(),
@@ -255,9 +257,13 @@ fn run(args: &Args) -> Result<bool> {
     };
     let mut gpu = GpuBackend::new(&opts(MemoryVariant::Auto))?;
     let mut storage = GpuBackend::new(&opts(MemoryVariant::Storage))?;
+    // Stretch mode: Philox in the kernel, no weight upload.
+    let mut devw = GpuBackend::new(&opts(MemoryVariant::Auto))?;
+    devw.set_device_weights(true);
     if let Some(d) = args.delta {
-        gpu.set_delta_factor(d);
-        storage.set_delta_factor(d);
+        for b in [&mut gpu, &mut storage, &mut devw] {
+            b.set_delta_factor(d);
+        }
     }
     emit(json!({ "kind": "adapter", "adapter": gpu.adapter() }));
     let mut cpu = CpuBackend::new(0)?;
@@ -275,7 +281,11 @@ fn run(args: &Args) -> Result<bool> {
         let c = &configs[0];
         let n = args.parity;
         let (want, tc) = solve(&mut cpu, c, n)?;
-        for (name, b) in [("auto", &mut gpu), ("storage", &mut storage)] {
+        for (name, b) in [
+            ("auto", &mut gpu),
+            ("storage", &mut storage),
+            ("auto+device-weights", &mut devw),
+        ] {
             let (got, tg) = solve(b, c, n)?;
             let diff = same(&want, &got);
             ok &= diff.is_none();
@@ -300,6 +310,7 @@ fn run(args: &Args) -> Result<bool> {
         if gpu.plan().is_some_and(|p| p.in_workgroup) {
             gpu_bench(&mut storage, c, args, "storage")?;
         }
+        gpu_bench(&mut devw, c, args, "auto+device-weights")?;
         if args.cpu {
             cpu_bench(&mut cpu, c, args)?;
         }

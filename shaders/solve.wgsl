@@ -12,8 +12,10 @@
 // Rust mirrors: `Params` <-> `backend::gpu::layout::Params`,
 //               `RealizationResult` <-> `backend::gpu::layout::RealizationResult`.
 //
-// The memory variant (memory_workgroup.wgsl or memory_storage.wgsl) is
-// prepended by the host; it provides mem_bind, dist_*, act_* and sync.
+// The host prepends a memory variant (memory_workgroup.wgsl or
+// memory_storage.wgsl: mem_bind, dist_*, act_*, sync) and a weights source
+// (weights_host.wgsl or weights_device.wgsl: the `weights` binding and
+// weights_prepare).
 //
 // Determinism (docs gpu.md §5): distances are atomic<u32> bit patterns of
 // non-negative f32, whose integer order is the numeric order, so atomicMin
@@ -43,7 +45,18 @@ struct Params {
     off_cross_offsets: u32,
     off_cross_cells: u32,
     word_shift: u32,
+    // Device weights only: base costs (f32 bits) in `graph`, Philox key,
+    // first realization of the chunk (64-bit), noise amplitude (f32 bits),
+    // and a zero the compiler cannot see (blocks FMA contraction).
+    off_base_cost: u32,
+    key0: u32,
+    key1: u32,
+    first_lo: u32,
+    first_hi: u32,
+    delta_bits: u32,
+    zero: u32,
     _pad1: u32,
+    _pad2: u32,
 }
 
 struct RealizationResult {
@@ -75,7 +88,6 @@ override DELTA: f32 = 1.0;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> graph: array<u32>;
-@group(0) @binding(2) var<storage, read> weights: array<f32>;
 @group(0) @binding(3) var<storage, read_write> results: array<RealizationResult>;
 @group(0) @binding(4) var<storage, read_write> diff: array<atomic<u32>>;
 
@@ -198,6 +210,7 @@ fn main(
     for (var i = lid; i < 2u * words; i += WG_SIZE) {
         act_store(i, 0u);
     }
+    weights_prepare(lid, r, wbase);
     if lid == 0u {
         atomicStore(&far_min, BIG);
         atomicStore(&best_sink, BIG);

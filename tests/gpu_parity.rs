@@ -371,3 +371,36 @@ fn adapter_reports_are_consistent() {
         assert!(chosen.limits.max_compute_invocations_per_workgroup >= 256);
     }
 }
+
+#[test]
+fn device_generated_weights_match_the_cpu() {
+    // The stretch mode: Philox runs in the kernel, nothing is uploaded per
+    // chunk. Same ensembles as the CPU on every family, both variants.
+    for (kind, law, memory) in [
+        ("isotropic", "hydrostatic", MemoryVariant::Workgroup),
+        ("isotropic", "uniform", MemoryVariant::Storage),
+        ("triangular12", "hydrostatic", MemoryVariant::Workgroup),
+        ("square8", "uniform", MemoryVariant::Storage),
+    ] {
+        let Some(mut gpu) = backend(memory, Some(7)) else {
+            return;
+        };
+        gpu.set_device_weights(true);
+        let s = Setup::new(
+            &small(kind, law)
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
+        let cpu = cpu_result(&s, 0..24);
+        assert_nontrivial(&cpu, 24);
+        let got = gpu_result(&mut gpu, &s, 0..24);
+        assert!(gpu.plan().unwrap().device_weights);
+        assert_eq!(gpu.timings().generate_s, 0.0, "no host generation");
+        assert_same(
+            &cpu,
+            &got,
+            &format!("device weights, {kind}/{law}/{memory:?}"),
+        );
+    }
+}

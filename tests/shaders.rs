@@ -10,7 +10,8 @@ use naga::back::pipeline_constants::process_overrides;
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 use shearzone::backend::gpu::layout::{Params, RealizationResult};
 use shearzone::backend::gpu::{
-    MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL, SOLVE_WGSL, WORKGROUP_SIZE, shader_source,
+    MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL, SOLVE_WGSL, WEIGHTS_DEVICE_WGSL, WEIGHTS_HOST_WGSL,
+    WORKGROUP_SIZE, shader_source,
 };
 
 fn validate(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
@@ -25,7 +26,13 @@ fn validate(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
 #[test]
 fn every_shader_file_belongs_to_a_variant() {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/shaders");
-    let known = [SOLVE_WGSL, MEMORY_WORKGROUP_WGSL, MEMORY_STORAGE_WGSL];
+    let known = [
+        SOLVE_WGSL,
+        MEMORY_WORKGROUP_WGSL,
+        MEMORY_STORAGE_WGSL,
+        WEIGHTS_HOST_WGSL,
+        WEIGHTS_DEVICE_WGSL,
+    ];
     let mut seen = 0;
     for entry in std::fs::read_dir(dir).unwrap() {
         let path = entry.unwrap().path();
@@ -43,9 +50,11 @@ fn every_shader_file_belongs_to_a_variant() {
 }
 
 #[test]
-fn both_variants_validate_with_their_overrides() {
-    for in_workgroup in [true, false] {
-        let src = shader_source(in_workgroup);
+fn every_variant_validates_with_its_overrides() {
+    for (in_workgroup, device_weights) in
+        [(true, false), (false, false), (true, true), (false, true)]
+    {
+        let src = shader_source(in_workgroup, device_weights);
         let (module, info) = validate(&src);
         let mut constants = PipelineConstants::default();
         constants.insert("WG_SIZE".into(), f64::from(WORKGROUP_SIZE));
@@ -102,7 +111,7 @@ fn both_variants_validate_with_their_overrides() {
 #[test]
 fn an_unknown_override_is_rejected() {
     // Guards the test above: process_overrides really checks the names.
-    let (module, info) = validate(&shader_source(false));
+    let (module, info) = validate(&shader_source(false, true));
     let mut constants = PipelineConstants::default();
     constants.insert("NODES_CAP".to_string(), 1.0);
     assert!(process_overrides(&module, &info, None, &constants).is_err());
@@ -128,7 +137,7 @@ fn wgsl_layout(module: &naga::Module, name: &str) -> (Vec<(String, u32)>, u32) {
 
 #[test]
 fn params_mirror_has_the_wgsl_layout() {
-    let (module, _) = validate(&shader_source(true));
+    let (module, _) = validate(&shader_source(true, false));
     let (members, span) = wgsl_layout(&module, "Params");
     assert_eq!(span as usize, size_of::<Params>());
     let rust = [
@@ -147,7 +156,15 @@ fn params_mirror_has_the_wgsl_layout() {
         ("off_cross_offsets", offset_of!(Params, off_cross_offsets)),
         ("off_cross_cells", offset_of!(Params, off_cross_cells)),
         ("word_shift", offset_of!(Params, word_shift)),
+        ("off_base_cost", offset_of!(Params, off_base_cost)),
+        ("key0", offset_of!(Params, key0)),
+        ("key1", offset_of!(Params, key1)),
+        ("first_lo", offset_of!(Params, first_lo)),
+        ("first_hi", offset_of!(Params, first_hi)),
+        ("delta_bits", offset_of!(Params, delta_bits)),
+        ("zero", offset_of!(Params, zero)),
         ("_pad1", offset_of!(Params, _pad1)),
+        ("_pad2", offset_of!(Params, _pad2)),
     ];
     let rust: Vec<(String, u32)> = rust
         .iter()
@@ -158,7 +175,7 @@ fn params_mirror_has_the_wgsl_layout() {
 
 #[test]
 fn realization_result_mirror_has_the_wgsl_layout() {
-    let (module, _) = validate(&shader_source(false));
+    let (module, _) = validate(&shader_source(false, true));
     let (members, span) = wgsl_layout(&module, "RealizationResult");
     assert_eq!(span as usize, size_of::<RealizationResult>());
     let rust: Vec<(String, u32)> = [

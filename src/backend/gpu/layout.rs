@@ -48,8 +48,24 @@ pub struct Params {
     pub off_cross_cells: u32,
     /// log2(words): node v is bit v >> word_shift of word v & (words − 1).
     pub word_shift: u32,
+    /// Offset of the base cost of each bond (f32 bits; device weights).
+    pub off_base_cost: u32,
+    /// Philox key, low word (device weights).
+    pub key0: u32,
+    /// Philox key, high word.
+    pub key1: u32,
+    /// First realization of the chunk, low word (device weights).
+    pub first_lo: u32,
+    /// First realization of the chunk, high word.
+    pub first_hi: u32,
+    /// Noise amplitude Δ as f32 bits (device weights).
+    pub delta_bits: u32,
+    /// Always 0; the shader XORs with it to block FMA contraction.
+    pub zero: u32,
     /// Padding to a 16-byte multiple (uniform layout).
     pub _pad1: u32,
+    /// Padding.
+    pub _pad2: u32,
 }
 
 /// Mirror of WGSL `RealizationResult`: what one workgroup reports.
@@ -112,6 +128,7 @@ impl GraphImage {
         let sinks = u("sinks", lattice.sinks.len())?;
         let cells = u("cells", cells)?;
         let total = lattice.offsets.len()
+            + lattice.base_cost.len()
             + 2 * lattice.adj.len()
             + lattice.bonds.len()
             + lattice.sinks.len()
@@ -135,6 +152,10 @@ impl GraphImage {
         let off_sink_rank = section(&mut words, &mut lattice.sink_rank.iter().copied());
         let off_cross_offsets = section(&mut words, &mut crossings.offsets.iter().copied());
         let off_cross_cells = section(&mut words, &mut crossings.cells.iter().copied());
+        let off_base_cost = section(
+            &mut words,
+            &mut lattice.base_cost.iter().map(|c| c.to_bits()),
+        );
         Ok(GraphImage {
             words,
             params: Params {
@@ -144,6 +165,14 @@ impl GraphImage {
                 source: lattice.source,
                 words: bitmap_words(nodes),
                 word_shift: bitmap_words(nodes).trailing_zeros(),
+                off_base_cost,
+                key0: 0,
+                key1: 0,
+                first_lo: 0,
+                first_hi: 0,
+                delta_bits: 0,
+                zero: 0,
+                _pad2: 0,
                 count: 0,
                 cells,
                 off_offsets,
@@ -166,12 +195,15 @@ mod tests {
 
     #[test]
     fn params_layout_matches_the_wgsl_struct() {
-        assert_eq!(size_of::<Params>(), 64);
+        assert_eq!(size_of::<Params>(), 96);
         assert_eq!(offset_of!(Params, nodes), 0);
         assert_eq!(offset_of!(Params, count), 20);
         assert_eq!(offset_of!(Params, off_offsets), 28);
         assert_eq!(offset_of!(Params, off_cross_cells), 52);
-        assert_eq!(offset_of!(Params, _pad1), 60);
+        assert_eq!(offset_of!(Params, word_shift), 56);
+        assert_eq!(offset_of!(Params, off_base_cost), 60);
+        assert_eq!(offset_of!(Params, zero), 84);
+        assert_eq!(offset_of!(Params, _pad2), 92);
     }
 
     #[test]
