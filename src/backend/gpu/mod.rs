@@ -17,6 +17,14 @@
 //! atomics. Two chunk slots are in flight: the host generates and uploads
 //! chunk i+1 while the device solves chunk i, and reads back only the small
 //! results and the differences of finished chunks.
+//!
+//! Optional mode ([`GpuBackend::set_device_weights`]): the kernel runs the
+//! same Philox generator itself (`shaders/weights_device.wgsl`), so nothing
+//! is uploaded per chunk; a test checks the weights bit for bit.
+//!
+//! Known limit: a run covers one lattice, so with random lattices redrawn
+//! every K realizations a chunk holds at most K realizations (chunk buffers
+//! are reused across lattices; the graph is re-uploaded).
 
 pub mod adapter;
 pub mod layout;
@@ -570,8 +578,21 @@ impl GpuBackend {
         };
         self.pipeline(key)?;
 
-        // Drop the old lattice's buffers before allocating the new ones.
-        self.prepared = None;
+        // Chunk buffers are reused across lattices when they are large
+        // enough (random lattices are redrawn every few hundred
+        // realizations and differ by a few nodes); otherwise the old ones
+        // are dropped before the new ones are allocated.
+        let reuse = self.prepared.take().filter(|old| {
+            let o = &old.plan;
+            let s = &old.slots[0];
+            let n = u64::from(batch);
+            o.in_workgroup == in_workgroup
+                && o.device_weights == device_weights
+                && o.batch == batch
+                && old.image.params.cells == p.cells
+                && s.weights.size() >= n * per_weights
+                && s.scratch.as_ref().map_or(0, |b| b.size()) >= n * per_scratch
+        });
         let graph_words = &image.words;
         let (graph, slots) = self.scoped("allocating GPU buffers", || {
             use wgpu::util::DeviceExt;
@@ -586,9 +607,25 @@ impl GpuBackend {
                     }),
                     usage: wgpu::BufferUsages::STORAGE,
                 });
-            let slots: Vec<Slot> = (0..SLOTS)
-                .map(|_| self.slot(&graph, p, batch, in_workgroup, device_weights))
-                .collect();
+            let slots: Vec<Slot> = match reuse {
+                Some(old) => old
+                    .slots
+                    .into_iter()
+                    .map(|mut s| {
+                        s.bind_group = self.bind_group(
+                            &graph,
+                            [&s.params, &s.weights, &s.results, &s.diff],
+                            s.scratch.as_ref(),
+                            in_workgroup,
+                            device_weights,
+                        );
+                        s
+                    })
+                    .collect(),
+                None => (0..SLOTS)
+                    .map(|_| self.slot(&graph, p, batch, in_workgroup, device_weights))
+                    .collect(),
+            };
             (graph, slots)
         })?;
         self.timings.setup_s += t0.elapsed().as_secs_f64();
@@ -607,6 +644,37 @@ impl GpuBackend {
             slots,
         });
         Ok(())
+    }
+
+    /// The solve bind group over `graph` and a slot's buffers
+    /// (params, weights, results, diff; scratch for the storage variant).
+    fn bind_group(
+        &self,
+        graph: &wgpu::Buffer,
+        [params, weights, results, diff]: [&wgpu::Buffer; 4],
+        scratch: Option<&wgpu::Buffer>,
+        in_workgroup: bool,
+        device_weights: bool,
+    ) -> wgpu::BindGroup {
+        let mut entries: Vec<wgpu::BindGroupEntry<'_>> = [params, graph, weights, results, diff]
+            .into_iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        if let Some(s) = scratch {
+            entries.push(wgpu::BindGroupEntry {
+                binding: 5,
+                resource: s.as_entire_binding(),
+            });
+        }
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("shearzone solve"),
+            layout: &self.layouts[layout_index(in_workgroup, device_weights)],
+            entries: &entries,
+        })
     }
 
     fn slot(
@@ -660,42 +728,13 @@ impl GpuBackend {
             stamps_at + 16,
             U::MAP_READ | U::COPY_DST,
         );
-        fn whole(b: &wgpu::Buffer) -> wgpu::BindingResource<'_> {
-            b.as_entire_binding()
-        }
-        let mut entries = vec![
-            wgpu::BindGroupEntry {
-                binding: 0,
-                resource: whole(&params),
-            },
-            wgpu::BindGroupEntry {
-                binding: 1,
-                resource: whole(graph),
-            },
-            wgpu::BindGroupEntry {
-                binding: 2,
-                resource: whole(&weights),
-            },
-            wgpu::BindGroupEntry {
-                binding: 3,
-                resource: whole(&results),
-            },
-            wgpu::BindGroupEntry {
-                binding: 4,
-                resource: whole(&diff),
-            },
-        ];
-        if let Some(s) = &scratch {
-            entries.push(wgpu::BindGroupEntry {
-                binding: 5,
-                resource: whole(s),
-            });
-        }
-        let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("shearzone solve"),
-            layout: &self.layouts[layout_index(in_workgroup, device_weights)],
-            entries: &entries,
-        });
+        let bind_group = self.bind_group(
+            graph,
+            [&params, &weights, &results, &diff],
+            scratch.as_ref(),
+            in_workgroup,
+            device_weights,
+        );
         Slot {
             params,
             weights,
@@ -1217,6 +1256,55 @@ mod tests {
                 first + j as u64
             );
         }
+    }
+
+    /// Lattices of similar size reuse the chunk buffers (only the graph and
+    /// bind groups change) and still match the CPU.
+    #[test]
+    fn similar_lattices_reuse_chunk_buffers_and_match_the_cpu() {
+        let Some(mut gpu) = test_backend(7) else {
+            return;
+        };
+        let o: Vec<String> = [
+            "cell.width_cm=1.2",
+            "cell.height_cm=1.0",
+            "ensemble.realizations=14",
+            "ensemble.batches=2",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let sc = Scenario::preset("refraction", &o).unwrap();
+        let grid = Grid::new(&sc);
+        let medium = Medium::new(&sc);
+        let draws = [1, 0, 1, 0].map(|i| Lattice::build(&sc, i));
+        assert_ne!(draws[0].pos, draws[1].pos);
+        let mut reused = 0;
+        let mut last: Option<wgpu::Buffer> = None;
+        for lattice in &draws {
+            let crossings = Crossings::new(lattice, &grid);
+            let job = Job {
+                lattice,
+                crossings: &crossings,
+                medium: &medium,
+            };
+            let (a, b) = (Accumulator::new(&sc, grid), Accumulator::new(&sc, grid));
+            CpuBackend::new(1)
+                .unwrap()
+                .run(job, 0..14, &a, &|_| {})
+                .unwrap();
+            gpu.run(job, 0..14, &b, &|_| {}).unwrap();
+            let (a, b) = (a.finish(), b.finish());
+            assert_eq!(a.right_counts, b.right_counts);
+            assert_eq!(a.exits, b.exits);
+            let w = gpu.prepared.as_ref().unwrap().slots[0].weights.clone();
+            reused += usize::from(last.as_ref() == Some(&w));
+            last = Some(w);
+        }
+        assert!(
+            reused >= 1,
+            "the larger draw's buffers serve the smaller one"
+        );
     }
 
     /// A failure mid-run keeps what was merged, says how much, and leaves
