@@ -41,6 +41,9 @@ pub struct BenchReport {
     pub realizations_per_s: f64,
     /// Time per realization (µs).
     pub us_per_realization: f64,
+    /// Backend facts (GPU: adapter, plan, time split between generation,
+    /// upload, solve and readback, GPU memory); `null` for the CPU.
+    pub details: serde_json::Value,
 }
 
 /// A scenario whose lattice is `nx` × `ny` nodes of `kind` (square or
@@ -90,6 +93,7 @@ pub fn bench(
     let warm = Accumulator::new(&sc, grid);
     backend.run(job, 0..(realizations / 20).clamp(1, 64), &warm, &tick)?;
     let acc = Accumulator::new(&sc, grid);
+    backend.reset_timings();
     let start = Instant::now();
     backend.run(job, 0..sc.ensemble.realizations, &acc, &tick)?;
     let seconds = start.elapsed().as_secs_f64();
@@ -106,5 +110,6 @@ pub fn bench(
         seconds,
         realizations_per_s: n as f64 / seconds,
         us_per_realization: seconds * 1e6 / n as f64,
+        details: backend.details(),
     })
 }

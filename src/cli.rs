@@ -139,6 +139,12 @@ pub enum Command {
         #[command(flatten)]
         engine: EngineArgs,
     },
+    /// List the GPU adapters wgpu can see, with their key limits.
+    Devices {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// List the built-in scenarios, or print one as TOML.
     Presets {
         /// `show NAME` prints the preset.

@@ -234,6 +234,34 @@ fn dispatch(cli: Cli) -> Result<()> {
             println!("-> {}", out.display());
             Ok(())
         }
+        Command::Devices { json } => {
+            let list = shearzone::backend::gpu::list_adapters();
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&list)
+                        .map_err(|e| Error::Runtime(e.to_string()))?
+                );
+            } else if list.is_empty() {
+                println!("no GPU adapters found (is a Vulkan driver installed?)");
+            } else {
+                for a in &list {
+                    let l = &a.limits;
+                    println!("{}", a.short());
+                    println!(
+                        "    workgroup storage {} B, storage binding {} MiB, max buffer {} MiB, \
+                         {} invocations/workgroup, {} workgroups/dim, timestamps {}",
+                        l.max_compute_workgroup_storage_size,
+                        l.max_storage_buffer_binding_size >> 20,
+                        l.max_buffer_size >> 20,
+                        l.max_compute_invocations_per_workgroup,
+                        l.max_compute_workgroups_per_dimension,
+                        a.timestamp_query
+                    );
+                }
+            }
+            Ok(())
+        }
         Command::Presets { action } => {
             match action {
                 None => {

@@ -480,3 +480,68 @@ fn figure_fig5_writes_both_panels() {
     assert!(v[0]["top_center_cm"].as_f64().unwrap() > 0.5);
     assert!(v[1]["top_center_cm"].as_f64().unwrap() < -0.9);
 }
+
+#[test]
+fn gpu_run_writes_the_same_bytes_as_the_cpu_run() {
+    if shearzone::backend::gpu::list_adapters().is_empty() {
+        assert!(
+            std::env::var_os("SHEARZONE_REQUIRE_GPU").is_none_or(|v| v != "1"),
+            "SHEARZONE_REQUIRE_GPU=1 but no GPU adapter was found"
+        );
+        eprintln!("skipping: no GPU adapter (install a Vulkan driver, e.g. mesa-vulkan-drivers)");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    // An empty filter matches every adapter, software ones included.
+    let adapter = std::env::var("SHEARZONE_ADAPTER").unwrap_or_default();
+    let mut outs = Vec::new();
+    for backend in ["cpu", "gpu"] {
+        let out = tmp.path().join(backend);
+        let mut args = vec![
+            "run",
+            "--preset",
+            "refraction",
+            "--quiet",
+            "--backend",
+            backend,
+        ];
+        args.extend_from_slice(&[
+            "--set",
+            "ensemble.realizations=30",
+            "--set",
+            "ensemble.batches=4",
+            "--set",
+            "lattice.redraw_every=13",
+            "--set",
+            "cell.height_cm=2.0",
+        ]);
+        if backend == "gpu" {
+            args.extend_from_slice(&["--adapter", adapter.as_str()]);
+        }
+        args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+        let o = shearzone(&args);
+        assert!(
+            o.status.success(),
+            "{backend}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        outs.push(out);
+    }
+    for f in [
+        "counts.npy",
+        "batch_counts.npy",
+        "exits.npy",
+        "exit_histogram.npy",
+        "strain.npy",
+    ] {
+        assert_eq!(
+            std::fs::read(outs[0].join(f)).unwrap(),
+            std::fs::read(outs[1].join(f)).unwrap(),
+            "{f} differs between cpu and gpu"
+        );
+    }
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(outs[1].join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["backend"], "gpu");
+    assert!(s["backend_info"]["adapter"]["name"].is_string());
+}

@@ -14,7 +14,8 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::analysis::{Analysis, analyse};
-use crate::backend::{Backend, CpuBackend, Job};
+use crate::backend::gpu::hardware_adapter_available;
+use crate::backend::{Backend, CpuBackend, GpuBackend, GpuOptions, Job};
 use crate::continuum::ContinuumSolution;
 use crate::ensemble::{Accumulator, EnsembleResult};
 use crate::error::{Error, Result};
@@ -40,28 +41,48 @@ pub enum BackendChoice {
     Gpu,
 }
 
-/// Opens the backend the user asked for. Under `auto` a notice on stderr says
-/// which one was chosen and why.
+/// Opens the backend the user asked for. `gpu` fails with a clear error when
+/// no adapter can be opened; `auto` takes a hardware GPU (or the adapter named
+/// by `adapter`) when one opens, else the CPU, and says on stderr which it
+/// chose and why.
 pub fn open_backend(
     choice: BackendChoice,
     threads: usize,
-    _adapter: Option<&str>,
+    adapter: Option<&str>,
     quiet: bool,
 ) -> Result<Box<dyn Backend>> {
+    let gpu_opts = GpuOptions {
+        adapter: adapter.map(str::to_owned),
+        ..GpuOptions::default()
+    };
     match choice {
         BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(threads)?)),
-        BackendChoice::Gpu => Err(Error::Runtime(
-            "the GPU backend is not built yet; use --backend cpu".into(),
-        )),
+        BackendChoice::Gpu => Ok(Box::new(GpuBackend::new(&gpu_opts)?)),
         BackendChoice::Auto => {
-            let b = CpuBackend::new(threads)?;
-            if !quiet {
-                eprintln!(
-                    "backend auto: using {} (no GPU backend in this build)",
-                    b.describe()
-                );
+            let tried = if adapter.is_some() || hardware_adapter_available() {
+                Some(GpuBackend::new(&gpu_opts))
+            } else {
+                None
+            };
+            match tried {
+                Some(Ok(g)) => {
+                    if !quiet {
+                        eprintln!("backend auto: using {}", g.describe());
+                    }
+                    Ok(Box::new(g))
+                }
+                other => {
+                    let cpu = CpuBackend::new(threads)?;
+                    if !quiet {
+                        let why = match other {
+                            Some(Err(e)) => format!("the GPU could not be opened: {e}"),
+                            _ => "no hardware GPU adapter found".into(),
+                        };
+                        eprintln!("backend auto: using {} ({why})", cpu.describe());
+                    }
+                    Ok(Box::new(cpu))
+                }
             }
-            Ok(Box::new(b))
         }
     }
 }
@@ -235,6 +256,7 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
         realizations: ensemble.realizations,
         backend: backend.name(),
         backend_detail: backend.describe(),
+        backend_info: backend.details(),
         threads: backend.threads(),
         lattice: LatticeSummary {
             kind: sc.lattice.kind.name(),

@@ -39,6 +39,15 @@ pub trait Backend {
     /// Host threads used.
     fn threads(&self) -> usize;
 
+    /// Backend-specific facts for reports (adapter, plan, timing split,
+    /// memory); `null` when there are none.
+    fn details(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
+
+    /// Forgets accumulated timings (before a timed benchmark run).
+    fn reset_timings(&mut self) {}
+
     /// Solves realizations `range` of `job` and merges them into `acc`.
     /// `progress` is called with the number of realizations just finished.
     fn run(

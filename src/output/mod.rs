@@ -59,6 +59,9 @@ pub struct Summary {
     pub backend: &'static str,
     /// Backend description (solver, adapter).
     pub backend_detail: String,
+    /// Backend facts: for the GPU the adapter, the plan, the timing split and
+    /// the GPU memory used; `null` for the CPU.
+    pub backend_info: serde_json::Value,
     /// Host threads.
     pub threads: usize,
     /// Lattice facts.

@@ -1066,6 +1066,19 @@ impl Backend for GpuBackend {
         "gpu"
     }
 
+    fn details(&self) -> serde_json::Value {
+        serde_json::json!({
+            "adapter": self.report,
+            "plan": self.plan(),
+            "timings": self.timings,
+            "gpu_memory_bytes": self.memory_bytes(),
+        })
+    }
+
+    fn reset_timings(&mut self) {
+        GpuBackend::reset_timings(self);
+    }
+
     fn threads(&self) -> usize {
         rayon::current_num_threads()
     }
