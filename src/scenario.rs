@@ -242,9 +242,11 @@ pub struct LatticeSpec {
     /// Lattice spacing a (cm); the isotropic lattice has point density 1/a².
     #[serde(default = "default_spacing")]
     pub spacing_cm: f64,
-    /// Draw a new random point set every this many realizations (isotropic only).
-    #[serde(default = "default_redraw")]
-    pub redraw_every: u64,
+    /// Draw a new random point set every this many realizations (isotropic
+    /// only). Default: max(200, N/100), so that small ensembles average over
+    /// many point sets and large ones do not spend their time triangulating.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub redraw_every: Option<u64>,
 }
 
 fn default_kind() -> LatticeKind {
@@ -253,16 +255,13 @@ fn default_kind() -> LatticeKind {
 fn default_spacing() -> f64 {
     0.05
 }
-fn default_redraw() -> u64 {
-    200
-}
 
 impl Default for LatticeSpec {
     fn default() -> Self {
         LatticeSpec {
             kind: default_kind(),
             spacing_cm: default_spacing(),
-            redraw_every: default_redraw(),
+            redraw_every: None,
         }
     }
 }
@@ -547,6 +546,14 @@ impl Scenario {
         out
     }
 
+    /// Realizations per point set: `lattice.redraw_every`, or by default
+    /// max(200, N/100).
+    pub fn redraw_every(&self) -> u64 {
+        self.lattice
+            .redraw_every
+            .unwrap_or_else(|| (self.ensemble.realizations / 100).max(200))
+    }
+
     /// Number of evaluation-grid columns (across y) and rows (along z).
     pub fn grid_shape(&self) -> (usize, usize) {
         let ny = (self.cell.width_cm / self.grid.cell_cm).round().max(1.0) as usize;
@@ -696,7 +703,7 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             ),
         ));
     }
-    if lat.redraw_every == 0 {
+    if lat.redraw_every == Some(0) {
         return Err(Error::scenario(
             "lattice.redraw_every",
             0,

@@ -129,7 +129,7 @@ pub fn run_ensemble(
     let per_lattice = if Lattice::is_fixed(sc.lattice.kind) {
         n
     } else {
-        sc.lattice.redraw_every
+        sc.redraw_every()
     };
     let lattices = n.div_ceil(per_lattice);
     let tick = |k: u64| progress.inc(k);
