@@ -44,24 +44,15 @@ pub enum Command {
         /// Master seed (overrides ensemble.seed).
         #[arg(long)]
         seed: Option<u64>,
-        /// Backend.
-        #[arg(long, value_enum, default_value_t = BackendChoice::Auto)]
-        backend: BackendChoice,
-        /// GPU adapter whose name contains this text (e.g. llvmpipe).
-        #[arg(long)]
-        adapter: Option<String>,
-        /// Host threads (default: all cores).
-        #[arg(long, default_value_t = 0)]
-        threads: usize,
         /// Output directory (default: results/<scenario name>).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Replace a non-empty output directory.
         #[arg(long)]
         force: bool,
-        /// No progress bar, no notices.
-        #[arg(long)]
-        quiet: bool,
+        /// Backend, adapter, threads, quiet.
+        #[command(flatten)]
+        engine: EngineArgs,
     },
     /// The noise-free (continuum) zone of a scenario: exit, angles, path.
     Continuum {
@@ -171,6 +162,9 @@ pub enum Command {
         /// Host threads; a comma-separated list runs each (e.g. 1,2).
         #[arg(long, value_delimiter = ',', default_value = "0")]
         threads: Vec<usize>,
+        /// GPU: generate the bond weights in the kernel instead of uploading.
+        #[arg(long)]
+        device_weights: bool,
         /// Realizations to time.
         #[arg(long, default_value_t = 2000)]
         realizations: u64,
@@ -192,9 +186,26 @@ pub struct EngineArgs {
     /// Host threads (default: all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// GPU: generate the bond weights in the kernel (same Philox, same bits)
+    /// instead of uploading them from the host.
+    #[arg(long)]
+    pub device_weights: bool,
     /// No progress bar, no notices.
     #[arg(long)]
     pub quiet: bool,
+}
+
+impl EngineArgs {
+    /// The backend these flags ask for.
+    pub fn spec(&self) -> crate::app::EngineSpec {
+        crate::app::EngineSpec {
+            choice: self.backend,
+            threads: self.threads,
+            adapter: self.adapter.clone(),
+            device_weights: self.device_weights,
+            quiet: self.quiet,
+        }
+    }
 }
 
 /// Figures that `shearzone figure` can make.

@@ -52,13 +52,11 @@ fn dispatch(cli: Cli) -> Result<()> {
             scenario,
             realizations,
             seed,
-            backend,
-            adapter,
-            threads,
             out,
             force,
-            quiet,
+            engine,
         } => {
+            let quiet = engine.quiet;
             let mut extra = Vec::new();
             if let Some(n) = realizations {
                 extra.push(format!("ensemble.realizations={n}"));
@@ -79,11 +77,8 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             let out = out.unwrap_or_else(|| PathBuf::from("results").join(&sc.name));
             let opts = RunOptions {
-                backend,
-                threads,
-                adapter,
+                engine: engine.spec(),
                 force,
-                quiet,
             };
             let (_, s) = app::run(&sc, &out, &opts)?;
             println!(
@@ -292,6 +287,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             backend,
             adapter,
             threads,
+            device_weights,
             realizations,
             json,
         } => {
@@ -330,7 +326,13 @@ fn dispatch(cli: Cli) -> Result<()> {
             for (label, sc) in &configs {
                 for &b in backends {
                     for &t in &threads {
-                        let mut be = app::open_backend(b, t, adapter.as_deref(), true)?;
+                        let mut be = app::open_backend(&app::EngineSpec {
+                            choice: b,
+                            threads: t,
+                            adapter: adapter.clone(),
+                            device_weights,
+                            quiet: true,
+                        })?;
                         let r = bench(label, sc, be.as_mut(), realizations)?;
                         if json {
                             println!(
@@ -359,12 +361,7 @@ fn dispatch(cli: Cli) -> Result<()> {
 }
 
 fn open(engine: &EngineArgs) -> Result<Box<dyn shearzone::backend::Backend>> {
-    app::open_backend(
-        engine.backend,
-        engine.threads,
-        engine.adapter.as_deref(),
-        engine.quiet,
-    )
+    app::open_backend(&engine.spec())
 }
 
 fn parse_size(s: &str) -> Result<(usize, usize)> {

@@ -495,8 +495,12 @@ fn gpu_run_writes_the_same_bytes_as_the_cpu_run() {
     // An empty filter matches every adapter, software ones included.
     let adapter = std::env::var("SHEARZONE_ADAPTER").unwrap_or_default();
     let mut outs = Vec::new();
-    for backend in ["cpu", "gpu"] {
-        let out = tmp.path().join(backend);
+    for (name, backend) in [
+        ("cpu", "cpu"),
+        ("gpu", "gpu"),
+        ("gpu-device-weights", "gpu"),
+    ] {
+        let out = tmp.path().join(name);
         let mut args = vec![
             "run",
             "--preset",
@@ -517,6 +521,9 @@ fn gpu_run_writes_the_same_bytes_as_the_cpu_run() {
         ]);
         if backend == "gpu" {
             args.extend_from_slice(&["--adapter", adapter.as_str()]);
+        }
+        if name == "gpu-device-weights" {
+            args.push("--device-weights");
         }
         args.extend_from_slice(&["--out", out.to_str().unwrap()]);
         let o = shearzone(&args);

@@ -31,9 +31,10 @@ use crate::refraction::{InterfaceReport, measure, prediction};
 use crate::scenario::Scenario;
 
 /// Which backend the user asked for.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum BackendChoice {
     /// A hardware GPU when there is one, else the CPU.
+    #[default]
     Auto,
     /// CPU Dijkstra on all (or `--threads`) cores.
     Cpu,
@@ -41,39 +42,49 @@ pub enum BackendChoice {
     Gpu,
 }
 
+/// How to open a backend.
+#[derive(Clone, Debug, Default)]
+pub struct EngineSpec {
+    /// Which backend.
+    pub choice: BackendChoice,
+    /// Host threads (0 = all cores).
+    pub threads: usize,
+    /// GPU adapter name filter.
+    pub adapter: Option<String>,
+    /// GPU: generate the bond weights in the kernel instead of uploading them.
+    pub device_weights: bool,
+    /// No notices.
+    pub quiet: bool,
+}
+
 /// Opens the backend the user asked for. `gpu` fails with a clear error when
 /// no adapter can be opened; `auto` takes a hardware GPU (or the adapter named
 /// by `adapter`) when one opens, else the CPU, and says on stderr which it
 /// chose and why.
-pub fn open_backend(
-    choice: BackendChoice,
-    threads: usize,
-    adapter: Option<&str>,
-    quiet: bool,
-) -> Result<Box<dyn Backend>> {
-    let gpu_opts = GpuOptions {
-        adapter: adapter.map(str::to_owned),
-        ..GpuOptions::default()
+pub fn open_backend(spec: &EngineSpec) -> Result<Box<dyn Backend>> {
+    let gpu = || -> Result<GpuBackend> {
+        let mut g = GpuBackend::new(&GpuOptions {
+            adapter: spec.adapter.clone(),
+            ..GpuOptions::default()
+        })?;
+        g.set_device_weights(spec.device_weights);
+        Ok(g)
     };
-    match choice {
-        BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(threads)?)),
-        BackendChoice::Gpu => Ok(Box::new(GpuBackend::new(&gpu_opts)?)),
+    match spec.choice {
+        BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(spec.threads)?)),
+        BackendChoice::Gpu => Ok(Box::new(gpu()?)),
         BackendChoice::Auto => {
-            let tried = if adapter.is_some() || hardware_adapter_available() {
-                Some(GpuBackend::new(&gpu_opts))
-            } else {
-                None
-            };
+            let tried = (spec.adapter.is_some() || hardware_adapter_available()).then(gpu);
             match tried {
                 Some(Ok(g)) => {
-                    if !quiet {
+                    if !spec.quiet {
                         eprintln!("backend auto: using {}", g.describe());
                     }
                     Ok(Box::new(g))
                 }
                 other => {
-                    let cpu = CpuBackend::new(threads)?;
-                    if !quiet {
+                    let cpu = CpuBackend::new(spec.threads)?;
+                    if !spec.quiet {
                         let why = match other {
                             Some(Err(e)) => format!("the GPU could not be opened: {e}"),
                             _ => "no hardware GPU adapter found".into(),
@@ -187,16 +198,10 @@ pub fn progress_bar(total: u64, quiet: bool) -> ProgressBar {
 /// Options of `shearzone run`.
 #[derive(Clone, Debug)]
 pub struct RunOptions {
-    /// Backend choice.
-    pub backend: BackendChoice,
-    /// Host threads (0 = all cores).
-    pub threads: usize,
-    /// GPU adapter name filter.
-    pub adapter: Option<String>,
+    /// Backend to open.
+    pub engine: EngineSpec,
     /// Replace an existing output directory.
     pub force: bool,
-    /// No progress bar or notices.
-    pub quiet: bool,
 }
 
 /// An ensemble with everything measured on it.
@@ -299,17 +304,13 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
 pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<(Measured, Summary)> {
     // Refuse before the (possibly long) run, and again before the rename.
     check_target(out, opts.force)?;
-    let mut backend = open_backend(
-        opts.backend,
-        opts.threads,
-        opts.adapter.as_deref(),
-        opts.quiet,
-    )?;
-    let pb = progress_bar(sc.ensemble.realizations, opts.quiet);
+    let quiet = opts.engine.quiet;
+    let mut backend = open_backend(&opts.engine)?;
+    let pb = progress_bar(sc.ensemble.realizations, quiet);
     let m = measure_run(sc, backend.as_mut(), &pb)?;
     pb.finish_and_clear();
     let summary = summarize(sc, backend.as_ref(), &m);
-    if !m.ensemble.flagged.is_empty() && !opts.quiet {
+    if !m.ensemble.flagged.is_empty() && !quiet {
         eprintln!(
             "warning: {} realization(s) had no traceable path and were left out (see summary.json)",
             m.ensemble.flagged.len()

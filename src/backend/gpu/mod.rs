@@ -4,7 +4,7 @@
 //! Input: a [`Job`] (lattice, crossing table, medium) and a realization
 //! range. Output: the same integers in the [`Accumulator`] as the CPU
 //! backend adds — crossing differences per batch, exits and flagged
-//! realizations — bit for bit (docs/gpu.md §5 explains why that holds).
+//! realizations — bit for bit (the design notes, gpu.md §5, explain why that holds).
 //!
 //! Per lattice the host packs the graph and crossing table into one
 //! read-only buffer (uploaded once), picks the memory variant (distances in
@@ -92,7 +92,7 @@ const MAX_AUTO_BATCH: u64 = 1 << 16;
 /// Host bytes of weights generated before they are handed to the driver:
 /// bounds the host buffer independently of the chunk size.
 const HOST_PIECE_BYTES: u64 = 64 << 20;
-/// Δ ≈ this many mean bond costs (docs/gpu.md §1.1: 1–2 w̄ is the sweet spot).
+/// Δ ≈ this many mean bond costs (gpu.md §1.1 of the design notes: 1–2 w̄ is the sweet spot).
 pub const DEFAULT_DELTA_FACTOR: f64 = 2.0;
 /// Workgroup arrays are sized in steps of this many nodes, so that random
 /// lattices of similar size share one compiled pipeline.
