@@ -135,10 +135,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             force,
             engine,
         } => {
-            let extra: Vec<String> = realizations
-                .map(|n| vec![format!("ensemble.realizations={n}")])
-                .unwrap_or_default();
-            let sc = load(&scenario, &extra)?;
+            let sc = load(&scenario, &realizations_override(realizations))?;
             let spec = SweepSpec {
                 param,
                 values: parse_values(&values)?,
@@ -150,9 +147,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             shearzone::output::check_target(&out, force)?;
             let mut backend = open(&engine)?;
             let rows = run_sweep(&sc, &spec, backend.as_mut(), engine.quiet)?;
-            let ratio = shearzone::refraction::continuum_cell(&sc)
-                .filter(|c| c.interface.is_some())
-                .map(|c| c.mu_below.max(c.mu_above) / c.mu_below.min(c.mu_above));
+            let ratio = shearzone::refraction::friction_ratio(&sc);
             write_sweep(&out, force, &spec, ratio, &rows)?;
             for r in &rows {
                 println!(
@@ -177,10 +172,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             realizations,
             engine,
         } => {
-            let extra: Vec<String> = realizations
-                .map(|n| vec![format!("ensemble.realizations={n}")])
-                .unwrap_or_default();
-            let sc = load(&scenario, &extra)?;
+            let sc = load(&scenario, &realizations_override(realizations))?;
             let mut backend = open(&engine)?;
             let cal = shearzone::app::calibrate::calibrate(
                 &sc,
@@ -358,6 +350,12 @@ fn dispatch(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// `--realizations N` as a scenario override.
+fn realizations_override(n: Option<u64>) -> Vec<String> {
+    n.map(|n| vec![format!("ensemble.realizations={n}")])
+        .unwrap_or_default()
 }
 
 fn open(engine: &EngineArgs) -> Result<Box<dyn shearzone::backend::Backend>> {

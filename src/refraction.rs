@@ -62,6 +62,19 @@ pub fn continuum_cell(sc: &Scenario) -> Option<ContinuumCell> {
     })
 }
 
+/// μ_split / μ_far: the Snell ratio sin α / sin β a refracted zone obeys
+/// (the split's side of the interface over the other side).
+pub fn friction_ratio(sc: &Scenario) -> Option<f64> {
+    let cell = continuum_cell(sc)?;
+    let i = cell.interface?;
+    let below = half_plane_g(i.phi_deg, i.surface_y, cell.height, cell.split_y, 0.0) < 0.0;
+    Some(if below {
+        cell.mu_below / cell.mu_above
+    } else {
+        cell.mu_above / cell.mu_below
+    })
+}
+
 /// The noise-free solution in the scenario's own (possibly mirrored) frame.
 pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
     let cell = continuum_cell(sc)?;

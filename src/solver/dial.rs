@@ -41,10 +41,12 @@ impl Solver for Dial {
         let n = lattice.nodes();
         self.dist.clear();
         self.dist.resize(n, UNREACHED);
-        let (wmin, wmax) = weights
-            .iter()
-            .fold((f32::INFINITY, 0f32), |(a, b), &w| (a.min(w), b.max(w)));
-        if !(wmin > 0.0 && wmax.is_finite()) {
+        // Positive f32 order like their bits, and integer min/max vectorises.
+        let (lo, hi) = weights.iter().fold((u32::MAX, 0u32), |(a, b), &w| {
+            (a.min(w.to_bits()), b.max(w.to_bits()))
+        });
+        let (wmin, wmax) = (f32::from_bits(lo), f32::from_bits(hi));
+        if weights.is_empty() || !(wmin > 0.0 && wmax.is_finite()) {
             // Degenerate (no bonds): only the source is reached.
             if n > 0 {
                 self.dist[lattice.source as usize] = 0;
@@ -52,11 +54,13 @@ impl Solver for Dial {
             return &self.dist;
         }
         let mut delta = wmin;
-        let mut ring_len = (wmax / delta).ceil() as usize + 2;
+        // A power of two, so that the ring index is a mask, not a division.
+        let mut ring_len = ((wmax / delta).ceil() as usize + 2).next_power_of_two();
         if ring_len > MAX_RING {
             delta = wmax / (MAX_RING - 2) as f32;
             ring_len = MAX_RING;
         }
+        let mask = ring_len as u64 - 1;
         let inv = 1.0 / delta;
         if self.ring.len() < ring_len {
             self.ring.resize_with(ring_len, Vec::new);
@@ -77,7 +81,7 @@ impl Solver for Dial {
         let mut cur = 0u64;
         let mut found = false;
         while pending > 0 {
-            let slot = (cur % ring_len as u64) as usize;
+            let slot = (cur & mask) as usize;
             if self.ring[slot].is_empty() {
                 if found {
                     break;
@@ -107,7 +111,7 @@ impl Solver for Dial {
                     if nd < *slot_d {
                         *slot_d = nd;
                         let b = bucket(nd);
-                        self.ring[(b % ring_len as u64) as usize].push(a.node);
+                        self.ring[(b & mask) as usize].push(a.node);
                         pending += 1;
                     }
                 }
