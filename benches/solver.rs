@@ -2,12 +2,18 @@
 //! square8 128×128 (the scipy comparison graph) and the paper-scale isotropic
 //! lattice (refraction preset, ~7.6 k nodes). `shearzone bench` measures whole
 //! ensembles; these separate weight generation, the solve and path tracing.
+//! When a GPU adapter exists (`SHEARZONE_ADAPTER` filters by name), the GPU
+//! backend is timed on chunks of realizations of the same graphs.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use shearzone::app::prepare;
+use shearzone::backend::{Backend, GpuBackend, GpuOptions, Job};
 use shearzone::bench::lattice_scenario;
+use shearzone::ensemble::Accumulator;
 use shearzone::lattice::Lattice;
 use shearzone::medium::Medium;
 use shearzone::path::{Path, trace};
+use shearzone::raster::Grid;
 use shearzone::scenario::{LatticeKind, Scenario};
 use shearzone::solver::{Dial, Dijkstra, Solver};
 
@@ -60,5 +66,54 @@ fn stages(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, stages);
+/// Realizations per GPU iteration: enough to fill a chunk on a real GPU,
+/// few enough for a software adapter.
+fn gpu_chunk() -> u64 {
+    if std::env::var_os("CI").is_some() {
+        8
+    } else {
+        256
+    }
+}
+
+fn gpu(c: &mut Criterion) {
+    let opts = GpuOptions {
+        adapter: Some(std::env::var("SHEARZONE_ADAPTER").unwrap_or_default()),
+        ..GpuOptions::default()
+    };
+    let mut gpu = match GpuBackend::new(&opts) {
+        Ok(g) => g,
+        Err(e) => {
+            eprintln!("skipping GPU benches: {e}");
+            return;
+        }
+    };
+    let mut g = c.benchmark_group("gpu-chunk");
+    g.sample_size(10);
+    let n = gpu_chunk();
+    g.throughput(criterion::Throughput::Elements(n));
+    for (name, sc) in graphs() {
+        let mut sc = sc;
+        sc.ensemble.realizations = n;
+        sc.ensemble.batches = 1;
+        let grid = Grid::new(&sc);
+        let p = prepare(&sc, &grid, 0);
+        let medium = Medium::new(&sc);
+        let job = Job {
+            lattice: &p.lattice,
+            crossings: &p.crossings,
+            medium: &medium,
+        };
+        g.bench_function(BenchmarkId::new("host-weights", name), |b| {
+            b.iter(|| {
+                let acc = Accumulator::new(&sc, grid);
+                gpu.run(job, 0..n, &acc, &|_| {}).expect("GPU run");
+                acc.finish().realizations
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, stages, gpu);
 criterion_main!(benches);
