@@ -135,21 +135,6 @@ impl Config {
     }
 }
 
-/// Overrides of an L×L square8 lattice with spacing a (cm), uniform pressure.
-fn square(l: usize, a: f64) -> Vec<String> {
-    let side = (l - 1) as f64 * a;
-    let split = if l.is_multiple_of(2) { a / 2.0 } else { 0.0 };
-    vec![
-        "lattice.kind=\"square8\"".into(),
-        format!("cell.width_cm={side}"),
-        format!("cell.height_cm={side}"),
-        format!("cell.split_cm={split}"),
-        format!("lattice.spacing_cm={a}"),
-        format!("grid.cell_cm={a}"),
-        "pressure.law=\"uniform\"".into(),
-    ]
-}
-
 fn emit(v: Value) {
     println!("{v}");
 }
@@ -274,7 +259,15 @@ fn run(args: &Args) -> Result<bool> {
         configs.push(Config::new("paper-isotropic", &[])?);
     }
     for &l in &args.sizes {
-        configs.push(Config::new(&format!("square8-{l}x{l}"), &square(l, 0.05))?);
+        configs.push(Config::new(
+            &format!("square8-{l}x{l}"),
+            &shearzone::bench::lattice_overrides(
+                shearzone::scenario::LatticeKind::Square8,
+                l,
+                l,
+                0.05,
+            ),
+        )?);
     }
 
     if args.paper && args.parity > 0 {

@@ -115,15 +115,5 @@ impl Setup {
 
 /// Overrides of an L×L square8 lattice with spacing `a` (cm), uniform pressure.
 pub fn square_overrides(l: usize, a: f64) -> Vec<String> {
-    let side = (l - 1) as f64 * a;
-    let split = if l.is_multiple_of(2) { a / 2.0 } else { 0.0 };
-    vec![
-        "lattice.kind=\"square8\"".into(),
-        format!("cell.width_cm={side}"),
-        format!("cell.height_cm={side}"),
-        format!("cell.split_cm={split}"),
-        format!("lattice.spacing_cm={a}"),
-        format!("grid.cell_cm={a}"),
-        "pressure.law=\"uniform\"".into(),
-    ]
+    shearzone::bench::lattice_overrides(shearzone::scenario::LatticeKind::Square8, l, l, a)
 }
