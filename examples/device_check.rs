@@ -239,6 +239,7 @@ fn run(args: &Args) -> Result<bool> {
         adapter: args.adapter.clone(),
         memory,
         batch: args.batch,
+        threads: 0,
     };
     let mut gpu = GpuBackend::new(&opts(MemoryVariant::Auto))?;
     let mut storage = GpuBackend::new(&opts(MemoryVariant::Storage))?;

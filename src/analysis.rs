@@ -51,6 +51,17 @@ fn fractions(counts: &[u64], n: u64, grid: &Grid) -> Array2<f64> {
     })
 }
 
+/// Moving-side counts [nz, ny] from right-of-path counts of `n` realizations.
+pub fn moving_counts(right: &[u64], n: u64, grid: &Grid, moving: Moving) -> Array2<u64> {
+    Array2::from_shape_fn((grid.nz, grid.ny), |(j, c)| {
+        let r = right[j * grid.ny + c];
+        match moving {
+            Moving::Right => r,
+            Moving::Left => n - r,
+        }
+    })
+}
+
 /// Zone centre and width of each row of a right-of-path fraction field.
 ///
 /// ∂_y D is represented by its jumps: D[0] at the left wall, D[c] − D[c−1]
@@ -112,13 +123,7 @@ pub fn analyse(sc: &Scenario, res: &EnsembleResult) -> Analysis {
     let n = res.realizations;
     let right = res.total_right_counts();
     let d_right = fractions(&right, n, &grid);
-    let counts = Array2::from_shape_fn((grid.nz, grid.ny), |(j, c)| {
-        let r = right[j * grid.ny + c];
-        match sc.moving() {
-            Moving::Right => r,
-            Moving::Left => n - r,
-        }
-    });
+    let counts = moving_counts(&right, n, &grid, sc.moving());
     let nf = n.max(1) as f64;
     let displacement = counts.mapv(|c| c as f64 / nf);
     let strain = strain(&displacement, &grid);

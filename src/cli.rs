@@ -148,7 +148,7 @@ pub enum Command {
         #[command(flatten)]
         scenario: ScenarioArgs,
         /// Benchmark a plain lattice instead of a scenario: its kind.
-        #[arg(long, requires = "size")]
+        #[arg(long, requires = "size", conflicts_with_all = ["scenario", "preset", "set"])]
         lattice: Option<String>,
         /// Lattice size in nodes, WxH (e.g. 128x128).
         #[arg(long, requires = "lattice")]
@@ -166,7 +166,7 @@ pub enum Command {
         #[arg(long)]
         device_weights: bool,
         /// Realizations to time.
-        #[arg(long, default_value_t = 2000)]
+        #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
         realizations: u64,
         /// One JSON object per line instead of a table.
         #[arg(long)]

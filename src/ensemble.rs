@@ -91,7 +91,8 @@ pub struct EnsembleResult {
     pub right_counts: Vec<Vec<u64>>,
     /// Exit y per realization (NaN for flagged ones), if N <= 10⁶.
     pub exits: Option<Vec<f32>>,
-    /// Histogram of exit y over the grid's columns.
+    /// Histogram of exit y: bin c is centred on the column boundary
+    /// y = −W/2 + c·dy (c = 0..=ny), see [`Grid::exit_bin`].
     pub exit_histogram: Vec<u64>,
     /// Exit statistics per batch.
     pub batch_exits: Vec<BatchExit>,
@@ -114,7 +115,7 @@ impl Accumulator {
                 diff: vec![0; b as usize * grid.cells()],
                 moments: vec![Moments::default(); b as usize],
                 exits: (n <= MAX_STORED_EXITS).then(|| vec![f32::NAN; n as usize]),
-                hist: vec![0; grid.ny],
+                hist: vec![0; grid.ny + 1],
                 flagged: Vec::new(),
             }),
         }
@@ -160,12 +161,10 @@ impl Accumulator {
             m.n += 1;
             m.sum += q;
             m.sum_sq += q * q;
-            let col = ((f64::from(y) - self.grid.y0) / self.grid.dy).floor();
-            let col = col.clamp(0.0, (self.grid.ny - 1) as f64) as usize;
             if let Some(ex) = g.exits.as_mut() {
                 ex[k as usize] = y;
             }
-            g.hist[col] += 1;
+            g.hist[self.grid.exit_bin(f64::from(y))] += 1;
         }
         g.moments[t.batch as usize] = m;
         g.flagged.extend_from_slice(&t.flagged);

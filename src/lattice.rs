@@ -53,6 +53,8 @@ pub struct Lattice {
     pub sinks: Vec<u32>,
     /// For each node its rank in `sinks`, or `u32::MAX`.
     pub sink_rank: Vec<u32>,
+    /// True when the positions were reflected y → −y (a mirrored scenario).
+    pub mirrored: bool,
 }
 
 /// Marks a node that is not a sink in [`Lattice::sink_rank`].
@@ -142,7 +144,7 @@ fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
         bonds.push(lower_first);
         base_cost.push(c0);
     }
-    Lattice::from_graph(
+    let mut lattice = Lattice::from_graph(
         sc.lattice.kind,
         sc.lattice.spacing_cm,
         pos,
@@ -150,7 +152,9 @@ fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
         base_cost,
         source,
         top,
-    )
+    );
+    lattice.mirrored = sc.cell.mirror;
+    lattice
 }
 
 impl Lattice {
@@ -207,6 +211,7 @@ impl Lattice {
             source,
             sinks,
             sink_rank,
+            mirrored: false,
         }
     }
 }

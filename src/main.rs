@@ -155,9 +155,11 @@ fn dispatch(cli: Cli) -> Result<()> {
                     spec.param,
                     r.value,
                     if r.gravity { "on" } else { "off" },
-                    r.ratio
-                        .map(|x| format!("{x:.4} ± {:.4}", r.ratio_stderr.unwrap_or(f64::NAN)))
-                        .unwrap_or_else(|| "-".into()),
+                    match (r.ratio, r.ratio_stderr) {
+                        (Some(x), Some(e)) => format!("{x:.4} ± {e:.4}"),
+                        (Some(x), None) => format!("{x:.4} (one batch: no error bar)"),
+                        (None, _) => "-".into(),
+                    },
                     r.top_center_cm,
                     r.crossing.map(|c| format!("{c:?}")).unwrap_or_default()
                 );

@@ -1,12 +1,19 @@
 //! Rasterizer: which evaluation-grid cells lie on the moving side of a path.
 //!
-//! A cell centre is right of the path when a ray from it toward +y crosses the
-//! path an odd number of times. For a simple path from the bottom to the top
-//! the signed crossing count (upward +1, downward −1) to the right of a point
-//! is 0 or 1 and equals that parity. So each crossing of the row line z_j
+//! A cell centre is right of the path when a ray from it toward −y crosses
+//! the path an odd number of times. For a simple path from the bottom to the
+//! top the signed crossing count (upward +1, downward −1) left of a point is
+//! 0 or 1 and equals that parity. So each crossing of the row line z_j
 //! contributes ±1 to every cell right of it: one entry `diff[j][k] += ±1` where
 //! k is the first cell whose centre lies right of the crossing; a prefix sum
 //! over k at the end turns the accumulated differences into counts.
+//!
+//! A centre exactly on a crossing (common when the grid and a regular lattice
+//! share the spacing: diagonal bonds cross row lines at cell centres) is
+//! judged just above the row line, where the path has moved along the bond:
+//! the centre is right of a bond leaning left and left of one leaning right.
+//! The rule is mirror-symmetric and unbiased; only a vertical bond through a
+//! centre falls back to "right of the path" in the unmirrored frame.
 //!
 //! The crossings of every bond with every row line are computed once per
 //! lattice, in f64, into integer (row, k) pairs. A path is then rasterized with
@@ -54,6 +61,23 @@ impl Grid {
         (j as f64 + 0.5) * self.dz
     }
 
+    /// Exit-histogram bin of an exit at `y`: bins have the width of a column
+    /// and are centred on the column boundaries y0 + c·dy, c = 0..=ny, where
+    /// the top nodes sit whenever the lattice and the grid share the spacing,
+    /// so that no exit falls on a bin edge by construction. An exit exactly on
+    /// an edge goes to the bin nearer the cell's centre line y = 0 (a
+    /// mirror-symmetric rule).
+    pub fn exit_bin(&self, y: f64) -> usize {
+        let t = (y - self.y0) / self.dy;
+        let f = t.floor();
+        let b = if (t - f - 0.5).abs() < TIE {
+            if y > 0.0 { f } else { f + 1.0 }
+        } else {
+            t.round()
+        };
+        b.clamp(0.0, self.ny as f64) as usize
+    }
+
     /// Number of cells.
     pub fn cells(&self) -> usize {
         self.ny * self.nz
@@ -91,8 +115,7 @@ impl Crossings {
                     }
                     if zj >= z1 {
                         let y = p[0] + (zj - z1) * (q[0] - p[0]) / (z2 - z1);
-                        let t = (y - grid.y0) / grid.dy - 0.5;
-                        let k = t.ceil().clamp(0.0, grid.ny as f64) as usize;
+                        let k = first_cell_right(grid, y, q[0] - p[0], lattice.mirrored);
                         if k < grid.ny {
                             cells.push((j * grid.ny + k) as u32);
                         }
@@ -116,6 +139,26 @@ impl Crossings {
             }
         }
     }
+}
+
+/// Crossing positions closer than this (in cell widths) to a cell centre are
+/// ties: they come from grids aligned with the lattice, and rounding must not
+/// decide them.
+const TIE: f64 = 1e-9;
+
+/// Index of the first cell whose centre lies right of a crossing at `y` of a
+/// bond whose upper end is `lean` further along y than its lower end.
+fn first_cell_right(grid: &Grid, y: f64, lean: f64, mirrored: bool) -> usize {
+    let t = (y - grid.y0) / grid.dy - 0.5;
+    let r = t.round();
+    let k = if (t - r).abs() < TIE {
+        // Centre r sits on the crossing: judge it just above the row line.
+        let centre_right = if lean != 0.0 { lean < 0.0 } else { !mirrored };
+        if centre_right { r } else { r + 1.0 }
+    } else {
+        t.ceil()
+    };
+    k.clamp(0.0, grid.ny as f64) as usize
 }
 
 /// Turns accumulated differences (row-major, ny per row) into counts of the

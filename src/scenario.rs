@@ -276,7 +276,8 @@ pub struct EnsembleSpec {
     /// Master seed; realization k's medium is a pure function of (seed, k).
     #[serde(default = "default_seed")]
     pub seed: u64,
-    /// Number of contiguous batches kept apart for error bars.
+    /// Number of contiguous batches kept apart for error bars (at most N:
+    /// larger values are reduced to N).
     #[serde(default = "default_batches")]
     pub batches: u32,
 }
@@ -866,14 +867,11 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             "at least 1 realization",
         ));
     }
-    if ens.batches == 0 || u64::from(ens.batches) > ens.realizations {
+    if ens.batches == 0 {
         return Err(Error::scenario(
             "ensemble.batches",
-            ens.batches,
-            format!(
-                "between 1 and the number of realizations ({})",
-                ens.realizations
-            ),
+            0,
+            "at least 1 batch (at most one per realization)",
         ));
     }
     if ens.batches > 1000 {
@@ -921,6 +919,13 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
         ));
     }
 
+    // More batches than realizations would leave empty batches: use one
+    // realization per batch then (the validated scenario shows the value used).
+    let mut ensemble = raw.ensemble;
+    ensemble.batches = ensemble
+        .batches
+        .min(u32::try_from(ensemble.realizations).unwrap_or(u32::MAX));
+
     Ok(Scenario {
         name: raw.name.unwrap_or_else(|| "custom".into()),
         cell: raw.cell,
@@ -932,7 +937,7 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
         region_ids,
         noise: raw.noise,
         lattice: raw.lattice,
-        ensemble: raw.ensemble,
+        ensemble,
         grid: raw.grid,
     })
 }

@@ -146,7 +146,7 @@ D = np.load(d + "/displacement.npy"); assert D.dtype == np.float64 and D.shape =
 g = np.load(d + "/strain.npy"); assert g.dtype == np.float64 and g.shape == (nz, ny)
 e = np.load(d + "/exits.npy"); assert e.dtype == np.float32 and e.shape == (n,)
 bc = np.load(d + "/batch_counts.npy"); assert bc.dtype == np.uint64 and bc.shape == (b, nz, ny)
-h = np.load(d + "/exit_histogram.npy"); assert h.dtype == np.uint64 and h.shape == (ny,)
+h = np.load(d + "/exit_histogram.npy"); assert h.dtype == np.uint64 and h.shape == (ny + 1,)
 assert np.array_equal(bc.sum(axis=0), c)
 assert np.allclose(D, c / n)
 assert h.sum() == n

@@ -25,25 +25,48 @@ fn thread_count_does_not_change_any_integer() {
 
 #[test]
 fn mirroring_the_scenario_mirrors_d_exactly() {
-    let base = ["ensemble.realizations=400", "cell.split_cm=0.2"];
-    let a = scenario("refraction", &base);
-    let mut mirrored = base.to_vec();
-    mirrored.push("cell.mirror=true");
-    let b = scenario("refraction", &mirrored);
-    let (ra, rb) = (run_cpu(&a, 2), run_cpu(&b, 2));
-    let (da, db) = (analyse(&a, &ra), analyse(&b, &rb));
-    let (nz, ny) = da.counts.dim();
-    for j in 0..nz {
-        for c in 0..ny {
-            assert_eq!(
-                da.counts[[j, c]],
-                db.counts[[j, ny - 1 - c]],
-                "row {j} col {c}"
-            );
+    // The regular lattices share the grid's spacing, so diagonal bonds cross
+    // row lines exactly at cell centres: the tie rule must mirror too.
+    for kind in ["isotropic", "square8", "triangular12"] {
+        let kind = format!("lattice.kind={kind}");
+        let base = [
+            "ensemble.realizations=300",
+            "cell.split_cm=0.3",
+            kind.as_str(),
+        ];
+        let a = scenario("refraction", &base);
+        let mut mirrored = base.to_vec();
+        mirrored.push("cell.mirror=true");
+        let b = scenario("refraction", &mirrored);
+        let (ra, rb) = (run_cpu(&a, 2), run_cpu(&b, 2));
+        let (da, db) = (analyse(&a, &ra), analyse(&b, &rb));
+        let (nz, ny) = da.counts.dim();
+        for j in 0..nz {
+            for c in 0..ny {
+                assert_eq!(
+                    da.counts[[j, c]],
+                    db.counts[[j, ny - 1 - c]],
+                    "{kind} row {j} col {c}"
+                );
+            }
         }
+        let (ea, eb) = (ra.exits.unwrap(), rb.exits.unwrap());
+        assert!(ea.iter().zip(&eb).all(|(x, y)| *x == -*y), "{kind}");
+        let (ha, hb) = (&ra.exit_histogram, &rb.exit_histogram);
+        assert_eq!(ha.len(), ny + 1);
+        assert!(
+            ha.iter().rev().eq(hb.iter()),
+            "{kind}: histogram not mirrored"
+        );
+        // Exits sit on bin centres: no bin between two occupied ones is empty
+        // just because of rounding (the old floor() binning alternated).
+        let occupied: Vec<usize> = (0..ha.len()).filter(|&i| ha[i] > 0).collect();
+        let span = occupied.last().unwrap() - occupied.first().unwrap() + 1;
+        assert!(
+            occupied.len() * 10 >= span * 7,
+            "{kind}: sparse histogram {ha:?}"
+        );
     }
-    let (ea, eb) = (ra.exits.unwrap(), rb.exits.unwrap());
-    assert!(ea.iter().zip(&eb).all(|(x, y)| *x == -*y));
 }
 
 /// Paths of the first `n` realizations.

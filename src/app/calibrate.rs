@@ -1,6 +1,7 @@
 //! Calibration of the fluctuation amplitude Δ, the model's one fit parameter:
 //! the Δ whose ensemble has a requested top-surface width (std of the exit
-//! position), by bisection over ensembles. All evaluations use the same seed
+//! position), by a bracketing search over ensembles (secant steps kept inside
+//! the bracket, 20–80 % of the way). All evaluations use the same seed
 //! (common random numbers), so the measured width is a smooth, increasing
 //! function of Δ and the bisection is not thrown off by sampling noise.
 
@@ -32,8 +33,9 @@ pub struct Calibration {
     pub target_top_width_cm: f64,
     /// Calibrated Δ.
     pub delta: f64,
-    /// Its uncertainty: the width's standard error through the local slope,
-    /// combined with the final bracket's half width.
+    /// Its uncertainty: the width's standard error divided by the local slope
+    /// (a secant over at least 0.1 in Δ), combined with the final bracket's
+    /// half width.
     pub delta_uncertainty: f64,
     /// Realizations per evaluation.
     pub realizations: u64,
@@ -62,7 +64,7 @@ fn evaluate(
     })
 }
 
-/// Finds Δ with the requested top width, in `iterations` bisection steps.
+/// Finds Δ with the requested top width, in `iterations` bracketing steps.
 pub fn calibrate(
     sc: &Scenario,
     target: f64,
@@ -118,20 +120,21 @@ pub fn calibrate(
     } else {
         0.5 * (lo.delta + hi.delta)
     };
-    // Slope from the widest bracket still ≥ 0.1 in Δ (robust to noise).
-    let (a, b) = evals
+    // Local slope from the nearest evaluations at least 0.05 below and above
+    // the result (a secant over >= 0.1 in Δ: the width's noise would swamp a
+    // narrower one); the whole range when there are none.
+    let below = evals
         .iter()
-        .filter(|e| e.delta <= delta)
-        .max_by(|x, y| x.delta.total_cmp(&y.delta))
-        .zip(
-            evals
-                .iter()
-                .filter(|e| e.delta >= delta)
-                .min_by(|x, y| x.delta.total_cmp(&y.delta)),
-        )
-        .filter(|(a, b)| b.delta - a.delta >= 0.1)
-        .map(|(a, b)| (*a, *b))
-        .unwrap_or((wide_lo, wide_hi));
+        .filter(|e| e.delta <= delta - 0.05)
+        .max_by(|x, y| x.delta.total_cmp(&y.delta));
+    let above = evals
+        .iter()
+        .filter(|e| e.delta >= delta + 0.05)
+        .min_by(|x, y| x.delta.total_cmp(&y.delta));
+    let (a, b) = match (below, above) {
+        (Some(a), Some(b)) => (*a, *b),
+        _ => (wide_lo, wide_hi),
+    };
     let slope = (b.top_width_cm - a.top_width_cm) / (b.delta - a.delta);
     let sigma_w = 0.5 * (lo.top_width_stderr_cm + hi.top_width_stderr_cm);
     let from_noise = if slope > 0.0 {

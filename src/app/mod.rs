@@ -65,11 +65,25 @@ pub fn open_backend(spec: &EngineSpec) -> Result<Box<dyn Backend>> {
     let gpu = || -> Result<GpuBackend> {
         let mut g = GpuBackend::new(&GpuOptions {
             adapter: spec.adapter.clone(),
+            threads: spec.threads,
             ..GpuOptions::default()
         })?;
         g.set_device_weights(spec.device_weights);
         Ok(g)
     };
+    if spec.choice == BackendChoice::Cpu {
+        if let Some(a) = &spec.adapter {
+            return Err(Error::Usage(format!(
+                "--adapter {a:?} applies to the GPU backend only (use --backend gpu or auto)"
+            )));
+        }
+        if spec.device_weights {
+            return Err(Error::Usage(
+                "--device-weights applies to the GPU backend only (use --backend gpu or auto)"
+                    .into(),
+            ));
+        }
+    }
     match spec.choice {
         BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(spec.threads)?)),
         BackendChoice::Gpu => Ok(Box::new(gpu()?)),

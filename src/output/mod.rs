@@ -12,7 +12,7 @@ use ndarray::{Array1, Array3};
 use ndarray_npy::write_npy;
 use serde::Serialize;
 
-use crate::analysis::Analysis;
+use crate::analysis::{Analysis, moving_counts};
 use crate::ensemble::EnsembleResult;
 use crate::error::{Error, Result};
 use crate::figure::{MapSpec, Overlay, draw_map};
@@ -140,30 +140,37 @@ pub struct GridSummary {
     pub dz_cm: f64,
 }
 
-/// Checks that `dir` may be written: absent, empty, or `force`.
+/// Checks that `dir` may be written: absent, an empty directory, or a
+/// directory to replace with `force` (never one that contains the working
+/// directory).
 pub fn check_target(dir: &Path, force: bool) -> Result<()> {
-    match fs::read_dir(dir) {
-        Ok(mut it) => {
-            if it.next().is_some() && !force {
-                return Err(Error::OutputExists(dir.to_path_buf()));
-            }
-            if !dir.is_dir() {
-                return Err(Error::OutputExists(dir.to_path_buf()));
-            }
-            Ok(())
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            if dir.exists() {
-                Err(Error::OutputExists(dir.to_path_buf()))
-            } else {
-                Ok(())
-            }
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotADirectory => {
-            Err(Error::OutputExists(dir.to_path_buf()))
-        }
-        Err(e) => Err(Error::io(dir, e)),
+    let meta = match fs::metadata(dir) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(Error::io(dir, e)),
+    };
+    if !meta.is_dir() {
+        return Err(Error::Usage(format!(
+            "--out {}: exists and is not a directory",
+            dir.display()
+        )));
     }
+    let cwd = std::env::current_dir().map_err(|e| Error::io(".", e))?;
+    let target = fs::canonicalize(dir).map_err(|e| Error::io(dir, e))?;
+    if cwd.starts_with(&target) {
+        return Err(Error::Usage(format!(
+            "--out {}: cannot replace the current directory or one that contains it",
+            dir.display()
+        )));
+    }
+    let empty = fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .next()
+        .is_none();
+    if !empty && !force {
+        return Err(Error::OutputExists(dir.to_path_buf()));
+    }
+    Ok(())
 }
 
 /// Writes the directory's files into a temporary directory, then moves it to
@@ -199,7 +206,15 @@ pub fn write_atomically(
             let old = parent.join(format!(".{name}.old-{stamp}"));
             fs::rename(dir, &old).map_err(|e| Error::io(dir, e))?;
             fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))?;
-            fs::remove_dir_all(&old).map_err(|e| Error::io(&old, e))
+            // The new result is in place; failing to delete the old one must
+            // not report the run as failed.
+            if let Err(e) = fs::remove_dir_all(&old) {
+                eprintln!(
+                    "warning: could not remove the replaced {}: {e}",
+                    old.display()
+                );
+            }
+            Ok(())
         } else {
             fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))
         }
@@ -251,15 +266,8 @@ pub fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
     let mut bc = Array3::<u64>::zeros((batches, g.nz, g.ny));
     for (b, counts) in f.ensemble.right_counts.iter().enumerate() {
         let n = f.ensemble.batch_exits[b].n;
-        for j in 0..g.nz {
-            for c in 0..g.ny {
-                let r = counts[j * g.ny + c];
-                bc[[b, j, c]] = match f.scenario.moving() {
-                    crate::scenario::Moving::Right => r,
-                    crate::scenario::Moving::Left => n - r,
-                };
-            }
-        }
+        bc.index_axis_mut(ndarray::Axis(0), b)
+            .assign(&moving_counts(counts, n, &g, f.scenario.moving()));
     }
     npy(&dir.join("batch_counts.npy"), &bc)?;
     npy(

@@ -61,14 +61,16 @@ impl Solver for Dial {
             ring_len = MAX_RING;
         }
         let mask = ring_len as u64 - 1;
-        let inv = 1.0 / delta;
+        // Bucket indices in f64: exact enough at any ring size, and an index
+        // only steers the order of work, never the distances.
+        let inv = 1.0 / f64::from(delta);
         if self.ring.len() < ring_len {
             self.ring.resize_with(ring_len, Vec::new);
         }
         for b in &mut self.ring[..ring_len] {
             b.clear();
         }
-        let bucket = |d: u32| (f32::from_bits(d) * inv) as u64;
+        let bucket = |d: u32| (f64::from(f32::from_bits(d)) * inv) as u64;
         let dist = &mut self.dist[..];
         let (offsets, adj, sink_rank) = (
             &lattice.offsets[..],
@@ -91,12 +93,22 @@ impl Solver for Dial {
             }
             std::mem::swap(&mut self.work, &mut self.ring[slot]);
             pending -= self.work.len();
+            let mut settled_any = false;
             for i in 0..self.work.len() {
                 let v = self.work[i];
                 let dv_bits = dist[v as usize];
-                if bucket(dv_bits) != cur {
-                    continue; // stale: improved into a later... or this bucket again
+                let b = bucket(dv_bits);
+                if b < cur {
+                    continue; // stale: the node was improved and settled earlier
                 }
+                if b > cur {
+                    // A full ring early (the ring's margin prevents it, but
+                    // never drop a node): back into its own slot.
+                    self.ring[(b & mask) as usize].push(v);
+                    pending += 1;
+                    continue;
+                }
+                settled_any = true;
                 if sink_rank[v as usize] != NOT_SINK {
                     found = true;
                 }
@@ -110,13 +122,19 @@ impl Solver for Dial {
                     let slot_d = &mut dist[a.node as usize];
                     if nd < *slot_d {
                         *slot_d = nd;
-                        let b = bucket(nd);
-                        self.ring[(b & mask) as usize].push(a.node);
+                        self.ring[(bucket(nd) & mask) as usize].push(a.node);
                         pending += 1;
                     }
                 }
             }
             self.work.clear();
+            if !settled_any {
+                // Only entries of later buckets were here: move on.
+                if found {
+                    break;
+                }
+                cur += 1;
+            }
         }
         &self.dist
     }

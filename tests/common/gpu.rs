@@ -64,6 +64,7 @@ pub fn backend(memory: MemoryVariant, batch: Option<u32>) -> Option<GpuBackend> 
         adapter,
         memory,
         batch,
+        threads: 0,
     }) {
         Ok(b) => Some(b),
         Err(e) => skip(&e.to_string()),

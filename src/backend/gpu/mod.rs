@@ -121,6 +121,8 @@ pub struct GpuOptions {
     pub adapter: Option<String>,
     /// Memory variant of the solve kernel.
     pub memory: MemoryVariant,
+    /// Host threads generating bond weights (0 = one per core).
+    pub threads: usize,
     /// Realizations per GPU chunk; `None` sizes chunks from the device limits.
     pub batch: Option<u32>,
 }
@@ -245,6 +247,8 @@ pub struct GpuBackend {
     fail_after_chunks: Option<u64>,
     /// Generate weights in the kernel instead of on the host.
     device_weights: bool,
+    /// Host threads for weight generation.
+    pool: rayon::ThreadPool,
 }
 
 fn gpu_err(what: &str, e: impl std::fmt::Display) -> Error {
@@ -385,6 +389,11 @@ impl GpuBackend {
             delta_factor: DEFAULT_DELTA_FACTOR,
             piece_bytes: HOST_PIECE_BYTES,
             fail_after_chunks: None,
+            pool: rayon::ThreadPoolBuilder::new()
+                .num_threads(opts.threads)
+                .thread_name(|i| format!("shearzone-gpu-host-{i}"))
+                .build()
+                .map_err(|e| Error::Runtime(format!("cannot start host threads: {e}")))?,
             device_weights: false,
         })
     }
@@ -822,10 +831,12 @@ impl GpuBackend {
             let e = (k + per).min(range.end);
             let t0 = Instant::now();
             self.host.resize((e - k) as usize * bonds, 0.0);
-            self.host
-                .par_chunks_mut(bonds)
-                .enumerate()
-                .for_each(|(j, w)| job.medium.fill_weights(k + j as u64, base, w));
+            let host = &mut self.host;
+            self.pool.install(|| {
+                host.par_chunks_mut(bonds)
+                    .enumerate()
+                    .for_each(|(j, w)| job.medium.fill_weights(k + j as u64, base, w));
+            });
             let t1 = Instant::now();
             let offset = (k - range.start) * 4 * bonds as u64;
             self.queue
@@ -1080,7 +1091,7 @@ impl Backend for GpuBackend {
     }
 
     fn threads(&self) -> usize {
-        rayon::current_num_threads()
+        self.pool.current_num_threads()
     }
 
     fn run(
@@ -1144,6 +1155,7 @@ mod tests {
             adapter,
             memory: MemoryVariant::Auto,
             batch: Some(batch),
+            threads: 0,
         };
         match GpuBackend::new(&opts) {
             Ok(g) => Some(g),

@@ -1,0 +1,91 @@
+//! The rasterizer against brute-force ray casting: for traced paths on every
+//! lattice, plain and mirrored, on a grid aligned with the lattice and on one
+//! that is not, each cell's count equals the ray-casting answer "is the cell
+//! centre inside the region bounded by the path and the right wall". Centres
+//! lying exactly on the path (ties) are judged by the rasterizer's tie rule;
+//! here they are skipped, and the mirror test covers them.
+
+use shearzone::Scenario;
+use shearzone::lattice::Lattice;
+use shearzone::medium::Medium;
+use shearzone::path::{Path, trace};
+use shearzone::raster::{Crossings, Grid, prefix_rows};
+use shearzone::solver::{Dial, Solver};
+
+fn check(overrides: &[&str]) -> (usize, usize) {
+    let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    let sc = Scenario::preset("refraction", &o).unwrap();
+    let grid = Grid::new(&sc);
+    let lat = Lattice::build(&sc, 0);
+    let cr = Crossings::new(&lat, &grid);
+    let m = Medium::new(&sc);
+    let mut w = vec![0f32; lat.bonds.len()];
+    let mut solver = Dial::new();
+    let (mut checked, mut ties) = (0, 0);
+    for k in 0..40u64 {
+        m.fill_weights(k, &lat.base_cost, &mut w);
+        let dist = solver.solve(&lat, &w).to_vec();
+        let mut p = Path::default();
+        trace(&lat, &w, &dist, &mut p).unwrap();
+        let mut diff = vec![0i64; grid.cells()];
+        cr.rasterize(&p.steps, |c, s| diff[c as usize] += i64::from(s));
+        let counts = prefix_rows(&diff, grid.ny);
+        // Closed polygon: exit → … → source, then far right along the bottom
+        // and back up beyond the right wall.
+        let mut poly = vec![lat.pos[p.exit as usize]];
+        let mut v = p.exit;
+        for s in &p.steps {
+            let [a, b] = lat.bonds[s.bond as usize];
+            v = if a == v { b } else { a };
+            poly.push(lat.pos[v as usize]);
+        }
+        let far = sc.cell.width_cm + 10.0;
+        poly.push([far, 0.0]);
+        poly.push([far, sc.cell.height_cm]);
+        for j in 0..grid.nz {
+            for c in 0..grid.ny {
+                let (y, z) = (grid.y_center(c), grid.z_center(j));
+                let (mut inside, mut tie) = (false, false);
+                for i in 0..poly.len() {
+                    let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
+                    if (a[1] > z) != (b[1] > z) {
+                        let yc = a[0] + (z - a[1]) * (b[0] - a[0]) / (b[1] - a[1]);
+                        tie |= (yc - y).abs() < 1e-9;
+                        if yc < y {
+                            inside = !inside;
+                        }
+                    }
+                }
+                if tie {
+                    ties += 1;
+                    continue;
+                }
+                let n = counts[j * grid.ny + c];
+                assert!(n <= 1, "{overrides:?}: count {n} > 1");
+                assert_eq!(n == 1, inside, "{overrides:?}: k {k} row {j} col {c}");
+                checked += 1;
+            }
+        }
+    }
+    (checked, ties)
+}
+
+#[test]
+fn rasterizer_matches_ray_casting_on_every_lattice() {
+    for kind in ["isotropic", "triangular12", "square8", "square32"] {
+        for mirror in ["false", "true"] {
+            for cell in ["0.05", "0.037"] {
+                let (checked, ties) = check(&[
+                    &format!("lattice.kind={kind}"),
+                    &format!("cell.mirror={mirror}"),
+                    &format!("grid.cell_cm={cell}"),
+                    "cell.height_cm=2.0",
+                ]);
+                assert!(checked > 40 * 1000, "{kind}: only {checked} cells checked");
+                if kind == "isotropic" {
+                    assert_eq!(ties, 0, "random points never sit on a centre");
+                }
+            }
+        }
+    }
+}
