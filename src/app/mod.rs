@@ -140,12 +140,28 @@ pub struct RunStats {
     pub elapsed_s: f64,
 }
 
-/// Runs the scenario's ensemble on `backend`.
+/// Runs the scenario's ensemble on `backend`; a backend failure is an error.
 pub fn run_ensemble(
     sc: &Scenario,
     backend: &mut dyn Backend,
     progress: &ProgressBar,
 ) -> Result<(EnsembleResult, RunStats)> {
+    match run_ensemble_partial(sc, backend, progress) {
+        (res, stats, None) => Ok((res, stats)),
+        (_, _, Some(e)) => Err(e),
+    }
+}
+
+/// Runs the scenario's ensemble on `backend`. When the backend fails part
+/// way (a lost GPU), the realizations merged before the failure are returned
+/// with the error instead of being thrown away: every accumulator is an
+/// integer sum over whole realizations, so the partial ensemble is exact for
+/// the realizations it holds.
+pub fn run_ensemble_partial(
+    sc: &Scenario,
+    backend: &mut dyn Backend,
+    progress: &ProgressBar,
+) -> (EnsembleResult, RunStats, Option<Error>) {
     let start = Instant::now();
     let grid = Grid::new(sc);
     let acc = Accumulator::new(sc, grid);
@@ -159,7 +175,8 @@ pub fn run_ensemble(
     let lattices = n.div_ceil(per_lattice);
     let tick = |k: u64| progress.inc(k);
     let mut first = None;
-    std::thread::scope(|s| -> Result<()> {
+    let mut drawn = 0;
+    let outcome = std::thread::scope(|s| -> Result<()> {
         let mut current = prepare(sc, &grid, 0);
         for l in 0..lattices {
             let next = (l + 1 < lattices).then(|| s.spawn(move || prepare(sc, &grid, l + 1)));
@@ -172,6 +189,7 @@ pub fn run_ensemble(
                 medium: &medium,
             };
             let range = l * per_lattice..((l + 1) * per_lattice).min(n);
+            drawn = l + 1;
             backend.run(job, range, &acc, &tick)?;
             if let Some(h) = next {
                 current = h
@@ -180,17 +198,15 @@ pub fn run_ensemble(
             }
         }
         Ok(())
-    })?;
+    });
     let (nodes, bonds) = first.unwrap_or((0, 0));
-    Ok((
-        acc.finish(),
-        RunStats {
-            nodes,
-            bonds,
-            lattices_drawn: lattices,
-            elapsed_s: start.elapsed().as_secs_f64(),
-        },
-    ))
+    let stats = RunStats {
+        nodes,
+        bonds,
+        lattices_drawn: drawn,
+        elapsed_s: start.elapsed().as_secs_f64(),
+    };
+    (acc.finish(), stats, outcome.err())
 }
 
 /// A progress bar on stderr (hidden when `quiet`).
@@ -219,6 +235,7 @@ pub struct RunOptions {
 }
 
 /// An ensemble with everything measured on it.
+#[derive(Clone, Debug)]
 pub struct Measured {
     /// The ensemble.
     pub ensemble: EnsembleResult,
@@ -309,21 +326,48 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
         snell: interface.and_then(|i| i.snell.clone()),
         snell_unavailable: interface.and_then(|i| i.snell_unavailable.clone()),
         flagged_realizations: ensemble.flagged.clone(),
+        complete: true,
+        error: None,
         elapsed_s: stats.elapsed_s,
         realizations_per_s: ensemble.realizations as f64 / stats.elapsed_s.max(1e-9),
     }
 }
 
-/// `shearzone run`: runs the ensemble and writes `out`.
+/// `shearzone run`: runs the ensemble and writes `out`. If the backend fails
+/// part way, the realizations finished before the failure are still written
+/// (`summary.json` says `"complete": false` and why) and the error is returned.
 pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<(Measured, Summary)> {
     // Refuse before the (possibly long) run, and again before the rename.
     check_target(out, opts.force)?;
-    let quiet = opts.engine.quiet;
     let mut backend = open_backend(&opts.engine)?;
+    run_on(sc, out, opts.force, opts.engine.quiet, backend.as_mut())
+}
+
+/// [`run`] on a backend the caller opened.
+pub fn run_on(
+    sc: &Scenario,
+    out: &Path,
+    force: bool,
+    quiet: bool,
+    backend: &mut dyn Backend,
+) -> Result<(Measured, Summary)> {
+    check_target(out, force)?;
     let pb = progress_bar(sc.ensemble.realizations, quiet);
-    let m = measure_run(sc, backend.as_mut(), &pb)?;
+    let (ensemble, stats, failure) = run_ensemble_partial(sc, backend, &pb);
     pb.finish_and_clear();
-    let summary = summarize(sc, backend.as_ref(), &m);
+    if failure.is_some() && ensemble.realizations == 0 {
+        return Err(failure.expect("checked"));
+    }
+    let m = Measured {
+        analysis: analyse(sc, &ensemble),
+        prediction: prediction(sc),
+        interface: measure(sc, &ensemble),
+        ensemble,
+        stats,
+    };
+    let mut summary = summarize(sc, backend, &m);
+    summary.error = failure.as_ref().map(ToString::to_string);
+    summary.complete = failure.is_none();
     if !m.ensemble.flagged.is_empty() && !quiet {
         eprintln!(
             "warning: {} realization(s) had no traceable path and were left out (see summary.json)",
@@ -331,7 +375,7 @@ pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<(Measured, Su
         );
     }
     let overlays = prediction_overlay(m.prediction.as_ref());
-    write_atomically(out, opts.force, |dir| {
+    write_atomically(out, force, |dir| {
         write_run_files(
             dir,
             &RunFiles {
@@ -343,5 +387,13 @@ pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<(Measured, Su
             },
         )
     })?;
-    Ok((m, summary))
+    match failure {
+        None => Ok((m, summary)),
+        Some(e) => Err(Error::Runtime(format!(
+            "{e}; the {} realizations finished before the failure were written to {} \
+             (summary.json: \"complete\": false)",
+            m.ensemble.realizations,
+            out.display()
+        ))),
+    }
 }

@@ -91,6 +91,12 @@ pub struct Summary {
     pub snell_unavailable: Option<String>,
     /// Realizations whose path could not be traced (left out of the counts).
     pub flagged_realizations: Vec<u64>,
+    /// False when the backend failed part way; the files then hold the
+    /// realizations finished before the failure (unsolved ones are NaN in
+    /// `exits.npy`).
+    pub complete: bool,
+    /// The failure, when `complete` is false.
+    pub error: Option<String>,
     /// Wall time of the ensemble (s).
     pub elapsed_s: f64,
     /// Throughput.
