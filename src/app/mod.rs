@@ -355,9 +355,10 @@ pub fn run_on(
     let pb = progress_bar(sc.ensemble.realizations, quiet);
     let (ensemble, stats, failure) = run_ensemble_partial(sc, backend, &pb);
     pb.finish_and_clear();
-    if failure.is_some() && ensemble.realizations == 0 {
-        return Err(failure.expect("checked"));
-    }
+    let failure = match failure {
+        Some(e) if ensemble.realizations == 0 => return Err(e),
+        other => other,
+    };
     let m = Measured {
         analysis: analyse(sc, &ensemble),
         prediction: prediction(sc),
