@@ -113,3 +113,29 @@ fn refraction_goes_to_the_glass_side_and_deflection_follows_the_interface() {
         refr.exit.std_cm
     );
 }
+
+#[test]
+fn a_horizontal_layer_keeps_the_zone_vertical() {
+    // Normal incidence on a horizontal interface: Snell gives no deflection,
+    // so the zone still exits above the split (mirror symmetry of the cell).
+    let sc = scenario(
+        "homogeneous",
+        &[
+            "materials.corundum={ repose_deg = 33.2 }",
+            "layout.regions=[{ kind = \"layer\", material = \"corundum\", z_min_cm = 0.0, z_max_cm = 2.0 }]",
+            "ensemble.realizations=2000",
+            "cell.height_cm=3.5",
+        ],
+    );
+    assert_eq!(sc.interface_segments().len(), 1, "the layer top is drawn");
+    let res = run_cpu(&sc, 2);
+    let se = res.exit.std_cm / (res.realizations as f64).sqrt();
+    assert!(
+        res.exit.mean_cm.abs() < 3.0 * se,
+        "{} ± {se}",
+        res.exit.mean_cm
+    );
+    // No noise-free interface measurement for layers, but a prediction is
+    // not claimed either.
+    assert!(shearzone::refraction::prediction(&sc).is_none());
+}
