@@ -64,9 +64,15 @@ impl Error {
         value: impl std::fmt::Display,
         allowed: impl Into<String>,
     ) -> Self {
+        // f64 Display never uses an exponent: 1e-300 would print 300 digits.
+        let value = value.to_string();
+        let value = match value.parse::<f64>() {
+            Ok(x) if value.len() > 16 => format!("{x:e}"),
+            _ => value,
+        };
         Error::Scenario {
             field: field.into(),
-            value: value.to_string(),
+            value,
             allowed: allowed.into(),
         }
     }

@@ -15,6 +15,20 @@ use shearzone::cli::{
 use shearzone::scenario::{LatticeKind, PRESETS, preset_text};
 use shearzone::{Error, Result, Scenario};
 
+/// `println!` that treats a closed stdout (`shearzone … | head`) as the end
+/// of the output instead of panicking.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout().lock(), $($t)*) {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                return Ok(());
+            }
+            return Err(Error::io("<stdout>", e));
+        }
+    }};
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match dispatch(cli) {
@@ -81,7 +95,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 force,
             };
             let (_, s) = app::run(&sc, &out, &opts)?;
-            println!(
+            say!(
                 "{}: {} realizations on {} in {:.2} s ({:.0}/s); top centre {:.4} ± {:.4} cm, top width {:.4} cm -> {}",
                 sc.name,
                 s.realizations,
@@ -105,22 +119,22 @@ fn dispatch(cli: Cli) -> Result<()> {
                 ))
             })?;
             if json {
-                println!(
+                say!(
                     "{}",
                     serde_json::to_string_pretty(&sol)
                         .map_err(|e| Error::Runtime(e.to_string()))?
                 );
             } else {
                 let deg = |v: Option<f64>| v.map(|x| format!("{x:.3}°")).unwrap_or("-".into());
-                println!("scenario   {}", sc.name);
-                println!("crossing   {:?}", sol.crossing);
-                println!("top        {:.4} cm", sol.top_cm);
-                println!("alpha      {}", deg(sol.alpha_deg));
-                println!("beta       {}", deg(sol.beta_deg));
+                say!("scenario   {}", sc.name);
+                say!("crossing   {:?}", sol.crossing);
+                say!("top        {:.4} cm", sol.top_cm);
+                say!("alpha      {}", deg(sol.alpha_deg));
+                say!("beta       {}", deg(sol.beta_deg));
                 if let Some([y, z]) = sol.crossing_cm {
-                    println!("crosses at y = {y:.4} cm, z = {z:.4} cm");
+                    say!("crosses at y = {y:.4} cm, z = {z:.4} cm");
                 }
-                println!("cost       {:.6}", sol.cost);
+                say!("cost       {:.6}", sol.cost);
             }
             Ok(())
         }
@@ -150,7 +164,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             let ratio = shearzone::refraction::friction_ratio(&sc);
             write_sweep(&out, force, &spec, ratio, &rows)?;
             for r in &rows {
-                println!(
+                say!(
                     "{} = {:>8.3}  gravity {:<3}  ratio {}  top {:.4} cm  {}",
                     spec.param,
                     r.value,
@@ -164,7 +178,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                     r.crossing.map(|c| format!("{c:?}")).unwrap_or_default()
                 );
             }
-            println!("-> {}", out.display());
+            say!("-> {}", out.display());
             Ok(())
         }
         Command::Calibrate {
@@ -183,7 +197,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 backend.as_mut(),
                 engine.quiet,
             )?;
-            println!(
+            say!(
                 "{}",
                 serde_json::to_string_pretty(&cal).map_err(|e| Error::Runtime(e.to_string()))?
             );
@@ -207,7 +221,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 engine.quiet,
             )?;
             for p in &panels {
-                println!(
+                say!(
                     "{:<11} top centre {:.4} ± {:.4} cm (noise-free {}, paper: simulated {:.2}, measured {:.2}), top width {:.4} cm",
                     p.preset,
                     p.top_center_cm,
@@ -220,24 +234,24 @@ fn dispatch(cli: Cli) -> Result<()> {
                     p.top_width_cm
                 );
             }
-            println!("-> {}", out.display());
+            say!("-> {}", out.display());
             Ok(())
         }
         Command::Devices { json } => {
             let list = shearzone::backend::gpu::list_adapters();
             if json {
-                println!(
+                say!(
                     "{}",
                     serde_json::to_string_pretty(&list)
                         .map_err(|e| Error::Runtime(e.to_string()))?
                 );
             } else if list.is_empty() {
-                println!("no GPU adapters found (is a Vulkan driver installed?)");
+                say!("no GPU adapters found (is a Vulkan driver installed?)");
             } else {
                 for a in &list {
                     let l = &a.limits;
-                    println!("{}", a.short());
-                    println!(
+                    say!("{}", a.short());
+                    say!(
                         "    workgroup storage {} B, storage binding {} MiB, max buffer {} MiB, \
                          {} invocations/workgroup, {} workgroups/dim, timestamps {}",
                         l.max_compute_workgroup_storage_size,
@@ -255,7 +269,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             match action {
                 None => {
                     for (name, about, _) in PRESETS {
-                        println!("{name:<12} {about}");
+                        say!("{name:<12} {about}");
                     }
                 }
                 Some(PresetAction::Show { name }) => {
@@ -312,9 +326,15 @@ fn dispatch(cli: Cli) -> Result<()> {
                 BenchBackend::All => &[BackendChoice::Cpu, BackendChoice::Gpu],
             };
             if !json {
-                println!(
+                say!(
                     "{:<22} {:<34} {:>8} {:>8} {:>7} {:>10} {:>12}",
-                    "config", "backend", "nodes", "bonds", "threads", "real./s", "us/real."
+                    "config",
+                    "backend",
+                    "nodes",
+                    "bonds",
+                    "threads",
+                    "real./s",
+                    "us/real."
                 );
             }
             for (label, sc) in &configs {
@@ -329,13 +349,13 @@ fn dispatch(cli: Cli) -> Result<()> {
                         })?;
                         let r = bench(label, sc, be.as_mut(), realizations)?;
                         if json {
-                            println!(
+                            say!(
                                 "{}",
                                 serde_json::to_string(&r)
                                     .map_err(|e| Error::Runtime(e.to_string()))?
                             );
                         } else {
-                            println!(
+                            say!(
                                 "{:<22} {:<34} {:>8} {:>8} {:>7} {:>10.0} {:>12.1}",
                                 r.config,
                                 r.backend_detail,
