@@ -210,7 +210,7 @@ fn gpu_bench(gpu: &mut GpuBackend, c: &Config, args: &Args, variant: &str) -> Re
         "us_per_realization": t / n as f64 * 1e6,
         "mean_rounds": tm.rounds as f64 / tm.realizations.max(1) as f64,
         "gpu_memory_bytes": gpu.memory_bytes(),
-        "host_threads": rayon::current_num_threads(),
+        "host_threads": gpu.threads(),
         "timings": tm,
     }));
     Ok(())

@@ -337,8 +337,6 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
 /// part way, the realizations finished before the failure are still written
 /// (`summary.json` says `"complete": false` and why) and the error is returned.
 pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<(Measured, Summary)> {
-    // Refuse before the (possibly long) run, and again before the rename.
-    check_target(out, opts.force)?;
     let mut backend = open_backend(&opts.engine)?;
     run_on(sc, out, opts.force, opts.engine.quiet, backend.as_mut())
 }
@@ -351,6 +349,7 @@ pub fn run_on(
     quiet: bool,
     backend: &mut dyn Backend,
 ) -> Result<(Measured, Summary)> {
+    // Refuse before the (possibly long) run, and again before the rename.
     check_target(out, force)?;
     let pb = progress_bar(sc.ensemble.realizations, quiet);
     let (ensemble, stats, failure) = run_ensemble_partial(sc, backend, &pb);
