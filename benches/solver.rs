@@ -93,9 +93,12 @@ fn gpu(c: &mut Criterion) {
     let n = gpu_chunk();
     g.throughput(criterion::Throughput::Elements(n));
     for (name, sc) in graphs() {
-        let mut sc = sc;
-        sc.ensemble.realizations = n;
-        sc.ensemble.batches = 1;
+        let sc = sc
+            .derive(|s| {
+                s.ensemble.realizations = n;
+                s.ensemble.batches = 1;
+            })
+            .expect("valid bench scenario");
         let grid = Grid::new(&sc);
         let p = prepare(&sc, &grid, 0);
         let medium = Medium::new(&sc);

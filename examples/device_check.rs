@@ -128,9 +128,13 @@ impl Config {
 
     /// An accumulator for realizations 0..n (10 error-bar batches).
     fn accumulator(&self, n: u64) -> Accumulator {
-        let mut sc = self.sc.clone();
-        sc.ensemble.realizations = n.max(1);
-        sc.ensemble.batches = 10.min(n.max(1) as u32);
+        let sc = self
+            .sc
+            .derive(|s| {
+                s.ensemble.realizations = n.max(1);
+                s.ensemble.batches = 10.min(n.max(1) as u32);
+            })
+            .expect("a realization count of a valid scenario is valid");
         Accumulator::new(&sc, self.grid)
     }
 }

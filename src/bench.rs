@@ -5,7 +5,6 @@
 
 use std::time::Instant;
 
-use indicatif::ProgressBar;
 use serde::Serialize;
 
 use crate::app::prepare;
@@ -91,9 +90,10 @@ pub fn bench(
     backend: &mut dyn Backend,
     realizations: u64,
 ) -> Result<BenchReport> {
-    let mut sc = sc.clone();
-    sc.ensemble.realizations = realizations.max(1);
-    sc.ensemble.batches = 1;
+    let sc = sc.derive(|s| {
+        s.ensemble.realizations = realizations.max(1);
+        s.ensemble.batches = 1;
+    })?;
     let grid = Grid::new(&sc);
     let prepared = prepare(&sc, &grid, 0);
     let medium = Medium::new(&sc);
@@ -102,8 +102,7 @@ pub fn bench(
         crossings: &prepared.crossings,
         medium: &medium,
     };
-    let quiet = ProgressBar::hidden();
-    let tick = |k: u64| quiet.inc(k);
+    let tick = |_: u64| {};
     // Warm up (first-touch allocations, shader compilation) outside the timing.
     let warm = Accumulator::new(&sc, grid);
     backend.run(job, 0..(realizations / 20).clamp(1, 64), &warm, &tick)?;

@@ -52,6 +52,24 @@ pub enum Error {
     /// The GPU failed at run time (device lost, validation error, out of memory).
     #[error("GPU failure: {0}")]
     Gpu(String),
+    /// The caller cancelled the computation (through its observer).
+    #[error("cancelled")]
+    Cancelled,
+    /// A run stopped part way (a backend failure or a cancellation); the
+    /// realizations finished before were written to `out`.
+    #[error(
+        "{source}; the {realizations} realizations finished before were written to {} \
+         (summary.json: \"complete\": false)",
+        out.display()
+    )]
+    Partial {
+        /// Realizations written.
+        realizations: u64,
+        /// The result directory written.
+        out: PathBuf,
+        /// Why the run stopped.
+        source: Box<Error>,
+    },
     /// Any other runtime failure (figure rendering, serialisation).
     #[error("{0}")]
     Runtime(String),

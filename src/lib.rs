@@ -17,12 +17,11 @@
 //! A whole ensemble in a few lines (what `shearzone run` does, minus files):
 //!
 //! ```
-//! use indicatif::ProgressBar;
-//! use shearzone::{Scenario, app::measure_run, backend::CpuBackend};
+//! use shearzone::{Scenario, app::measure_run, backend::CpuBackend, observer::Silent};
 //!
-//! let sc = Scenario::preset("refraction", &["ensemble.realizations=200".into()])?;
+//! let sc = Scenario::preset("refraction", &[])?.derive(|s| s.ensemble.realizations = 200)?;
 //! let mut cpu = CpuBackend::new(0)?;
-//! let m = measure_run(&sc, &mut cpu, &ProgressBar::hidden())?;
+//! let m = measure_run(&sc, &mut cpu, &Silent)?;
 //! // The zone refracts toward the glass side, near the noise-free exit.
 //! let noise_free = m.prediction.as_ref().map(|p| p.top_cm).unwrap();
 //! assert!((noise_free - 0.863).abs() < 1e-3);
@@ -34,13 +33,14 @@ pub mod analysis;
 pub mod app;
 pub mod backend;
 pub mod bench;
-pub mod cli;
+pub mod budget;
 pub mod continuum;
 pub mod ensemble;
 pub mod error;
 pub mod figure;
 pub mod lattice;
 pub mod medium;
+pub mod observer;
 pub mod output;
 pub mod path;
 pub mod raster;

@@ -19,7 +19,7 @@ use crate::snell::{self, DEFAULT_MARGIN_CM, SnellGeometry, SnellMethod, SplitSid
 /// layout is a base material plus at most one half-plane region.
 pub fn continuum_cell(sc: &Scenario) -> Option<ContinuumCell> {
     let friction = |name: &str| {
-        sc.resolved
+        sc.resolved()
             .iter()
             .find(|m| m.name == name)
             .map(|m| m.friction)

@@ -323,25 +323,40 @@ impl Default for GridSpec {
     }
 }
 
-/// The scenario file as written (all sections), before validation.
+/// A scenario as written: every section, before validation. Parse one from
+/// TOML, build one in code, or take a validated scenario's with
+/// [`Scenario::spec`]; [`Scenario::new`] validates it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct RawScenario {
+pub struct ScenarioSpec {
+    /// Free-form label (the preset name for presets; `custom` if absent).
+    #[serde(default = "default_name")]
+    pub name: String,
+    /// Cell geometry.
+    pub cell: Cell,
+    /// Pressure law and overall factor.
     #[serde(default)]
-    name: Option<String>,
-    cell: Cell,
+    pub pressure: Pressure,
+    /// Materials by name.
+    pub materials: BTreeMap<String, MaterialSpec>,
+    /// Material layout.
+    pub layout: Layout,
+    /// Noise law.
     #[serde(default)]
-    pressure: Pressure,
-    materials: BTreeMap<String, MaterialSpec>,
-    layout: Layout,
+    pub noise: Noise,
+    /// Lattice.
     #[serde(default)]
-    noise: Noise,
+    pub lattice: LatticeSpec,
+    /// Ensemble size and seed.
     #[serde(default)]
-    lattice: LatticeSpec,
+    pub ensemble: EnsembleSpec,
+    /// Evaluation grid.
     #[serde(default)]
-    ensemble: EnsembleSpec,
-    #[serde(default)]
-    grid: GridSpec,
+    pub grid: GridSpec,
+}
+
+fn default_name() -> String {
+    "custom".into()
 }
 
 /// A resolved material.
@@ -353,35 +368,36 @@ pub struct Material {
     pub friction: f64,
 }
 
-/// A validated scenario. Construct with [`Scenario::from_toml`] or
-/// [`Scenario::preset`]; every field is known to be valid.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+/// A validated scenario: a [`ScenarioSpec`] known to be valid, sealed.
+///
+/// Construct with [`Scenario::from_toml`], [`Scenario::preset`] or
+/// [`Scenario::new`]. Its sections are read through `Deref` to the spec
+/// (`sc.cell.width_cm`) but cannot be changed in place: a changed scenario is
+/// derived with [`Scenario::derive`] (or [`Scenario::with_overrides`] for
+/// textual `key=value` input), which validates again. Validation depends only
+/// on the scenario, never on the machine; whether a run fits in memory is
+/// checked by the run's pre-flight.
+#[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
-    /// Free-form name (the preset name for presets).
-    pub name: String,
-    /// Cell geometry.
-    pub cell: Cell,
-    /// Pressure law and overall factor.
-    pub pressure: Pressure,
-    /// Materials as written.
-    pub materials: BTreeMap<String, MaterialSpec>,
+    spec: ScenarioSpec,
     /// Resolved frictions, indexed by material id (sorted by name).
-    #[serde(skip)]
-    pub resolved: Vec<Material>,
-    /// Material layout.
-    pub layout: Layout,
-    #[serde(skip)]
+    resolved: Vec<Material>,
     base_id: usize,
-    #[serde(skip)]
     region_ids: Vec<usize>,
-    /// Noise law.
-    pub noise: Noise,
-    /// Lattice.
-    pub lattice: LatticeSpec,
-    /// Ensemble size and seed.
-    pub ensemble: EnsembleSpec,
-    /// Evaluation grid.
-    pub grid: GridSpec,
+}
+
+impl std::ops::Deref for Scenario {
+    type Target = ScenarioSpec;
+
+    fn deref(&self) -> &ScenarioSpec {
+        &self.spec
+    }
+}
+
+impl Serialize for Scenario {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        self.spec.serialize(s)
+    }
 }
 
 /// The built-in presets: (name, one-line description, TOML text).
@@ -423,34 +439,79 @@ impl Scenario {
     /// Parses TOML text, applies `overrides` (`key=value`, TOML values, dotted
     /// keys, array indices as numbers) and validates.
     pub fn from_toml(text: &str, origin: Option<&str>, overrides: &[String]) -> Result<Self> {
-        let parse_err = |message: String| Error::Parse {
+        let value: toml::Value = toml::from_str(text).map_err(|e| Error::Parse {
             origin: origin.map(str::to_owned),
-            message,
-        };
-        let mut value: toml::Value = toml::from_str(text).map_err(|e| parse_err(e.to_string()))?;
+            message: e.to_string(),
+        })?;
+        Self::from_value(value, origin, overrides)
+    }
+
+    fn from_value(
+        mut value: toml::Value,
+        origin: Option<&str>,
+        overrides: &[String],
+    ) -> Result<Self> {
         for o in overrides {
             apply_override(&mut value, o)?;
         }
-        let raw: RawScenario = value
+        let spec: ScenarioSpec = value
             .try_into()
-            .map_err(|e: toml::de::Error| parse_err(e.to_string()))?;
-        validate(raw)
+            .map_err(|e: toml::de::Error| Error::Parse {
+                origin: origin.map(str::to_owned),
+                message: e.to_string(),
+            })?;
+        Self::new(spec)
+    }
+
+    /// Validates a spec into a scenario; every error names the field, the
+    /// value and what is allowed.
+    pub fn new(spec: ScenarioSpec) -> Result<Self> {
+        validate(spec)
+    }
+
+    /// The validated spec (batches clamped to the realizations, the name
+    /// filled in).
+    pub fn spec(&self) -> &ScenarioSpec {
+        &self.spec
+    }
+
+    /// Resolved materials, indexed by material id (sorted by name).
+    pub fn resolved(&self) -> &[Material] {
+        &self.resolved
+    }
+
+    /// A changed scenario: `change` edits a copy of the spec, which is then
+    /// validated again. Renaming a field breaks the caller at compile time.
+    pub fn derive(&self, change: impl FnOnce(&mut ScenarioSpec)) -> Result<Self> {
+        let mut spec = self.spec.clone();
+        change(&mut spec);
+        Self::new(spec)
+    }
+
+    /// A changed scenario from textual `key=value` overrides (the form of
+    /// `--set` and of a sweep's `--param`), validated again.
+    pub fn with_overrides(&self, overrides: &[String]) -> Result<Self> {
+        let value = toml::Value::try_from(&self.spec).map_err(|e| Error::Runtime(e.to_string()))?;
+        Self::from_value(value, Some(&format!("scenario {}", self.name)), overrides)
     }
 
     /// The scenario as TOML text (round-trips through [`Scenario::from_toml`]).
     pub fn to_toml(&self) -> String {
-        let raw = RawScenario {
-            name: Some(self.name.clone()),
-            cell: self.cell.clone(),
-            pressure: self.pressure.clone(),
-            materials: self.materials.clone(),
-            layout: self.layout.clone(),
-            noise: self.noise.clone(),
-            lattice: self.lattice.clone(),
-            ensemble: self.ensemble.clone(),
-            grid: self.grid.clone(),
-        };
-        toml::to_string(&raw).expect("a validated scenario serialises")
+        toml::to_string(&self.spec).expect("a validated scenario serialises")
+    }
+
+    /// Bytes a run of this scenario needs at least: one lattice with its
+    /// solver scratch and crossing tables, plus the accumulators. An estimate
+    /// for the run's pre-flight, independent of the machine.
+    pub fn memory_estimate_bytes(&self) -> f64 {
+        let (w, h, a) = (
+            self.cell.width_cm,
+            self.cell.height_cm,
+            self.lattice.spacing_cm,
+        );
+        let (ny, nz) = self.grid_shape();
+        let acc = f64::from(self.ensemble.batches) * (ny * nz) as f64 * 8.0;
+        lattice_bytes(estimated_nodes(w, h, a), self.lattice.kind) + acc
     }
 
     /// Sign applied to y when the scenario is mirrored (−1) or not (+1).
@@ -654,8 +715,33 @@ fn check_finite(field: &str, v: f64) -> Result<()> {
     }
 }
 
-fn validate(raw: RawScenario) -> Result<Scenario> {
-    let cell = &raw.cell;
+/// Validates every section in dependency order (cell, lattice, materials and
+/// layout, pressure and noise, ensemble, grid) and seals the result.
+fn validate(mut spec: ScenarioSpec) -> Result<Scenario> {
+    validate_cell(&spec.cell)?;
+    validate_lattice(&spec.lattice, &spec.cell)?;
+    let resolved = resolve_materials(&spec.materials)?;
+    let (base_id, region_ids) = validate_layout(&spec.layout, &spec.cell, &resolved)?;
+    validate_pressure(&spec.pressure)?;
+    validate_noise(&spec.noise)?;
+    validate_ensemble(&spec.ensemble)?;
+    validate_grid(&spec.grid, &spec.cell, spec.ensemble.batches)?;
+    // More batches than realizations would leave empty batches: use one
+    // realization per batch then (the validated scenario shows the value used).
+    let e = &mut spec.ensemble;
+    e.batches = e
+        .batches
+        .min(u32::try_from(e.realizations).unwrap_or(u32::MAX));
+    Ok(Scenario {
+        spec,
+        resolved,
+        base_id,
+        region_ids,
+    })
+}
+
+/// `[cell]`: a finite width and height of at most 10 m.
+fn validate_cell(cell: &Cell) -> Result<()> {
     check_finite("cell.width_cm", cell.width_cm)?;
     check_finite("cell.height_cm", cell.height_cm)?;
     check_finite("cell.split_cm", cell.split_cm)?;
@@ -673,10 +759,20 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             "a height in (0, 1000] cm",
         ));
     }
-    let (w, h) = (cell.width_cm, cell.height_cm);
+    Ok(())
+}
 
-    // Lattice first: the split must sit at least one spacing inside the walls.
-    let lat = &raw.lattice;
+/// Nodes a lattice of spacing `a` has in a `w` × `h` cell, roughly (the
+/// isotropic one has ~1.2 per a², plus the boundary nodes).
+fn estimated_nodes(w: f64, h: f64, a: f64) -> f64 {
+    w * h / (a * a) * 1.2 + 2.0 * (w + h) / a
+}
+
+/// `[lattice]`, and the split, which must sit at least one spacing inside
+/// the walls. The node count is bounded here (a property of the scenario);
+/// whether it fits this machine's memory is the run's pre-flight.
+fn validate_lattice(lat: &LatticeSpec, cell: &Cell) -> Result<()> {
+    let (w, h) = (cell.width_cm, cell.height_cm);
     check_finite("lattice.spacing_cm", lat.spacing_cm)?;
     let a = lat.spacing_cm;
     let min_side = w.min(h);
@@ -690,17 +786,15 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             ),
         ));
     }
-    let est_nodes = w * h / (a * a) * 1.2 + 2.0 * (w + h) / a;
-    if est_nodes > MAX_NODES || lattice_bytes(est_nodes, lat.kind) > memory_budget() {
+    let nodes = estimated_nodes(w, h, a);
+    if nodes > MAX_NODES {
         return Err(Error::scenario(
             "lattice.spacing_cm",
             a,
             format!(
-                "a spacing that fits in memory: {:.3e} nodes would need about {:.1} GiB, \
-                 the budget is {:.1} GiB (half of this machine's memory)",
-                est_nodes,
-                lattice_bytes(est_nodes, lat.kind) / 2f64.powi(30),
-                memory_budget() / 2f64.powi(30)
+                "a spacing giving at most {MAX_NODES:.0e} nodes: this one gives about {nodes:.3e} \
+                 (about {:.1} GiB per lattice)",
+                lattice_bytes(nodes, lat.kind) / 2f64.powi(30)
             ),
         ));
     }
@@ -721,9 +815,13 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             ),
         ));
     }
+    Ok(())
+}
 
-    // Materials.
-    if raw.materials.is_empty() {
+/// `[materials]`: each has exactly one of a positive friction or an angle of
+/// repose in (0, 90)°; resolved to μ, sorted by name.
+fn resolve_materials(materials: &BTreeMap<String, MaterialSpec>) -> Result<Vec<Material>> {
+    if materials.is_empty() {
         return Err(Error::scenario(
             "materials",
             "{}",
@@ -731,7 +829,7 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
         ));
     }
     let mut resolved = Vec::new();
-    for (name, spec) in &raw.materials {
+    for (name, spec) in materials {
         let friction = match (spec.friction, spec.repose_deg) {
             (Some(mu), None) => {
                 if !(mu.is_finite() && mu > 0.0) {
@@ -773,6 +871,18 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             friction,
         });
     }
+    Ok(resolved)
+}
+
+/// `[layout]`: the base and every region name a defined material; a
+/// half-plane interface passes through the cell, a layer overlaps it.
+/// Returns the material ids of the base and of each region.
+fn validate_layout(
+    layout: &Layout,
+    cell: &Cell,
+    resolved: &[Material],
+) -> Result<(usize, Vec<usize>)> {
+    let (w, h) = (cell.width_cm, cell.height_cm);
     let lookup = |field: String, name: &str| -> Result<usize> {
         resolved.iter().position(|m| m.name == name).ok_or_else(|| {
             Error::scenario(
@@ -789,9 +899,9 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             )
         })
     };
-    let base_id = lookup("layout.base".into(), &raw.layout.base)?;
+    let base_id = lookup("layout.base".into(), &layout.base)?;
     let mut region_ids = Vec::new();
-    for (i, region) in raw.layout.regions.iter().enumerate() {
+    for (i, region) in layout.regions.iter().enumerate() {
         let field = |f: &str| format!("layout.regions[{i}].{f}");
         region_ids.push(lookup(field("material"), region.material())?);
         match *region {
@@ -840,8 +950,12 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             }
         }
     }
+    Ok((base_id, region_ids))
+}
 
-    let ps = raw.pressure.scale;
+/// `[pressure]`: a positive overall factor within twelve decades of 1.
+fn validate_pressure(pressure: &Pressure) -> Result<()> {
+    let ps = pressure.scale;
     if !(ps.is_finite() && ps > 0.0 && (1e-12..=1e12).contains(&ps)) {
         return Err(Error::scenario(
             "pressure.scale",
@@ -849,8 +963,12 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             "a positive factor in [1e-12, 1e12]",
         ));
     }
-    let delta = raw.noise.delta;
-    // Δ must also stay below 1 after rounding to f32, so that every ξ > 0.
+    Ok(())
+}
+
+/// `[noise]`: Δ in (0, 1), also after rounding to f32, so that every ξ > 0.
+fn validate_noise(noise: &Noise) -> Result<()> {
+    let delta = noise.delta;
     if !(delta.is_finite() && delta > 0.0 && delta < 1.0 && (delta as f32) < 1.0) {
         return Err(Error::scenario(
             "noise.delta",
@@ -858,8 +976,11 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             "a fluctuation amplitude in (0, 1)",
         ));
     }
+    Ok(())
+}
 
-    let ens = &raw.ensemble;
+/// `[ensemble]`: at least one realization, 1 to 1000 batches.
+fn validate_ensemble(ens: &EnsembleSpec) -> Result<()> {
     if ens.realizations == 0 {
         return Err(Error::scenario(
             "ensemble.realizations",
@@ -881,7 +1002,14 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             "at most 1000 batches",
         ));
     }
-    let g = &raw.grid;
+    Ok(())
+}
+
+/// `[grid]`: at most 4096 cells per side and at most half the smaller cell
+/// side per cell; the per-batch accumulators stay within 2 GiB.
+fn validate_grid(g: &GridSpec, cell: &Cell, batches: u32) -> Result<()> {
+    let (w, h) = (cell.width_cm, cell.height_cm);
+    let min_side = w.min(h);
     check_finite("grid.cell_cm", g.cell_cm)?;
     if !(g.cell_cm > 0.0 && w / g.cell_cm <= 4096.0 && h / g.cell_cm <= 4096.0) {
         return Err(Error::scenario(
@@ -903,43 +1031,20 @@ fn validate(raw: RawScenario) -> Result<Scenario> {
             ),
         ));
     }
-
     let cells = (w / g.cell_cm).round().max(1.0) * (h / g.cell_cm).round().max(1.0);
-    let acc_bytes = f64::from(ens.batches) * cells * 8.0;
+    let acc_bytes = f64::from(batches) * cells * 8.0;
     if acc_bytes > 2f64.powi(31) {
         return Err(Error::scenario(
             "ensemble.batches",
-            ens.batches,
+            batches,
             format!(
-                "fewer batches or a coarser grid: {} batches x {cells} cells of accumulators \
+                "fewer batches or a coarser grid: {batches} batches x {cells} cells of accumulators \
                  need {:.1} GiB, at most 2 GiB allowed",
-                ens.batches,
                 acc_bytes / 2f64.powi(30)
             ),
         ));
     }
-
-    // More batches than realizations would leave empty batches: use one
-    // realization per batch then (the validated scenario shows the value used).
-    let mut ensemble = raw.ensemble;
-    ensemble.batches = ensemble
-        .batches
-        .min(u32::try_from(ensemble.realizations).unwrap_or(u32::MAX));
-
-    Ok(Scenario {
-        name: raw.name.unwrap_or_else(|| "custom".into()),
-        cell: raw.cell,
-        pressure: raw.pressure,
-        materials: raw.materials,
-        resolved,
-        layout: raw.layout,
-        base_id,
-        region_ids,
-        noise: raw.noise,
-        lattice: raw.lattice,
-        ensemble,
-        grid: raw.grid,
-    })
+    Ok(())
 }
 
 /// Rough bytes per lattice (graph, per-thread scratch, crossing tables).
@@ -960,20 +1065,6 @@ fn lattice_bytes(nodes: f64, kind: LatticeKind) -> f64 {
         0.0
     };
     nodes * (48.0 + extra + bonds_per_node * 48.0)
-}
-
-/// Half of the machine's memory (from /proc/meminfo; 8 GiB if unknown).
-fn memory_budget() -> f64 {
-    let total_kib = std::fs::read_to_string("/proc/meminfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("MemTotal:"))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|v| v.parse::<f64>().ok())
-        })
-        .unwrap_or(16.0 * 1024.0 * 1024.0);
-    total_kib * 1024.0 / 2.0
 }
 
 #[cfg(test)]
@@ -1010,9 +1101,9 @@ mod tests {
     #[test]
     fn refraction_layout_puts_glass_above_the_interface() {
         let s = Scenario::preset("refraction", &[]).unwrap();
-        let glass = s.resolved.iter().position(|m| m.name == "glass").unwrap();
+        let glass = s.resolved().iter().position(|m| m.name == "glass").unwrap();
         let cor = s
-            .resolved
+            .resolved()
             .iter()
             .position(|m| m.name == "corundum")
             .unwrap();
@@ -1022,7 +1113,7 @@ mod tests {
         assert_eq!(s.material_at(1.0, 4.4), glass);
         assert_eq!(s.material_at(-1.0, 4.4), cor);
         assert_eq!(s.material_at(2.0, 0.5), glass);
-        let ratio = s.resolved[cor].friction / s.resolved[glass].friction;
+        let ratio = s.resolved()[cor].friction / s.resolved()[glass].friction;
         assert!((ratio - 1.628).abs() < 0.005, "{ratio}");
     }
 

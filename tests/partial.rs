@@ -10,6 +10,7 @@ use common::scenario;
 use shearzone::app::run_on;
 use shearzone::backend::{Backend, CpuBackend, Job};
 use shearzone::ensemble::Accumulator;
+use shearzone::observer::{Observer, Silent};
 use shearzone::{Error, Result};
 
 /// The CPU backend, failing from its `fail_at`-th call on.
@@ -62,9 +63,20 @@ fn a_failure_part_way_writes_what_was_finished() {
         calls: 0,
         fail_at: 3,
     };
-    let err = run_on(&sc, &out, false, true, &mut b)
-        .unwrap_err()
-        .to_string();
+    let err = run_on(&sc, &out, false, &mut b, &Silent).unwrap_err();
+    // The error keeps its type: a calling program can tell what happened.
+    match &err {
+        Error::Partial {
+            realizations,
+            source,
+            ..
+        } => {
+            assert_eq!(*realizations, 80);
+            assert!(matches!(**source, Error::Gpu(_)), "{source:?}");
+        }
+        other => panic!("expected Error::Partial, got {other:?}"),
+    }
+    let err = err.to_string();
     assert!(err.contains("device lost (injected)"), "{err}");
     assert!(err.contains("80 realizations"), "{err}");
     let s: serde_json::Value =
@@ -83,7 +95,7 @@ fn a_failure_part_way_writes_what_was_finished() {
     );
     let out2 = tmp.path().join("full");
     let mut cpu = CpuBackend::new(1).unwrap();
-    run_on(&full, &out2, false, true, &mut cpu).unwrap();
+    run_on(&full, &out2, false, &mut cpu, &Silent).unwrap();
     assert_eq!(
         std::fs::read(out.join("counts.npy")).unwrap(),
         std::fs::read(out2.join("counts.npy")).unwrap()
@@ -95,6 +107,55 @@ fn a_failure_part_way_writes_what_was_finished() {
         calls: 0,
         fail_at: 1,
     };
-    assert!(run_on(&sc, &out3, false, true, &mut b).is_err());
+    assert!(run_on(&sc, &out3, false, &mut b, &Silent).is_err());
     assert!(!out3.exists());
+}
+
+/// Cancels once `after` realizations are done.
+struct CancelAfter {
+    done: std::sync::atomic::AtomicU64,
+    after: u64,
+}
+
+impl Observer for CancelAfter {
+    fn advance(&self, n: u64) {
+        self.done.fetch_add(n, std::sync::atomic::Ordering::SeqCst);
+    }
+    fn cancelled(&self) -> bool {
+        self.done.load(std::sync::atomic::Ordering::SeqCst) >= self.after
+    }
+}
+
+#[test]
+fn a_cancelled_run_writes_the_lattices_it_finished() {
+    let sc = scenario(
+        "refraction",
+        &[
+            "ensemble.realizations=120",
+            "lattice.redraw_every=40",
+            "ensemble.batches=3",
+        ],
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("cancelled");
+    let obs = CancelAfter {
+        done: Default::default(),
+        after: 40,
+    };
+    let mut cpu = CpuBackend::new(1).unwrap();
+    match run_on(&sc, &out, false, &mut cpu, &obs).unwrap_err() {
+        Error::Partial {
+            realizations,
+            source,
+            ..
+        } => {
+            assert_eq!(realizations, 40);
+            assert!(matches!(*source, Error::Cancelled), "{source:?}");
+        }
+        other => panic!("expected Error::Partial, got {other:?}"),
+    }
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["complete"], false);
+    assert_eq!(s["realizations"], 40);
 }

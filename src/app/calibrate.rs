@@ -7,9 +7,10 @@
 
 use serde::Serialize;
 
-use super::{measure_run, progress_bar};
+use super::measure_run;
 use crate::backend::Backend;
 use crate::error::{Error, Result};
+use crate::observer::Observer;
 use crate::scenario::Scenario;
 
 /// Search interval of Δ.
@@ -47,14 +48,10 @@ fn evaluate(
     sc: &Scenario,
     delta: f64,
     backend: &mut dyn Backend,
-    pb: &indicatif::ProgressBar,
+    obs: &dyn Observer,
 ) -> Result<Evaluation> {
-    let sc = Scenario::from_toml(
-        &sc.to_toml(),
-        Some("calibration"),
-        &[format!("noise.delta={delta}")],
-    )?;
-    let m = measure_run(&sc, backend, pb)?;
+    let sc = sc.derive(|s| s.noise.delta = delta)?;
+    let m = measure_run(&sc, backend, obs)?;
     let n = m.analysis.realizations as f64;
     let w = m.analysis.top_width_cm;
     Ok(Evaluation {
@@ -70,7 +67,7 @@ pub fn calibrate(
     target: f64,
     iterations: u32,
     backend: &mut dyn Backend,
-    quiet: bool,
+    obs: &dyn Observer,
 ) -> Result<Calibration> {
     if !(target.is_finite() && target > 0.0) {
         return Err(Error::scenario(
@@ -83,13 +80,13 @@ pub fn calibrate(
         return Err(Error::scenario("--iterations", iterations, "1 to 30"));
     }
     let total = sc.ensemble.realizations * (2 + u64::from(iterations));
-    let pb = progress_bar(total, quiet);
+    obs.begin(total);
     let mut evals = Vec::new();
-    let mut lo = evaluate(sc, DELTA_RANGE.0, backend, &pb)?;
-    let mut hi = evaluate(sc, DELTA_RANGE.1, backend, &pb)?;
+    let mut lo = evaluate(sc, DELTA_RANGE.0, backend, obs)?;
+    let mut hi = evaluate(sc, DELTA_RANGE.1, backend, obs)?;
     evals.extend([lo, hi]);
     if !(lo.top_width_cm <= target && target <= hi.top_width_cm) {
-        pb.finish_and_clear();
+        obs.end();
         return Err(Error::scenario(
             "--target-top-width",
             target,
@@ -105,7 +102,7 @@ pub fn calibrate(
         // Secant step inside the bracket, kept away from its ends.
         let f = (target - lo.top_width_cm) / (hi.top_width_cm - lo.top_width_cm).max(1e-12);
         let t = f.clamp(0.2, 0.8);
-        let mid = evaluate(sc, lo.delta + t * (hi.delta - lo.delta), backend, &pb)?;
+        let mid = evaluate(sc, lo.delta + t * (hi.delta - lo.delta), backend, obs)?;
         evals.push(mid);
         if mid.top_width_cm < target {
             lo = mid;
@@ -113,7 +110,7 @@ pub fn calibrate(
             hi = mid;
         }
     }
-    pb.finish_and_clear();
+    obs.end();
     let span = hi.top_width_cm - lo.top_width_cm;
     let delta = if span > 0.0 {
         lo.delta + (target - lo.top_width_cm) / span * (hi.delta - lo.delta)

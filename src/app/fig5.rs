@@ -7,10 +7,11 @@ use std::path::Path;
 use plotters::prelude::*;
 use serde::Serialize;
 
-use super::{Measured, measure_run, prediction_overlay, progress_bar};
+use super::{Measured, measure_run, prediction_overlay};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::figure::{MapSpec, Profile, draw_map_on, draw_profiles, map_size};
+use crate::observer::Observer;
 use crate::output::write_atomically;
 use crate::scenario::Scenario;
 
@@ -45,22 +46,24 @@ pub fn fig5(
     force: bool,
     realizations: Option<u64>,
     backend: &mut dyn Backend,
-    quiet: bool,
+    obs: &dyn Observer,
 ) -> Result<Vec<Fig5Panel>> {
     crate::output::check_target(out, force)?;
     let mut scs = Vec::new();
     for (name, _, _) in PAPER {
-        let o: Vec<String> = realizations
-            .map(|n| vec![format!("ensemble.realizations={n}")])
-            .unwrap_or_default();
-        scs.push(Scenario::preset(name, &o)?);
+        let sc = Scenario::preset(name, &[])?;
+        scs.push(match realizations {
+            Some(n) => sc.derive(|s| s.ensemble.realizations = n)?,
+            None => sc,
+        });
     }
-    let pb = progress_bar(scs.iter().map(|s| s.ensemble.realizations).sum(), quiet);
+    obs.begin(scs.iter().map(|s| s.ensemble.realizations).sum());
     let mut runs: Vec<Measured> = Vec::new();
     for sc in &scs {
-        runs.push(measure_run(sc, backend, &pb)?);
+        obs.stage(&sc.name);
+        runs.push(measure_run(sc, backend, obs)?);
     }
-    pb.finish_and_clear();
+    obs.end();
     let panels: Vec<Fig5Panel> = scs
         .iter()
         .zip(&runs)
@@ -76,7 +79,7 @@ pub fn fig5(
             paper_experiment_cm: exp,
         })
         .collect();
-    write_atomically(out, force, |dir| {
+    write_atomically(out, force, obs, |dir| {
         let titles: Vec<String> = panels
             .iter()
             .map(|p| {
@@ -140,11 +143,9 @@ pub fn fig5(
             &profiles,
         )?;
         let p = dir.join("fig5.json");
-        std::fs::write(
-            &p,
-            serde_json::to_string_pretty(&panels).unwrap_or_default() + "\n",
-        )
-        .map_err(|e| Error::io(&p, e))
+        let text = serde_json::to_string_pretty(&panels)
+            .map_err(|e| Error::Runtime(format!("fig5.json: {e}")))?;
+        std::fs::write(&p, text + "\n").map_err(|e| Error::io(&p, e))
     })?;
     Ok(panels)
 }

@@ -11,8 +11,6 @@ pub mod sweep;
 use std::path::Path;
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-
 use crate::analysis::{Analysis, analyse};
 use crate::backend::gpu::hardware_adapter_available;
 use crate::backend::{Backend, CpuBackend, GpuBackend, GpuOptions, Job};
@@ -22,6 +20,7 @@ use crate::error::{Error, Result};
 use crate::figure::Overlay;
 use crate::lattice::Lattice;
 use crate::medium::Medium;
+use crate::observer::{Notice, Observer};
 use crate::output::{
     BatchSummary, ContinuumSummary, GridSummary, LatticeSummary, RunFiles, Summary, check_target,
     write_atomically, write_run_files,
@@ -31,7 +30,7 @@ use crate::refraction::{InterfaceReport, measure, prediction};
 use crate::scenario::Scenario;
 
 /// Which backend the user asked for.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum BackendChoice {
     /// A hardware GPU when there is one, else the CPU.
     #[default]
@@ -53,15 +52,13 @@ pub struct EngineSpec {
     pub adapter: Option<String>,
     /// GPU: generate the bond weights in the kernel instead of uploading them.
     pub device_weights: bool,
-    /// No notices.
-    pub quiet: bool,
 }
 
 /// Opens the backend the user asked for. `gpu` fails with a clear error when
 /// no adapter can be opened; `auto` takes a hardware GPU (or the adapter named
-/// by `adapter`) when one opens, else the CPU, and says on stderr which it
+/// by `adapter`) when one opens, else the CPU, and tells `obs` which it
 /// chose and why.
-pub fn open_backend(spec: &EngineSpec) -> Result<Box<dyn Backend>> {
+pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Backend>> {
     let gpu = || -> Result<GpuBackend> {
         let mut g = GpuBackend::new(&GpuOptions {
             adapter: spec.adapter.clone(),
@@ -91,20 +88,22 @@ pub fn open_backend(spec: &EngineSpec) -> Result<Box<dyn Backend>> {
             let tried = (spec.adapter.is_some() || hardware_adapter_available()).then(gpu);
             match tried {
                 Some(Ok(g)) => {
-                    if !spec.quiet {
-                        eprintln!("backend auto: using {}", g.describe());
-                    }
+                    obs.notice(Notice::Info(format!(
+                        "backend auto: using {}",
+                        g.describe()
+                    )));
                     Ok(Box::new(g))
                 }
                 other => {
                     let cpu = CpuBackend::new(spec.threads)?;
-                    if !spec.quiet {
-                        let why = match other {
-                            Some(Err(e)) => format!("the GPU could not be opened: {e}"),
-                            _ => "no hardware GPU adapter found".into(),
-                        };
-                        eprintln!("backend auto: using {} ({why})", cpu.describe());
-                    }
+                    let why = match other {
+                        Some(Err(e)) => format!("the GPU could not be opened: {e}"),
+                        _ => "no hardware GPU adapter found".into(),
+                    };
+                    obs.notice(Notice::Info(format!(
+                        "backend auto: using {} ({why})",
+                        cpu.describe()
+                    )));
                     Ok(Box::new(cpu))
                 }
             }
@@ -144,9 +143,9 @@ pub struct RunStats {
 pub fn run_ensemble(
     sc: &Scenario,
     backend: &mut dyn Backend,
-    progress: &ProgressBar,
+    obs: &dyn Observer,
 ) -> Result<(EnsembleResult, RunStats)> {
-    match run_ensemble_partial(sc, backend, progress) {
+    match run_ensemble_partial(sc, backend, obs) {
         (res, stats, None) => Ok((res, stats)),
         (_, _, Some(e)) => Err(e),
     }
@@ -156,11 +155,14 @@ pub fn run_ensemble(
 /// way (a lost GPU), the realizations merged before the failure are returned
 /// with the error instead of being thrown away: every accumulator is an
 /// integer sum over whole realizations, so the partial ensemble is exact for
-/// the realizations it holds.
+/// the realizations it holds. The same holds when `obs` cancels: the
+/// ensemble stops before the next lattice and the error is
+/// [`Error::Cancelled`]. Before any work the scenario's memory estimate is
+/// checked against this machine's limit ([`crate::budget`]).
 pub fn run_ensemble_partial(
     sc: &Scenario,
     backend: &mut dyn Backend,
-    progress: &ProgressBar,
+    obs: &dyn Observer,
 ) -> (EnsembleResult, RunStats, Option<Error>) {
     let start = Instant::now();
     let grid = Grid::new(sc);
@@ -173,10 +175,11 @@ pub fn run_ensemble_partial(
         sc.redraw_every()
     };
     let lattices = n.div_ceil(per_lattice);
-    let tick = |k: u64| progress.inc(k);
+    let tick = |k: u64| obs.advance(k);
     let mut first = None;
     let mut drawn = 0;
     let outcome = std::thread::scope(|s| -> Result<()> {
+        crate::budget::check(sc)?;
         let mut current = prepare(sc, &grid, 0);
         for l in 0..lattices {
             let next = (l + 1 < lattices).then(|| s.spawn(move || prepare(sc, &grid, l + 1)));
@@ -188,6 +191,9 @@ pub fn run_ensemble_partial(
                 crossings: &current.crossings,
                 medium: &medium,
             };
+            if obs.cancelled() {
+                return Err(Error::Cancelled);
+            }
             let range = l * per_lattice..((l + 1) * per_lattice).min(n);
             drawn = l + 1;
             backend.run(job, range, &acc, &tick)?;
@@ -207,22 +213,6 @@ pub fn run_ensemble_partial(
         elapsed_s: start.elapsed().as_secs_f64(),
     };
     (acc.finish(), stats, outcome.err())
-}
-
-/// A progress bar on stderr (hidden when `quiet`).
-pub fn progress_bar(total: u64, quiet: bool) -> ProgressBar {
-    let pb = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
-    if quiet {
-        pb.set_draw_target(ProgressDrawTarget::hidden());
-    }
-    pb.set_style(
-        ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:40}] {pos}/{len} realizations, {per_sec}, ETA {eta}",
-        )
-        .expect("static template")
-        .progress_chars("=> "),
-    );
-    pb
 }
 
 /// Options of `shearzone run`.
@@ -253,9 +243,9 @@ pub struct Measured {
 pub fn measure_run(
     sc: &Scenario,
     backend: &mut dyn Backend,
-    progress: &ProgressBar,
+    obs: &dyn Observer,
 ) -> Result<Measured> {
-    let (ensemble, stats) = run_ensemble(sc, backend, progress)?;
+    let (ensemble, stats) = run_ensemble(sc, backend, obs)?;
     let analysis = analyse(sc, &ensemble);
     let prediction = prediction(sc);
     let interface = measure(sc, &ensemble);
@@ -334,11 +324,17 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
 }
 
 /// `shearzone run`: runs the ensemble and writes `out`. If the backend fails
-/// part way, the realizations finished before the failure are still written
-/// (`summary.json` says `"complete": false` and why) and the error is returned.
-pub fn run(sc: &Scenario, out: &Path, opts: &RunOptions) -> Result<(Measured, Summary)> {
-    let mut backend = open_backend(&opts.engine)?;
-    run_on(sc, out, opts.force, opts.engine.quiet, backend.as_mut())
+/// part way or `obs` cancels, the realizations finished before are still
+/// written (`summary.json` says `"complete": false` and why) and the error is
+/// returned as [`Error::Partial`].
+pub fn run(
+    sc: &Scenario,
+    out: &Path,
+    opts: &RunOptions,
+    obs: &dyn Observer,
+) -> Result<(Measured, Summary)> {
+    let mut backend = open_backend(&opts.engine, obs)?;
+    run_on(sc, out, opts.force, backend.as_mut(), obs)
 }
 
 /// [`run`] on a backend the caller opened.
@@ -346,14 +342,14 @@ pub fn run_on(
     sc: &Scenario,
     out: &Path,
     force: bool,
-    quiet: bool,
     backend: &mut dyn Backend,
+    obs: &dyn Observer,
 ) -> Result<(Measured, Summary)> {
     // Refuse before the (possibly long) run, and again before the rename.
     check_target(out, force)?;
-    let pb = progress_bar(sc.ensemble.realizations, quiet);
-    let (ensemble, stats, failure) = run_ensemble_partial(sc, backend, &pb);
-    pb.finish_and_clear();
+    obs.begin(sc.ensemble.realizations);
+    let (ensemble, stats, failure) = run_ensemble_partial(sc, backend, obs);
+    obs.end();
     let failure = match failure {
         Some(e) if ensemble.realizations == 0 => return Err(e),
         other => other,
@@ -368,14 +364,14 @@ pub fn run_on(
     let mut summary = summarize(sc, backend, &m);
     summary.error = failure.as_ref().map(ToString::to_string);
     summary.complete = failure.is_none();
-    if !m.ensemble.flagged.is_empty() && !quiet {
-        eprintln!(
-            "warning: {} realization(s) had no traceable path and were left out (see summary.json)",
+    if !m.ensemble.flagged.is_empty() {
+        obs.notice(Notice::Warning(format!(
+            "{} realization(s) had no traceable path and were left out (see summary.json)",
             m.ensemble.flagged.len()
-        );
+        )));
     }
     let overlays = prediction_overlay(m.prediction.as_ref());
-    write_atomically(out, force, |dir| {
+    write_atomically(out, force, obs, |dir| {
         write_run_files(
             dir,
             &RunFiles {
@@ -389,11 +385,10 @@ pub fn run_on(
     })?;
     match failure {
         None => Ok((m, summary)),
-        Some(e) => Err(Error::Runtime(format!(
-            "{e}; the {} realizations finished before the failure were written to {} \
-             (summary.json: \"complete\": false)",
-            m.ensemble.realizations,
-            out.display()
-        ))),
+        Some(e) => Err(Error::Partial {
+            realizations: m.ensemble.realizations,
+            out: out.to_path_buf(),
+            source: Box::new(e),
+        }),
     }
 }

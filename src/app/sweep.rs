@@ -14,21 +14,22 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use super::{measure_run, progress_bar};
+use super::measure_run;
 use crate::backend::Backend;
 use crate::continuum::{self, Crossing};
 use crate::error::{Error, Result};
 use crate::figure::{SnellPoint, draw_snell};
+use crate::observer::Observer;
 use crate::output::write_atomically;
 use crate::refraction::continuum_cell;
-use crate::scenario::{Region, Scenario};
+use crate::scenario::{PressureLaw, Region, Scenario};
 
 /// Distance kept between the zone (exit, split) and a side wall: about three
 /// top widths of the paper's cell at Δ = 0.5.
 pub const WALL_CLEARANCE_CM: f64 = 1.0;
 
 /// Pressure laws to sweep.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Gravity {
     /// Hydrostatic pressure only.
     On,
@@ -120,20 +121,22 @@ pub fn parse_values(s: &str) -> Result<Vec<f64>> {
     Ok(vals)
 }
 
-/// The scenario of one sweep point.
+/// The scenario of one sweep point. The swept key is the user's dotted key
+/// (textual by nature); everything the sweep itself changes is typed.
 fn point_scenario(
     base: &Scenario,
     spec: &SweepSpec,
     value: f64,
     gravity: bool,
 ) -> Result<(Scenario, Option<f64>)> {
-    let law = if gravity { "hydrostatic" } else { "uniform" };
-    let mut o = vec![
-        format!("{}={value}", spec.param),
-        format!("pressure.law=\"{law}\""),
-    ];
-    let text = base.to_toml();
-    let sc = Scenario::from_toml(&text, Some("sweep"), &o)?;
+    let law = if gravity {
+        PressureLaw::Hydrostatic
+    } else {
+        PressureLaw::Uniform
+    };
+    let sc = base
+        .with_overrides(&[format!("{}={value}", spec.param)])?
+        .derive(|s| s.pressure.law = law)?;
     let is_phi = spec.param.ends_with("phi_deg");
     if !(spec.auto_geometry && is_phi) {
         return Ok((sc, None));
@@ -157,15 +160,18 @@ fn point_scenario(
                 "an inclination for which the noise-free crossing can be placed inside the cell",
             )
         })?;
-    o.push(format!("layout.regions.0.surface_y_cm={y_t}"));
+    let placed = |width: f64| {
+        sc.derive(|s| {
+            if let Some(Region::HalfPlane { surface_y_cm, .. }) = s.layout.regions.first_mut() {
+                *surface_y_cm = y_t;
+            }
+            s.cell.width_cm = width;
+        })
+    };
     // Widen until exit, split and interface top stay clear of the walls.
     let mut width = sc.cell.width_cm;
     for _ in 0..4 {
-        let trial = Scenario::from_toml(
-            &text,
-            Some("sweep"),
-            &[o.clone(), vec![format!("cell.width_cm={width}")]].concat(),
-        )?;
+        let trial = placed(width)?;
         let top = continuum_cell(&trial)
             .and_then(|c| continuum::solve(&c).ok())
             .map(|s| s.top_cm)
@@ -176,8 +182,7 @@ fn point_scenario(
         }
         width = (need * 10.0).ceil() / 10.0;
     }
-    o.push(format!("cell.width_cm={width}"));
-    Ok((Scenario::from_toml(&text, Some("sweep"), &o)?, Some(y_t)))
+    Ok((placed(width)?, Some(y_t)))
 }
 
 /// Runs every point of the sweep on `backend`, one progress bar for all.
@@ -185,7 +190,7 @@ pub fn run_sweep(
     base: &Scenario,
     spec: &SweepSpec,
     backend: &mut dyn Backend,
-    quiet: bool,
+    obs: &dyn Observer,
 ) -> Result<Vec<SweepRow>> {
     let laws: &[bool] = match spec.gravity {
         Gravity::On => &[true],
@@ -201,11 +206,11 @@ pub fn run_sweep(
         }
     }
     let total = points.iter().map(|p| p.2.ensemble.realizations).sum();
-    let pb = progress_bar(total, quiet);
+    obs.begin(total);
     let mut rows = Vec::new();
     for (value, gravity, sc, y_t) in points {
-        pb.set_message(format!("{} = {value}", spec.param));
-        let m = measure_run(&sc, backend, &pb)?;
+        obs.stage(&format!("{} = {value}", spec.param));
+        let m = measure_run(&sc, backend, obs)?;
         let snell = m.interface.as_ref().and_then(|i| i.snell.as_ref());
         rows.push(SweepRow {
             value,
@@ -223,7 +228,7 @@ pub fn run_sweep(
             width_cm: sc.cell.width_cm,
         });
     }
-    pb.finish_and_clear();
+    obs.end();
     Ok(rows)
 }
 
@@ -231,24 +236,24 @@ fn opt(v: Option<f64>) -> String {
     v.map(|x| x.to_string()).unwrap_or_default()
 }
 
-fn crossing_name(c: Option<Crossing>) -> &'static str {
-    match c {
-        Some(Crossing::Refracted) => "refracted",
-        Some(Crossing::Deflected) => "deflected",
-        Some(Crossing::None) => "none",
-        None => "",
-    }
+/// The CSV spelling of a crossing: serde's (the JSON's), so the two files
+/// cannot disagree; empty when there is none.
+fn crossing_name(c: Option<Crossing>) -> String {
+    c.and_then(|c| serde_json::to_value(c).ok())
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_default()
 }
 
 /// Writes `sweep.csv`, `sweep.json` and `snell.png` into `dir` (atomically).
 pub fn write_sweep(
     dir: &Path,
     force: bool,
+    obs: &dyn Observer,
     spec: &SweepSpec,
     friction_ratio: Option<f64>,
     rows: &[SweepRow],
 ) -> Result<()> {
-    write_atomically(dir, force, |tmp| {
+    write_atomically(dir, force, obs, |tmp| {
         let mut csv = String::from(
             "value,gravity,ratio,stderr,alpha_deg,beta_deg,top_center_cm,top_width_cm,crossing,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm\n",
         );
@@ -278,11 +283,9 @@ pub fn write_sweep(
             "rows": rows,
         });
         let p = tmp.join("sweep.json");
-        std::fs::write(
-            &p,
-            serde_json::to_string_pretty(&json).unwrap_or_default() + "\n",
-        )
-        .map_err(|e| Error::io(&p, e))?;
+        let text = serde_json::to_string_pretty(&json)
+            .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;
+        std::fs::write(&p, text + "\n").map_err(|e| Error::io(&p, e))?;
         let points: Vec<SnellPoint> = rows
             .iter()
             .filter_map(|r| {

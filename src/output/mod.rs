@@ -16,6 +16,7 @@ use crate::analysis::{Analysis, moving_counts};
 use crate::ensemble::EnsembleResult;
 use crate::error::{Error, Result};
 use crate::figure::{MapSpec, Overlay, draw_map};
+use crate::observer::{Notice, Observer};
 use crate::scenario::Scenario;
 
 /// Lattice facts for the summary.
@@ -184,6 +185,7 @@ pub fn check_target(dir: &Path, force: bool) -> Result<()> {
 pub fn write_atomically(
     dir: &Path,
     force: bool,
+    obs: &dyn Observer,
     fill: impl FnOnce(&Path) -> Result<()>,
 ) -> Result<()> {
     check_target(dir, force)?;
@@ -215,10 +217,10 @@ pub fn write_atomically(
             // The new result is in place; failing to delete the old one must
             // not report the run as failed.
             if let Err(e) = fs::remove_dir_all(&old) {
-                eprintln!(
-                    "warning: could not remove the replaced {}: {e}",
+                obs.notice(Notice::Warning(format!(
+                    "could not remove the replaced {}: {e}",
                     old.display()
-                );
+                )));
             }
             Ok(())
         } else {

@@ -3,11 +3,11 @@
 
 #![allow(dead_code, reason = "each test binary uses a different subset")]
 
-use indicatif::ProgressBar;
 use shearzone::Scenario;
 use shearzone::app::run_ensemble;
 use shearzone::backend::CpuBackend;
 use shearzone::ensemble::EnsembleResult;
+use shearzone::observer::Silent;
 
 /// A preset with extra `--set` style overrides.
 pub fn scenario(preset: &str, overrides: &[&str]) -> Scenario {
@@ -18,7 +18,7 @@ pub fn scenario(preset: &str, overrides: &[&str]) -> Scenario {
 /// Runs the ensemble on the CPU with `threads` threads, no progress bar.
 pub fn run_cpu(sc: &Scenario, threads: usize) -> EnsembleResult {
     let mut b = CpuBackend::new(threads).expect("thread pool");
-    run_ensemble(sc, &mut b, &ProgressBar::hidden())
+    run_ensemble(sc, &mut b, &Silent)
         .expect("CPU run succeeds")
         .0
 }

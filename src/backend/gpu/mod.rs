@@ -1245,8 +1245,9 @@ mod tests {
         let t = small(16);
         let n_bonds = t.lattice.bonds.len();
         let first = (1u64 << 32) - 3;
-        let mut sc = t.sc.clone();
-        sc.ensemble.realizations = first + 5;
+        let sc =
+            t.sc.derive(|s| s.ensemble.realizations = first + 5)
+                .unwrap();
         let acc = Accumulator::new(&sc, t.grid);
         gpu.run(t.job(), first..first + 5, &acc, &|_| {}).unwrap();
         assert!(gpu.plan().unwrap().device_weights);

@@ -1,0 +1,312 @@
+//! Command line: clap definitions only. Flags are turned into library calls
+//! by `commands.rs`; nothing here touches the stages. The library has no
+//! clap types: the value enums here mirror the library's and convert into
+//! them.
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use shearzone::app::{BackendChoice, EngineSpec, sweep::Gravity};
+
+/// Ensembles of optimal slip lines (shear zones) in layered granular media.
+#[derive(Debug, Parser)]
+#[command(name = "shearzone", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Scenario selection shared by several commands.
+#[derive(Debug, clap::Args)]
+pub struct ScenarioArgs {
+    /// Scenario file (TOML). Without it and without --preset, the
+    /// `refraction` preset is used.
+    pub scenario: Option<PathBuf>,
+    /// A built-in scenario (see `shearzone presets`).
+    #[arg(long, conflicts_with = "scenario")]
+    pub preset: Option<String>,
+    /// Override a scenario value, e.g. --set noise.delta=0.3 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run an ensemble and write a result directory.
+    Run(RunArgs),
+    /// The noise-free (continuum) zone of a scenario: exit, angles, path.
+    Continuum(ContinuumArgs),
+    /// Run one scenario per parameter value and measure the Snell ratio.
+    Sweep(SweepArgs),
+    /// Find the fluctuation amplitude Δ that gives a top-surface width.
+    Calibrate(CalibrateArgs),
+    /// Reproduce a figure of the paper.
+    Figure(FigureArgs),
+    /// List the GPU adapters wgpu can see, with their key limits.
+    Devices(DevicesArgs),
+    /// List the built-in scenarios, or print one as TOML.
+    Presets(PresetsArgs),
+    /// Measure throughput (realizations per second).
+    Bench(BenchArgs),
+}
+
+/// Arguments of `shearzone run`.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// Scenario selection.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Number of realizations (overrides ensemble.realizations).
+    #[arg(long)]
+    pub realizations: Option<u64>,
+    /// Master seed (overrides ensemble.seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Output directory (default: results/<scenario name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Replace a non-empty output directory.
+    #[arg(long)]
+    pub force: bool,
+    /// Backend, adapter, threads, quiet.
+    #[command(flatten)]
+    pub engine: EngineArgs,
+}
+
+/// Arguments of `shearzone continuum`.
+#[derive(Debug, clap::Args)]
+pub struct ContinuumArgs {
+    /// Scenario selection.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Print JSON instead of a summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Arguments of `shearzone sweep`.
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    /// Scenario selection.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Dotted scenario key to vary (default: the interface inclination).
+    #[arg(long, default_value = "layout.regions.0.phi_deg")]
+    pub param: String,
+    /// Values: A:B:STEP (inclusive) or a comma-separated list.
+    #[arg(long)]
+    pub values: String,
+    /// Pressure laws to run.
+    #[arg(long, value_enum, default_value_t = GravityArg::Both)]
+    pub gravity: GravityArg,
+    /// Keep the scenario's interface position and width for every φ
+    /// (default: place the crossing well inside the cell).
+    #[arg(long)]
+    pub fixed_geometry: bool,
+    /// Realizations per point (overrides ensemble.realizations).
+    #[arg(long)]
+    pub realizations: Option<u64>,
+    /// Output directory (default: results/sweep-<scenario name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Replace a non-empty output directory.
+    #[arg(long)]
+    pub force: bool,
+    /// Backend, adapter, threads, quiet.
+    #[command(flatten)]
+    pub engine: EngineArgs,
+}
+
+/// Arguments of `shearzone calibrate`.
+#[derive(Debug, clap::Args)]
+pub struct CalibrateArgs {
+    /// Scenario selection.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// The requested top width: std of the exit position (cm).
+    #[arg(long)]
+    pub target_top_width: f64,
+    /// Bisection steps after the two ends.
+    #[arg(long, default_value_t = 6)]
+    pub iterations: u32,
+    /// Realizations per evaluation (overrides ensemble.realizations).
+    #[arg(long)]
+    pub realizations: Option<u64>,
+    /// Backend, adapter, threads, quiet.
+    #[command(flatten)]
+    pub engine: EngineArgs,
+}
+
+/// Arguments of `shearzone figure`.
+#[derive(Debug, clap::Args)]
+pub struct FigureArgs {
+    /// Which figure.
+    #[arg(value_enum)]
+    pub name: FigureName,
+    /// Output directory (default: results/<figure>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Realizations per panel (default: the presets' 10 000).
+    #[arg(long)]
+    pub realizations: Option<u64>,
+    /// Replace a non-empty output directory.
+    #[arg(long)]
+    pub force: bool,
+    /// Backend, adapter, threads, quiet.
+    #[command(flatten)]
+    pub engine: EngineArgs,
+}
+
+/// Arguments of `shearzone devices`.
+#[derive(Debug, clap::Args)]
+pub struct DevicesArgs {
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Arguments of `shearzone presets`.
+#[derive(Debug, clap::Args)]
+pub struct PresetsArgs {
+    /// `show NAME` prints the preset.
+    #[command(subcommand)]
+    pub action: Option<PresetAction>,
+}
+
+/// Arguments of `shearzone bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// Scenario selection (default: square8 128x128 and the refraction preset).
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Benchmark a plain lattice instead of a scenario: its kind.
+    #[arg(long, requires = "size", conflicts_with_all = ["scenario", "preset", "set"])]
+    pub lattice: Option<String>,
+    /// Lattice size in nodes, WxH (e.g. 128x128).
+    #[arg(long, requires = "lattice")]
+    pub size: Option<String>,
+    /// Backend(s).
+    #[arg(long, value_enum, default_value_t = BenchBackend::Cpu)]
+    pub backend: BenchBackend,
+    /// GPU adapter whose name contains this text.
+    #[arg(long)]
+    pub adapter: Option<String>,
+    /// Host threads; a comma-separated list runs each (e.g. 1,2).
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub threads: Vec<usize>,
+    /// GPU: generate the bond weights in the kernel instead of uploading.
+    #[arg(long)]
+    pub device_weights: bool,
+    /// Realizations to time.
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
+    pub realizations: u64,
+    /// One JSON object per line instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Backend selection shared by the science commands.
+#[derive(Debug, clap::Args)]
+pub struct EngineArgs {
+    /// Backend.
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// GPU adapter whose name contains this text (e.g. llvmpipe).
+    #[arg(long)]
+    pub adapter: Option<String>,
+    /// Host threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// GPU: generate the bond weights in the kernel (same Philox, same bits)
+    /// instead of uploading them from the host.
+    #[arg(long)]
+    pub device_weights: bool,
+    /// No progress bar, no notices.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl EngineArgs {
+    /// The backend these flags ask for.
+    pub fn spec(&self) -> EngineSpec {
+        EngineSpec {
+            choice: self.backend.into(),
+            threads: self.threads,
+            adapter: self.adapter.clone(),
+            device_weights: self.device_weights,
+        }
+    }
+}
+
+/// `--backend` of the science commands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum BackendArg {
+    /// A hardware GPU when there is one, else the CPU.
+    Auto,
+    /// CPU Dijkstra on all (or `--threads`) cores.
+    Cpu,
+    /// The GPU (fails when none can be opened).
+    Gpu,
+}
+
+impl From<BackendArg> for BackendChoice {
+    fn from(b: BackendArg) -> Self {
+        match b {
+            BackendArg::Auto => BackendChoice::Auto,
+            BackendArg::Cpu => BackendChoice::Cpu,
+            BackendArg::Gpu => BackendChoice::Gpu,
+        }
+    }
+}
+
+/// `sweep --gravity`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum GravityArg {
+    /// Hydrostatic pressure only.
+    On,
+    /// Uniform pressure only.
+    Off,
+    /// Both, one after the other.
+    Both,
+}
+
+impl From<GravityArg> for Gravity {
+    fn from(g: GravityArg) -> Self {
+        match g {
+            GravityArg::On => Gravity::On,
+            GravityArg::Off => Gravity::Off,
+            GravityArg::Both => Gravity::Both,
+        }
+    }
+}
+
+/// Figures that `shearzone figure` can make.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum FigureName {
+    /// The paper's Fig. 5: strain maps of the refraction and deflection
+    /// presets with the noise-free paths, and their top profiles.
+    Fig5,
+}
+
+/// Backends for `bench`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum BenchBackend {
+    /// CPU Dijkstra.
+    Cpu,
+    /// The GPU.
+    Gpu,
+    /// Both.
+    All,
+}
+
+/// `presets` actions.
+#[derive(Debug, Subcommand)]
+pub enum PresetAction {
+    /// Print a preset as TOML.
+    Show {
+        /// Preset name.
+        name: String,
+    },
+}

@@ -1,0 +1,38 @@
+//! The `shearzone` binary: parses the command line, calls the library, prints
+//! results, progress and errors. The library itself never prints. Exit codes:
+//! 0 success, 2 bad scenario or usage, 1 runtime failure.
+
+mod cli;
+mod commands;
+mod format;
+mod terminal;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+use cli::{Cli, Command};
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let outcome = match cli.command {
+        Command::Run(a) => commands::run(a),
+        Command::Continuum(a) => commands::continuum(a),
+        Command::Sweep(a) => commands::sweep(a),
+        Command::Calibrate(a) => commands::calibrate(a),
+        Command::Figure(a) => commands::figure(a),
+        Command::Devices(a) => commands::devices(a),
+        Command::Presets(a) => commands::presets(a),
+        Command::Bench(a) => commands::bench(a),
+    };
+    match outcome {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            if e.is_input_error() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}

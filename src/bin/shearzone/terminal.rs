@@ -1,0 +1,158 @@
+//! Terminal: the binary's [`Observer`]. On a terminal it draws a progress
+//! bar that fits the window (80 columns included); when stderr is not a
+//! terminal (a batch log, a Slurm output file) it writes a plain line at most
+//! every 10 s instead, so a log shows progress without control characters.
+//! Notices go to stderr. `--quiet` silences all of it.
+
+use std::io::{IsTerminal, Write};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use shearzone::observer::{Notice, Observer};
+
+/// Seconds between two plain progress lines in a log.
+const LOG_EVERY: Duration = Duration::from_secs(10);
+
+/// Progress and notices on stderr.
+pub struct Terminal {
+    quiet: bool,
+    bar: Option<ProgressBar>,
+    log: Option<Log>,
+}
+
+/// State of the plain-line mode.
+struct Log {
+    total: AtomicU64,
+    done: AtomicU64,
+    started: Mutex<Instant>,
+    last: Mutex<Instant>,
+    stage: Mutex<String>,
+}
+
+impl Terminal {
+    /// An observer for this process's stderr.
+    pub fn new(quiet: bool) -> Self {
+        let tty = std::io::stderr().is_terminal();
+        let bar = (!quiet && tty).then(|| {
+            let pb = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr());
+            pb.set_style(
+                ProgressStyle::with_template(
+                    "{msg}{elapsed_precise} [{wide_bar}] {human_pos}/{human_len} {per_sec:>9} ETA {eta}",
+                )
+                .expect("static template")
+                .progress_chars("=> "),
+            );
+            pb
+        });
+        let log = (!quiet && !tty).then(|| Log {
+            total: AtomicU64::new(0),
+            done: AtomicU64::new(0),
+            started: Mutex::new(Instant::now()),
+            last: Mutex::new(Instant::now()),
+            stage: Mutex::new(String::new()),
+        });
+        Self { quiet, bar, log }
+    }
+
+    fn eprint(&self, line: &str) {
+        match &self.bar {
+            Some(pb) => pb.suspend(|| eprintln!("{line}")),
+            None => {
+                let _ = writeln!(std::io::stderr().lock(), "{line}");
+            }
+        }
+    }
+}
+
+impl Log {
+    fn line(&self) -> String {
+        let (done, total) = (
+            self.done.load(Ordering::Relaxed),
+            self.total.load(Ordering::Relaxed),
+        );
+        let secs = self.started.lock().map(|s| s.elapsed()).unwrap_or_default();
+        let rate = done as f64 / secs.as_secs_f64().max(1e-9);
+        let eta = if rate > 0.0 && total >= done {
+            format!("{:.0} s", (total - done) as f64 / rate)
+        } else {
+            "-".into()
+        };
+        let stage = self.stage.lock().map(|s| s.clone()).unwrap_or_default();
+        let stage = if stage.is_empty() {
+            String::new()
+        } else {
+            format!(" [{stage}]")
+        };
+        format!(
+            "progress: {done}/{total} realizations ({:.1} %), {}/s, elapsed {:.0} s, ETA {eta}{stage}",
+            100.0 * done as f64 / total.max(1) as f64,
+            crate::format::grouped(rate.round() as u64),
+            secs.as_secs_f64()
+        )
+    }
+}
+
+impl Observer for Terminal {
+    fn begin(&self, total: u64) {
+        if let Some(pb) = &self.bar {
+            pb.set_length(total);
+            pb.set_position(0);
+            pb.reset_elapsed();
+        }
+        if let Some(log) = &self.log {
+            log.total.store(total, Ordering::Relaxed);
+            log.done.store(0, Ordering::Relaxed);
+            if let (Ok(mut s), Ok(mut l)) = (log.started.lock(), log.last.lock()) {
+                *s = Instant::now();
+                *l = Instant::now();
+            }
+        }
+    }
+
+    fn stage(&self, label: &str) {
+        if let Some(pb) = &self.bar {
+            pb.set_message(format!("{label} "));
+        }
+        if let Some(log) = &self.log
+            && let Ok(mut s) = log.stage.lock()
+        {
+            *s = label.to_owned();
+        }
+    }
+
+    fn advance(&self, n: u64) {
+        if let Some(pb) = &self.bar {
+            pb.inc(n);
+        }
+        if let Some(log) = &self.log {
+            log.done.fetch_add(n, Ordering::Relaxed);
+            let due = log.last.lock().is_ok_and(|mut last| {
+                let due = last.elapsed() >= LOG_EVERY;
+                if due {
+                    *last = Instant::now();
+                }
+                due
+            });
+            if due {
+                self.eprint(&log.line());
+            }
+        }
+    }
+
+    fn end(&self) {
+        if let Some(pb) = &self.bar {
+            pb.finish_and_clear();
+        }
+        if let Some(log) = &self.log {
+            self.eprint(&log.line());
+        }
+    }
+
+    fn notice(&self, notice: Notice) {
+        if !self.quiet {
+            self.eprint(&notice.to_string());
+        }
+    }
+}
