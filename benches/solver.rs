@@ -6,14 +6,10 @@
 //! backend is timed on chunks of realizations of the same graphs.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use shearzone::app::prepare;
-use shearzone::backend::{Backend, GpuBackend, GpuOptions, Job};
 use shearzone::bench::lattice_scenario;
-use shearzone::ensemble::Accumulator;
 use shearzone::lattice::Lattice;
 use shearzone::medium::Medium;
 use shearzone::path::{Path, trace};
-use shearzone::raster::Grid;
 use shearzone::scenario::{LatticeKind, Scenario};
 use shearzone::solver::{Dial, Dijkstra, Solver};
 
@@ -66,57 +62,70 @@ fn stages(c: &mut Criterion) {
     g.finish();
 }
 
-/// Realizations per GPU iteration: enough to fill a chunk on a real GPU,
-/// few enough for a software adapter.
-fn gpu_chunk() -> u64 {
-    if std::env::var_os("CI").is_some() {
-        8
-    } else {
-        256
-    }
-}
+/// The GPU backend on chunks of realizations (needs the `gpu` feature).
+#[cfg(feature = "gpu")]
+mod gpu_chunks {
+    use super::*;
+    use shearzone::app::prepare;
+    use shearzone::backend::{Backend, GpuBackend, GpuOptions, Job};
+    use shearzone::ensemble::Accumulator;
+    use shearzone::raster::Grid;
 
-fn gpu(c: &mut Criterion) {
-    let opts = GpuOptions {
-        adapter: Some(std::env::var("SHEARZONE_ADAPTER").unwrap_or_default()),
-        ..GpuOptions::default()
-    };
-    let mut gpu = match GpuBackend::new(&opts) {
-        Ok(g) => g,
-        Err(e) => {
-            eprintln!("skipping GPU benches: {e}");
-            return;
+    /// Realizations per GPU iteration: enough to fill a chunk on a real GPU,
+    /// few enough for a software adapter.
+    fn gpu_chunk() -> u64 {
+        if std::env::var_os("CI").is_some() {
+            8
+        } else {
+            256
         }
-    };
-    let mut g = c.benchmark_group("gpu-chunk");
-    g.sample_size(10);
-    let n = gpu_chunk();
-    g.throughput(criterion::Throughput::Elements(n));
-    for (name, sc) in graphs() {
-        let sc = sc
-            .derive(|s| {
-                s.ensemble.realizations = n;
-                s.ensemble.batches = 1;
-            })
-            .expect("valid bench scenario");
-        let grid = Grid::new(&sc);
-        let p = prepare(&sc, &grid, 0);
-        let medium = Medium::new(&sc);
-        let job = Job {
-            lattice: &p.lattice,
-            crossings: &p.crossings,
-            medium: &medium,
-        };
-        g.bench_function(BenchmarkId::new("host-weights", name), |b| {
-            b.iter(|| {
-                let acc = Accumulator::new(&sc, grid);
-                gpu.run(job, 0..n, &acc, &|_| {}).expect("GPU run");
-                acc.finish().realizations
-            })
-        });
     }
-    g.finish();
+
+    pub fn gpu(c: &mut Criterion) {
+        let opts = GpuOptions {
+            adapter: Some(std::env::var("SHEARZONE_ADAPTER").unwrap_or_default()),
+            ..GpuOptions::default()
+        };
+        let mut gpu = match GpuBackend::new(&opts) {
+            Ok(g) => g,
+            Err(e) => {
+                eprintln!("skipping GPU benches: {e}");
+                return;
+            }
+        };
+        let mut g = c.benchmark_group("gpu-chunk");
+        g.sample_size(10);
+        let n = gpu_chunk();
+        g.throughput(criterion::Throughput::Elements(n));
+        for (name, sc) in graphs() {
+            let sc = sc
+                .derive(|s| {
+                    s.ensemble.realizations = n;
+                    s.ensemble.batches = 1;
+                })
+                .expect("valid bench scenario");
+            let grid = Grid::new(&sc);
+            let p = prepare(&sc, &grid, 0);
+            let medium = Medium::new(&sc);
+            let job = Job {
+                lattice: &p.lattice,
+                crossings: &p.crossings,
+                medium: &medium,
+            };
+            g.bench_function(BenchmarkId::new("host-weights", name), |b| {
+                b.iter(|| {
+                    let acc = Accumulator::new(&sc, grid);
+                    gpu.run(job, 0..n, &acc, &|_| {}).expect("GPU run");
+                    acc.finish().realizations
+                })
+            });
+        }
+        g.finish();
+    }
 }
 
-criterion_group!(benches, stages, gpu);
+#[cfg(feature = "gpu")]
+criterion_group!(benches, stages, gpu_chunks::gpu);
+#[cfg(not(feature = "gpu"))]
+criterion_group!(benches, stages);
 criterion_main!(benches);

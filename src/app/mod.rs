@@ -12,8 +12,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::analysis::{Analysis, analyse};
-use crate::backend::gpu::hardware_adapter_available;
-use crate::backend::{Backend, CpuBackend, GpuBackend, GpuOptions, Job};
+use crate::backend::{Backend, CpuBackend, Job};
 use crate::continuum::ContinuumSolution;
 use crate::ensemble::{Accumulator, EnsembleResult};
 use crate::error::{Error, Result};
@@ -59,15 +58,6 @@ pub struct EngineSpec {
 /// by `adapter`) when one opens, else the CPU, and tells `obs` which it
 /// chose and why.
 pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Backend>> {
-    let gpu = || -> Result<GpuBackend> {
-        let mut g = GpuBackend::new(&GpuOptions {
-            adapter: spec.adapter.clone(),
-            threads: spec.threads,
-            ..GpuOptions::default()
-        })?;
-        g.set_device_weights(spec.device_weights);
-        Ok(g)
-    };
     if spec.choice == BackendChoice::Cpu {
         if let Some(a) = &spec.adapter {
             return Err(Error::Usage(format!(
@@ -83,16 +73,16 @@ pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Bac
     }
     match spec.choice {
         BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(spec.threads)?)),
-        BackendChoice::Gpu => Ok(Box::new(gpu()?)),
+        BackendChoice::Gpu => open_gpu(spec),
         BackendChoice::Auto => {
-            let tried = (spec.adapter.is_some() || hardware_adapter_available()).then(gpu);
+            let tried = gpu_worth_trying(spec).then(|| open_gpu(spec));
             match tried {
                 Some(Ok(g)) => {
                     obs.notice(Notice::Info(format!(
                         "backend auto: using {}",
                         g.describe()
                     )));
-                    Ok(Box::new(g))
+                    Ok(g)
                 }
                 other => {
                     let cpu = CpuBackend::new(spec.threads)?;
@@ -109,6 +99,37 @@ pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Bac
             }
         }
     }
+}
+
+/// Whether `auto` should try the GPU: an adapter was named, or a hardware
+/// one exists (a software adapter is slower than the CPU backend).
+#[cfg(feature = "gpu")]
+fn gpu_worth_trying(spec: &EngineSpec) -> bool {
+    spec.adapter.is_some() || crate::backend::gpu::hardware_adapter_available()
+}
+
+#[cfg(not(feature = "gpu"))]
+fn gpu_worth_trying(_: &EngineSpec) -> bool {
+    false
+}
+
+#[cfg(feature = "gpu")]
+fn open_gpu(spec: &EngineSpec) -> Result<Box<dyn Backend>> {
+    use crate::backend::gpu::{GpuBackend, GpuOptions};
+    let mut g = GpuBackend::new(&GpuOptions {
+        adapter: spec.adapter.clone(),
+        threads: spec.threads,
+        ..GpuOptions::default()
+    })?;
+    g.set_device_weights(spec.device_weights);
+    Ok(Box::new(g))
+}
+
+#[cfg(not(feature = "gpu"))]
+fn open_gpu(_: &EngineSpec) -> Result<Box<dyn Backend>> {
+    Err(Error::Usage(
+        "this build of shearzone has no GPU backend (rebuild with the `gpu` feature)".into(),
+    ))
 }
 
 /// A lattice and its crossing table.

@@ -4,6 +4,7 @@
 //! [`Job`] and must add identical integers to the [`Accumulator`].
 
 pub mod cpu;
+#[cfg(feature = "gpu")]
 pub mod gpu;
 
 use std::ops::Range;
@@ -15,6 +16,7 @@ use crate::medium::Medium;
 use crate::raster::Crossings;
 
 pub use cpu::CpuBackend;
+#[cfg(feature = "gpu")]
 pub use gpu::{GpuBackend, GpuOptions, MemoryVariant};
 
 /// One lattice's work: the graph, its crossing table and the medium.

@@ -211,6 +211,15 @@ pub fn figure(a: FigureArgs) -> Result<()> {
 }
 
 /// `shearzone devices`.
+#[cfg(not(feature = "gpu"))]
+pub fn devices(_: DevicesArgs) -> Result<()> {
+    Err(Error::Usage(
+        "this build of shearzone has no GPU backend (rebuild with the `gpu` feature)".into(),
+    ))
+}
+
+/// `shearzone devices`.
+#[cfg(feature = "gpu")]
 pub fn devices(a: DevicesArgs) -> Result<()> {
     let list = shearzone::backend::gpu::list_adapters();
     if a.json {
