@@ -64,8 +64,8 @@ pub fn moving_counts(right: &[u64], n: u64, grid: &Grid, moving: Moving) -> Arra
 
 /// Zone centre and width of each row of a right-of-path fraction field.
 ///
-/// ∂_y D is represented by its jumps: D[0] at the left wall, D[c] − D[c−1]
-/// between columns, 1 − D[ny−1] at the right wall; these weights sum to 1.
+/// ∂_y D is represented by its jumps: `D[0]` at the left wall, `D[c] − D[c−1]`
+/// between columns, `1 − D[ny−1]` at the right wall; these weights sum to 1.
 pub fn centerline(d_right: &Array2<f64>, grid: &Grid) -> Vec<CenterRow> {
     (0..grid.nz)
         .map(|j| {

@@ -44,7 +44,7 @@ pub enum Command {
         /// Master seed (overrides ensemble.seed).
         #[arg(long)]
         seed: Option<u64>,
-        /// Output directory (default: results/<scenario name>).
+        /// Output directory (default: `results/<scenario name>`).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Replace a non-empty output directory.
@@ -84,7 +84,7 @@ pub enum Command {
         /// Realizations per point (overrides ensemble.realizations).
         #[arg(long)]
         realizations: Option<u64>,
-        /// Output directory (default: results/sweep-<scenario name>).
+        /// Output directory (default: `results/sweep-<scenario name>`).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Replace a non-empty output directory.
@@ -117,7 +117,7 @@ pub enum Command {
         /// Which figure.
         #[arg(value_enum)]
         name: FigureName,
-        /// Output directory (default: results/<figure>).
+        /// Output directory (default: `results/<figure>`).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Realizations per panel (default: the presets' 10 000).

@@ -12,7 +12,7 @@
 //!   they never change which side of the path a point lies on);
 //! - every bottom node except the source loses all its bonds, so the slip line
 //!   leaves the bottom only at the split;
-//! - each bond is stored lower endpoint first (z[a] <= z[b]); the rasterizer
+//! - each bond is stored lower endpoint first (`z[a] <= z[b]`); the rasterizer
 //!   uses that orientation for crossing signs.
 
 use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
@@ -385,7 +385,7 @@ fn isotropic(w: f64, h: f64, split: f64, a: f64, seed: u64, index: u64) -> Point
     // Interior points: total density 1/a² over the cell. They keep half a
     // spacing below the free surface: under gravity p → 0 there, and a bond
     // between two points a hair below the surface would cost less than half an
-    // ulp of the path cost it is added to (f32 absorption, gpu.md §5.2), which
+    // ulp of the path cost it is added to (f32 absorption, docs/gpu.md §5.2), which
     // leaves its far end without a strict predecessor.
     let total = (w * h / (a * a)).round() as usize;
     let interior = total.saturating_sub(pos.len());

@@ -3,8 +3,8 @@
 //! Dijkstra, GPU Bellman–Ford) returns the same path.
 //!
 //! - Exit: the sink with the smallest distance; ties go to the lowest sink rank.
-//! - Predecessor of v: the first CSR neighbour u with d[u] < d[v] and
-//!   fl(d[u] + w) == d[v] bit for bit (same stored weight, same single add).
+//! - Predecessor of v: the first CSR neighbour u with `d[u] < d[v]` and
+//!   `fl(d[u] + w) == d[v]` bit for bit (same stored weight, same single add).
 //!   The strict `<` makes the chain acyclic.
 //! - Backtrack from the exit to the source, at most `nodes` steps.
 
