@@ -17,7 +17,7 @@
 // (weights_host.wgsl or weights_device.wgsl: the `weights` binding and
 // weights_prepare).
 //
-// Determinism (docs gpu.md §5): distances are atomic<u32> bit patterns of
+// Determinism (docs/gpu.md §5): distances are atomic<u32> bit patterns of
 // non-negative f32, whose integer order is the numeric order, so atomicMin
 // is a float min. Every tentative distance is ONE f32 addition of a stored
 // weight to a stored distance, so any relaxation order converges to the same

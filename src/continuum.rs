@@ -1,9 +1,9 @@
 //! Noise-free (continuum) shear zone: the path from the split to the free
-//! surface that minimises ∫ μ p dl (physics.md §2.1, §4).
+//! surface that minimises ∫ μ p dl (docs/model.md §2.1, §4; bare § below refer to it).
 //!
 //! Input: a [`ContinuumCell`] — cell size, split position, pressure law
 //! (uniform p = 1 or hydrostatic p = H − z, §2.2), the friction on each side
-//! of an optional straight interface (coordinates of physics.md §1: the
+//! of an optional straight interface (coordinates of docs/model.md §1.2: the
 //! interface passes through T = (y_t, H) with inclination φ and descends
 //! toward +y; g(y, z) = y sin φ + z cos φ − (H cos φ + y_t sin φ), g > 0 is
 //! "above"). Output: a [`ContinuumSolution`] — exit position, angles of
@@ -31,8 +31,8 @@
 //! cost density is min(μ_below, μ_above) (the infimum over paths hugging it
 //! from either side), which is also what [`path_cost`] uses.
 //!
-//! Note on the gravity deflected path: physics.md §4.4 derives the criterion
-//! (deflected iff μ_high sin φ > μ_low) from a contact point; the optimal
+//! Note on the gravity deflected path (docs/model.md §4.4): the criterion
+//! (deflected iff μ_high sin φ > μ_low) follows from a contact point; the optimal
 //! deflected path does not go vertically up to the interface but follows a
 //! catenary that touches it tangentially (tilt 90° − φ) higher up, then rides
 //! it to T. For the paper's deflection cell this is 1.2 % cheaper than
@@ -54,7 +54,7 @@ const ROOT_SAMPLES: usize = 4000;
 /// validity checks.
 const GEOM_EPS: f64 = 1e-9;
 
-/// A straight interface between the two materials (physics.md §1).
+/// A straight interface between the two materials (docs/model.md §1.2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Interface {
     /// Inclination φ to the horizontal in degrees, 0 < φ ≤ 90; the interface
@@ -245,7 +245,7 @@ fn catenary_offset(a: f64, h: f64, u: f64) -> f64 {
 }
 
 /// F(u) = ½ u √(u² − a²) + ½ a² arcosh(u/a): ∫ u dl = F(u1) − F(u2) along a
-/// catenary arc of apex depth `a` (physics.md §4.3).
+/// catenary arc of apex depth `a` (docs/model.md §4.3).
 fn catenary_f(a: f64, u: f64) -> f64 {
     let root = (u * u - a * a).max(0.0).sqrt();
     if a <= 0.0 {
@@ -401,7 +401,7 @@ fn refracted_candidates(st: &Setup, out: &mut Vec<Candidate>) {
 }
 
 /// Split below and the vertical from S meets the interface: the path that
-/// stays in A and exits at T (physics.md §4.4).
+/// stays in A and exits at T (docs/model.md §4.4).
 fn deflected_candidates(st: &Setup, out: &mut Vec<Candidate>) {
     let l = st.line;
     let t = [l.yt, st.h];
@@ -693,7 +693,7 @@ pub fn path_cost(cell: &ContinuumCell, path: &[[f64; 2]]) -> f64 {
         .sum()
 }
 
-/// Inverse problem for choosing geometries (physics.md §4.2, §4.3, §5.7):
+/// Inverse problem for choosing geometries (docs/model.md §4.2, §4.3, §5.7):
 /// the interface offset y_t (cm) for which the refracted zone of a split at
 /// `split_y`, below an interface of inclination `phi_deg`, crosses it at
 /// height `crossing_z` (cm), with index `n` = μ_split / μ_far. `None` when
@@ -821,7 +821,7 @@ mod tests {
         }
     }
 
-    /// physics.md §4.2 table: (φ, β, y_top H = 4.5, y_top H = 4.2).
+    /// docs/model.md Table 4.2: (φ, β, y_top H = 4.5, y_top H = 4.2).
     const TABLE_4_2: [(f64, f64, f64, f64); 7] = [
         (40.0, 23.23, 1.0826, 1.0105),
         (50.0, 28.03, 1.2259, 1.1442),
@@ -872,7 +872,7 @@ mod tests {
         }
     }
 
-    /// physics.md §5.7 degenerate case: φ = 80°, y_t = +1.69 (no gravity):
+    /// docs/model.md §4.6 near-degenerate case: φ = 80°, y_t = +1.69 (no gravity):
     /// all-vertical 7.34 vs refracted 7.25.
     #[test]
     fn near_degenerate_case_costs() {
@@ -883,7 +883,7 @@ mod tests {
         assert!((N * 4.5 - 7.335).abs() < 1e-9);
     }
 
-    /// physics.md §4.3 table (H = 4.5): φ, y_top, z_c, θ0, θc, chord angle,
+    /// docs/model.md Table 4.3 (H = 4.5): φ, y_top, z_c, θ0, θc, chord angle,
     /// sin φ / sin(φ − chord), y_top at H = 4.2.
     /// (φ, y_top, z_c, θ0, θc, chord, chord ratio, y_top at H = 4.2).
     type Row43 = (f64, f64, f64, f64, f64, f64, f64, f64);
@@ -936,7 +936,7 @@ mod tests {
 
     #[test]
     fn gravity_crossing_at_one_third_height() {
-        // physics.md §4.3: φ → (y_t, y_top) for z_c = H/3.
+        // docs/model.md §4.3: φ → (y_t, y_top) for z_c = H/3.
         for (phi, yt, top) in [
             (50.0, -2.039, 0.4787),
             (60.0, -1.114, 0.6179),
@@ -1099,10 +1099,11 @@ mod tests {
         }
     }
 
-    /// physics.md §4.4 quotes Dijkstra exits (h = 0.02 cm, y_t = −1.13) of
-    /// −0.50, −0.34, −0.10 cm for φ = 35°, 30°, 20°; the continuum gives
-    /// −0.5624, −0.4174, −0.2099 (confirmed by the direct minimisation above). The cost is flat near the optimum: the crossing
-    /// path through the lattice's exit costs only ≤ 0.1 % more, well inside
+    /// docs/model.md §4.7: a design-phase lattice Dijkstra (h = 0.02 cm,
+    /// y_t = −1.13) gave exits of −0.50, −0.34, −0.10 cm for φ = 35°, 30°,
+    /// 20°; the continuum gives −0.5624, −0.4174, −0.2099 (confirmed by the
+    /// direct minimisation above). The cost is flat near the optimum: the
+    /// crossing path through the lattice's exit costs only ≤ 0.1 % more, well inside
     /// the stencil anisotropy (0.49 %, §6.1), so the lattice numbers do not
     /// resolve the exit. Check exactly that, and our values.
     #[test]
@@ -1245,7 +1246,7 @@ mod tests {
             assert_eq!(s.top_cm, 0.0);
         }
         // Steep interface far right, high friction below: refraction still
-        // pays (physics.md §5.7 compares with the all-vertical path).
+        // pays (docs/model.md §4.6 compares with the all-vertical path).
         let s = solved(&refr(4.5, 80.0, 1.69, false));
         assert_eq!(s.crossing, Crossing::Refracted);
     }
@@ -1364,10 +1365,9 @@ mod tests {
 
     // ---------------------------------------------------------------
     // Brute force: Dijkstra on a square grid with a large stencil and
-    // exact bond integration (the same construction as physics.md §4's
-    // oracle_dijkstra.py). Every grid path is an admissible path, so its
+    // exact bond integration (docs/model.md §4.7). Every grid path is an admissible path, so its
     // optimum can only be above the continuum optimum; the stencil's
-    // anisotropy (0.49 % at |a|, |b| ≤ 5, physics.md §6.1) bounds the excess.
+    // anisotropy (0.49 % at |a|, |b| ≤ 5, docs/model.md §6.1) bounds the excess.
 
     fn gcd(a: i64, b: i64) -> i64 {
         if b == 0 { a.abs() } else { gcd(b, a % b) }

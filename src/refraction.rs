@@ -3,7 +3,7 @@
 //! classifies the measured zone as refracted or deflected, and measures
 //! sin α / sin β with error bars from the per-batch centre lines.
 //!
-//! The continuum solver and the Snell fit work in the frame of physics.md §1
+//! The continuum solver and the Snell fit work in the frame of docs/model.md §1.2
 //! (interface descending toward +y); for a mirrored scenario the y values are
 //! reflected on the way in and out.
 

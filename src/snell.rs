@@ -1,10 +1,10 @@
 //! Angles of incidence and the Snell ratio sin α / sin β measured from an
-//! ensemble's centre line (physics.md §5).
+//! ensemble's centre line (docs/model.md §5; bare § below refer to it).
 //!
 //! Input: the centre line as (z, y_c) pairs, one per grid row, with y_c(z)
 //! the first moment of ∂_y D in that row (§2.6, §5.1), and a
 //! [`SnellGeometry`]: cell height, split position, the interface (φ, y_t) in
-//! the coordinates of physics.md §1, the pressure law, the margin m and the
+//! the coordinates of docs/model.md §1.2, the pressure law, the margin m and the
 //! side of the interface that holds the split. Output: a [`SnellFit`] with
 //! α (far side, where the zone exits), β (split side), the ratio
 //! sin α / sin β, the method used and the number of rows used on each side.
@@ -28,7 +28,7 @@ use std::fmt;
 
 /// Rows closer than this (cm) to the bottom or the top are not used.
 pub const EDGE_EXCLUSION_CM: f64 = 0.2;
-/// Default margin m (cm) around the interface (physics.md §5.2).
+/// Default margin m (cm) around the interface (docs/model.md §5.2).
 pub const DEFAULT_MARGIN_CM: f64 = 0.45;
 /// Fewest rows a side needs.
 pub const MIN_POINTS: usize = 3;
@@ -524,7 +524,7 @@ mod tests {
     #[test]
     fn small_centre_line_noise_gives_a_small_error() {
         // ±0.01 cm deterministic jitter on every row (≈ the statistical error
-        // of a 2000-realisation centre line, physics.md §2.5).
+        // of a 2000-realisation centre line, docs/model.md §2.5).
         let mut state = 0x1234_5678_9abc_def1_u64;
         let mut jitter = || {
             state ^= state << 13;

@@ -7,7 +7,7 @@ use common::{row_d, run_cpu, scenario};
 use shearzone::analysis::{analyse, strain};
 
 /// Homogeneous cell: the zone is centred on the split, D is antisymmetric
-/// about it, and ∫γ dy = ½ across a vertical zone (physics.md §2.6).
+/// about it, and ∫γ dy = ½ across a vertical zone (docs/model.md §2.6).
 fn homogeneous(law: &str) {
     let sc = scenario(
         "homogeneous",

@@ -9,7 +9,7 @@ use shearzone::continuum::{Crossing, surface_y_for_crossing};
 use shearzone::refraction::measure;
 
 /// Interface position that puts the noise-free no-gravity crossing at
-/// mid-height for friction ratio `n` (physics.md §5.7).
+/// mid-height for friction ratio `n` (docs/model.md §5.7).
 fn mid_height_y_t(phi: f64, n: f64) -> f64 {
     surface_y_for_crossing(4.5, 0.0, phi, n, 2.25, false).expect("valid geometry")
 }
@@ -56,7 +56,7 @@ fn no_gravity_refraction_obeys_snell_with_the_friction_ratio() {
     let s = measure(&sc, &res).unwrap().snell.expect("measurable");
     let se = s.ratio_stderr.unwrap();
     // Tolerance: three batch standard errors for the noise, plus 2 % for the
-    // isotropic lattice's residual bias (physics.md §6.3: Delaunay + second
+    // isotropic lattice's residual bias (docs/model.md §6.3: Delaunay + second
     // neighbours at Δ = 0.5 measured 1.626–1.645 for a true 1.63).
     let tol = 3.0 * se + 0.02 * n;
     assert!(se < 0.05, "{se}");

@@ -4,7 +4,7 @@
 //! parameter with error bars and the friction ratio as a dashed line: the
 //! paper's Fig. 4(b)).
 //!
-//! For a φ sweep the geometry is chosen per value (physics.md §5.7): the
+//! For a φ sweep the geometry is chosen per value (docs/model.md §5.7): the
 //! interface is placed so that the noise-free crossing lies at mid-height
 //! without gravity and at H/3 with gravity, and the cell is widened so that
 //! the zone's exit and the split stay at least [`WALL_CLEARANCE_CM`] from the

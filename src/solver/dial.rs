@@ -4,10 +4,10 @@
 //! least δ), so each bucket is settled in one pass and a push or pop is O(1).
 //! Buckets form a ring just longer than the largest weight.
 //!
-//! Bucket indices are computed in f32 and only steer the order of work: if
+//! Bucket indices are computed in f64 and only steer the order of work: if
 //! rounding puts an improved node back into the current bucket, the bucket is
 //! simply drained again, so the final distances are exactly those of any other
-//! correct solver (gpu.md §5.1).
+//! correct solver (docs/gpu.md §5.1).
 
 use super::{Solver, UNREACHED};
 use crate::lattice::{Lattice, NOT_SINK};

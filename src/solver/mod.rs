@@ -5,7 +5,7 @@
 //! and the CPU use a radix heap. Every path cost is a left fold of single f32
 //! additions of stored weights, so any correct algorithm (Dijkstra, any
 //! Bellman–Ford schedule) converges to the same bits for every node whose
-//! distance does not exceed the exit's (gpu.md §5.1 explains why).
+//! distance does not exceed the exit's (docs/gpu.md §5.1 explains why).
 
 pub mod bellman_ford;
 pub mod dial;
