@@ -43,8 +43,9 @@ pub struct Analysis {
     pub top_width_cm: f64,
 }
 
-/// Right-of-path fraction D_right(row, col) of a count array.
-fn fractions(counts: &[u64], n: u64, grid: &Grid) -> Array2<f64> {
+/// Right-of-path fraction D_right(row, col) of a count array of `n`
+/// realizations (row-major, `nz` × `ny`).
+pub fn fractions(counts: &[u64], n: u64, grid: &Grid) -> Array2<f64> {
     let nf = n.max(1) as f64;
     Array2::from_shape_fn((grid.nz, grid.ny), |(j, c)| {
         counts[j * grid.ny + c] as f64 / nf

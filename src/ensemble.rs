@@ -239,3 +239,67 @@ impl EnsembleResult {
         tot
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// An accumulator of `n` realizations in `b` batches on a coarse grid.
+    fn acc(n: u64, b: u32) -> Accumulator {
+        let sc = Scenario::preset("homogeneous", &[])
+            .unwrap()
+            .derive(|s| {
+                s.ensemble.realizations = n;
+                s.ensemble.batches = b;
+                s.grid.cell_cm = 0.5;
+            })
+            .unwrap();
+        Accumulator::new(&sc, Grid::new(&sc))
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// Batches are contiguous, cover 0..B in order, and differ in size
+        /// by at most one realization.
+        #[test]
+        fn batches_are_contiguous_and_balanced(n in 1u64..3000, b in 1u32..200) {
+            let a = acc(n, b);
+            let b = a.batches;
+            let mut sizes = vec![0u64; b as usize];
+            let mut last = 0;
+            for k in 0..n {
+                let bk = a.batch_of(k);
+                prop_assert!(bk >= last && bk <= last + 1, "k {k}: {bk} after {last}");
+                last = bk;
+                sizes[bk as usize] += 1;
+            }
+            prop_assert_eq!(last, b - 1);
+            let (lo, hi) = (sizes.iter().min().unwrap(), sizes.iter().max().unwrap());
+            prop_assert!(hi - lo <= 1, "{sizes:?}");
+        }
+
+        /// Chunks tile the range in order, hold at most `chunk` realizations
+        /// and never straddle a batch boundary.
+        #[test]
+        fn chunks_tile_the_range_within_batches(
+            n in 1u64..3000,
+            b in 1u32..100,
+            chunk in 1u64..500,
+            start_frac in 0.0f64..1.0,
+        ) {
+            let a = acc(n, b);
+            let start = ((n as f64) * start_frac) as u64;
+            let pieces = a.chunks(start..n, chunk);
+            let mut at = start;
+            for p in &pieces {
+                prop_assert_eq!(p.start, at);
+                prop_assert!(p.end > p.start && p.end - p.start <= chunk);
+                prop_assert_eq!(a.batch_of(p.start), a.batch_of(p.end - 1));
+                at = p.end;
+            }
+            prop_assert_eq!(at, n.max(start));
+        }
+    }
+}

@@ -18,7 +18,7 @@
 use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
 use spade::{DelaunayTriangulation, HasPosition, Point2, Triangulation};
 
-use crate::medium::philox_key_stream;
+use crate::philox::lattice_key;
 use crate::scenario::{LatticeKind, Scenario};
 
 /// One CSR adjacency entry.
@@ -390,7 +390,7 @@ fn isotropic(w: f64, h: f64, split: f64, a: f64, seed: u64, index: u64) -> Point
     let total = (w * h / (a * a)).round() as usize;
     let interior = total.saturating_sub(pos.len());
     let z_max = h - 0.5 * a;
-    let [k0, k1] = philox_key_stream(seed, index);
+    let [k0, k1] = lattice_key(seed, index);
     let mut rng = Xoshiro256PlusPlus::seed_from_u64((u64::from(k1) << 32) | u64::from(k0));
     for _ in 0..interior {
         let y = rng.random_range(lo..hi);

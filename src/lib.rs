@@ -43,6 +43,7 @@ pub mod medium;
 pub mod observer;
 pub mod output;
 pub mod path;
+pub mod philox;
 pub mod raster;
 pub mod refraction;
 pub mod scenario;

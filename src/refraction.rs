@@ -9,7 +9,7 @@
 
 use serde::Serialize;
 
-use crate::analysis::centerline;
+use crate::analysis::{centerline, fractions};
 use crate::continuum::{self, ContinuumCell, ContinuumSolution, Crossing, Interface};
 use crate::ensemble::EnsembleResult;
 use crate::scenario::{PressureLaw, Region, Scenario, Side, half_plane_g};
@@ -159,10 +159,7 @@ pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
     };
     let grid = res.grid;
     let fit_counts = |counts: &[u64], n: u64| {
-        let nf = n.max(1) as f64;
-        let d = ndarray::Array2::from_shape_fn((grid.nz, grid.ny), |(j, c)| {
-            counts[j * grid.ny + c] as f64 / nf
-        });
+        let d = fractions(counts, n, &grid);
         let pts: Vec<(f64, f64)> = centerline(&d, &grid)
             .iter()
             .map(|r| (r.z_cm, s * r.y_center_cm))

@@ -64,7 +64,7 @@ pub struct RunArgs {
     /// Master seed (overrides ensemble.seed).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Output directory (default: results/<scenario name>).
+    /// Output directory (default: results/NAME, NAME = the scenario name).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Replace a non-empty output directory.
@@ -108,7 +108,7 @@ pub struct SweepArgs {
     /// Realizations per point (overrides ensemble.realizations).
     #[arg(long)]
     pub realizations: Option<u64>,
-    /// Output directory (default: results/sweep-<scenario name>).
+    /// Output directory (default: results/sweep-NAME, NAME = the scenario name).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Replace a non-empty output directory.
@@ -145,7 +145,7 @@ pub struct FigureArgs {
     /// Which figure.
     #[arg(value_enum)]
     pub name: FigureName,
-    /// Output directory (default: results/<figure>).
+    /// Output directory (default: results/FIGURE, e.g. results/fig5).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Realizations per panel (default: the presets' 10 000).
