@@ -111,10 +111,10 @@ mod tests {
     fn eight_lanes_equal_eight_scalar_calls() {
         let key = [0x1234_5678, 0x9abc_def0];
         let r = philox8(40, 7, 1, STREAM_BONDS, key);
-        for l in 0..8 {
-            let one = philox4x32([40 + l as u32, 7, 1, STREAM_BONDS], key);
-            for w in 0..4 {
-                assert_eq!(r[w][l], one[w], "lane {l} word {w}");
+        for l in 0..8u32 {
+            let one = philox4x32([40 + l, 7, 1, STREAM_BONDS], key);
+            for (w, word) in r.iter().enumerate() {
+                assert_eq!(word[l as usize], one[w], "lane {l} word {w}");
             }
         }
     }
