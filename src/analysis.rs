@@ -45,7 +45,7 @@ pub struct Analysis {
 
 /// Right-of-path fraction D_right(row, col) of a count array of `n`
 /// realizations (row-major, `nz` × `ny`).
-pub fn fractions(counts: &[u64], n: u64, grid: &Grid) -> Array2<f64> {
+pub(crate) fn fractions(counts: &[u64], n: u64, grid: &Grid) -> Array2<f64> {
     let nf = n.max(1) as f64;
     Array2::from_shape_fn((grid.nz, grid.ny), |(j, c)| {
         counts[j * grid.ny + c] as f64 / nf
@@ -53,7 +53,7 @@ pub fn fractions(counts: &[u64], n: u64, grid: &Grid) -> Array2<f64> {
 }
 
 /// Moving-side counts [nz, ny] from right-of-path counts of `n` realizations.
-pub fn moving_counts(right: &[u64], n: u64, grid: &Grid, moving: Moving) -> Array2<u64> {
+pub(crate) fn moving_counts(right: &[u64], n: u64, grid: &Grid, moving: Moving) -> Array2<u64> {
     Array2::from_shape_fn((grid.nz, grid.ny), |(j, c)| {
         let r = right[j * grid.ny + c];
         match moving {

@@ -55,7 +55,7 @@ fn parse_memory_max(text: &str) -> Option<u64> {
 
 /// Pre-flight: refuses a scenario whose memory estimate exceeds half of
 /// `limit` bytes, naming the lattice spacing (the knob that sets it).
-pub fn check_against(sc: &Scenario, limit: u64) -> Result<()> {
+pub(crate) fn check_against(sc: &Scenario, limit: u64) -> Result<()> {
     let need = sc.memory_estimate_bytes();
     let budget = limit as f64 * SHARE;
     if need > budget {

@@ -12,7 +12,7 @@ use crate::raster::{Grid, prefix_rows};
 use crate::scenario::Scenario;
 
 /// Keep per-realization exits up to this many realizations.
-pub const MAX_STORED_EXITS: u64 = 1_000_000;
+pub(crate) const MAX_STORED_EXITS: u64 = 1_000_000;
 
 /// Exit positions are summed as round(y · 2²⁴) in i128: exact and order-free.
 const EXIT_SCALE: f64 = 16_777_216.0;

@@ -93,7 +93,7 @@ impl Lattice {
     }
 
     /// True when the lattice is the same for every realization.
-    pub fn is_fixed(kind: LatticeKind) -> bool {
+    pub(crate) fn is_fixed(kind: LatticeKind) -> bool {
         kind != LatticeKind::Isotropic
     }
 }

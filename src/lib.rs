@@ -37,7 +37,7 @@ pub mod budget;
 pub mod continuum;
 pub mod ensemble;
 pub mod error;
-pub mod figure;
+pub(crate) mod figure;
 pub mod lattice;
 pub mod medium;
 pub mod observer;

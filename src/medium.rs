@@ -13,7 +13,7 @@ use crate::scenario::Scenario;
 
 /// Maps 32 random bits to v ∈ [−1, 1) exactly (24 significant bits).
 #[inline(always)]
-pub fn signed_unit(x: u32) -> f32 {
+pub(crate) fn signed_unit(x: u32) -> f32 {
     (x >> 8) as f32 * (1.0 / 8_388_608.0) - 1.0
 }
 

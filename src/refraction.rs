@@ -75,7 +75,21 @@ pub fn friction_ratio(sc: &Scenario) -> Option<f64> {
     })
 }
 
-/// The noise-free solution in the scenario's own (possibly mirrored) frame.
+/// The noise-free solution in the scenario's own (possibly mirrored) frame,
+/// when the layout allows one (a base material and at most one half-plane).
+///
+/// ```
+/// use shearzone::{Scenario, continuum::Crossing, refraction::prediction};
+///
+/// let sc = Scenario::preset("refraction", &[])?;
+/// let p = prediction(&sc).expect("one half-plane interface");
+/// assert_eq!(p.crossing, Crossing::Refracted);
+/// assert!((p.top_cm - 0.863).abs() < 1e-3); // exit at the free surface (cm)
+/// // Snell's law holds on the noise-free path: sin α / sin β = μ_below / μ_above.
+/// let (a, b) = (p.alpha_deg.unwrap().to_radians(), p.beta_deg.unwrap().to_radians());
+/// assert!((a.sin() / b.sin() - 33.2f64.to_radians().tan() / 21.9f64.to_radians().tan()).abs() < 1e-6);
+/// # Ok::<(), shearzone::Error>(())
+/// ```
 pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
     let cell = continuum_cell(sc)?;
     let mut sol = continuum::solve(&cell).ok()?;

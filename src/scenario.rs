@@ -482,6 +482,19 @@ impl Scenario {
 
     /// A changed scenario: `change` edits a copy of the spec, which is then
     /// validated again. Renaming a field breaks the caller at compile time.
+    ///
+    /// ```
+    /// use shearzone::Scenario;
+    ///
+    /// let sc = Scenario::preset("refraction", &[])?;
+    /// let finer = sc.derive(|s| s.lattice.spacing_cm = 0.025)?;
+    /// assert_eq!(finer.lattice.spacing_cm, 0.025);
+    /// // The original is unchanged, and a bad value is refused with its field.
+    /// assert_eq!(sc.lattice.spacing_cm, 0.05);
+    /// let err = sc.derive(|s| s.noise.delta = 1.5).unwrap_err();
+    /// assert!(err.to_string().contains("noise.delta"));
+    /// # Ok::<(), shearzone::Error>(())
+    /// ```
     pub fn derive(&self, change: impl FnOnce(&mut ScenarioSpec)) -> Result<Self> {
         let mut spec = self.spec.clone();
         change(&mut spec);

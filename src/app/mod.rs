@@ -280,7 +280,7 @@ pub fn measure_run(
 }
 
 /// The dashed noise-free path for the maps.
-pub fn prediction_overlay(prediction: Option<&ContinuumSolution>) -> Vec<Overlay> {
+pub(crate) fn prediction_overlay(prediction: Option<&ContinuumSolution>) -> Vec<Overlay> {
     prediction
         .iter()
         .map(|p| Overlay {
@@ -292,7 +292,7 @@ pub fn prediction_overlay(prediction: Option<&ContinuumSolution>) -> Vec<Overlay
 }
 
 /// `summary.json` of a measured run.
-pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary {
+pub(crate) fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary {
     let (ensemble, analysis, stats) = (&m.ensemble, &m.analysis, &m.stats);
     let grid = ensemble.grid;
     let interface = m.interface.as_ref();
@@ -348,6 +348,31 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
 /// part way or `obs` cancels, the realizations finished before are still
 /// written (`summary.json` says `"complete": false` and why) and the error is
 /// returned as [`Error::Partial`].
+///
+/// A run writes a result directory; reading it back needs nothing but JSON
+/// (and numpy for the `.npy` arrays):
+///
+/// ```
+/// use shearzone::{Scenario, app::{BackendChoice, EngineSpec, RunOptions, run}, observer::Silent};
+///
+/// let sc = Scenario::preset("deflection", &[])?.derive(|s| s.ensemble.realizations = 100)?;
+/// let dir = tempfile::tempdir().unwrap();
+/// let out = dir.path().join("deflection");
+/// let opts = RunOptions {
+///     engine: EngineSpec { choice: BackendChoice::Cpu, ..EngineSpec::default() },
+///     force: false,
+/// };
+/// let (measured, summary) = run(&sc, &out, &opts, &Silent)?;
+/// assert_eq!(summary.realizations, 100);
+/// // The same numbers, read back from the directory.
+/// let text = std::fs::read_to_string(out.join("summary.json")).unwrap();
+/// let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+/// assert_eq!(json["realizations"], 100);
+/// assert_eq!(json["crossing"], "deflected");
+/// assert_eq!(json["top_center_cm"].as_f64(), Some(measured.analysis.top_center_cm));
+/// assert!(out.join("counts.npy").exists());
+/// # Ok::<(), shearzone::Error>(())
+/// ```
 pub fn run(
     sc: &Scenario,
     out: &Path,

@@ -182,7 +182,7 @@ pub fn check_target(dir: &Path, force: bool) -> Result<()> {
 
 /// Writes the directory's files into a temporary directory, then moves it to
 /// `dir` (replacing an existing one only if `force`).
-pub fn write_atomically(
+pub(crate) fn write_atomically(
     dir: &Path,
     force: bool,
     obs: &dyn Observer,
@@ -246,7 +246,7 @@ fn text(path: &Path, body: &str) -> Result<()> {
 }
 
 /// Everything a run directory holds.
-pub struct RunFiles<'a> {
+pub(crate) struct RunFiles<'a> {
     /// The scenario.
     pub scenario: &'a Scenario,
     /// The ensemble.
@@ -260,7 +260,7 @@ pub struct RunFiles<'a> {
 }
 
 /// Writes every file of a run into `dir` (a fresh directory).
-pub fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
+pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
     let a = f.analysis;
     let g = f.ensemble.grid;
     let json = serde_json::to_string_pretty(f.summary)
