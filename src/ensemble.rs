@@ -17,6 +17,37 @@ pub(crate) const MAX_STORED_EXITS: u64 = 1_000_000;
 /// Exit positions are summed as round(y · 2²⁴) in i128: exact and order-free.
 const EXIT_SCALE: f64 = 16_777_216.0;
 
+/// First bytes of a serialized accumulator (format 1).
+const STATE_MAGIC: &[u8; 8] = b"SZACC\x01\0\0";
+
+fn put(out: &mut Vec<u8>, v: u64) {
+    out.extend_from_slice(&v.to_le_bytes());
+}
+
+/// Reads a serialized accumulator front to back.
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl Reader<'_> {
+    fn take(&mut self, n: usize) -> Result<&[u8], String> {
+        let end = self.at.checked_add(n).filter(|&e| e <= self.bytes.len());
+        let end = end.ok_or("truncated accumulator state")?;
+        let s = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(s)
+    }
+
+    fn array<const N: usize>(&mut self) -> Result<[u8; N], String> {
+        Ok(self.take(N)?.try_into().expect("length checked"))
+    }
+
+    fn u64(&mut self) -> Result<u64, String> {
+        Ok(u64::from_le_bytes(self.array()?))
+    }
+}
+
 /// Contributions of some realizations that all belong to one batch.
 #[derive(Debug, Default)]
 pub struct Tally {
@@ -147,6 +178,108 @@ impl Accumulator {
         out
     }
 
+    /// The accumulator's whole state as bytes (little-endian integers), for
+    /// a checkpoint: with [`Accumulator::restore`] a run continues exactly
+    /// where it stopped.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let g = self.inner.lock().expect("accumulator lock");
+        let mut out = Vec::with_capacity(64 + g.diff.len() * 8 + g.hist.len() * 8);
+        out.extend_from_slice(STATE_MAGIC);
+        put(&mut out, self.realizations);
+        put(&mut out, u64::from(self.batches));
+        put(&mut out, self.grid.cells() as u64);
+        put(&mut out, self.grid.ny as u64);
+        for &d in &g.diff {
+            out.extend_from_slice(&d.to_le_bytes());
+        }
+        for m in &g.moments {
+            put(&mut out, m.n);
+            out.extend_from_slice(&m.sum.to_le_bytes());
+            out.extend_from_slice(&m.sum_sq.to_le_bytes());
+        }
+        match &g.exits {
+            Some(ex) => {
+                put(&mut out, 1);
+                put(&mut out, ex.len() as u64);
+                for &y in ex {
+                    out.extend_from_slice(&y.to_bits().to_le_bytes());
+                }
+            }
+            None => put(&mut out, 0),
+        }
+        put(&mut out, g.hist.len() as u64);
+        for &h in &g.hist {
+            put(&mut out, h);
+        }
+        put(&mut out, g.flagged.len() as u64);
+        for &f in &g.flagged {
+            put(&mut out, f);
+        }
+        out
+    }
+
+    /// An accumulator for the scenario's ensemble on `grid` holding the state
+    /// that [`Accumulator::to_bytes`] wrote. Refuses bytes of another shape
+    /// (another scenario or grid) or a truncated state.
+    pub fn restore(sc: &Scenario, grid: Grid, bytes: &[u8]) -> Result<Self, String> {
+        let fresh = Accumulator::new(sc, grid);
+        let mut r = Reader { bytes, at: 0 };
+        if r.take(STATE_MAGIC.len())? != STATE_MAGIC {
+            return Err("not an accumulator state".into());
+        }
+        let shape = [
+            fresh.realizations,
+            u64::from(fresh.batches),
+            grid.cells() as u64,
+            grid.ny as u64,
+        ];
+        let got = [r.u64()?, r.u64()?, r.u64()?, r.u64()?];
+        if got != shape {
+            return Err(format!(
+                "state of another ensemble: (realizations, batches, cells, columns) = \
+                 {got:?}, this scenario has {shape:?}"
+            ));
+        }
+        {
+            let mut g = fresh.inner.lock().expect("accumulator lock");
+            for d in g.diff.iter_mut() {
+                *d = i64::from_le_bytes(r.array()?);
+            }
+            for m in g.moments.iter_mut() {
+                m.n = r.u64()?;
+                m.sum = i128::from_le_bytes(r.array()?);
+                m.sum_sq = i128::from_le_bytes(r.array()?);
+            }
+            match (r.u64()?, g.exits.as_mut()) {
+                (0, None) => {}
+                (1, Some(ex)) => {
+                    if r.u64()? != ex.len() as u64 {
+                        return Err("stored exits of another length".into());
+                    }
+                    for y in ex.iter_mut() {
+                        *y = f32::from_bits(u32::from_le_bytes(r.array()?));
+                    }
+                }
+                _ => return Err("stored exits do not match the ensemble size".into()),
+            }
+            if r.u64()? != g.hist.len() as u64 {
+                return Err("exit histogram of another length".into());
+            }
+            for h in g.hist.iter_mut() {
+                *h = r.u64()?;
+            }
+            let nf = r.u64()?;
+            if nf > fresh.realizations {
+                return Err("more flagged realizations than realizations".into());
+            }
+            g.flagged = (0..nf).map(|_| r.u64()).collect::<Result<_, _>>()?;
+        }
+        if r.at != bytes.len() {
+            return Err(format!("{} trailing bytes", bytes.len() - r.at));
+        }
+        Ok(fresh)
+    }
+
     /// Adds a tally. Order of calls does not matter.
     pub fn merge(&self, t: &Tally) {
         let cells = self.grid.cells();
@@ -256,6 +389,38 @@ mod tests {
             })
             .unwrap();
         Accumulator::new(&sc, Grid::new(&sc))
+    }
+
+    #[test]
+    fn a_restored_state_finishes_like_the_original() {
+        let a = acc(50, 3);
+        let mut t = Tally::default();
+        t.reset(1);
+        t.n = 2;
+        t.diff = vec![(3, 1), (7, -1)];
+        t.exits = vec![(20, 0.25), (21, -0.5)];
+        t.flagged = vec![22];
+        a.merge(&t);
+        let bytes = a.to_bytes();
+        let sc = Scenario::preset("homogeneous", &[])
+            .unwrap()
+            .derive(|s| {
+                s.ensemble.realizations = 50;
+                s.ensemble.batches = 3;
+                s.grid.cell_cm = 0.5;
+            })
+            .unwrap();
+        let b = Accumulator::restore(&sc, Grid::new(&sc), &bytes).unwrap();
+        assert_eq!(b.to_bytes(), bytes);
+        // NaN exits (unsolved realizations) make `==` false: compare the text.
+        assert_eq!(format!("{:?}", a.finish()), format!("{:?}", b.finish()));
+        // Another shape, a truncated or padded state: refused.
+        let other = sc.derive(|s| s.ensemble.batches = 2).unwrap();
+        assert!(Accumulator::restore(&other, Grid::new(&other), &bytes).is_err());
+        assert!(Accumulator::restore(&sc, Grid::new(&sc), &bytes[..bytes.len() - 1]).is_err());
+        let mut long = bytes.clone();
+        long.push(0);
+        assert!(Accumulator::restore(&sc, Grid::new(&sc), &long).is_err());
     }
 
     proptest! {

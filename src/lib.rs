@@ -34,6 +34,7 @@ pub mod app;
 pub mod backend;
 pub mod bench;
 pub mod budget;
+pub mod checkpoint;
 pub mod continuum;
 pub mod ensemble;
 pub mod error;

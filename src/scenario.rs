@@ -731,6 +731,7 @@ fn check_finite(field: &str, v: f64) -> Result<()> {
 /// Validates every section in dependency order (cell, lattice, materials and
 /// layout, pressure and noise, ensemble, grid) and seals the result.
 fn validate(mut spec: ScenarioSpec) -> Result<Scenario> {
+    validate_name(&spec.name)?;
     validate_cell(&spec.cell)?;
     validate_lattice(&spec.lattice, &spec.cell)?;
     let resolved = resolve_materials(&spec.materials)?;
@@ -751,6 +752,28 @@ fn validate(mut spec: ScenarioSpec) -> Result<Scenario> {
         base_id,
         region_ids,
     })
+}
+
+/// `name`: a label, never a path. It names the default output folder
+/// (`results/<name>`), so it is 1–100 characters of `[A-Za-z0-9._-]` and does
+/// not start with a dot (no `..`, no hidden folders, no separators).
+fn validate_name(name: &str) -> Result<()> {
+    let ok = !name.is_empty()
+        && name.len() <= 100
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::scenario(
+            "name",
+            format!("{name:?}"),
+            "a label of 1 to 100 characters from A-Z a-z 0-9 . _ - that does not start \
+             with a dot (it names the folder results/<name>; use --out for a path)",
+        ))
+    }
 }
 
 /// `[cell]`: a finite width and height of at most 10 m.
@@ -1083,6 +1106,27 @@ fn lattice_bytes(nodes: f64, kind: LatticeKind) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_name_is_a_label_never_a_path() {
+        for bad in [
+            "../../victim",
+            "a/b",
+            ".hidden",
+            "",
+            "x y",
+            "ü",
+            "..",
+            "/abs",
+        ] {
+            let e = Scenario::preset("homogeneous", &[format!("name={bad:?}")]).unwrap_err();
+            assert!(e.to_string().contains("`name`"), "{bad:?}: {e}");
+        }
+        for good in ["run-1", "phi_74.5", "A.b-c_d"] {
+            let s = Scenario::preset("homogeneous", &[format!("name={good:?}")]).unwrap();
+            assert_eq!(s.name, good);
+        }
+    }
 
     #[test]
     fn presets_validate_and_round_trip() {

@@ -166,7 +166,7 @@ print("ok")
 }
 
 #[test]
-fn refuses_to_overwrite_unless_forced() {
+fn force_replaces_only_a_shearzone_result() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("r");
     std::fs::create_dir(&out).unwrap();
@@ -175,13 +175,22 @@ fn refuses_to_overwrite_unless_forced() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
     assert!(out.join("precious.txt").is_file());
+    // Not a shearzone output folder: refused even with --force, untouched.
     let mut args = vec!["run", "--preset", "refraction", "--quiet", "--force"];
     args.extend_from_slice(&SMALL);
     args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    let o = shearzone(&args);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not a shearzone output folder"));
+    assert!(out.join("precious.txt").is_file());
+    // A shearzone result is replaced with --force, and only with it.
+    std::fs::remove_file(out.join("precious.txt")).unwrap();
+    assert!(run_small(&out, "2").status.success());
+    assert!(out.join(".shearzone-output").is_file());
+    assert_eq!(run_small(&out, "2").status.code(), Some(2));
     assert!(shearzone(&args).status.success());
-    assert!(!out.join("precious.txt").exists());
     assert!(out.join("counts.npy").is_file());
-    // No temporary directories are left behind.
+    // No temporaries, locks or checkpoints are left behind.
     let leftovers: Vec<_> = std::fs::read_dir(tmp.path())
         .unwrap()
         .filter_map(|e| e.ok())

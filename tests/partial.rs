@@ -7,17 +7,17 @@ mod common;
 use std::ops::Range;
 
 use common::scenario;
-use shearzone::app::run_on;
+use shearzone::app::{RunOptions, run_on};
 use shearzone::backend::{Backend, CpuBackend, Job};
 use shearzone::ensemble::Accumulator;
 use shearzone::observer::{Observer, Silent};
 use shearzone::{Error, Result};
 
-/// The CPU backend, failing from its `fail_at`-th call on.
+/// The CPU backend, failing on any call that starts at or after realization
+/// `fail_at`.
 struct Failing {
     cpu: CpuBackend,
-    calls: usize,
-    fail_at: usize,
+    fail_at: u64,
 }
 
 impl Backend for Failing {
@@ -37,8 +37,7 @@ impl Backend for Failing {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
-        self.calls += 1;
-        if self.calls >= self.fail_at {
+        if range.start >= self.fail_at {
             return Err(Error::Gpu("device lost (injected)".into()));
         }
         self.cpu.run(job, range, acc, progress)
@@ -60,10 +59,9 @@ fn a_failure_part_way_writes_what_was_finished() {
     let out = tmp.path().join("partial");
     let mut b = Failing {
         cpu: CpuBackend::new(1).unwrap(),
-        calls: 0,
-        fail_at: 3,
+        fail_at: 80,
     };
-    let err = run_on(&sc, &out, false, &mut b, &Silent).unwrap_err();
+    let err = run_on(&sc, &out, &RunOptions::default(), &mut b, &Silent).unwrap_err();
     // The error keeps its type: a calling program can tell what happened.
     match &err {
         Error::Partial {
@@ -95,7 +93,7 @@ fn a_failure_part_way_writes_what_was_finished() {
     );
     let out2 = tmp.path().join("full");
     let mut cpu = CpuBackend::new(1).unwrap();
-    run_on(&full, &out2, false, &mut cpu, &Silent).unwrap();
+    run_on(&full, &out2, &RunOptions::default(), &mut cpu, &Silent).unwrap();
     assert_eq!(
         std::fs::read(out.join("counts.npy")).unwrap(),
         std::fs::read(out2.join("counts.npy")).unwrap()
@@ -104,10 +102,9 @@ fn a_failure_part_way_writes_what_was_finished() {
     let out3 = tmp.path().join("nothing");
     let mut b = Failing {
         cpu: CpuBackend::new(1).unwrap(),
-        calls: 0,
-        fail_at: 1,
+        fail_at: 0,
     };
-    assert!(run_on(&sc, &out3, false, &mut b, &Silent).is_err());
+    assert!(run_on(&sc, &out3, &RunOptions::default(), &mut b, &Silent).is_err());
     assert!(!out3.exists());
 }
 
@@ -143,7 +140,7 @@ fn a_cancelled_run_writes_the_lattices_it_finished() {
         after: 40,
     };
     let mut cpu = CpuBackend::new(1).unwrap();
-    match run_on(&sc, &out, false, &mut cpu, &obs).unwrap_err() {
+    match run_on(&sc, &out, &RunOptions::default(), &mut cpu, &obs).unwrap_err() {
         Error::Partial {
             realizations,
             source,

@@ -12,7 +12,7 @@ use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::figure::{MapSpec, Profile, draw_map_on, draw_profiles, map_size};
 use crate::observer::Observer;
-use crate::output::write_atomically;
+use crate::output::{Claim, OutputKind};
 use crate::scenario::Scenario;
 
 /// Top centres from the paper (simulation, experiment), cm.
@@ -48,7 +48,7 @@ pub fn fig5(
     backend: &mut dyn Backend,
     obs: &dyn Observer,
 ) -> Result<Vec<Fig5Panel>> {
-    crate::output::check_target(out, force)?;
+    let claim = Claim::acquire(out, force, OutputKind::Figure, 16 << 20, obs)?;
     let mut scs = Vec::new();
     for (name, _, _) in PAPER {
         let sc = Scenario::preset(name, &[])?;
@@ -79,7 +79,7 @@ pub fn fig5(
             paper_experiment_cm: exp,
         })
         .collect();
-    write_atomically(out, force, obs, |dir| {
+    claim.commit(obs, |dir| {
         let titles: Vec<String> = panels
             .iter()
             .map(|p| {

@@ -6,9 +6,11 @@
 
 pub mod calibrate;
 pub mod fig5;
+pub mod run;
 pub mod sweep;
 
-use std::path::Path;
+pub use run::{RunOptions, resume, run, run_on};
+
 use std::time::Instant;
 
 use crate::analysis::{Analysis, analyse};
@@ -20,10 +22,7 @@ use crate::figure::Overlay;
 use crate::lattice::Lattice;
 use crate::medium::Medium;
 use crate::observer::{Notice, Observer};
-use crate::output::{
-    BatchSummary, ContinuumSummary, GridSummary, LatticeSummary, RunFiles, Summary, check_target,
-    write_atomically, write_run_files,
-};
+use crate::output::{BatchSummary, ContinuumSummary, GridSummary, LatticeSummary, Summary};
 use crate::raster::{Crossings, Grid};
 use crate::refraction::{InterfaceReport, measure, prediction};
 use crate::scenario::Scenario;
@@ -58,6 +57,17 @@ pub struct EngineSpec {
 /// by `adapter`) when one opens, else the CPU, and tells `obs` which it
 /// chose and why.
 pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Backend>> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if spec.threads > 4 * cores {
+        return Err(Error::scenario(
+            "--threads",
+            spec.threads,
+            format!(
+                "0 (all cores) or at most 4 x the {cores} cores of this machine ({})",
+                4 * cores
+            ),
+        ));
+    }
     if spec.choice == BackendChoice::Cpu {
         if let Some(a) = &spec.adapter {
             return Err(Error::Usage(format!(
@@ -156,6 +166,8 @@ pub struct RunStats {
     pub bonds: usize,
     /// Distinct lattices used.
     pub lattices_drawn: u64,
+    /// Realizations `[0, done)` are in the accumulator.
+    pub done: u64,
     /// Wall time of the ensemble (s).
     pub elapsed_s: f64,
 }
@@ -177,47 +189,100 @@ pub fn run_ensemble(
 /// with the error instead of being thrown away: every accumulator is an
 /// integer sum over whole realizations, so the partial ensemble is exact for
 /// the realizations it holds. The same holds when `obs` cancels: the
-/// ensemble stops before the next lattice and the error is
-/// [`Error::Cancelled`]. Before any work the scenario's memory estimate is
-/// checked against this machine's limit ([`crate::budget`]).
+/// ensemble stops after the piece in progress and the error is
+/// [`Error::Cancelled`].
 pub fn run_ensemble_partial(
     sc: &Scenario,
     backend: &mut dyn Backend,
     obs: &dyn Observer,
 ) -> (EnsembleResult, RunStats, Option<Error>) {
-    let start = Instant::now();
-    let grid = Grid::new(sc);
-    let acc = Accumulator::new(sc, grid);
-    let medium = Medium::new(sc);
-    let n = sc.ensemble.realizations;
-    let per_lattice = if Lattice::is_fixed(sc.lattice.kind) {
-        n
+    let acc = Accumulator::new(sc, Grid::new(sc));
+    let (stats, err) = drive(sc, backend, obs, &acc, 0, &mut |_, _| Ok(()));
+    (acc.finish(), stats, err)
+}
+
+/// Wall time one piece of work should take: the longest wait for an
+/// interrupt or a checkpoint.
+const PIECE_SECONDS: f64 = 0.5;
+
+/// Realizations per lattice draw.
+pub(crate) fn per_lattice(sc: &Scenario) -> u64 {
+    if Lattice::is_fixed(sc.lattice.kind) {
+        sc.ensemble.realizations
     } else {
         sc.redraw_every()
-    };
-    let lattices = n.div_ceil(per_lattice);
+    }
+}
+
+/// Solves realizations `[start, N)` of the scenario into `acc`, in order,
+/// in pieces of about [`PIECE_SECONDS`] of work. After each piece it calls
+/// `after_piece(acc, done)` (realizations `[0, done)` are then merged; a
+/// checkpoint may be written) and asks `obs` whether to stop. Nothing is
+/// sized by N: pieces, chunk lists and lattices are made as they are needed.
+/// Before any work the scenario's memory estimate is checked against this
+/// machine's limit ([`crate::budget`]).
+pub(crate) fn drive(
+    sc: &Scenario,
+    backend: &mut dyn Backend,
+    obs: &dyn Observer,
+    acc: &Accumulator,
+    start: u64,
+    after_piece: &mut dyn FnMut(&Accumulator, u64) -> Result<()>,
+) -> (RunStats, Option<Error>) {
+    let clock = Instant::now();
+    let grid = *acc.grid();
+    let medium = Medium::new(sc);
+    let n = sc.ensemble.realizations;
+    let per = per_lattice(sc);
+    let lattices = n.div_ceil(per);
     let tick = |k: u64| obs.advance(k);
-    let mut first = None;
-    let mut drawn = 0;
+    let mut stats = RunStats {
+        nodes: 0,
+        bonds: 0,
+        lattices_drawn: 0,
+        done: start,
+        elapsed_s: 0.0,
+    };
+    let first_lattice = start / per;
     let outcome = std::thread::scope(|s| -> Result<()> {
         crate::budget::check(sc)?;
-        let mut current = prepare(sc, &grid, 0);
-        for l in 0..lattices {
+        if start >= n {
+            return Ok(());
+        }
+        let mut current = prepare(sc, &grid, first_lattice);
+        // The summary reports lattice 0, also when a resumed run starts later.
+        let zero = if first_lattice == 0 {
+            (current.lattice.nodes(), current.lattice.bonds.len())
+        } else {
+            let l = Lattice::build(sc, 0);
+            (l.nodes(), l.bonds.len())
+        };
+        (stats.nodes, stats.bonds) = zero;
+        let mut piece = (backend.threads() as u64 * 2).max(1);
+        for l in first_lattice..lattices {
             let next = (l + 1 < lattices).then(|| s.spawn(move || prepare(sc, &grid, l + 1)));
-            if first.is_none() {
-                first = Some((current.lattice.nodes(), current.lattice.bonds.len()));
-            }
             let job = Job {
                 lattice: &current.lattice,
                 crossings: &current.crossings,
                 medium: &medium,
             };
-            if obs.cancelled() {
-                return Err(Error::Cancelled);
+            stats.lattices_drawn = l + 1;
+            let end = ((l + 1) * per).min(n);
+            while stats.done < end {
+                if obs.cancelled() {
+                    return Err(Error::Cancelled);
+                }
+                let range = stats.done..(stats.done + piece).min(end);
+                let t = Instant::now();
+                backend.run(job, range.clone(), acc, &tick)?;
+                stats.done = range.end;
+                after_piece(acc, stats.done)?;
+                // Size the next piece to take about PIECE_SECONDS, growing
+                // at most fourfold per step.
+                let secs = t.elapsed().as_secs_f64().max(1e-6);
+                let rate = (range.end - range.start) as f64 / secs;
+                piece = ((rate * PIECE_SECONDS) as u64).clamp(1, piece.saturating_mul(4));
             }
-            let range = l * per_lattice..((l + 1) * per_lattice).min(n);
-            drawn = l + 1;
-            backend.run(job, range, &acc, &tick)?;
             if let Some(h) = next {
                 current = h
                     .join()
@@ -226,23 +291,8 @@ pub fn run_ensemble_partial(
         }
         Ok(())
     });
-    let (nodes, bonds) = first.unwrap_or((0, 0));
-    let stats = RunStats {
-        nodes,
-        bonds,
-        lattices_drawn: drawn,
-        elapsed_s: start.elapsed().as_secs_f64(),
-    };
-    (acc.finish(), stats, outcome.err())
-}
-
-/// Options of `shearzone run`.
-#[derive(Clone, Debug)]
-pub struct RunOptions {
-    /// Backend to open.
-    pub engine: EngineSpec,
-    /// Replace an existing output directory.
-    pub force: bool,
+    stats.elapsed_s = clock.elapsed().as_secs_f64();
+    (stats, outcome.err())
 }
 
 /// An ensemble with everything measured on it.
@@ -339,102 +389,8 @@ pub(crate) fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> S
         flagged_realizations: ensemble.flagged.clone(),
         complete: true,
         error: None,
+        completed_ranges: vec![[0, ensemble.realizations + ensemble.flagged.len() as u64]],
         elapsed_s: stats.elapsed_s,
         realizations_per_s: ensemble.realizations as f64 / stats.elapsed_s.max(1e-9),
-    }
-}
-
-/// `shearzone run`: runs the ensemble and writes `out`. If the backend fails
-/// part way or `obs` cancels, the realizations finished before are still
-/// written (`summary.json` says `"complete": false` and why) and the error is
-/// returned as [`Error::Partial`].
-///
-/// A run writes a result directory; reading it back needs nothing but JSON
-/// (and numpy for the `.npy` arrays):
-///
-/// ```
-/// use shearzone::{Scenario, app::{BackendChoice, EngineSpec, RunOptions, run}, observer::Silent};
-///
-/// let sc = Scenario::preset("deflection", &[])?.derive(|s| s.ensemble.realizations = 100)?;
-/// let dir = tempfile::tempdir().unwrap();
-/// let out = dir.path().join("deflection");
-/// let opts = RunOptions {
-///     engine: EngineSpec { choice: BackendChoice::Cpu, ..EngineSpec::default() },
-///     force: false,
-/// };
-/// let (measured, summary) = run(&sc, &out, &opts, &Silent)?;
-/// assert_eq!(summary.realizations, 100);
-/// // The same numbers, read back from the directory.
-/// let text = std::fs::read_to_string(out.join("summary.json")).unwrap();
-/// let json: serde_json::Value = serde_json::from_str(&text).unwrap();
-/// assert_eq!(json["realizations"], 100);
-/// assert_eq!(json["crossing"], "deflected");
-/// assert_eq!(json["top_center_cm"].as_f64(), Some(measured.analysis.top_center_cm));
-/// assert!(out.join("counts.npy").exists());
-/// # Ok::<(), shearzone::Error>(())
-/// ```
-pub fn run(
-    sc: &Scenario,
-    out: &Path,
-    opts: &RunOptions,
-    obs: &dyn Observer,
-) -> Result<(Measured, Summary)> {
-    let mut backend = open_backend(&opts.engine, obs)?;
-    run_on(sc, out, opts.force, backend.as_mut(), obs)
-}
-
-/// [`run`] on a backend the caller opened.
-pub fn run_on(
-    sc: &Scenario,
-    out: &Path,
-    force: bool,
-    backend: &mut dyn Backend,
-    obs: &dyn Observer,
-) -> Result<(Measured, Summary)> {
-    // Refuse before the (possibly long) run, and again before the rename.
-    check_target(out, force)?;
-    obs.begin(sc.ensemble.realizations);
-    let (ensemble, stats, failure) = run_ensemble_partial(sc, backend, obs);
-    obs.end();
-    let failure = match failure {
-        Some(e) if ensemble.realizations == 0 => return Err(e),
-        other => other,
-    };
-    let m = Measured {
-        analysis: analyse(sc, &ensemble),
-        prediction: prediction(sc),
-        interface: measure(sc, &ensemble),
-        ensemble,
-        stats,
-    };
-    let mut summary = summarize(sc, backend, &m);
-    summary.error = failure.as_ref().map(ToString::to_string);
-    summary.complete = failure.is_none();
-    if !m.ensemble.flagged.is_empty() {
-        obs.notice(Notice::Warning(format!(
-            "{} realization(s) had no traceable path and were left out (see summary.json)",
-            m.ensemble.flagged.len()
-        )));
-    }
-    let overlays = prediction_overlay(m.prediction.as_ref());
-    write_atomically(out, force, obs, |dir| {
-        write_run_files(
-            dir,
-            &RunFiles {
-                scenario: sc,
-                ensemble: &m.ensemble,
-                analysis: &m.analysis,
-                summary: &summary,
-                overlays: &overlays,
-            },
-        )
-    })?;
-    match failure {
-        None => Ok((m, summary)),
-        Some(e) => Err(Error::Partial {
-            realizations: m.ensemble.realizations,
-            out: out.to_path_buf(),
-            source: Box::new(e),
-        }),
     }
 }

@@ -10,8 +10,6 @@
 //! the zone's exit and the split stay at least [`WALL_CLEARANCE_CM`] from the
 //! walls.
 
-use std::path::Path;
-
 use serde::Serialize;
 
 use super::measure_run;
@@ -20,7 +18,7 @@ use crate::continuum::{self, Crossing};
 use crate::error::{Error, Result};
 use crate::figure::{SnellPoint, draw_snell};
 use crate::observer::Observer;
-use crate::output::write_atomically;
+use crate::output::Claim;
 use crate::refraction::continuum_cell;
 use crate::scenario::{PressureLaw, Region, Scenario};
 
@@ -244,16 +242,16 @@ fn crossing_name(c: Option<Crossing>) -> String {
         .unwrap_or_default()
 }
 
-/// Writes `sweep.csv`, `sweep.json` and `snell.png` into `dir` (atomically).
+/// Writes `sweep.csv`, `sweep.json` and `snell.png` into the claimed folder
+/// (atomically); returns where they went.
 pub fn write_sweep(
-    dir: &Path,
-    force: bool,
+    claim: Claim,
     obs: &dyn Observer,
     spec: &SweepSpec,
     friction_ratio: Option<f64>,
     rows: &[SweepRow],
-) -> Result<()> {
-    write_atomically(dir, force, obs, |tmp| {
+) -> Result<std::path::PathBuf> {
+    claim.commit(obs, |tmp| {
         let mut csv = String::from(
             "value,gravity,ratio,stderr,alpha_deg,beta_deg,top_center_cm,top_width_cm,crossing,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm\n",
         );

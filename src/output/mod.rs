@@ -1,12 +1,14 @@
 //! Output: a result directory that numpy, matplotlib and a person can read
 //! at once. Everything is written into a temporary sibling directory and
-//! renamed into place at the end, so an interrupted or failed run never leaves
-//! a half-written result; an existing non-empty directory is only replaced
-//! with `force`.
+//! renamed into place at the end ([`claim`]), so an interrupted or failed run
+//! never leaves a half-written result; only a shearzone output folder is ever
+//! replaced, and only with `force`.
+
+pub mod claim;
 
 use std::fs;
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use ndarray::{Array1, Array3};
 use ndarray_npy::write_npy;
@@ -16,7 +18,6 @@ use crate::analysis::{Analysis, moving_counts};
 use crate::ensemble::EnsembleResult;
 use crate::error::{Error, Result};
 use crate::figure::{MapSpec, Overlay, draw_map};
-use crate::observer::{Notice, Observer};
 use crate::scenario::Scenario;
 
 /// Lattice facts for the summary.
@@ -98,6 +99,8 @@ pub struct Summary {
     pub complete: bool,
     /// The failure, when `complete` is false.
     pub error: Option<String>,
+    /// The realization ranges `[start, end)` the files hold.
+    pub completed_ranges: Vec<[u64; 2]>,
     /// Wall time of the ensemble (s).
     pub elapsed_s: f64,
     /// Throughput.
@@ -147,90 +150,18 @@ pub struct GridSummary {
     pub dz_cm: f64,
 }
 
-/// Checks that `dir` may be written: absent, an empty directory, or a
-/// directory to replace with `force` (never one that contains the working
-/// directory).
-pub fn check_target(dir: &Path, force: bool) -> Result<()> {
-    let meta = match fs::metadata(dir) {
-        Ok(m) => m,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
-        Err(e) => return Err(Error::io(dir, e)),
-    };
-    if !meta.is_dir() {
-        return Err(Error::Usage(format!(
-            "--out {}: exists and is not a directory",
-            dir.display()
-        )));
-    }
-    let cwd = std::env::current_dir().map_err(|e| Error::io(".", e))?;
-    let target = fs::canonicalize(dir).map_err(|e| Error::io(dir, e))?;
-    if cwd.starts_with(&target) {
-        return Err(Error::Usage(format!(
-            "--out {}: cannot replace the current directory or one that contains it",
-            dir.display()
-        )));
-    }
-    let empty = fs::read_dir(dir)
-        .map_err(|e| Error::io(dir, e))?
-        .next()
-        .is_none();
-    if !empty && !force {
-        return Err(Error::OutputExists(dir.to_path_buf()));
-    }
-    Ok(())
-}
-
-/// Writes the directory's files into a temporary directory, then moves it to
-/// `dir` (replacing an existing one only if `force`).
-pub(crate) fn write_atomically(
-    dir: &Path,
-    force: bool,
-    obs: &dyn Observer,
-    fill: impl FnOnce(&Path) -> Result<()>,
-) -> Result<()> {
-    check_target(dir, force)?;
-    let parent = match dir.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    fs::create_dir_all(&parent).map_err(|e| Error::io(&parent, e))?;
-    let name = dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    let stamp = format!(
-        "{}-{}",
-        std::process::id(),
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0)
-    );
-    let tmp = parent.join(format!(".{name}.tmp-{stamp}"));
-    fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    let result = fill(&tmp).and_then(|()| {
-        check_target(dir, force)?;
-        if dir.exists() {
-            let old = parent.join(format!(".{name}.old-{stamp}"));
-            fs::rename(dir, &old).map_err(|e| Error::io(dir, e))?;
-            fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))?;
-            // The new result is in place; failing to delete the old one must
-            // not report the run as failed.
-            if let Err(e) = fs::remove_dir_all(&old) {
-                obs.notice(Notice::Warning(format!(
-                    "could not remove the replaced {}: {e}",
-                    old.display()
-                )));
-            }
-            Ok(())
-        } else {
-            fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))
-        }
-    });
-    if result.is_err() {
-        let _ = fs::remove_dir_all(&tmp);
-    }
-    result
+/// Bytes a run's result folder takes, roughly: three float maps and the
+/// per-batch counts (8 bytes per cell each), the stored exits, and a margin
+/// for figures and tables. Used by the pre-flight's free-space check.
+pub fn run_bytes(sc: &Scenario) -> u64 {
+    let (ny, nz) = sc.grid_shape();
+    let cells = (ny * nz) as u64;
+    let exits = sc
+        .ensemble
+        .realizations
+        .min(crate::ensemble::MAX_STORED_EXITS)
+        * 4;
+    cells * 8 * (3 + u64::from(sc.ensemble.batches)) + exits + (4 << 20)
 }
 
 fn npy<A: ndarray_npy::WritableElement, D: ndarray::Dimension>(
@@ -339,3 +270,5 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
     }
     Ok(())
 }
+
+pub use claim::{Claim, MARKER, OutputKind, is_output, remove_temporaries};

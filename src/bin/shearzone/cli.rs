@@ -36,6 +36,8 @@ pub struct ScenarioArgs {
 pub enum Command {
     /// Run an ensemble and write a result directory.
     Run(RunArgs),
+    /// Continue an interrupted run from its checkpoint and finish it.
+    Resume(ResumeArgs),
     /// The noise-free (continuum) zone of a scenario: exit, angles, path.
     Continuum(ContinuumArgs),
     /// Run one scenario per parameter value and measure the Snell ratio.
@@ -67,9 +69,27 @@ pub struct RunArgs {
     /// Output directory (default: results/NAME, NAME = the scenario name).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Replace a non-empty output directory.
+    /// Replace an existing shearzone output folder (never any other folder),
+    /// discarding the checkpoint of an interrupted run into it.
     #[arg(long)]
     pub force: bool,
+    /// Save the in-progress state every SECONDS (0: only when interrupted),
+    /// so that `shearzone resume` can continue after a crash.
+    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS)]
+    pub checkpoint_every: u64,
+    /// Backend, adapter, threads, quiet.
+    #[command(flatten)]
+    pub engine: EngineArgs,
+}
+
+/// Arguments of `shearzone resume`.
+#[derive(Debug, clap::Args)]
+pub struct ResumeArgs {
+    /// The output folder of the interrupted run (its checkpoint is beside it).
+    pub out: PathBuf,
+    /// Save the in-progress state every SECONDS (0: only when interrupted).
+    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS)]
+    pub checkpoint_every: u64,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,

@@ -8,12 +8,13 @@ use shearzone::app::sweep::{SweepSpec, parse_values, run_sweep, write_sweep};
 use shearzone::app::{self, BackendChoice, RunOptions};
 use shearzone::backend::Backend;
 use shearzone::bench::lattice_scenario;
+use shearzone::output::{Claim, OutputKind, Summary};
 use shearzone::scenario::{LatticeKind, PRESETS, preset_text};
 use shearzone::{Error, Result, Scenario};
 
 use crate::cli::{
     BenchArgs, BenchBackend, CalibrateArgs, ContinuumArgs, DevicesArgs, EngineArgs, FigureArgs,
-    FigureName, PresetAction, PresetsArgs, RunArgs, ScenarioArgs, SweepArgs,
+    FigureName, PresetAction, PresetsArgs, ResumeArgs, RunArgs, ScenarioArgs, SweepArgs,
 };
 use crate::terminal::Terminal;
 
@@ -88,8 +89,31 @@ pub fn run(a: RunArgs) -> Result<()> {
     let opts = RunOptions {
         engine: a.engine.spec(),
         force: a.force,
+        checkpoint_every: every(a.checkpoint_every),
     };
     let (_, s) = app::run(&sc, &out, &opts, &term)?;
+    report_run(&sc, &s, &out)
+}
+
+/// `--checkpoint-every SECONDS`; 0 saves only when interrupted.
+fn every(seconds: u64) -> Option<std::time::Duration> {
+    (seconds > 0).then(|| std::time::Duration::from_secs(seconds))
+}
+
+/// `shearzone resume`.
+pub fn resume(a: ResumeArgs) -> Result<()> {
+    let term = Terminal::new(a.engine.quiet);
+    let opts = RunOptions {
+        engine: a.engine.spec(),
+        force: true,
+        checkpoint_every: every(a.checkpoint_every),
+    };
+    let (sc, _, s) = app::resume(&a.out, &opts, &term)?;
+    report_run(&sc, &s, &a.out)
+}
+
+/// The one-line report of a finished run.
+fn report_run(sc: &Scenario, s: &Summary, out: &std::path::Path) -> Result<()> {
     say!(
         "{}: {} realizations on {} in {:.2} s ({:.0}/s); top centre {:.4} ± {:.4} cm, top width {:.4} cm -> {}",
         sc.name,
@@ -145,11 +169,11 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     let out = a
         .out
         .unwrap_or_else(|| PathBuf::from("results").join(format!("sweep-{}", sc.name)));
-    shearzone::output::check_target(&out, a.force)?;
+    let claim = Claim::acquire(&out, a.force, OutputKind::Sweep, 16 << 20, &term)?;
     let mut backend = open(&a.engine, &term)?;
     let rows = run_sweep(&sc, &spec, backend.as_mut(), &term)?;
     let ratio = shearzone::refraction::friction_ratio(&sc);
-    write_sweep(&out, a.force, &term, &spec, ratio, &rows)?;
+    write_sweep(claim, &term, &spec, ratio, &rows)?;
     for r in &rows {
         say!(
             "{} = {:>8.3}  gravity {:<3}  ratio {}  top {:.4} cm  {}",

@@ -5,6 +5,7 @@
 mod cli;
 mod commands;
 mod format;
+mod signals;
 mod terminal;
 
 use std::process::ExitCode;
@@ -14,8 +15,10 @@ use cli::{Cli, Command};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    signals::install();
     let outcome = match cli.command {
         Command::Run(a) => commands::run(a),
+        Command::Resume(a) => commands::resume(a),
         Command::Continuum(a) => commands::continuum(a),
         Command::Sweep(a) => commands::sweep(a),
         Command::Calibrate(a) => commands::calibrate(a),
@@ -26,6 +29,29 @@ fn main() -> ExitCode {
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
+        Err(shearzone::Error::Partial {
+            realizations,
+            out,
+            source,
+        }) => {
+            let resume = format!("shearzone resume {}", out.display());
+            if matches!(*source, shearzone::Error::Cancelled) {
+                eprintln!(
+                    "stopped: the {realizations} realizations finished were written to {} \
+                     (\"complete\": false); to finish the run: {resume}",
+                    out.display()
+                );
+                let sig = signals::received().unwrap_or(2);
+                ExitCode::from(u8::try_from(128 + sig).unwrap_or(130))
+            } else {
+                eprintln!(
+                    "error: {source}; the {realizations} realizations finished before were \
+                     written to {} (\"complete\": false); to finish the run: {resume}",
+                    out.display()
+                );
+                ExitCode::from(1)
+            }
+        }
         Err(e) => {
             eprintln!("error: {e}");
             if e.is_input_error() {

@@ -155,4 +155,8 @@ impl Observer for Terminal {
             self.eprint(&notice.to_string());
         }
     }
+
+    fn cancelled(&self) -> bool {
+        crate::signals::received().is_some()
+    }
 }
