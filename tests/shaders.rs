@@ -1,14 +1,18 @@
 //! Shader checks that need no adapter: every WGSL file under `shaders/` is
 //! part of a solve-kernel variant, each variant parses and validates with
-//! naga (before and after its overrides are applied), and the host mirrors
-//! of the WGSL structs have naga's layout.
+//! naga (before and after its overrides are applied), the host mirrors
+//! of the WGSL structs have naga's layout, and the host's `FLAG_*` constants
+//! have the kernel's values.
 
 use std::mem::{offset_of, size_of};
 
 use naga::back::PipelineConstants;
 use naga::back::pipeline_constants::process_overrides;
 use naga::valid::{Capabilities, ValidationFlags, Validator};
-use shearzone::backend::gpu::layout::{Params, RealizationResult};
+use shearzone::backend::gpu::layout::{
+    FLAG_NO_EXIT, FLAG_NO_PREDECESSOR, FLAG_OK, FLAG_STEP_CAP, FLAG_UNSET, Params,
+    RealizationResult,
+};
 use shearzone::backend::gpu::{
     MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL, SOLVE_WGSL, WEIGHTS_DEVICE_WGSL, WEIGHTS_HOST_WGSL,
     WORKGROUP_SIZE, shader_source,
@@ -188,4 +192,49 @@ fn realization_result_mirror_has_the_wgsl_layout() {
     .map(|(n, o)| (n.to_string(), *o as u32))
     .collect();
     assert_eq!(members, rust);
+}
+
+/// Every `const FLAG_…` of the kernel with its value, as naga parsed it.
+fn wgsl_flags(module: &naga::Module) -> Vec<(String, u32)> {
+    let mut flags: Vec<(String, u32)> = module
+        .constants
+        .iter()
+        .filter_map(|(_, c)| {
+            let name = c.name.as_deref()?;
+            name.starts_with("FLAG_").then_some((name, c.init))
+        })
+        .map(|(name, init)| match module.global_expressions[init] {
+            naga::Expression::Literal(naga::Literal::U32(v)) => (name.to_string(), v),
+            ref other => panic!("{name} is not a u32 literal: {other:?}"),
+        })
+        .collect();
+    flags.sort();
+    flags
+}
+
+#[test]
+fn result_flags_have_the_kernel_values() {
+    // The host decodes `RealizationResult::flag` with these constants; a
+    // renumbered, added or removed flag in solve.wgsl must show up here.
+    let mut rust = vec![
+        ("FLAG_NO_EXIT".to_string(), FLAG_NO_EXIT),
+        ("FLAG_NO_PREDECESSOR".to_string(), FLAG_NO_PREDECESSOR),
+        ("FLAG_OK".to_string(), FLAG_OK),
+        ("FLAG_STEP_CAP".to_string(), FLAG_STEP_CAP),
+    ];
+    rust.sort();
+    for (in_workgroup, device_weights) in
+        [(true, false), (false, false), (true, true), (false, true)]
+    {
+        let (module, _) = validate(&shader_source(in_workgroup, device_weights));
+        assert_eq!(
+            wgsl_flags(&module),
+            rust,
+            "variant in_workgroup={in_workgroup} device_weights={device_weights}"
+        );
+    }
+    // 0 is the host's "never written" (results are cleared before each
+    // chunk): no kernel flag may take it.
+    assert_eq!(FLAG_UNSET, 0);
+    assert!(rust.iter().all(|(_, v)| *v != FLAG_UNSET), "{rust:?}");
 }
