@@ -24,7 +24,9 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use serde_json::{Value, json};
-use shearzone::backend::gpu::{GpuBackend, GpuOptions, MemoryVariant, list_adapters};
+use shearzone::backend::gpu::{
+    DEFAULT_DELTA_FACTOR, GpuBackend, GpuError, GpuOptions, MemoryVariant, list_adapters,
+};
 use shearzone::backend::{Backend, CpuBackend, Job};
 use shearzone::ensemble::{Accumulator, EnsembleResult};
 use shearzone::lattice::Lattice;
@@ -235,22 +237,18 @@ fn cpu_bench(cpu: &mut CpuBackend, c: &Config, args: &Args) -> Result<()> {
 
 fn run(args: &Args) -> Result<bool> {
     emit(json!({ "kind": "adapters", "adapters": list_adapters() }));
-    let opts = |memory| GpuOptions {
+    let opts = |memory, device_weights| GpuOptions {
         adapter: args.adapter.clone(),
         memory,
         batch: args.batch,
-        threads: 0,
+        delta_factor: args.delta.unwrap_or(DEFAULT_DELTA_FACTOR),
+        device_weights,
+        ..GpuOptions::default()
     };
-    let mut gpu = GpuBackend::new(&opts(MemoryVariant::Auto))?;
-    let mut storage = GpuBackend::new(&opts(MemoryVariant::Storage))?;
+    let mut gpu = GpuBackend::new(&opts(MemoryVariant::Auto, false))?;
+    let mut storage = GpuBackend::new(&opts(MemoryVariant::Storage, false))?;
     // Stretch mode: Philox in the kernel, no weight upload.
-    let mut devw = GpuBackend::new(&opts(MemoryVariant::Auto))?;
-    devw.set_device_weights(true);
-    if let Some(d) = args.delta {
-        for b in [&mut gpu, &mut storage, &mut devw] {
-            b.set_delta_factor(d);
-        }
-    }
+    let mut devw = GpuBackend::new(&opts(MemoryVariant::Auto, true))?;
     emit(json!({ "kind": "adapter", "adapter": gpu.adapter() }));
     let mut cpu = CpuBackend::new(0)?;
 
@@ -327,7 +325,7 @@ fn main() -> ExitCode {
             ExitCode::from(1)
         }
         Err(e) => {
-            let code = if matches!(e, Error::NoAdapter(_)) {
+            let code = if matches!(e, Error::Gpu(GpuError::NoAdapter { .. })) {
                 3
             } else {
                 1

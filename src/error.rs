@@ -2,9 +2,12 @@
 //!
 //! Scenario errors name the field, the offending value and what is allowed, so
 //! the binary can print them verbatim and exit with code 2. Runtime failures
-//! (I/O, GPU) map to exit code 1.
+//! (I/O, GPU) map to exit code 1; GPU failures are typed ([`GpuError`]) so
+//! that a calling program can react to each kind.
 
 use std::path::PathBuf;
+
+pub use crate::backend::gpu::GpuError;
 
 /// Result alias used throughout the crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
@@ -46,12 +49,10 @@ pub enum Error {
     /// The output directory exists and is not empty.
     #[error("output directory {} exists and is not empty (use --force to replace it)", .0.display())]
     OutputExists(PathBuf),
-    /// No GPU adapter could be found or opened.
-    #[error("no GPU adapter: {0}")]
-    NoAdapter(String),
-    /// The GPU failed at run time (device lost, validation error, out of memory).
-    #[error("GPU failure: {0}")]
-    Gpu(String),
+    /// The GPU backend failed: no adapter, device lost, out of memory, a
+    /// lattice too large for the device, … (match on the [`GpuError`]).
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
     /// Any other runtime failure (figure rendering, serialisation).
     #[error("{0}")]
     Runtime(String),

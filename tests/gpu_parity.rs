@@ -15,7 +15,7 @@ mod common {
 use common::gpu::{Setup, adapter_filter, backend, square_overrides};
 use shearzone::Error;
 use shearzone::backend::gpu::{
-    GpuBackend, GpuOptions, MemoryVariant, hardware_adapter_available, list_adapters,
+    GpuBackend, GpuError, GpuOptions, MemoryVariant, hardware_adapter_available, list_adapters,
 };
 use shearzone::backend::{Backend, CpuBackend};
 use shearzone::ensemble::EnsembleResult;
@@ -296,7 +296,23 @@ fn a_lattice_too_large_for_workgroup_memory_is_a_clear_error() {
     let s = Setup::new(&o.iter().map(String::as_str).collect::<Vec<_>>());
     let acc = s.accumulator();
     match gpu.run(s.job(), 0..4, &acc, &|_| {}) {
-        Err(Error::Gpu(msg)) => {
+        Err(Error::Gpu(e)) => {
+            assert!(
+                matches!(e.cause(), GpuError::TooLarge { limit: l, .. } if *l == limit as u64),
+                "{e:?}"
+            );
+            assert!(
+                matches!(
+                    e,
+                    GpuError::Interrupted {
+                        merged: 0,
+                        total: 4,
+                        ..
+                    }
+                ),
+                "{e:?}"
+            );
+            let msg = e.to_string();
             assert!(msg.contains("workgroup memory"), "{msg}");
             assert!(msg.contains(&limit.to_string()), "{msg}");
             assert!(msg.contains("0 of 4 realizations"), "{msg}");
@@ -328,7 +344,20 @@ fn an_oversized_batch_is_refused() {
     );
     let acc = s.accumulator();
     match gpu.run(s.job(), 0..24, &acc, &|_| {}) {
-        Err(Error::Gpu(msg)) => assert!(msg.contains("too large"), "{msg}"),
+        Err(Error::Gpu(e)) => {
+            assert!(
+                matches!(
+                    e.cause(),
+                    GpuError::BatchTooLarge {
+                        batch: u32::MAX,
+                        ..
+                    }
+                ),
+                "{e:?}"
+            );
+            let msg = e.to_string();
+            assert!(msg.contains("too large"), "{msg}");
+        }
         other => panic!("expected Error::Gpu, got {other:?}"),
     }
 }
@@ -341,9 +370,9 @@ fn an_unknown_adapter_name_is_no_adapter() {
         ..Default::default()
     });
     match r {
-        Err(Error::NoAdapter(msg)) => assert!(
-            msg.contains("no-such-adapter-zq") || msg.contains("no adapter"),
-            "{msg}"
+        Err(Error::Gpu(GpuError::NoAdapter { reason })) => assert!(
+            reason.contains("no-such-adapter-zq") || reason.contains("no adapter"),
+            "{reason}"
         ),
         Err(e) => panic!("expected NoAdapter, got {e}"),
         Ok(_) => panic!("an adapter matched a made-up name"),
@@ -385,7 +414,11 @@ fn device_generated_weights_match_the_cpu() {
         let Some(mut gpu) = backend(memory, Some(7)) else {
             return;
         };
-        gpu.set_device_weights(true);
+        let opts = GpuOptions {
+            device_weights: true,
+            ..gpu.options().clone()
+        };
+        gpu.reconfigure(&opts).unwrap();
         let s = Setup::new(
             &small(kind, law)
                 .iter()

@@ -10,6 +10,7 @@ use common::scenario;
 use shearzone::app::run_on;
 use shearzone::backend::{Backend, CpuBackend, Job};
 use shearzone::ensemble::Accumulator;
+use shearzone::error::GpuError;
 use shearzone::{Error, Result};
 
 /// The CPU backend, failing from its `fail_at`-th call on.
@@ -38,7 +39,9 @@ impl Backend for Failing {
     ) -> Result<()> {
         self.calls += 1;
         if self.calls >= self.fail_at {
-            return Err(Error::Gpu("device lost (injected)".into()));
+            return Err(Error::Gpu(GpuError::DeviceLost {
+                detail: "injected".into(),
+            }));
         }
         self.cpu.run(job, range, acc, progress)
     }

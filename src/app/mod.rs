@@ -63,12 +63,12 @@ pub struct EngineSpec {
 /// chose and why.
 pub fn open_backend(spec: &EngineSpec) -> Result<Box<dyn Backend>> {
     let gpu = || -> Result<GpuBackend> {
-        let mut g = GpuBackend::new(&GpuOptions {
+        let g = GpuBackend::new(&GpuOptions {
             adapter: spec.adapter.clone(),
             threads: spec.threads,
+            device_weights: spec.device_weights,
             ..GpuOptions::default()
         })?;
-        g.set_device_weights(spec.device_weights);
         Ok(g)
     };
     if spec.choice == BackendChoice::Cpu {

@@ -64,7 +64,7 @@ pub fn backend(memory: MemoryVariant, batch: Option<u32>) -> Option<GpuBackend> 
         adapter,
         memory,
         batch,
-        threads: 0,
+        ..GpuOptions::default()
     }) {
         Ok(b) => Some(b),
         Err(e) => skip(&e.to_string()),

@@ -8,7 +8,7 @@
 
 use serde::Serialize;
 
-use crate::error::{Error, Result};
+use super::error::GpuError;
 
 /// The limits of an adapter that decide how the backend sizes its work.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
@@ -146,7 +146,10 @@ fn rank(a: &wgpu::Adapter) -> (u8, u8) {
 
 /// Chooses an adapter: the best one whose name contains `filter`
 /// (case-insensitive), or without a filter the best hardware adapter.
-pub(super) fn select(instance: &wgpu::Instance, filter: Option<&str>) -> Result<wgpu::Adapter> {
+pub(super) fn select(
+    instance: &wgpu::Instance,
+    filter: Option<&str>,
+) -> Result<wgpu::Adapter, GpuError> {
     let all = enumerate(instance);
     let seen = || {
         if all.is_empty() {
@@ -164,10 +167,9 @@ pub(super) fn select(instance: &wgpu::Instance, filter: Option<&str>) -> Result<
                 .filter(|a| a.get_info().name.to_lowercase().contains(&needle))
                 .collect();
             if c.is_empty() {
-                return Err(Error::NoAdapter(format!(
-                    "no adapter name contains \"{text}\"; {}",
-                    seen()
-                )));
+                return Err(GpuError::NoAdapter {
+                    reason: format!("no adapter name contains \"{text}\"; {}", seen()),
+                });
             }
             c
         }
@@ -177,11 +179,13 @@ pub(super) fn select(instance: &wgpu::Instance, filter: Option<&str>) -> Result<
                 .filter(|a| is_hardware(a.get_info().device_type))
                 .collect();
             if c.is_empty() {
-                return Err(Error::NoAdapter(format!(
-                    "no hardware GPU adapter found; {} (a software adapter can be \
-                     chosen by name, e.g. --adapter llvmpipe)",
-                    seen()
-                )));
+                return Err(GpuError::NoAdapter {
+                    reason: format!(
+                        "no hardware GPU adapter found; {} (a software adapter can be \
+                         chosen by name, e.g. --adapter llvmpipe)",
+                        seen()
+                    ),
+                });
             }
             c
         }

@@ -9,7 +9,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::error::{Error, Result};
+use super::error::GpuError;
 use crate::lattice::Lattice;
 use crate::raster::Crossings;
 
@@ -116,11 +116,13 @@ pub struct GraphImage {
 
 impl GraphImage {
     /// Packs `lattice` and its crossing table (`cells` grid cells).
-    pub fn new(lattice: &Lattice, crossings: &Crossings, cells: usize) -> Result<Self> {
-        let too_big = |what: &str, n: usize| {
-            Error::Gpu(format!(
-                "lattice too large for the GPU kernel: {what} = {n} exceeds u32 indexing"
-            ))
+    /// Errors: [`GpuError::TooLarge`] when a count or the graph exceeds the
+    /// kernel's u32 indexing.
+    pub fn new(lattice: &Lattice, crossings: &Crossings, cells: usize) -> Result<Self, GpuError> {
+        let too_big = |what: &str, n: usize| GpuError::TooLarge {
+            what: format!("{what} = {n} in the kernel's u32 indices (4 bytes each)"),
+            bytes: 4 * n as u64,
+            limit: 4 * u64::from(u32::MAX),
         };
         let u = |what: &str, n: usize| u32::try_from(n).map_err(|_| too_big(what, n));
         let nodes = u("nodes", lattice.nodes())?;

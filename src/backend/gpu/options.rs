@@ -1,0 +1,123 @@
+//! GPU options: every knob of the GPU backend in one value.
+//!
+//! Input: what the caller wants (adapter, memory variant, chunk size, Δ,
+//! where the weights come from, host threads). Output: a [`GpuOptions`]
+//! that [`GpuBackend::new`](super::GpuBackend::new) and
+//! [`GpuBackend::reconfigure`](super::GpuBackend::reconfigure) check with
+//! [`GpuOptions::validate`] before use, so that a bad value fails at once
+//! instead of at the first run. None of them changes results: they choose
+//! where and in which order the same integers are computed.
+
+use serde::Serialize;
+
+use super::error::GpuError;
+use super::plan::DEFAULT_DELTA_FACTOR;
+
+/// Where a realization's distances and active bitmaps live on the device.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub enum MemoryVariant {
+    /// Workgroup memory when the lattice fits the adapter's limit, else storage.
+    #[default]
+    Auto,
+    /// Workgroup memory (an error if the lattice does not fit).
+    Workgroup,
+    /// A per-workgroup slice of a storage buffer.
+    Storage,
+}
+
+/// How to set up the GPU backend. `GpuOptions::default()` is what the
+/// `shearzone` binary uses without flags.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GpuOptions {
+    /// Substring of the adapter name (case-insensitive), e.g. `llvmpipe`;
+    /// `None` picks the best hardware adapter.
+    pub adapter: Option<String>,
+    /// Memory variant of the solve kernel.
+    pub memory: MemoryVariant,
+    /// Host threads generating bond weights (0 = one per core).
+    pub threads: usize,
+    /// Realizations per GPU chunk; `None` sizes chunks from the device limits.
+    pub batch: Option<u32>,
+    /// Δ, the near bucket width, in mean bond costs (rounded to a power of
+    /// two); a tuning knob: Δ changes the order of relaxations, never the
+    /// results.
+    pub delta_factor: f64,
+    /// Generate the bond weights inside the kernel (the same Philox
+    /// generator, bit-identical results, nothing uploaded per chunk)
+    /// instead of on the host.
+    pub device_weights: bool,
+}
+
+impl Default for GpuOptions {
+    fn default() -> Self {
+        GpuOptions {
+            adapter: None,
+            memory: MemoryVariant::Auto,
+            threads: 0,
+            batch: None,
+            delta_factor: DEFAULT_DELTA_FACTOR,
+            device_weights: false,
+        }
+    }
+}
+
+impl GpuOptions {
+    /// Checks the values that do not depend on the device or the lattice
+    /// (those are checked when a lattice is planned).
+    pub fn validate(&self) -> Result<(), GpuError> {
+        if self.batch == Some(0) {
+            return Err(GpuError::InvalidOption {
+                option: "batch",
+                value: "0".into(),
+                allowed: "GPU batch size must be at least 1".into(),
+            });
+        }
+        if !(self.delta_factor.is_finite() && self.delta_factor > 0.0) {
+            return Err(GpuError::InvalidOption {
+                option: "delta_factor",
+                value: self.delta_factor.to_string(),
+                allowed: "a finite number of mean bond costs above 0".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_bad_values_are_named() {
+        assert!(GpuOptions::default().validate().is_ok());
+        assert_eq!(GpuOptions::default().delta_factor, DEFAULT_DELTA_FACTOR);
+        for (opts, field) in [
+            (
+                GpuOptions {
+                    batch: Some(0),
+                    ..Default::default()
+                },
+                "batch",
+            ),
+            (
+                GpuOptions {
+                    delta_factor: f64::NAN,
+                    ..Default::default()
+                },
+                "delta_factor",
+            ),
+            (
+                GpuOptions {
+                    delta_factor: -1.0,
+                    ..Default::default()
+                },
+                "delta_factor",
+            ),
+        ] {
+            match opts.validate() {
+                Err(GpuError::InvalidOption { option, .. }) => assert_eq!(option, field),
+                other => panic!("{field}: {other:?}"),
+            }
+        }
+    }
+}
