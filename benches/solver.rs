@@ -7,6 +7,7 @@
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use shearzone::app::prepare;
+use shearzone::backend::gpu::adapter;
 use shearzone::backend::{Backend, GpuBackend, GpuOptions, Job};
 use shearzone::bench::lattice_scenario;
 use shearzone::ensemble::Accumulator;
@@ -77,8 +78,10 @@ fn gpu_chunk() -> u64 {
 }
 
 fn gpu(c: &mut Criterion) {
+    // The tests' adapter rule: SHEARZONE_ADAPTER, else hardware, else software.
     let opts = GpuOptions {
-        adapter: Some(std::env::var("SHEARZONE_ADAPTER").unwrap_or_default()),
+        adapter: adapter::env_filter(),
+        software_fallback: true,
         ..GpuOptions::default()
     };
     let mut gpu = match GpuBackend::new(&opts) {

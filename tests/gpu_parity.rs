@@ -12,10 +12,11 @@ mod common {
     pub mod gpu;
 }
 
-use common::gpu::{Setup, adapter_filter, backend, square_overrides};
+use common::gpu::{Setup, backend, backend_with, options, square_overrides};
 use shearzone::Error;
 use shearzone::backend::gpu::{
-    GpuBackend, GpuError, GpuOptions, MemoryVariant, hardware_adapter_available, list_adapters,
+    GpuBackend, GpuError, GpuOptions, MemoryVariant, adapter, hardware_adapter_available,
+    list_adapters,
 };
 use shearzone::backend::{Backend, CpuBackend};
 use shearzone::ensemble::EnsembleResult;
@@ -391,13 +392,18 @@ fn adapter_reports_are_consistent() {
         );
         assert!(!a.name.is_empty());
     }
-    if adapter_filter().is_ok() {
-        let Some(gpu) = backend(MemoryVariant::Auto, None) else {
-            return;
-        };
-        let chosen = gpu.adapter();
-        assert!(all.iter().any(|a| a.name == chosen.name));
-        assert!(chosen.limits.max_compute_invocations_per_workgroup >= 256);
+    // The backend opens the adapter the shared rule names.
+    match adapter::preferred(&options(MemoryVariant::Auto, None)) {
+        Ok(want) => {
+            let Some(gpu) = backend(MemoryVariant::Auto, None) else {
+                return;
+            };
+            let chosen = gpu.adapter();
+            assert!(all.iter().any(|a| a.name == chosen.name));
+            assert_eq!((&chosen.name, &chosen.backend), (&want.name, &want.backend));
+            assert!(chosen.limits.max_compute_invocations_per_workgroup >= 256);
+        }
+        Err(e) => assert!(matches!(e, GpuError::NoAdapter { .. }), "{e:?}"),
     }
 }
 
@@ -411,14 +417,12 @@ fn device_generated_weights_match_the_cpu() {
         ("triangular12", "hydrostatic", MemoryVariant::Workgroup),
         ("square8", "uniform", MemoryVariant::Storage),
     ] {
-        let Some(mut gpu) = backend(memory, Some(7)) else {
+        let Some(mut gpu) = backend_with(&GpuOptions {
+            device_weights: true,
+            ..options(memory, Some(7))
+        }) else {
             return;
         };
-        let opts = GpuOptions {
-            device_weights: true,
-            ..gpu.options().clone()
-        };
-        gpu.reconfigure(&opts).unwrap();
         let s = Setup::new(
             &small(kind, law)
                 .iter()

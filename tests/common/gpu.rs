@@ -1,17 +1,17 @@
 //! Shared helpers of the GPU tests: getting an adapter (or a visible skip),
 //! and building small jobs from presets.
 //!
-//! Adapter choice: `SHEARZONE_ADAPTER` (a name substring) if set, else a
-//! hardware GPU if there is one, else any adapter wgpu sees (lavapipe). With
-//! no adapter the tests print `skipping: no GPU adapter (...)` and pass,
-//! unless `SHEARZONE_REQUIRE_GPU=1`, which turns the skip into a failure.
-
-#![allow(dead_code)]
+//! Adapter choice: the library's own rule ([`adapter::preferred`]) with the
+//! software fallback on: `SHEARZONE_ADAPTER` (a name substring) if set, else
+//! a hardware GPU if there is one, else the best software adapter (lavapipe
+//! through Vulkan). With no adapter the tests print `skipping: no GPU adapter
+//! (...)` and pass, unless `SHEARZONE_REQUIRE_GPU=1`, which turns the skip
+//! into a failure.
 
 use std::io::Write;
 
 use shearzone::Scenario;
-use shearzone::backend::gpu::{GpuBackend, GpuOptions, MemoryVariant, list_adapters};
+use shearzone::backend::gpu::{GpuBackend, GpuOptions, MemoryVariant, adapter};
 use shearzone::ensemble::Accumulator;
 use shearzone::lattice::Lattice;
 use shearzone::medium::Medium;
@@ -31,41 +31,27 @@ fn skip(reason: &str) -> Option<GpuBackend> {
     None
 }
 
-/// The adapter name filter the tests use, or `Err(reason)` when there is none.
-pub fn adapter_filter() -> Result<Option<String>, String> {
-    if let Ok(name) = std::env::var("SHEARZONE_ADAPTER")
-        && !name.is_empty()
-    {
-        return Ok(Some(name));
-    }
-    let all = list_adapters();
-    if all.is_empty() {
-        return Err("wgpu found no adapter; install mesa-vulkan-drivers for lavapipe".into());
-    }
-    if all.iter().any(|a| a.hardware) {
-        return Ok(None);
-    }
-    // Software only: prefer its Vulkan flavour (the backend ranks it first
-    // among adapters of the same name).
-    let pick = all
-        .iter()
-        .find(|a| a.backend == "Vulkan")
-        .unwrap_or(&all[0]);
-    Ok(Some(pick.name.clone()))
-}
-
-/// A GPU backend for the tests, or `None` after printing why it is skipped.
-pub fn backend(memory: MemoryVariant, batch: Option<u32>) -> Option<GpuBackend> {
-    let adapter = match adapter_filter() {
-        Ok(a) => a,
-        Err(reason) => return skip(&reason),
-    };
-    match GpuBackend::new(&GpuOptions {
-        adapter,
+/// The options of the test backends: the test adapter, `memory`, `batch`,
+/// everything else at its default.
+pub fn options(memory: MemoryVariant, batch: Option<u32>) -> GpuOptions {
+    GpuOptions {
+        adapter: adapter::env_filter(),
+        software_fallback: true,
         memory,
         batch,
         ..GpuOptions::default()
-    }) {
+    }
+}
+
+/// A GPU backend with `options(memory, batch)`, or `None` after printing
+/// why it is skipped.
+pub fn backend(memory: MemoryVariant, batch: Option<u32>) -> Option<GpuBackend> {
+    backend_with(&options(memory, batch))
+}
+
+/// A GPU backend with `opts`, or `None` after printing why it is skipped.
+pub fn backend_with(opts: &GpuOptions) -> Option<GpuBackend> {
+    match GpuBackend::new(opts) {
         Ok(b) => Some(b),
         Err(e) => skip(&e.to_string()),
     }

@@ -2,12 +2,16 @@
 //! and the choice of one for the GPU backend.
 //!
 //! Input: the environment (installed drivers; `WGPU_BACKEND` and friends are
-//! honoured) and an optional name filter. Output: [`AdapterReport`]s, or the
-//! chosen `wgpu::Adapter`. Without a filter only hardware adapters qualify,
-//! so `--backend auto` never lands on a software rasterizer by accident.
+//! honoured), an optional name filter and whether a software adapter may
+//! stand in for a missing GPU. Output: [`AdapterReport`]s, or the chosen
+//! `wgpu::Adapter`. One rule (`choose`) decides for the backend, the tests,
+//! the benches and the examples alike. Without a filter only hardware adapters
+//! qualify unless the software fallback is asked for, so `--backend auto`
+//! never lands on a software rasterizer by accident.
 
 use serde::Serialize;
 
+use super::GpuOptions;
 use super::error::GpuError;
 
 /// The limits of an adapter that decide how the backend sizes its work.
@@ -128,43 +132,74 @@ pub fn hardware_adapter_available() -> bool {
         .any(|a| is_hardware(a.get_info().device_type))
 }
 
+/// Environment variable the tests, benches and examples read for the adapter
+/// name filter (a substring, e.g. `llvmpipe`); the `shearzone` binary uses
+/// `--adapter` instead.
+pub const ADAPTER_ENV: &str = "SHEARZONE_ADAPTER";
+
+/// The adapter filter named by [`ADAPTER_ENV`], if set and not empty.
+pub fn env_filter() -> Option<String> {
+    std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty())
+}
+
+/// What the choice looks at in an adapter.
+#[derive(Clone, Debug)]
+struct Candidate {
+    name: String,
+    device_type: wgpu::DeviceType,
+    backend: wgpu::Backend,
+}
+
+impl Candidate {
+    fn of(info: &wgpu::AdapterInfo) -> Self {
+        Candidate {
+            name: info.name.clone(),
+            device_type: info.device_type,
+            backend: info.backend,
+        }
+    }
+}
+
 /// Preference among adapters: discrete first, software last; Vulkan before
 /// other backends of the same device (wgpu exposes llvmpipe through both
 /// Vulkan and GL, and the GL path is a different, less tested one).
-fn rank(a: &wgpu::Adapter) -> (u8, u8) {
-    let info = a.get_info();
-    let t = match info.device_type {
+fn rank(c: &Candidate) -> (u8, u8) {
+    let t = match c.device_type {
         wgpu::DeviceType::DiscreteGpu => 0,
         wgpu::DeviceType::IntegratedGpu => 1,
         wgpu::DeviceType::VirtualGpu => 2,
         wgpu::DeviceType::Cpu => 3,
         wgpu::DeviceType::Other => 4,
     };
-    let b = u8::from(info.backend != wgpu::Backend::Vulkan);
+    let b = u8::from(c.backend != wgpu::Backend::Vulkan);
     (t, b)
 }
 
-/// Chooses an adapter: the best one whose name contains `filter`
-/// (case-insensitive), or without a filter the best hardware adapter.
-pub(super) fn select(
-    instance: &wgpu::Instance,
+/// The selection rule, over what wgpu reported: the index of the best
+/// adapter whose name contains `filter` (case-insensitive); without a
+/// filter the best hardware adapter, or with `software_fallback` the best
+/// adapter of any kind when there is no hardware one. `seen` describes
+/// every adapter for the error message.
+fn choose(
+    all: &[Candidate],
     filter: Option<&str>,
-) -> Result<wgpu::Adapter, GpuError> {
-    let all = enumerate(instance);
+    software_fallback: bool,
+    seen: &dyn Fn() -> String,
+) -> Result<usize, GpuError> {
     let seen = || {
         if all.is_empty() {
-            "wgpu found no adapter at all (is a Vulkan driver installed?)".to_string()
+            "wgpu found no adapter at all (is a Vulkan driver installed? \
+             mesa-vulkan-drivers provides lavapipe)"
+                .to_string()
         } else {
-            let names: Vec<String> = all.iter().map(|a| AdapterReport::of(a).short()).collect();
-            format!("available: {}", names.join("; "))
+            format!("available: {}", seen())
         }
     };
-    let mut candidates: Vec<&wgpu::Adapter> = match filter {
+    let candidates: Vec<usize> = match filter {
         Some(text) => {
             let needle = text.to_lowercase();
-            let c: Vec<_> = all
-                .iter()
-                .filter(|a| a.get_info().name.to_lowercase().contains(&needle))
+            let c: Vec<usize> = (0..all.len())
+                .filter(|&i| all[i].name.to_lowercase().contains(&needle))
                 .collect();
             if c.is_empty() {
                 return Err(GpuError::NoAdapter {
@@ -174,11 +209,14 @@ pub(super) fn select(
             c
         }
         None => {
-            let c: Vec<_> = all
-                .iter()
-                .filter(|a| is_hardware(a.get_info().device_type))
+            let hardware: Vec<usize> = (0..all.len())
+                .filter(|&i| is_hardware(all[i].device_type))
                 .collect();
-            if c.is_empty() {
+            if all.is_empty() {
+                return Err(GpuError::NoAdapter { reason: seen() });
+            } else if hardware.is_empty() && software_fallback {
+                (0..all.len()).collect()
+            } else if hardware.is_empty() {
                 return Err(GpuError::NoAdapter {
                     reason: format!(
                         "no hardware GPU adapter found; {} (a software adapter can be \
@@ -186,10 +224,107 @@ pub(super) fn select(
                         seen()
                     ),
                 });
+            } else {
+                hardware
             }
-            c
         }
     };
-    candidates.sort_by_key(|a| rank(a));
-    Ok(candidates[0].clone())
+    // The first of the best rank: discovery order breaks ties.
+    Ok(candidates
+        .into_iter()
+        .min_by_key(|&i| rank(&all[i]))
+        .expect("candidates are not empty"))
+}
+
+/// Chooses the adapter for `opts` (its `adapter` filter and
+/// `software_fallback`; see [`choose`]).
+pub(super) fn select(
+    instance: &wgpu::Instance,
+    opts: &GpuOptions,
+) -> Result<wgpu::Adapter, GpuError> {
+    let all = enumerate(instance);
+    let candidates: Vec<Candidate> = all.iter().map(|a| Candidate::of(&a.get_info())).collect();
+    let seen = || {
+        let names: Vec<String> = all.iter().map(|a| AdapterReport::of(a).short()).collect();
+        names.join("; ")
+    };
+    let i = choose(
+        &candidates,
+        opts.adapter.as_deref(),
+        opts.software_fallback,
+        &seen,
+    )?;
+    Ok(all[i].clone())
+}
+
+/// The adapter [`GpuBackend::new`](super::GpuBackend::new) would open for
+/// `opts`, without opening it (same rule, same errors).
+pub fn preferred(opts: &GpuOptions) -> Result<AdapterReport, GpuError> {
+    let instance = instance();
+    select(&instance, opts).map(|a| AdapterReport::of(&a))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn c(name: &str, device_type: wgpu::DeviceType, backend: wgpu::Backend) -> Candidate {
+        Candidate {
+            name: name.into(),
+            device_type,
+            backend,
+        }
+    }
+
+    fn pick(all: &[Candidate], filter: Option<&str>, fallback: bool) -> Result<usize, GpuError> {
+        choose(all, filter, fallback, &|| "test adapters".into())
+    }
+
+    use wgpu::{Backend as B, DeviceType as T};
+
+    #[test]
+    fn hardware_first_then_vulkan() {
+        let all = [
+            c("llvmpipe (LLVM 15)", T::Cpu, B::Gl),
+            c("llvmpipe (LLVM 15)", T::Cpu, B::Vulkan),
+            c("Intel UHD", T::IntegratedGpu, B::Vulkan),
+            c("NVIDIA H100", T::DiscreteGpu, B::Gl),
+            c("NVIDIA H100", T::DiscreteGpu, B::Vulkan),
+        ];
+        assert_eq!(pick(&all, None, false).unwrap(), 4);
+        assert_eq!(pick(&all, None, true).unwrap(), 4);
+        assert_eq!(pick(&all, Some("intel"), false).unwrap(), 2);
+        // A filter may name a software adapter; Vulkan beats GL.
+        assert_eq!(pick(&all, Some("LLVMPIPE"), false).unwrap(), 1);
+    }
+
+    #[test]
+    fn software_only_needs_a_filter_or_the_fallback() {
+        let all = [
+            c("llvmpipe", T::Cpu, B::Gl),
+            c("llvmpipe", T::Cpu, B::Vulkan),
+        ];
+        let e = pick(&all, None, false).unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, GpuError::NoAdapter { .. }), "{msg}");
+        assert!(
+            msg.contains("no hardware GPU adapter") && msg.contains("test adapters"),
+            "{msg}"
+        );
+        assert_eq!(pick(&all, None, true).unwrap(), 1);
+        let e = pick(&all, Some("zq"), true).unwrap_err();
+        assert!(
+            e.to_string().contains("no adapter name contains \"zq\""),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn no_adapter_at_all_says_so() {
+        for fallback in [false, true] {
+            let e = pick(&[], None, fallback).unwrap_err();
+            assert!(matches!(e, GpuError::NoAdapter { .. }));
+            assert!(e.to_string().contains("no adapter at all"), "{e}");
+        }
+    }
 }

@@ -12,7 +12,7 @@
 //! lattice, packs the graph ([`layout`]), lets the plan size it (a
 //! [`GpuPlan`]: memory variant, Δ, chunk size) and allocates what the plan
 //! says. The rooms behind it:
-//! - `adapter`: which adapter to open;
+//! - `adapter`: which adapter to open ([`adapter::preferred`]);
 //! - `options`: every knob, in [`GpuOptions`];
 //! - `plan`: the sizing rules, pure functions of limits, sizes and options;
 //! - `shader`: WGSL sources, bind group layouts, the pipeline cache;
@@ -142,7 +142,7 @@ impl GpuBackend {
     pub fn new(opts: &GpuOptions) -> Result<Self> {
         opts.validate()?;
         let instance = adapter::instance();
-        let adapter = adapter::select(&instance, opts.adapter.as_deref())?;
+        let adapter = adapter::select(&instance, opts)?;
         let report = AdapterReport::of(&adapter);
         let wanted = wgpu::Features::TIMESTAMP_QUERY;
         let features = adapter.features() & wanted;
@@ -211,15 +211,18 @@ impl GpuBackend {
 
     /// Re-tunes an open backend (a benchmark trying several Δ, the memory
     /// variants or device weights on one device) without reopening it.
-    /// `opts` is validated first; `opts.adapter` must equal the one the
-    /// backend was opened with (open a new backend for another adapter). The next run plans its
+    /// `opts` is validated first; `opts.adapter` and
+    /// `opts.software_fallback` must equal the ones the backend was opened
+    /// with (open a new backend for another adapter). The next run plans its
     /// lattice afresh; compiled pipelines are kept. Errors as
     /// [`GpuOptions::validate`], [`GpuError::InvalidOption`] for another
     /// adapter, [`Error::Runtime`] when new host threads cannot start; on
     /// error the backend keeps its old options.
     pub fn reconfigure(&mut self, opts: &GpuOptions) -> Result<()> {
         opts.validate()?;
-        if opts.adapter != self.opts.adapter {
+        if (&opts.adapter, opts.software_fallback)
+            != (&self.opts.adapter, self.opts.software_fallback)
+        {
             return Err(GpuError::InvalidOption {
                 option: "adapter",
                 value: format!("{:?}", opts.adapter),
@@ -440,15 +443,13 @@ mod tests {
     use crate::medium::Medium;
     use crate::raster::{Crossings, Grid};
 
-    /// A GPU backend on the test adapter (see tests/common/gpu.rs), or None.
+    /// A GPU backend on the test adapter (the rule of tests/common/gpu.rs:
+    /// `SHEARZONE_ADAPTER`, else hardware, else software), or None.
     fn test_backend(batch: u32) -> Option<GpuBackend> {
         let require = std::env::var("SHEARZONE_REQUIRE_GPU").is_ok_and(|v| v == "1");
-        let adapter = std::env::var("SHEARZONE_ADAPTER").ok().or_else(|| {
-            let all = list_adapters();
-            (!all.iter().any(|a| a.hardware)).then(|| all.first().map(|a| a.name.clone()))?
-        });
         let opts = GpuOptions {
-            adapter,
+            adapter: adapter::env_filter(),
+            software_fallback: true,
             batch: Some(batch),
             ..GpuOptions::default()
         };

@@ -32,6 +32,9 @@ pub struct GpuOptions {
     /// Substring of the adapter name (case-insensitive), e.g. `llvmpipe`;
     /// `None` picks the best hardware adapter.
     pub adapter: Option<String>,
+    /// Without `adapter`: take the best software adapter (lavapipe) when
+    /// there is no hardware one, instead of failing. For tests and CI.
+    pub software_fallback: bool,
     /// Memory variant of the solve kernel.
     pub memory: MemoryVariant,
     /// Host threads generating bond weights (0 = one per core).
@@ -52,6 +55,7 @@ impl Default for GpuOptions {
     fn default() -> Self {
         GpuOptions {
             adapter: None,
+            software_fallback: false,
             memory: MemoryVariant::Auto,
             threads: 0,
             batch: None,
