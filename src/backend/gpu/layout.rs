@@ -1,7 +1,7 @@
 //! Host mirrors of the solve kernel's WGSL structs, and the packing of one
 //! lattice into the kernel's read-only `graph` buffer.
 //!
-//! Input: a [`Lattice`] and its [`Crossings`]. Output: a [`GraphImage`]
+//! Input: a [`Lattice`] and its [`Crossings`]. Output: a `GraphImage`
 //! (the u32 words to upload once per lattice, plus the [`Params`] that locate
 //! each section in them). Every struct here is `#[repr(C)]` + `Pod` and named
 //! like its twin in `shaders/solve.wgsl`; the tests (and `tests/shaders.rs`,
@@ -95,19 +95,19 @@ pub const FLAG_STEP_CAP: u32 = 4;
 
 /// Words per realization of the storage variant's scratch slice: distances
 /// then two active bitmaps (see `shaders/memory_storage.wgsl`).
-pub fn scratch_words(nodes: u32) -> u64 {
+pub(crate) fn scratch_words(nodes: u32) -> u64 {
     u64::from(nodes) + 2 * u64::from(bitmap_words(nodes))
 }
 
 /// Words of one active bitmap: enough for `nodes` bits, a power of two so
 /// that the kernel's interleaved node -> (word, bit) map is a mask and a shift.
-pub fn bitmap_words(nodes: u32) -> u32 {
+pub(crate) fn bitmap_words(nodes: u32) -> u32 {
     nodes.div_ceil(32).max(1).next_power_of_two()
 }
 
 /// One lattice packed for the kernel.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct GraphImage {
+pub(crate) struct GraphImage {
     /// The words of the `graph` storage buffer.
     pub words: Vec<u32>,
     /// Sizes and section offsets (`count` is set per chunk).
