@@ -67,6 +67,7 @@ fn stages(c: &mut Criterion) {
 mod gpu_chunks {
     use super::*;
     use shearzone::app::prepare;
+    use shearzone::backend::gpu::adapter;
     use shearzone::backend::{Backend, GpuBackend, GpuOptions, Job};
     use shearzone::ensemble::Accumulator;
     use shearzone::raster::Grid;
@@ -82,8 +83,10 @@ mod gpu_chunks {
     }
 
     pub fn gpu(c: &mut Criterion) {
+        // The tests' adapter rule: SHEARZONE_ADAPTER, else hardware, else software.
         let opts = GpuOptions {
-            adapter: Some(std::env::var("SHEARZONE_ADAPTER").unwrap_or_default()),
+            adapter: adapter::env_filter(),
+            software_fallback: true,
             ..GpuOptions::default()
         };
         let mut gpu = match GpuBackend::new(&opts) {

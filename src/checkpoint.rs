@@ -32,7 +32,7 @@ const FORMAT: u32 = 1;
 /// What `manifest.json` holds.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
-    /// Layout version ([`FORMAT`]).
+    /// Layout version (1).
     pub format: u32,
     /// The program version that wrote it.
     pub version: String,

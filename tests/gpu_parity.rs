@@ -12,10 +12,11 @@ mod common {
     pub mod gpu;
 }
 
-use common::gpu::{Setup, adapter_filter, backend, square_overrides};
+use common::gpu::{Setup, backend, backend_with, options, square_overrides};
 use shearzone::Error;
 use shearzone::backend::gpu::{
-    GpuBackend, GpuOptions, MemoryVariant, hardware_adapter_available, list_adapters,
+    GpuBackend, GpuError, GpuOptions, MemoryVariant, adapter, hardware_adapter_available,
+    list_adapters,
 };
 use shearzone::backend::{Backend, CpuBackend};
 use shearzone::ensemble::EnsembleResult;
@@ -296,7 +297,23 @@ fn a_lattice_too_large_for_workgroup_memory_is_a_clear_error() {
     let s = Setup::new(&o.iter().map(String::as_str).collect::<Vec<_>>());
     let acc = s.accumulator();
     match gpu.run(s.job(), 0..4, &acc, &|_| {}) {
-        Err(Error::Gpu(msg)) => {
+        Err(Error::Gpu(e)) => {
+            assert!(
+                matches!(e.cause(), GpuError::TooLarge { limit: l, .. } if *l == limit as u64),
+                "{e:?}"
+            );
+            assert!(
+                matches!(
+                    e,
+                    GpuError::Interrupted {
+                        merged: 0,
+                        total: 4,
+                        ..
+                    }
+                ),
+                "{e:?}"
+            );
+            let msg = e.to_string();
             assert!(msg.contains("workgroup memory"), "{msg}");
             assert!(msg.contains(&limit.to_string()), "{msg}");
             assert!(msg.contains("0 of 4 realizations"), "{msg}");
@@ -328,7 +345,20 @@ fn an_oversized_batch_is_refused() {
     );
     let acc = s.accumulator();
     match gpu.run(s.job(), 0..24, &acc, &|_| {}) {
-        Err(Error::Gpu(msg)) => assert!(msg.contains("too large"), "{msg}"),
+        Err(Error::Gpu(e)) => {
+            assert!(
+                matches!(
+                    e.cause(),
+                    GpuError::BatchTooLarge {
+                        batch: u32::MAX,
+                        ..
+                    }
+                ),
+                "{e:?}"
+            );
+            let msg = e.to_string();
+            assert!(msg.contains("too large"), "{msg}");
+        }
         other => panic!("expected Error::Gpu, got {other:?}"),
     }
 }
@@ -341,9 +371,9 @@ fn an_unknown_adapter_name_is_no_adapter() {
         ..Default::default()
     });
     match r {
-        Err(Error::NoAdapter(msg)) => assert!(
-            msg.contains("no-such-adapter-zq") || msg.contains("no adapter"),
-            "{msg}"
+        Err(Error::Gpu(GpuError::NoAdapter { reason })) => assert!(
+            reason.contains("no-such-adapter-zq") || reason.contains("no adapter"),
+            "{reason}"
         ),
         Err(e) => panic!("expected NoAdapter, got {e}"),
         Ok(_) => panic!("an adapter matched a made-up name"),
@@ -362,13 +392,18 @@ fn adapter_reports_are_consistent() {
         );
         assert!(!a.name.is_empty());
     }
-    if adapter_filter().is_ok() {
-        let Some(gpu) = backend(MemoryVariant::Auto, None) else {
-            return;
-        };
-        let chosen = gpu.adapter();
-        assert!(all.iter().any(|a| a.name == chosen.name));
-        assert!(chosen.limits.max_compute_invocations_per_workgroup >= 256);
+    // The backend opens the adapter the shared rule names.
+    match adapter::preferred(&options(MemoryVariant::Auto, None)) {
+        Ok(want) => {
+            let Some(gpu) = backend(MemoryVariant::Auto, None) else {
+                return;
+            };
+            let chosen = gpu.adapter();
+            assert!(all.iter().any(|a| a.name == chosen.name));
+            assert_eq!((&chosen.name, &chosen.backend), (&want.name, &want.backend));
+            assert!(chosen.limits.max_compute_invocations_per_workgroup >= 256);
+        }
+        Err(e) => assert!(matches!(e, GpuError::NoAdapter { .. }), "{e:?}"),
     }
 }
 
@@ -382,10 +417,12 @@ fn device_generated_weights_match_the_cpu() {
         ("triangular12", "hydrostatic", MemoryVariant::Workgroup),
         ("square8", "uniform", MemoryVariant::Storage),
     ] {
-        let Some(mut gpu) = backend(memory, Some(7)) else {
+        let Some(mut gpu) = backend_with(&GpuOptions {
+            device_weights: true,
+            ..options(memory, Some(7))
+        }) else {
             return;
         };
-        gpu.set_device_weights(true);
         let s = Setup::new(
             &small(kind, law)
                 .iter()

@@ -38,7 +38,8 @@ impl Backend for Failing {
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
         if range.start >= self.fail_at {
-            return Err(Error::Gpu("device lost (injected)".into()));
+            // A runtime error of any kind: the test must not need the gpu feature.
+            return Err(Error::Runtime("device lost (injected)".into()));
         }
         self.cpu.run(job, range, acc, progress)
     }
@@ -70,7 +71,7 @@ fn a_failure_part_way_writes_what_was_finished() {
             ..
         } => {
             assert_eq!(*realizations, 80);
-            assert!(matches!(**source, Error::Gpu(_)), "{source:?}");
+            assert!(matches!(**source, Error::Runtime(_)), "{source:?}");
         }
         other => panic!("expected Error::Partial, got {other:?}"),
     }

@@ -126,12 +126,12 @@ fn gpu_worth_trying(_: &EngineSpec) -> bool {
 #[cfg(feature = "gpu")]
 fn open_gpu(spec: &EngineSpec) -> Result<Box<dyn Backend>> {
     use crate::backend::gpu::{GpuBackend, GpuOptions};
-    let mut g = GpuBackend::new(&GpuOptions {
+    let g = GpuBackend::new(&GpuOptions {
         adapter: spec.adapter.clone(),
         threads: spec.threads,
+        device_weights: spec.device_weights,
         ..GpuOptions::default()
     })?;
-    g.set_device_weights(spec.device_weights);
     Ok(Box::new(g))
 }
 

@@ -3,7 +3,7 @@
 //!
 //! The pre-flight ([`Claim::acquire`]) happens before the first realization.
 //! Realizations are solved in order, in pieces of about half a second
-//! ([`super::drive`]); every `checkpoint_every` the integer state is saved
+//! (`app::drive`); every `checkpoint_every` the integer state is saved
 //! beside OUT ([`Checkpoint`]). When the run stops early — the observer
 //! cancels (Ctrl-C, SIGTERM) or the backend fails — the realizations
 //! `[0, done)` are written to OUT as a valid partial result

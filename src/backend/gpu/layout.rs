@@ -1,7 +1,7 @@
 //! Host mirrors of the solve kernel's WGSL structs, and the packing of one
 //! lattice into the kernel's read-only `graph` buffer.
 //!
-//! Input: a [`Lattice`] and its [`Crossings`]. Output: a [`GraphImage`]
+//! Input: a [`Lattice`] and its [`Crossings`]. Output: a `GraphImage`
 //! (the u32 words to upload once per lattice, plus the [`Params`] that locate
 //! each section in them). Every struct here is `#[repr(C)]` + `Pod` and named
 //! like its twin in `shaders/solve.wgsl`; the tests (and `tests/shaders.rs`,
@@ -9,7 +9,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::error::{Error, Result};
+use super::error::GpuError;
 use crate::lattice::Lattice;
 use crate::raster::Crossings;
 
@@ -95,19 +95,19 @@ pub const FLAG_STEP_CAP: u32 = 4;
 
 /// Words per realization of the storage variant's scratch slice: distances
 /// then two active bitmaps (see `shaders/memory_storage.wgsl`).
-pub fn scratch_words(nodes: u32) -> u64 {
+pub(crate) fn scratch_words(nodes: u32) -> u64 {
     u64::from(nodes) + 2 * u64::from(bitmap_words(nodes))
 }
 
 /// Words of one active bitmap: enough for `nodes` bits, a power of two so
 /// that the kernel's interleaved node -> (word, bit) map is a mask and a shift.
-pub fn bitmap_words(nodes: u32) -> u32 {
+pub(crate) fn bitmap_words(nodes: u32) -> u32 {
     nodes.div_ceil(32).max(1).next_power_of_two()
 }
 
 /// One lattice packed for the kernel.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct GraphImage {
+pub(crate) struct GraphImage {
     /// The words of the `graph` storage buffer.
     pub words: Vec<u32>,
     /// Sizes and section offsets (`count` is set per chunk).
@@ -116,11 +116,13 @@ pub struct GraphImage {
 
 impl GraphImage {
     /// Packs `lattice` and its crossing table (`cells` grid cells).
-    pub fn new(lattice: &Lattice, crossings: &Crossings, cells: usize) -> Result<Self> {
-        let too_big = |what: &str, n: usize| {
-            Error::Gpu(format!(
-                "lattice too large for the GPU kernel: {what} = {n} exceeds u32 indexing"
-            ))
+    /// Errors: [`GpuError::TooLarge`] when a count or the graph exceeds the
+    /// kernel's u32 indexing.
+    pub fn new(lattice: &Lattice, crossings: &Crossings, cells: usize) -> Result<Self, GpuError> {
+        let too_big = |what: &str, n: usize| GpuError::TooLarge {
+            what: format!("{what} = {n} in the kernel's u32 indices (4 bytes each)"),
+            bytes: 4 * n as u64,
+            limit: 4 * u64::from(u32::MAX),
         };
         let u = |what: &str, n: usize| u32::try_from(n).map_err(|_| too_big(what, n));
         let nodes = u("nodes", lattice.nodes())?;
