@@ -85,7 +85,7 @@ pub struct ContinuumCell {
 }
 
 /// How the optimal zone relates to the interface.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Crossing {
     /// The zone crosses the interface and obeys Snell's law there.

@@ -73,6 +73,23 @@ pub enum Error {
         /// Why the run stopped.
         source: Box<Error>,
     },
+    /// A sweep stopped part way (cancelled or failed); the points finished
+    /// before are kept in its checkpoint beside `out`.
+    #[error(
+        "{source}; {points_done} of {points} sweep points are done and kept in the checkpoint \
+         of {}",
+        out.display()
+    )]
+    SweepPartial {
+        /// Points finished and saved.
+        points_done: usize,
+        /// Points of the sweep.
+        points: usize,
+        /// The sweep's output folder.
+        out: PathBuf,
+        /// Why it stopped.
+        source: Box<Error>,
+    },
     /// Any other runtime failure (figure rendering, serialisation).
     #[error("{0}")]
     Runtime(String),

@@ -10,15 +10,16 @@
 //! the zone's exit and the split stay at least [`WALL_CLEARANCE_CM`] from the
 //! walls.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::measure_run;
 use crate::backend::Backend;
 use crate::continuum::{self, Crossing};
 use crate::error::{Error, Result};
 use crate::figure::{SnellPoint, draw_snell};
+use crate::observer::Notice;
 use crate::observer::Observer;
-use crate::output::Claim;
+use crate::output::{Claim, OutputKind};
 use crate::refraction::continuum_cell;
 use crate::scenario::{PressureLaw, Region, Scenario};
 
@@ -27,7 +28,8 @@ use crate::scenario::{PressureLaw, Region, Scenario};
 pub const WALL_CLEARANCE_CM: f64 = 1.0;
 
 /// Pressure laws to sweep.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Gravity {
     /// Hydrostatic pressure only.
     On,
@@ -38,7 +40,7 @@ pub enum Gravity {
 }
 
 /// One measured point of a sweep.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SweepRow {
     /// Parameter value.
     pub value: f64,
@@ -69,7 +71,7 @@ pub struct SweepRow {
 }
 
 /// What to sweep.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SweepSpec {
     /// Dotted scenario key, e.g. `layout.regions.0.phi_deg`.
     pub param: String,
@@ -190,6 +192,20 @@ pub fn run_sweep(
     backend: &mut dyn Backend,
     obs: &dyn Observer,
 ) -> Result<Vec<SweepRow>> {
+    run_sweep_from(base, spec, backend, obs, Vec::new(), &mut |_| Ok(()))
+}
+
+/// [`run_sweep`] continuing after the points in `done` (the first
+/// `done.len()` points, in order); `after_point` sees all rows so far after
+/// each new point (to save a checkpoint).
+pub fn run_sweep_from(
+    base: &Scenario,
+    spec: &SweepSpec,
+    backend: &mut dyn Backend,
+    obs: &dyn Observer,
+    done: Vec<SweepRow>,
+    after_point: &mut dyn FnMut(&[SweepRow]) -> Result<()>,
+) -> Result<Vec<SweepRow>> {
     let laws: &[bool] = match spec.gravity {
         Gravity::On => &[true],
         Gravity::Off => &[false],
@@ -203,10 +219,27 @@ pub fn run_sweep(
             points.push((v, g, sc, y_t));
         }
     }
+    if done.len() > points.len()
+        || done
+            .iter()
+            .zip(&points)
+            .any(|(r, p)| r.value != p.0 || r.gravity != p.1)
+    {
+        return Err(Error::Usage(
+            "the sweep's checkpoint holds other points than this sweep has".into(),
+        ));
+    }
     let total = points.iter().map(|p| p.2.ensemble.realizations).sum();
     obs.begin(total);
-    let mut rows = Vec::new();
-    for (value, gravity, sc, y_t) in points {
+    obs.advance(
+        points[..done.len()]
+            .iter()
+            .map(|p| p.2.ensemble.realizations)
+            .sum(),
+    );
+    let skip = done.len();
+    let mut rows = done;
+    for (value, gravity, sc, y_t) in points.into_iter().skip(skip) {
         obs.stage(&format!("{} = {value}", spec.param));
         let m = measure_run(&sc, backend, obs)?;
         let snell = m.interface.as_ref().and_then(|i| i.snell.as_ref());
@@ -225,6 +258,7 @@ pub fn run_sweep(
             surface_y_cm: y_t,
             width_cm: sc.cell.width_cm,
         });
+        after_point(&rows)?;
     }
     obs.end();
     Ok(rows)
@@ -297,4 +331,172 @@ pub fn write_sweep(
             .collect();
         draw_snell(&tmp.join("snell.png"), &spec.param, &points, friction_ratio)
     })
+}
+
+/// Layout version of a sweep checkpoint.
+const SWEEP_CHECKPOINT_FORMAT: u32 = 1;
+
+/// A sweep's checkpoint, `.NAME.partial/sweep.json`: the sweep itself and
+/// the rows of the points finished so far. A sweep resumes point by point;
+/// the point in progress when it stopped is run again from its start.
+#[derive(Debug, Serialize, Deserialize)]
+struct SweepCheckpoint {
+    format: u32,
+    version: String,
+    scenario_toml: String,
+    spec: SweepSpec,
+    rows: Vec<SweepRow>,
+}
+
+fn checkpoint_file(claim: &Claim) -> std::path::PathBuf {
+    claim.sibling("partial").join("sweep.json")
+}
+
+fn read_checkpoint(path: &std::path::Path) -> Result<Option<SweepCheckpoint>> {
+    match std::fs::read(path) {
+        Ok(bytes) => serde_json::from_slice(&bytes).map(Some).map_err(|e| {
+            Error::Usage(format!(
+                "sweep checkpoint {}: {e}; it cannot be resumed (pass --force to start over)",
+                path.display()
+            ))
+        }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(Error::io(path, e)),
+    }
+}
+
+fn save_checkpoint(path: &std::path::Path, cp: &SweepCheckpoint) -> Result<()> {
+    let dir = path.parent().expect("inside the checkpoint folder");
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let text = serde_json::to_string_pretty(cp)
+        .map_err(|e| Error::Runtime(format!("sweep checkpoint: {e}")))?;
+    let tmp = path.with_extension("json.tmp");
+    {
+        use std::io::Write as _;
+        let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        f.write_all(text.as_bytes())
+            .map_err(|e| Error::io(&tmp, e))?;
+        f.sync_all().map_err(|e| Error::io(&tmp, e))?;
+    }
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Whether the output folder `out` has a sweep checkpoint beside it.
+pub fn has_checkpoint(out: &std::path::Path) -> bool {
+    crate::output::claim::sibling_of(out, "partial")
+        .join("sweep.json")
+        .is_file()
+}
+
+/// `shearzone sweep` into `out`: pre-flight, every point, the files. When
+/// an interrupted run of the same sweep (same scenario, parameter, values and
+/// pressure laws) left a checkpoint, its finished points are kept and the
+/// sweep continues after them; a checkpoint of anything else is refused
+/// without `force` and discarded with it. If the sweep stops early the
+/// finished points stay in the checkpoint and the error is
+/// [`Error::SweepPartial`].
+pub fn sweep(
+    base: &Scenario,
+    spec: &SweepSpec,
+    out: &std::path::Path,
+    force: bool,
+    backend: &mut dyn Backend,
+    obs: &dyn Observer,
+) -> Result<(Vec<SweepRow>, std::path::PathBuf)> {
+    let claim = Claim::acquire(out, force, OutputKind::Sweep, 16 << 20, obs)?;
+    let path = checkpoint_file(&claim);
+    let toml = base.to_toml();
+    let stale = |why: &str| -> Result<Vec<SweepRow>> {
+        if !force {
+            return Err(Error::Usage(format!(
+                "--out {}: {why} left a checkpoint at {}; continue it with \
+                 `shearzone resume {}`, or pass --force to start over",
+                out.display(),
+                claim.sibling("partial").display(),
+                out.display()
+            )));
+        }
+        crate::checkpoint::Checkpoint::at(claim.sibling("partial")).remove()?;
+        Ok(Vec::new())
+    };
+    let done = match read_checkpoint(&path)? {
+        Some(cp)
+            if cp.format == SWEEP_CHECKPOINT_FORMAT
+                && cp.version == env!("CARGO_PKG_VERSION")
+                && cp.scenario_toml == toml
+                && cp.spec == *spec =>
+        {
+            obs.notice(Notice::Info(format!(
+                "resuming the interrupted sweep: {} point(s) already done",
+                cp.rows.len()
+            )));
+            cp.rows
+        }
+        Some(_) => stale("an interrupted, different sweep")?,
+        None if claim.sibling("partial").exists() => stale("an interrupted run")?,
+        None => Vec::new(),
+    };
+    let points = spec.values.len() * if spec.gravity == Gravity::Both { 2 } else { 1 };
+    let rows = match run_sweep_from(base, spec, backend, obs, done, &mut |rows| {
+        save_checkpoint(
+            &path,
+            &SweepCheckpoint {
+                format: SWEEP_CHECKPOINT_FORMAT,
+                version: env!("CARGO_PKG_VERSION").into(),
+                scenario_toml: toml.clone(),
+                spec: spec.clone(),
+                rows: rows.to_vec(),
+            },
+        )
+    }) {
+        Ok(rows) => rows,
+        Err(e) if e.is_input_error() => return Err(e),
+        Err(e) => {
+            let kept = read_checkpoint(&path)
+                .ok()
+                .flatten()
+                .map_or(0, |c| c.rows.len());
+            return Err(Error::SweepPartial {
+                points_done: kept,
+                points,
+                out: out.to_path_buf(),
+                source: Box::new(e),
+            });
+        }
+    };
+    let ratio = crate::refraction::friction_ratio(base);
+    let dir = write_sweep(claim, obs, spec, ratio, &rows)?;
+    crate::checkpoint::Checkpoint::at(crate::output::claim::sibling_of(&dir, "partial"))
+        .remove()?;
+    Ok((rows, dir))
+}
+
+/// `shearzone resume OUT` for a sweep: reads the sweep and its finished
+/// points from the checkpoint and completes it. Returns the sweep with the
+/// rows and the folder written.
+pub fn resume_sweep(
+    out: &std::path::Path,
+    backend: &mut dyn Backend,
+    obs: &dyn Observer,
+) -> Result<(SweepSpec, Vec<SweepRow>, std::path::PathBuf)> {
+    let path = crate::output::claim::sibling_of(out, "partial").join("sweep.json");
+    let cp = read_checkpoint(&path)?.ok_or_else(|| {
+        Error::Usage(format!(
+            "no sweep checkpoint at {} (nothing to resume)",
+            path.display()
+        ))
+    })?;
+    if cp.format != SWEEP_CHECKPOINT_FORMAT || cp.version != env!("CARGO_PKG_VERSION") {
+        return Err(Error::Usage(format!(
+            "sweep checkpoint {}: written by shearzone {} (layout {}), this is {} (layout \
+             {SWEEP_CHECKPOINT_FORMAT}); it cannot be resumed",
+            path.display(),
+            cp.version,
+            cp.format,
+            env!("CARGO_PKG_VERSION")
+        )));
+    }
+    let base = Scenario::from_toml(&cp.scenario_toml, Some("sweep checkpoint"), &[])?;
+    let (rows, dir) = sweep(&base, &cp.spec, out, false, backend, obs)?;
+    Ok((cp.spec, rows, dir))
 }

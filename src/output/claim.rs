@@ -271,6 +271,21 @@ impl Drop for Claim {
     }
 }
 
+/// The sibling `.NAME.SUFFIX` of `out` (a symlinked `out` followed), where
+/// a claim on `out` keeps its lock, temporaries and checkpoint.
+pub fn sibling_of(out: &Path, suffix: &str) -> PathBuf {
+    let out = resolve(out).unwrap_or_else(|_| out.to_path_buf());
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    parent.join(format!(".{name}.{suffix}"))
+}
+
 /// OUT with a symlink followed (to an existing target folder).
 fn resolve(out: &Path) -> Result<PathBuf> {
     if out.as_os_str().is_empty() {

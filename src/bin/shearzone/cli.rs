@@ -75,8 +75,8 @@ pub struct RunArgs {
     pub force: bool,
     /// Save the in-progress state every SECONDS (0: only when interrupted),
     /// so that `shearzone resume` can continue after a crash.
-    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS)]
-    pub checkpoint_every: u64,
+    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS as f64)]
+    pub checkpoint_every: f64,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,
@@ -88,8 +88,8 @@ pub struct ResumeArgs {
     /// The output folder of the interrupted run (its checkpoint is beside it).
     pub out: PathBuf,
     /// Save the in-progress state every SECONDS (0: only when interrupted).
-    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS)]
-    pub checkpoint_every: u64,
+    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS as f64)]
+    pub checkpoint_every: f64,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,

@@ -4,11 +4,11 @@
 
 use std::path::PathBuf;
 
-use shearzone::app::sweep::{SweepSpec, parse_values, run_sweep, write_sweep};
+use shearzone::app::sweep::{SweepRow, SweepSpec, parse_values};
 use shearzone::app::{self, BackendChoice, RunOptions};
 use shearzone::backend::Backend;
 use shearzone::bench::lattice_scenario;
-use shearzone::output::{Claim, OutputKind, Summary};
+use shearzone::output::Summary;
 use shearzone::scenario::{LatticeKind, PRESETS, preset_text};
 use shearzone::{Error, Result, Scenario};
 
@@ -89,24 +89,36 @@ pub fn run(a: RunArgs) -> Result<()> {
     let opts = RunOptions {
         engine: a.engine.spec(),
         force: a.force,
-        checkpoint_every: every(a.checkpoint_every),
+        checkpoint_every: every(a.checkpoint_every)?,
     };
     let (_, s) = app::run(&sc, &out, &opts, &term)?;
     report_run(&sc, &s, &out)
 }
 
 /// `--checkpoint-every SECONDS`; 0 saves only when interrupted.
-fn every(seconds: u64) -> Option<std::time::Duration> {
-    (seconds > 0).then(|| std::time::Duration::from_secs(seconds))
+fn every(seconds: f64) -> Result<Option<std::time::Duration>> {
+    if !(seconds.is_finite() && (0.0..=1e7).contains(&seconds)) {
+        return Err(Error::scenario(
+            "--checkpoint-every",
+            seconds,
+            "seconds between checkpoints, 0 (only when interrupted) to 1e7",
+        ));
+    }
+    Ok((seconds > 0.0).then(|| std::time::Duration::from_secs_f64(seconds)))
 }
 
-/// `shearzone resume`.
+/// `shearzone resume`: a run or a sweep, whichever left the checkpoint.
 pub fn resume(a: ResumeArgs) -> Result<()> {
     let term = Terminal::new(a.engine.quiet);
+    if app::sweep::has_checkpoint(&a.out) {
+        let mut backend = open(&a.engine, &term)?;
+        let (spec, rows, out) = app::sweep::resume_sweep(&a.out, backend.as_mut(), &term)?;
+        return report_sweep(&spec, &rows, &out);
+    }
     let opts = RunOptions {
         engine: a.engine.spec(),
         force: true,
-        checkpoint_every: every(a.checkpoint_every),
+        checkpoint_every: every(a.checkpoint_every)?,
     };
     let (sc, _, s) = app::resume(&a.out, &opts, &term)?;
     report_run(&sc, &s, &a.out)
@@ -169,12 +181,14 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     let out = a
         .out
         .unwrap_or_else(|| PathBuf::from("results").join(format!("sweep-{}", sc.name)));
-    let claim = Claim::acquire(&out, a.force, OutputKind::Sweep, 16 << 20, &term)?;
     let mut backend = open(&a.engine, &term)?;
-    let rows = run_sweep(&sc, &spec, backend.as_mut(), &term)?;
-    let ratio = shearzone::refraction::friction_ratio(&sc);
-    write_sweep(claim, &term, &spec, ratio, &rows)?;
-    for r in &rows {
+    let (rows, out) = app::sweep::sweep(&sc, &spec, &out, a.force, backend.as_mut(), &term)?;
+    report_sweep(&spec, &rows, &out)
+}
+
+/// The table of a finished sweep.
+fn report_sweep(spec: &SweepSpec, rows: &[SweepRow], out: &std::path::Path) -> Result<()> {
+    for r in rows {
         say!(
             "{} = {:>8.3}  gravity {:<3}  ratio {}  top {:.4} cm  {}",
             spec.param,

@@ -52,6 +52,33 @@ fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         }
+        Err(shearzone::Error::SweepPartial {
+            points_done,
+            points,
+            out,
+            source,
+        }) => {
+            let resume = format!("shearzone resume {}", out.display());
+            let cancelled = matches!(*source, shearzone::Error::Cancelled);
+            if !cancelled {
+                eprintln!("error: {source}");
+            }
+            eprintln!(
+                "stopped: {points_done} of {points} sweep points are done and kept; \
+                 to finish the sweep: {resume}"
+            );
+            if cancelled {
+                let sig = signals::received().unwrap_or(2);
+                ExitCode::from(u8::try_from(128 + sig).unwrap_or(130))
+            } else {
+                ExitCode::from(1)
+            }
+        }
+        Err(shearzone::Error::Cancelled) => {
+            eprintln!("stopped before any realization finished: nothing was written");
+            let sig = signals::received().unwrap_or(2);
+            ExitCode::from(u8::try_from(128 + sig).unwrap_or(130))
+        }
         Err(e) => {
             eprintln!("error: {e}");
             if e.is_input_error() {

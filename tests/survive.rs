@@ -1,0 +1,547 @@
+//! Runs that survive: the binary killed with SIGKILL at several points and
+//! resumed, stopped by SIGINT and SIGTERM (CPU and GPU backends), a second
+//! run into a folder that is being written, names that are paths, a full
+//! file system, an unwritable --out, and bounds on N and --threads. The
+//! final files of every interrupted-and-resumed run must equal, byte for
+//! byte, those of a run that was never interrupted.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// The files that must be byte-identical after any interruptions.
+const EXACT: [&str; 4] = [
+    "counts.npy",
+    "batch_counts.npy",
+    "exits.npy",
+    "exit_histogram.npy",
+];
+
+/// summary.json fields that may differ between sessions of one run.
+const TIMING: [&str; 6] = [
+    "elapsed_s",
+    "realizations_per_s",
+    "backend",
+    "backend_detail",
+    "backend_info",
+    "threads",
+];
+
+/// A scenario of a few seconds on one thread.
+const SCENARIO: [&str; 8] = [
+    "--preset",
+    "homogeneous",
+    "--set",
+    "ensemble.realizations=4000",
+    "--set",
+    "ensemble.batches=4",
+    "--set",
+    "cell.height_cm=3.0",
+];
+
+/// One test at a time: each starts processes that use every core, and the
+/// stop-time bounds must not measure another test's load.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_shearzone"));
+    c.stdin(Stdio::null());
+    c
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().expect("binary runs")
+}
+
+fn spawn(args: &[&str]) -> Child {
+    bin()
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("binary starts")
+}
+
+/// Waits for `cond` up to `limit`; false on time-out.
+fn wait_for(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let t = Instant::now();
+    while t.elapsed() < limit {
+        if cond() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
+}
+
+/// Waits for the child to exit within `limit`, killing it otherwise.
+fn finish(mut child: Child, limit: Duration) -> (Output, Duration) {
+    let t = Instant::now();
+    if !wait_for(limit, || child.try_wait().ok().flatten().is_some()) {
+        let _ = child.kill();
+        panic!("the run did not stop within {limit:?}");
+    }
+    (child.wait_with_output().unwrap(), t.elapsed())
+}
+
+fn signal(child: &Child, sig: &str) {
+    let ok = Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .expect("kill runs")
+        .success();
+    assert!(ok, "kill {sig} failed");
+}
+
+/// `done` of the checkpoint beside `out`, if one is saved.
+fn checkpoint_done(out: &Path) -> Option<u64> {
+    let m = out.parent()?.join(format!(
+        ".{}.partial/manifest.json",
+        out.file_name()?.to_str()?
+    ));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(m).ok()?).ok()?;
+    v["done"].as_u64()
+}
+
+fn summary(out: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap()
+}
+
+/// Files beside `out` whose names start with `.NAME.` and contain `what`.
+fn siblings(out: &Path, what: &str) -> Vec<PathBuf> {
+    let prefix = format!(".{}.", out.file_name().unwrap().to_str().unwrap());
+    std::fs::read_dir(out.parent().unwrap())
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            let n = p.file_name().unwrap().to_string_lossy();
+            n.starts_with(&prefix) && n.contains(what)
+        })
+        .collect()
+}
+
+/// The uninterrupted reference of [`SCENARIO`].
+fn reference(dir: &Path) -> PathBuf {
+    let out = dir.join("reference");
+    let mut args = vec!["run", "--quiet", "--out", out.to_str().unwrap()];
+    args.extend_from_slice(&SCENARIO);
+    let o = run(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    out
+}
+
+fn assert_same_result(a: &Path, b: &Path) {
+    for f in EXACT {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+    let (mut sa, mut sb) = (summary(a), summary(b));
+    for k in TIMING {
+        sa.as_object_mut().unwrap().remove(k);
+        sb.as_object_mut().unwrap().remove(k);
+    }
+    assert_eq!(
+        sa, sb,
+        "summary.json differs beyond timing and backend fields"
+    );
+    assert_eq!(
+        std::fs::read(a.join("scenario.toml")).unwrap(),
+        std::fs::read(b.join("scenario.toml")).unwrap()
+    );
+}
+
+#[test]
+fn killed_twice_and_resumed_gives_the_same_bytes() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = reference(tmp.path());
+    let out = tmp.path().join("r");
+    let o = out.to_str().unwrap();
+    let mut first = vec![
+        "run",
+        "--quiet",
+        "--threads",
+        "1",
+        "--checkpoint-every",
+        "0.2",
+        "--out",
+        o,
+    ];
+    first.extend_from_slice(&SCENARIO);
+    let resume = [
+        "resume",
+        o,
+        "--quiet",
+        "--threads",
+        "1",
+        "--checkpoint-every",
+        "0.2",
+    ];
+    // Kill 1: during the run, once a checkpoint exists.
+    let mut child = spawn(&first);
+    assert!(
+        wait_for(Duration::from_secs(60), || checkpoint_done(&out).is_some()),
+        "no checkpoint appeared"
+    );
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let at_first = checkpoint_done(&out).unwrap();
+    assert!(!out.exists(), "a killed run wrote no result");
+    // A fresh run into the same folder is refused: there is something to resume.
+    let o2 = run(&first);
+    assert_eq!(o2.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o2.stderr).contains("shearzone resume"));
+    // Kill 2: during the resume, once the checkpoint moved on.
+    let mut child = spawn(&resume);
+    assert!(
+        wait_for(Duration::from_secs(60), || checkpoint_done(&out)
+            .is_some_and(|d| d > at_first)),
+        "the resumed run saved no newer checkpoint"
+    );
+    child.kill().unwrap();
+    child.wait().unwrap();
+    // The last resume finishes; the checkpoint and every temporary go away.
+    let o3 = run(&resume);
+    assert!(
+        o3.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o3.stderr)
+    );
+    assert_same_result(&reference, &out);
+    assert_eq!(summary(&out)["complete"], true);
+    // The two killed processes left their lock and temporaries: the
+    // resumes' pre-flight removed them.
+    let left: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(".r."))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+/// Interrupts a run of `args` into `out` with `sig` once it has worked for
+/// a second; checks the exit code, the speed of the stop and the partial
+/// result.
+fn interrupt(args: &[&str], out: &Path, sig: &str, code: i32) {
+    let child = spawn(args);
+    assert!(
+        wait_for(Duration::from_secs(60), || !siblings(out, "lock")
+            .is_empty()),
+        "the run never claimed its folder"
+    );
+    std::thread::sleep(Duration::from_millis(1200));
+    signal(&child, sig);
+    let (o, took) = finish(child, Duration::from_secs(20));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(code), "{err}");
+    assert!(
+        took < Duration::from_secs(4),
+        "stopping took {took:?} (the partial result included)"
+    );
+    assert!(
+        err.contains(&format!("shearzone resume {}", out.display())),
+        "{err}"
+    );
+    let s = summary(out);
+    assert_eq!(s["complete"], false);
+    let done = s["completed_ranges"][0][1].as_u64().unwrap();
+    assert!(done > 0 && s["completed_ranges"][0][0] == 0, "{s}");
+    assert_eq!(checkpoint_done(out), Some(done));
+    assert!(siblings(out, "tmp-").is_empty() && siblings(out, "lock").is_empty());
+}
+
+#[test]
+fn sigint_and_sigterm_stop_a_cpu_run_that_resumes_exactly() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = reference(tmp.path());
+    for (sig, code) in [("-INT", 130), ("-TERM", 143)] {
+        let out = tmp.path().join(format!("r{code}"));
+        let o = out.to_str().unwrap();
+        let mut args = vec!["run", "--quiet", "--threads", "1", "--out", o];
+        args.extend_from_slice(&SCENARIO);
+        interrupt(&args, &out, sig, code);
+        let r = run(&["resume", o, "--quiet"]);
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        assert_same_result(&reference, &out);
+        assert!(
+            checkpoint_done(&out).is_none(),
+            "the checkpoint outlived the run"
+        );
+    }
+}
+
+#[test]
+fn sigterm_stops_a_gpu_run_and_the_cpu_finishes_it() {
+    let _serial = serial();
+    let adapters = run(&["devices", "--json"]);
+    let list: serde_json::Value = serde_json::from_slice(&adapters.stdout).unwrap_or_default();
+    if list.as_array().is_none_or(|a| a.is_empty()) {
+        assert!(
+            std::env::var_os("SHEARZONE_REQUIRE_GPU").is_none_or(|v| v != "1"),
+            "SHEARZONE_REQUIRE_GPU=1 but no GPU adapter was found"
+        );
+        eprintln!("skipping: no GPU adapter (install a Vulkan driver, e.g. mesa-vulkan-drivers)");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let adapter = std::env::var("SHEARZONE_ADAPTER").unwrap_or_default();
+    // A small square lattice: a software adapter does a few hundred per second.
+    let scenario = [
+        "--preset",
+        "homogeneous",
+        "--set",
+        "lattice.kind=\"square8\"",
+        "--set",
+        "lattice.spacing_cm=0.1",
+        "--set",
+        "ensemble.realizations=20000",
+        "--set",
+        "ensemble.batches=5",
+    ];
+    let cpu_ref = tmp.path().join("cpu");
+    let mut args = vec!["run", "--quiet", "--backend", "cpu", "--out"];
+    args.push(cpu_ref.to_str().unwrap());
+    args.extend_from_slice(&scenario);
+    assert!(run(&args).status.success());
+    let out = tmp.path().join("gpu");
+    let mut args = vec!["run", "--quiet", "--backend", "gpu", "--adapter", &adapter];
+    args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    args.extend_from_slice(&scenario);
+    interrupt(&args, &out, "-TERM", 143);
+    assert_eq!(summary(&out)["backend"], "gpu");
+    let r = run(&[
+        "resume",
+        out.to_str().unwrap(),
+        "--quiet",
+        "--backend",
+        "cpu",
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_same_result(&cpu_ref, &out);
+}
+
+#[test]
+fn a_second_interrupt_aborts_at_once_and_leaves_no_temporary() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("r");
+    let mut args = vec!["run", "--quiet", "--out", out.to_str().unwrap()];
+    args.extend_from_slice(&SCENARIO);
+    args.extend_from_slice(&["--set", "ensemble.realizations=100000000"]);
+    let child = spawn(&args);
+    assert!(wait_for(Duration::from_secs(60), || !siblings(
+        &out, "lock"
+    )
+    .is_empty()));
+    std::thread::sleep(Duration::from_millis(500));
+    signal(&child, "-INT");
+    signal(&child, "-INT");
+    let (o, took) = finish(child, Duration::from_secs(10));
+    assert_eq!(o.status.code(), Some(130));
+    assert!(took < Duration::from_secs(2), "{took:?}");
+    assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
+}
+
+#[test]
+fn a_second_run_into_a_folder_being_written_stops_at_once() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("r");
+    let mut args = vec!["run", "--quiet", "--out", out.to_str().unwrap()];
+    args.extend_from_slice(&SCENARIO);
+    args.extend_from_slice(&["--set", "ensemble.realizations=100000000"]);
+    let first = spawn(&args);
+    assert!(wait_for(Duration::from_secs(60), || !siblings(
+        &out, "lock"
+    )
+    .is_empty()));
+    let t = Instant::now();
+    let second = run(&args);
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(2), "{err}");
+    assert!(t.elapsed() < Duration::from_secs(5));
+    assert!(err.contains(&format!("pid {}", first.id())), "{err}");
+    signal(&first, "-INT");
+    let (o, _) = finish(first, Duration::from_secs(20));
+    assert_eq!(o.status.code(), Some(130));
+}
+
+#[test]
+fn a_name_is_never_a_path() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let cwd = tmp.path().join("work");
+    std::fs::create_dir(&cwd).unwrap();
+    let o = bin()
+        .current_dir(&cwd)
+        .args([
+            "run",
+            "--quiet",
+            "--preset",
+            "homogeneous",
+            "--realizations",
+            "10",
+            "--set",
+            "name=\"../../victim\"",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("`name`"));
+    let made: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().flatten().collect();
+    assert_eq!(made.len(), 1, "{made:?}");
+    assert_eq!(std::fs::read_dir(&cwd).unwrap().count(), 0);
+}
+
+#[test]
+fn bad_folders_and_bounds_are_refused_before_any_work() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let t = Instant::now();
+    for (args, field) in [
+        (
+            vec!["--out", "/proc/shearzone-cannot/r"],
+            "/proc/shearzone-cannot",
+        ),
+        (vec!["--threads", "100000"], "--threads"),
+        (vec!["--checkpoint-every=-1"], "--checkpoint-every"),
+    ] {
+        let mut a = vec!["run", "--quiet", "--preset", "refraction"];
+        let default_out = tmp.path().join("x");
+        if !args.contains(&"--out") {
+            a.extend_from_slice(&["--out", default_out.to_str().unwrap()]);
+        }
+        a.extend_from_slice(&args);
+        let o = run(&a);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(field), "{args:?}: {err}");
+    }
+    assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
+}
+
+#[test]
+fn a_huge_ensemble_starts_and_stops_cleanly() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("huge");
+    let args = [
+        "run",
+        "--quiet",
+        "--preset",
+        "homogeneous",
+        "--realizations",
+        "1000000000000000000",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    interrupt(&args, &out, "-INT", 130);
+    assert!(
+        !out.join("exits.npy").exists(),
+        "exits are kept only up to 10^6"
+    );
+}
+
+#[test]
+fn a_full_file_system_is_refused_before_any_work() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let mnt = tmp.path().join("small");
+    std::fs::create_dir(&mnt).unwrap();
+    let mounted = Command::new("mount")
+        .args([
+            "-t",
+            "tmpfs",
+            "-o",
+            "size=1m",
+            "tmpfs",
+            mnt.to_str().unwrap(),
+        ])
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("skipping: cannot mount a 1 MiB tmpfs here (needs root)");
+        return;
+    }
+    let out = mnt.join("r");
+    let o = run(&[
+        "run",
+        "--quiet",
+        "--preset",
+        "refraction",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let left: Vec<_> = std::fs::read_dir(&mnt).unwrap().flatten().collect();
+    let _ = Command::new("umount").arg(&mnt).status();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("MiB free"), "{err}");
+    assert!(left.is_empty(), "{left:?}");
+}
+
+#[test]
+fn an_interrupted_sweep_resumes_point_by_point() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let sweep = |out: &Path| -> Vec<String> {
+        [
+            "sweep",
+            "--quiet",
+            "--preset",
+            "refraction",
+            "--values",
+            "50,60,70",
+            "--gravity",
+            "off",
+            "--realizations",
+            "1500",
+            "--threads",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    let reference = tmp.path().join("reference");
+    let a = sweep(&reference);
+    let o = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = tmp.path().join("s");
+    let a = sweep(&out);
+    let child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let cp = tmp.path().join(".s.partial/sweep.json");
+    assert!(
+        wait_for(Duration::from_secs(120), || cp.is_file()),
+        "no point finished"
+    );
+    signal(&child, "-INT");
+    let (o, _) = finish(child, Duration::from_secs(20));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{err}");
+    assert!(err.contains("shearzone resume"), "{err}");
+    assert!(!out.exists());
+    let r = run(&["resume", out.to_str().unwrap(), "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    for f in ["sweep.csv", "sweep.json"] {
+        assert_eq!(
+            std::fs::read(reference.join(f)).unwrap(),
+            std::fs::read(out.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    assert!(!tmp.path().join(".s.partial").exists());
+}
