@@ -62,6 +62,36 @@ fn stages(c: &mut Criterion) {
     g.finish();
 }
 
+/// The cost of one checkpoint (accumulator to bytes, CRC-32, fsync of the
+/// state and the manifest) for the refraction preset at N = 10 000 and at
+/// N = 10⁶ (the largest N whose exits are stored): divide by the checkpoint
+/// interval for the fraction of a run's time it costs.
+fn checkpoint(c: &mut Criterion) {
+    use shearzone::checkpoint::Checkpoint;
+    use shearzone::ensemble::Accumulator;
+    use shearzone::raster::Grid;
+    let mut g = c.benchmark_group("checkpoint");
+    g.sample_size(10);
+    let dir = std::env::temp_dir().join(format!("shearzone-bench-{}", std::process::id()));
+    for n in [10_000u64, 1_000_000] {
+        let sc = Scenario::preset("refraction", &[])
+            .expect("valid preset")
+            .derive(|s| s.ensemble.realizations = n)
+            .expect("valid N");
+        let acc = Accumulator::new(&sc, Grid::new(&sc));
+        let ck = Checkpoint::at(dir.join(format!("n{n}")));
+        let mut done = 0;
+        g.bench_function(BenchmarkId::new("save", format!("refraction-N{n}")), |b| {
+            b.iter(|| {
+                done += 1;
+                ck.save(&sc, &acc, done).expect("checkpoint saved");
+            })
+        });
+    }
+    g.finish();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The GPU backend on chunks of realizations (needs the `gpu` feature).
 #[cfg(feature = "gpu")]
 mod gpu_chunks {
@@ -128,7 +158,7 @@ mod gpu_chunks {
 }
 
 #[cfg(feature = "gpu")]
-criterion_group!(benches, stages, gpu_chunks::gpu);
+criterion_group!(benches, stages, checkpoint, gpu_chunks::gpu);
 #[cfg(not(feature = "gpu"))]
-criterion_group!(benches, stages);
+criterion_group!(benches, stages, checkpoint);
 criterion_main!(benches);
