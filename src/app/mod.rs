@@ -46,7 +46,8 @@ pub struct EngineSpec {
     pub choice: BackendChoice,
     /// Host threads (0 = all cores).
     pub threads: usize,
-    /// GPU adapter name filter.
+    /// GPU adapter filter: a name substring, or `pci:BUSID` (see
+    /// [`crate::backend::gpu::adapter`]).
     pub adapter: Option<String>,
     /// GPU: generate the bond weights in the kernel instead of uploading them.
     pub device_weights: bool,
@@ -80,6 +81,11 @@ pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Bac
                     .into(),
             ));
         }
+    }
+    #[cfg(feature = "gpu")]
+    if let Some(a) = &spec.adapter {
+        crate::backend::gpu::adapter::check_filter(a)
+            .map_err(|e| Error::Usage(format!("--adapter: {e}")))?;
     }
     match spec.choice {
         BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(spec.threads)?)),

@@ -2,8 +2,9 @@
 //! and the choice of one for the GPU backend.
 //!
 //! Input: the environment (installed drivers; `WGPU_BACKEND` and friends are
-//! honoured), an optional name filter and whether a software adapter may
-//! stand in for a missing GPU. Output: [`AdapterReport`]s, or the chosen
+//! honoured), an optional filter (a name substring, or `pci:BUSID` for the
+//! device at one PCI bus address) and whether a software adapter may stand in
+//! for a missing GPU. Output: [`AdapterReport`]s, or the chosen
 //! `wgpu::Adapter`. One rule (`choose`) decides for the backend, the tests,
 //! the benches and the examples alike. Without a filter only hardware adapters
 //! qualify unless the software fallback is asked for, so `--backend auto`
@@ -48,6 +49,10 @@ pub struct AdapterReport {
     pub vendor: u32,
     /// PCI device id.
     pub device: u32,
+    /// PCI bus address `domain:bus:device.function`, e.g. `0000:3b:00.0`
+    /// (Vulkan only; empty when the driver does not report it). The filter
+    /// `pci:BUSID` selects an adapter by it.
+    pub pci_bus_id: String,
     /// True for a hardware device (discrete, integrated or virtual GPU).
     pub hardware: bool,
     /// The limits that matter here.
@@ -76,6 +81,7 @@ impl AdapterReport {
             driver_info: info.driver_info.clone(),
             vendor: info.vendor,
             device: info.device,
+            pci_bus_id: info.device_pci_bus_id.clone(),
             hardware: is_hardware(info.device_type),
             limits: AdapterLimits {
                 max_compute_workgroup_storage_size: l.max_compute_workgroup_storage_size,
@@ -142,12 +148,104 @@ pub fn env_filter() -> Option<String> {
     std::env::var(ADAPTER_ENV).ok().filter(|s| !s.is_empty())
 }
 
+/// The prefix of an adapter filter that names a PCI bus address instead of
+/// a name substring: `pci:0000:3b:00.0`, or nvidia-smi's `pci:00000000:3B:00.0`.
+pub const PCI_FILTER_PREFIX: &str = "pci:";
+
+/// A PCI bus address `domain:bus:device.function` as numbers, so that
+/// nvidia-smi's `00000000:3B:00.0` (8-digit domain, upper case) equals
+/// wgpu's `0000:3b:00.0`. A missing domain (`3b:00.0`) is domain 0.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct PciAddress {
+    domain: u32,
+    bus: u8,
+    device: u8,
+    function: u8,
+}
+
+impl PciAddress {
+    /// Parses `[domain:]bus:device.function` (hexadecimal fields, any case,
+    /// surrounding white space ignored); `None` for anything else.
+    fn parse(text: &str) -> Option<Self> {
+        let text = text.trim();
+        let (rest, function) = text.rsplit_once('.')?;
+        let fields: Vec<&str> = rest.split(':').collect();
+        let (domain, bus, device) = match fields.as_slice() {
+            [d, b, v] => (*d, *b, *v),
+            [b, v] => ("0", *b, *v),
+            _ => return None,
+        };
+        let hex = |s: &str, max_len: usize| {
+            (!s.is_empty() && s.len() <= max_len && s.chars().all(|c| c.is_ascii_hexdigit()))
+                .then(|| u32::from_str_radix(s, 16).ok())
+                .flatten()
+        };
+        let device = hex(device, 2)?;
+        let function = hex(function, 1)?;
+        if device > 0x1f || function > 7 {
+            return None;
+        }
+        Some(PciAddress {
+            domain: hex(domain, 8)?,
+            bus: u8::try_from(hex(bus, 2)?).ok()?,
+            device: device as u8,
+            function: function as u8,
+        })
+    }
+}
+
+/// What an adapter filter asks for.
+#[derive(Clone, Debug, PartialEq, Eq)]
+enum Filter {
+    /// The name contains this (lower-cased) text.
+    Name(String),
+    /// The adapter sits at this PCI bus address.
+    Pci(PciAddress),
+}
+
+impl Filter {
+    /// `pci:BUSID` (the prefix in any case) or a name substring.
+    fn parse(text: &str) -> Result<Self, GpuError> {
+        let is_pci = text
+            .get(..PCI_FILTER_PREFIX.len())
+            .is_some_and(|p| p.eq_ignore_ascii_case(PCI_FILTER_PREFIX));
+        if !is_pci {
+            return Ok(Filter::Name(text.to_lowercase()));
+        }
+        let id = &text[PCI_FILTER_PREFIX.len()..];
+        PciAddress::parse(id)
+            .map(Filter::Pci)
+            .ok_or_else(|| GpuError::InvalidOption {
+                option: "adapter",
+                value: text.to_string(),
+                allowed: "a name substring, or pci:BUSID with a PCI bus address \
+                      [domain:]bus:device.function such as pci:0000:3b:00.0 \
+                      (nvidia-smi --query-gpu=pci.bus_id prints one)"
+                    .into(),
+            })
+    }
+
+    fn matches(&self, c: &Candidate) -> bool {
+        match self {
+            Filter::Name(needle) => c.name.to_lowercase().contains(needle),
+            Filter::Pci(want) => PciAddress::parse(&c.pci_bus_id) == Some(*want),
+        }
+    }
+}
+
+/// Checks an adapter filter without looking at any adapter: a name
+/// substring is always fine, `pci:BUSID` needs a PCI bus address.
+pub fn check_filter(text: &str) -> Result<(), GpuError> {
+    Filter::parse(text).map(|_| ())
+}
+
 /// What the choice looks at in an adapter.
 #[derive(Clone, Debug)]
 struct Candidate {
     name: String,
     device_type: wgpu::DeviceType,
     backend: wgpu::Backend,
+    pci_bus_id: String,
 }
 
 impl Candidate {
@@ -156,6 +254,7 @@ impl Candidate {
             name: info.name.clone(),
             device_type: info.device_type,
             backend: info.backend,
+            pci_bus_id: info.device_pci_bus_id.clone(),
         }
     }
 }
@@ -176,7 +275,10 @@ fn rank(c: &Candidate) -> (u8, u8) {
 }
 
 /// The selection rule, over what wgpu reported: the index of the best
-/// adapter whose name contains `filter` (case-insensitive); without a
+/// adapter that `filter` matches — its name contains the filter
+/// (case-insensitive), or, for `pci:BUSID`, its PCI bus address is BUSID
+/// (compared as numbers, so a domain written with 4 or 8 digits, or left
+/// out, and either case all match); without a
 /// filter the best hardware adapter, or with `software_fallback` the best
 /// adapter of any kind when there is no hardware one. `seen` describes
 /// every adapter for the error message.
@@ -197,13 +299,21 @@ fn choose(
     };
     let candidates: Vec<usize> = match filter {
         Some(text) => {
-            let needle = text.to_lowercase();
+            let filter = Filter::parse(text)?;
             let c: Vec<usize> = (0..all.len())
-                .filter(|&i| all[i].name.to_lowercase().contains(&needle))
+                .filter(|&i| filter.matches(&all[i]))
                 .collect();
             if c.is_empty() {
+                let what = match filter {
+                    Filter::Name(_) => format!("no adapter name contains \"{text}\""),
+                    Filter::Pci(_) => format!(
+                        "no adapter is at PCI bus address \"{}\" (wgpu reports bus \
+                         addresses for Vulkan adapters only)",
+                        &text[PCI_FILTER_PREFIX.len()..]
+                    ),
+                };
                 return Err(GpuError::NoAdapter {
-                    reason: format!("no adapter name contains \"{text}\"; {}", seen()),
+                    reason: format!("{what}; {}", seen()),
                 });
             }
             c
@@ -245,7 +355,16 @@ pub(super) fn select(
     let all = enumerate(instance);
     let candidates: Vec<Candidate> = all.iter().map(|a| Candidate::of(&a.get_info())).collect();
     let seen = || {
-        let names: Vec<String> = all.iter().map(|a| AdapterReport::of(a).short()).collect();
+        let names: Vec<String> = all
+            .iter()
+            .map(|a| {
+                let r = AdapterReport::of(a);
+                match r.pci_bus_id.as_str() {
+                    "" => r.short(),
+                    id => format!("{} at pci:{id}", r.short()),
+                }
+            })
+            .collect();
         names.join("; ")
     };
     let i = choose(
@@ -273,6 +392,14 @@ mod tests {
             name: name.into(),
             device_type,
             backend,
+            pci_bus_id: String::new(),
+        }
+    }
+
+    fn at(name: &str, bus_id: &str) -> Candidate {
+        Candidate {
+            pci_bus_id: bus_id.into(),
+            ..c(name, T::DiscreteGpu, B::Vulkan)
         }
     }
 
@@ -326,5 +453,82 @@ mod tests {
             assert!(matches!(e, GpuError::NoAdapter { .. }));
             assert!(e.to_string().contains("no adapter at all"), "{e}");
         }
+    }
+
+    #[test]
+    fn pci_addresses_compare_as_numbers() {
+        let wgpu_form = PciAddress::parse("0000:3b:00.0").unwrap();
+        for same in [
+            "00000000:3B:00.0", // nvidia-smi --query-gpu=pci.bus_id
+            "0000:3B:00.0",
+            "3b:00.0",
+            " 00000000:3b:00.0\n",
+        ] {
+            assert_eq!(PciAddress::parse(same), Some(wgpu_form), "{same}");
+        }
+        for other in [
+            "0000:3b:00.1",
+            "0001:3b:00.0",
+            "0000:3c:00.0",
+            "0000:3b:01.0",
+        ] {
+            assert_ne!(PciAddress::parse(other), Some(wgpu_form), "{other}");
+        }
+        for bad in [
+            "",
+            "3b",
+            "3b:00",
+            "0000:3b:00",
+            "0000:3b:00.8",
+            "0000:3b:20.0",
+            "0000:13b:00.0",
+            "000000000:3b:00.0",
+            "0:0:3b:00.0",
+            "0000:3g:00.0",
+            "0000::00.0",
+            "NVIDIA",
+        ] {
+            assert_eq!(PciAddress::parse(bad), None, "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn a_pci_filter_picks_the_adapter_at_that_bus_address() {
+        let all = [
+            at("NVIDIA H100 80GB HBM3", "0000:19:00.0"),
+            at("NVIDIA H100 80GB HBM3", "0000:3b:00.0"),
+            c("NVIDIA H100 80GB HBM3", T::DiscreteGpu, B::Gl),
+            at("llvmpipe (LLVM 15)", ""),
+        ];
+        assert_eq!(pick(&all, Some("pci:00000000:3B:00.0"), false).unwrap(), 1);
+        assert_eq!(pick(&all, Some("PCI:0000:19:00.0"), false).unwrap(), 0);
+        assert_eq!(pick(&all, Some("pci:19:00.0"), false).unwrap(), 0);
+        // A name filter still matches names only; "pci" is in no name here.
+        let e = pick(&all, Some("pci"), false).unwrap_err();
+        assert!(e.to_string().contains("no adapter name contains"), "{e}");
+        // No adapter at that address: say so, and list what was seen.
+        let e = pick(&all, Some("pci:0000:5e:00.0"), false).unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, GpuError::NoAdapter { .. }), "{msg}");
+        assert!(
+            msg.contains("no adapter is at PCI bus address \"0000:5e:00.0\"")
+                && msg.contains("test adapters"),
+            "{msg}"
+        );
+        // Something that is no bus address is an invalid option, not "none found".
+        let e = pick(&all, Some("pci:GPU-1234"), false).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                GpuError::InvalidOption {
+                    option: "adapter",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        // An adapter without a reported bus address never matches one.
+        let e = pick(&[at("llvmpipe", "")], Some("pci:0000:00:00.0"), true).unwrap_err();
+        assert!(matches!(e, GpuError::NoAdapter { .. }), "{e}");
     }
 }

@@ -210,7 +210,7 @@ pub struct BenchArgs {
     /// Backend(s).
     #[arg(long, value_enum, default_value_t = BenchBackend::Cpu)]
     pub backend: BenchBackend,
-    /// GPU adapter whose name contains this text.
+    /// GPU adapter whose name contains this text, or pci:BUSID.
     #[arg(long)]
     pub adapter: Option<String>,
     /// Host threads; a comma-separated list runs each (e.g. 1,2).
@@ -233,7 +233,9 @@ pub struct EngineArgs {
     /// Backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
-    /// GPU adapter whose name contains this text (e.g. llvmpipe).
+    /// GPU adapter whose name contains this text (e.g. llvmpipe), or
+    /// pci:BUSID for the one at that PCI bus address (e.g. pci:0000:3b:00.0,
+    /// as `shearzone devices` or `nvidia-smi --query-gpu=pci.bus_id` print it).
     #[arg(long)]
     pub adapter: Option<String>,
     /// Host threads (default: all cores).

@@ -267,7 +267,10 @@ pub fn devices(a: DevicesArgs) -> Result<()> {
     } else {
         for a in &list {
             let l = &a.limits;
-            say!("{}", a.short());
+            match a.pci_bus_id.as_str() {
+                "" => say!("{}", a.short()),
+                id => say!("{}  pci:{id}", a.short()),
+            }
             say!(
                 "    workgroup storage {} B, storage binding {} MiB, max buffer {} MiB, \
                  {} invocations/workgroup, {} workgroups/dim, timestamps {}",
