@@ -2,11 +2,13 @@
 //! (the next one in the background while the current one is solved), lets the
 //! backend fill the accumulator, analyses the ensemble and writes the result
 //! directory. The science jobs built from runs live beside it: φ sweeps,
-//! Δ calibration and the paper's Fig. 5.
+//! Δ calibration and the paper's Fig. 5; and the scripts that run one
+//! ensemble as a Slurm job array ([`slurm`]).
 
 pub mod calibrate;
 pub mod fig5;
 pub mod run;
+pub mod slurm;
 pub mod sweep;
 
 pub use run::{RunOptions, resume, run, run_on};

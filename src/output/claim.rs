@@ -30,7 +30,8 @@ use std::sync::Mutex;
 use crate::error::{Error, Result};
 use crate::observer::{Notice, Observer};
 
-/// The file that marks a folder as a shearzone output (run, sweep or figure).
+/// The file that marks a folder as a shearzone output (run, sweep, figure or
+/// Slurm study).
 pub const MARKER: &str = ".shearzone-output";
 
 /// What an output folder holds.
@@ -43,6 +44,8 @@ pub enum OutputKind {
     Sweep,
     /// `shearzone figure`.
     Figure,
+    /// `shearzone slurm`: a study folder (scripts, the shards, the merged result).
+    Study,
 }
 
 /// Temporaries and locks of live claims, for [`remove_temporaries`].

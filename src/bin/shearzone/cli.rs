@@ -52,6 +52,9 @@ pub enum Command {
     Presets(PresetsArgs),
     /// Measure throughput (realizations per second).
     Bench(BenchArgs),
+    /// Write a study folder that runs one ensemble as a Slurm job array of
+    /// shards and merges them (submit it with STUDY/submit.sh).
+    Slurm(SlurmArgs),
 }
 
 /// Arguments of `shearzone run`.
@@ -80,6 +83,57 @@ pub struct RunArgs {
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,
+}
+
+/// Arguments of `shearzone slurm`.
+#[derive(Debug, clap::Args)]
+pub struct SlurmArgs {
+    /// Scenario selection.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Number of realizations (overrides ensemble.realizations).
+    #[arg(long)]
+    pub realizations: Option<u64>,
+    /// Master seed (overrides ensemble.seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Tasks of the job array: the ensemble is cut into this many shards.
+    #[arg(long, value_name = "K")]
+    pub shards: u64,
+    /// The study folder to write (scripts, scenario; later logs, shards and
+    /// the merged result).
+    #[arg(long, value_name = "STUDY")]
+    pub out: PathBuf,
+    /// Slurm partition of every job.
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Time limit of each task, HH:MM:SS or D-HH:MM:SS.
+    #[arg(long, value_name = "HH:MM:SS")]
+    pub time: Option<String>,
+    /// CPUs of each task; the task runs that many host threads.
+    #[arg(long, default_value_t = 1, value_name = "C")]
+    pub cpus_per_task: u32,
+    /// GPUs of each task (0 or 1); each task then runs on the GPU Slurm
+    /// assigned it, found by PCI bus id.
+    #[arg(long, default_value_t = 0, value_name = "G")]
+    pub gpus_per_task: u32,
+    /// Replace an existing shearzone output folder at STUDY (never any
+    /// other folder).
+    #[arg(long)]
+    pub force: bool,
+    /// Each task saves its state every SECONDS (default: as `run`).
+    #[arg(long, value_name = "SECONDS")]
+    pub checkpoint_every: Option<f64>,
+    /// Backend of each task (with --gpus-per-task, auto means gpu).
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// GPU adapter filter of each task, as for `run` (not with
+    /// --gpus-per-task).
+    #[arg(long)]
+    pub adapter: Option<String>,
+    /// GPU: generate the bond weights in the kernel.
+    #[arg(long)]
+    pub device_weights: bool,
 }
 
 /// Arguments of `shearzone resume`.

@@ -4,6 +4,7 @@
 
 use std::path::PathBuf;
 
+use shearzone::app::slurm::SlurmOptions;
 use shearzone::app::sweep::{SweepRow, SweepSpec, parse_values};
 use shearzone::app::{self, BackendChoice, RunOptions};
 use shearzone::backend::Backend;
@@ -14,7 +15,7 @@ use shearzone::{Error, Result, Scenario};
 
 use crate::cli::{
     BenchArgs, BenchBackend, CalibrateArgs, ContinuumArgs, DevicesArgs, EngineArgs, FigureArgs,
-    FigureName, PresetAction, PresetsArgs, ResumeArgs, RunArgs, ScenarioArgs, SweepArgs,
+    FigureName, PresetAction, PresetsArgs, ResumeArgs, RunArgs, ScenarioArgs, SlurmArgs, SweepArgs,
 };
 use crate::terminal::Terminal;
 
@@ -65,21 +66,29 @@ fn open(engine: &EngineArgs, term: &Terminal) -> Result<Box<dyn Backend>> {
     app::open_backend(&engine.spec(), term)
 }
 
+/// The scenario of `run` and `slurm`: the selection, then `--realizations`
+/// and `--seed`.
+fn run_scenario(
+    args: &ScenarioArgs,
+    realizations: Option<u64>,
+    seed: Option<u64>,
+) -> Result<Scenario> {
+    let sc = with_realizations(load(args, &[])?, realizations)?;
+    match seed {
+        Some(s) if s > i64::MAX as u64 => Err(Error::scenario(
+            "--seed",
+            s,
+            "a seed <= 9223372036854775807",
+        )),
+        Some(s) => sc.derive(|spec| spec.ensemble.seed = s),
+        None => Ok(sc),
+    }
+}
+
 /// `shearzone run`.
 pub fn run(a: RunArgs) -> Result<()> {
     let term = Terminal::new(a.engine.quiet);
-    let sc = with_realizations(load(&a.scenario, &[])?, a.realizations)?;
-    let sc = match a.seed {
-        Some(s) if s > i64::MAX as u64 => {
-            return Err(Error::scenario(
-                "--seed",
-                s,
-                "a seed <= 9223372036854775807",
-            ));
-        }
-        Some(s) => sc.derive(|spec| spec.ensemble.seed = s)?,
-        None => sc,
-    };
+    let sc = run_scenario(&a.scenario, a.realizations, a.seed)?;
     if a.scenario.scenario.is_none() && a.scenario.preset.is_none() && !a.engine.quiet {
         eprintln!("no scenario given: running the `refraction` preset");
     }
@@ -93,6 +102,45 @@ pub fn run(a: RunArgs) -> Result<()> {
     };
     let (_, s) = app::run(&sc, &out, &opts, &term)?;
     report_run(&sc, &s, &out)
+}
+
+/// `shearzone slurm`: writes the study folder and says how to submit it.
+pub fn slurm(a: SlurmArgs) -> Result<()> {
+    let term = Terminal::new(false);
+    let sc = run_scenario(&a.scenario, a.realizations, a.seed)?;
+    if a.scenario.scenario.is_none() && a.scenario.preset.is_none() {
+        eprintln!("no scenario given: the study runs the `refraction` preset");
+    }
+    let binary = std::env::current_exe().map_err(|e| Error::io("<current executable>", e))?;
+    let opts = SlurmOptions {
+        shards: a.shards,
+        partition: a.partition,
+        time: a.time,
+        cpus_per_task: a.cpus_per_task,
+        gpus_per_task: a.gpus_per_task,
+        backend: a.backend.into(),
+        adapter: a.adapter,
+        device_weights: a.device_weights,
+        checkpoint_every: a.checkpoint_every,
+        binary,
+    };
+    let study = app::slurm::write_study(&sc, &a.out, &opts, a.force, &term)?;
+    say!(
+        "{}: {} realizations in {} Slurm array tasks -> {}",
+        sc.name,
+        sc.ensemble.realizations,
+        opts.shards,
+        study.display()
+    );
+    say!(
+        "submit: {}",
+        app::slurm::sh_quote(&study.join("submit.sh").display().to_string())
+    );
+    say!(
+        "result: {} (after every task and the merge have run)",
+        study.join("result").display()
+    );
+    Ok(())
 }
 
 /// `--checkpoint-every SECONDS`; 0 saves only when interrupted.

@@ -26,6 +26,7 @@ fn main() -> ExitCode {
         Command::Devices(a) => commands::devices(a),
         Command::Presets(a) => commands::presets(a),
         Command::Bench(a) => commands::bench(a),
+        Command::Slurm(a) => commands::slurm(a),
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
