@@ -96,11 +96,13 @@ pub struct Accumulator {
     grid: Grid,
     realizations: u64,
     batches: u32,
+    /// Realizations per block: batches are made of whole blocks.
+    block: u64,
     inner: Mutex<Inner>,
 }
 
 /// Per-batch exit statistics.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct BatchExit {
     /// Realizations in the batch (flagged ones excluded).
     pub n: u64,
@@ -108,6 +110,16 @@ pub struct BatchExit {
     pub mean_cm: f64,
     /// Standard deviation of the exit y (cm).
     pub std_cm: f64,
+}
+
+/// Bit-for-bit equality: a batch without realizations has a NaN mean, and
+/// two such batches are the same result.
+impl PartialEq for BatchExit {
+    fn eq(&self, o: &Self) -> bool {
+        self.n == o.n
+            && self.mean_cm.to_bits() == o.mean_cm.to_bits()
+            && self.std_cm.to_bits() == o.std_cm.to_bits()
+    }
 }
 
 /// The finished ensemble.
@@ -142,6 +154,7 @@ impl Accumulator {
             grid,
             realizations: n,
             batches: b,
+            block: sc.redraw_every(),
             inner: Mutex::new(Inner {
                 diff: vec![0; b as usize * grid.cells()],
                 moments: vec![Moments::default(); b as usize],
@@ -157,25 +170,35 @@ impl Accumulator {
         &self.grid
     }
 
-    /// Batch of realization k: contiguous blocks of N/B realizations.
+    /// Batch of realization k: whole blocks of `lattice.redraw_every`
+    /// realizations (one lattice draw each) dealt round-robin,
+    /// batch(k) = ⌊k / L⌋ mod B. It does not depend on N, so a run of N is a
+    /// prefix of a run of M > N in every output, and a batch holds whole
+    /// lattice draws (its scatter includes the lattice's).
     pub fn batch_of(&self, k: u64) -> u32 {
-        (u128::from(k) * u128::from(self.batches) / u128::from(self.realizations)) as u32
+        ((k / self.block) % u64::from(self.batches)) as u32
     }
 
     /// Splits `range` into pieces of at most `chunk` realizations that never
-    /// straddle a batch boundary.
-    pub fn chunks(&self, range: Range<u64>, chunk: u64) -> Vec<Range<u64>> {
-        let mut out = Vec::new();
+    /// straddle a block (so never a batch) boundary. Lazy: nothing is sized
+    /// by the range.
+    pub fn chunks(
+        &self,
+        range: Range<u64>,
+        chunk: u64,
+    ) -> impl Iterator<Item = Range<u64>> + use<> {
+        let block = self.block;
+        let chunk = chunk.max(1);
         let mut s = range.start;
-        while s < range.end {
-            let b = u64::from(self.batch_of(s)) + 1;
-            let batch_end = (u128::from(b) * u128::from(self.realizations))
-                .div_ceil(u128::from(self.batches)) as u64;
-            let e = (s + chunk).min(range.end).min(batch_end.max(s + 1));
-            out.push(s..e);
-            s = e;
-        }
-        out
+        std::iter::from_fn(move || {
+            (s < range.end).then(|| {
+                let block_end = (s / block + 1).saturating_mul(block);
+                let e = s.saturating_add(chunk).min(range.end).min(block_end);
+                let r = s..e;
+                s = e;
+                r
+            })
+        })
     }
 
     /// The accumulator's whole state as bytes (little-endian integers), for
@@ -197,6 +220,8 @@ impl Accumulator {
             out.extend_from_slice(&m.sum.to_le_bytes());
             out.extend_from_slice(&m.sum_sq.to_le_bytes());
         }
+        let mut flagged = g.flagged.clone();
+        flagged.sort_unstable();
         match &g.exits {
             Some(ex) => {
                 put(&mut out, 1);
@@ -211,8 +236,9 @@ impl Accumulator {
         for &h in &g.hist {
             put(&mut out, h);
         }
-        put(&mut out, g.flagged.len() as u64);
-        for &f in &g.flagged {
+        // Sorted: the bytes must not depend on the order threads finished in.
+        put(&mut out, flagged.len() as u64);
+        for &f in &flagged {
             put(&mut out, f);
         }
         out
@@ -426,27 +452,25 @@ mod tests {
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(64))]
 
-        /// Batches are contiguous, cover 0..B in order, and differ in size
-        /// by at most one realization.
+        /// A batch is a set of whole blocks dealt round-robin, and does not
+        /// depend on N: a run of N is a prefix of a run of M > N.
         #[test]
-        fn batches_are_contiguous_and_balanced(n in 1u64..3000, b in 1u32..200) {
-            let a = acc(n, b);
-            let b = a.batches;
-            let mut sizes = vec![0u64; b as usize];
-            let mut last = 0;
-            for k in 0..n {
-                let bk = a.batch_of(k);
-                prop_assert!(bk >= last && bk <= last + 1, "k {k}: {bk} after {last}");
-                last = bk;
-                sizes[bk as usize] += 1;
+        fn batches_are_whole_blocks_independent_of_n(n in 1u64..3000, m in 1u64..3000, b in 1u32..50) {
+            let (x, y) = (acc(n, b), acc(m, b));
+            let block = x.block;
+            for k in 0..n.min(m) {
+                prop_assert_eq!(x.batch_of(k), y.batch_of(k));
+                // Within a block, one batch; the next block, the next batch.
+                prop_assert_eq!(x.batch_of(k), x.batch_of(k / block * block));
+                prop_assert_eq!(
+                    x.batch_of(k + block),
+                    (x.batch_of(k) + 1) % x.batches
+                );
             }
-            prop_assert_eq!(last, b - 1);
-            let (lo, hi) = (sizes.iter().min().unwrap(), sizes.iter().max().unwrap());
-            prop_assert!(hi - lo <= 1, "{sizes:?}");
         }
 
         /// Chunks tile the range in order, hold at most `chunk` realizations
-        /// and never straddle a batch boundary.
+        /// and never straddle a block boundary (so never a batch's).
         #[test]
         fn chunks_tile_the_range_within_batches(
             n in 1u64..3000,
@@ -456,12 +480,12 @@ mod tests {
         ) {
             let a = acc(n, b);
             let start = ((n as f64) * start_frac) as u64;
-            let pieces = a.chunks(start..n, chunk);
+            let pieces: Vec<_> = a.chunks(start..n, chunk).collect();
             let mut at = start;
             for p in &pieces {
                 prop_assert_eq!(p.start, at);
                 prop_assert!(p.end > p.start && p.end - p.start <= chunk);
-                prop_assert_eq!(a.batch_of(p.start), a.batch_of(p.end - 1));
+                prop_assert_eq!(p.start / a.block, (p.end - 1) / a.block);
                 at = p.end;
             }
             prop_assert_eq!(at, n.max(start));

@@ -12,6 +12,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+/// Default realizations per lattice draw and per block of a batch. 200
+/// amortises building an isotropic lattice (points, Delaunay, crossing table:
+/// ~25 ms for the paper's cell) over ~160 ms of CPU solving on one thread,
+/// and gives ≥ 5 draws per batch at the default N = 10 000 and 10 batches, so
+/// batch error bars include the scatter between lattice draws.
+pub const DEFAULT_REDRAW_EVERY: u64 = 200;
+
 /// Upper bound on node count accepted before the memory estimate even runs.
 const MAX_NODES: f64 = 50.0e6;
 
@@ -242,9 +249,10 @@ pub struct LatticeSpec {
     /// Lattice spacing a (cm); the isotropic lattice has point density 1/a².
     #[serde(default = "default_spacing")]
     pub spacing_cm: f64,
-    /// Draw a new random point set every this many realizations (isotropic
-    /// only). Default: max(200, N/100), so that small ensembles average over
-    /// many point sets and large ones do not spend their time triangulating.
+    /// Realizations per block: a new random point set (isotropic lattice)
+    /// every this many realizations, and the unit in which realizations are
+    /// dealt to batches and shards (every lattice). Default
+    /// [`DEFAULT_REDRAW_EVERY`], independent of N.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub redraw_every: Option<u64>,
 }
@@ -276,8 +284,9 @@ pub struct EnsembleSpec {
     /// Master seed; realization k's medium is a pure function of (seed, k).
     #[serde(default = "default_seed")]
     pub seed: u64,
-    /// Number of contiguous batches kept apart for error bars (at most N:
-    /// larger values are reduced to N).
+    /// Number of batches kept apart for error bars: blocks of
+    /// `lattice.redraw_every` realizations dealt round-robin (a batch that
+    /// got no block yet reports no realizations).
     #[serde(default = "default_batches")]
     pub batches: u32,
 }
@@ -469,8 +478,7 @@ impl Scenario {
         validate(spec)
     }
 
-    /// The validated spec (batches clamped to the realizations, the name
-    /// filled in).
+    /// The validated spec.
     pub fn spec(&self) -> &ScenarioSpec {
         &self.spec
     }
@@ -621,12 +629,13 @@ impl Scenario {
         out
     }
 
-    /// Realizations per point set: `lattice.redraw_every`, or by default
-    /// max(200, N/100).
+    /// Realizations per block: `lattice.redraw_every`, by default
+    /// [`DEFAULT_REDRAW_EVERY`]. A block is one point set of the isotropic
+    /// lattice, and the unit batches are dealt in (for every lattice kind).
+    /// It never depends on N, so realization k is a function of
+    /// (scenario, seed, k) alone and runs of different N share prefixes.
     pub fn redraw_every(&self) -> u64 {
-        self.lattice
-            .redraw_every
-            .unwrap_or_else(|| (self.ensemble.realizations / 100).max(200))
+        self.lattice.redraw_every.unwrap_or(DEFAULT_REDRAW_EVERY)
     }
 
     /// Number of evaluation-grid columns (across y) and rows (along z).
@@ -730,7 +739,7 @@ fn check_finite(field: &str, v: f64) -> Result<()> {
 
 /// Validates every section in dependency order (cell, lattice, materials and
 /// layout, pressure and noise, ensemble, grid) and seals the result.
-fn validate(mut spec: ScenarioSpec) -> Result<Scenario> {
+fn validate(spec: ScenarioSpec) -> Result<Scenario> {
     validate_name(&spec.name)?;
     validate_cell(&spec.cell)?;
     validate_lattice(&spec.lattice, &spec.cell)?;
@@ -740,12 +749,6 @@ fn validate(mut spec: ScenarioSpec) -> Result<Scenario> {
     validate_noise(&spec.noise)?;
     validate_ensemble(&spec.ensemble)?;
     validate_grid(&spec.grid, &spec.cell, spec.ensemble.batches)?;
-    // More batches than realizations would leave empty batches: use one
-    // realization per batch then (the validated scenario shows the value used).
-    let e = &mut spec.ensemble;
-    e.batches = e
-        .batches
-        .min(u32::try_from(e.realizations).unwrap_or(u32::MAX));
     Ok(Scenario {
         spec,
         resolved,

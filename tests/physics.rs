@@ -34,12 +34,19 @@ fn homogeneous(law: &str) {
     // D(−y) = 1 − D(y): per column pair, the batch mean of D(y) + D(−y) − 1
     // must lie within 5 batch standard errors of zero (20 batches).
     let g = res.grid;
-    let b = res.right_counts.len();
+    // Batches are whole blocks of 200 dealt round-robin: only 15 of the 20
+    // hold realizations at N = 3000.
+    let used: Vec<usize> = (0..res.right_counts.len())
+        .filter(|&i| res.batch_exits[i].n > 0)
+        .collect();
+    let b = used.len();
+    assert_eq!(b, 15);
     for j in [g.nz / 2, g.nz - 1] {
         for c in 0..g.ny / 2 {
             let m = g.ny - 1 - c;
-            let vals: Vec<f64> = (0..b)
-                .map(|i| {
+            let vals: Vec<f64> = used
+                .iter()
+                .map(|&i| {
                     let n = res.batch_exits[i].n as f64;
                     let r = &res.right_counts[i];
                     (r[j * g.ny + c] + r[j * g.ny + m]) as f64 / n - 1.0

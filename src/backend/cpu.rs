@@ -82,7 +82,8 @@ impl Backend for CpuBackend {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
-        let chunks = acc.chunks(range, CHUNK);
+        // A piece of a run is short: collecting its chunk list is cheap.
+        let chunks: Vec<_> = acc.chunks(range, CHUNK).collect();
         self.pool.install(|| {
             chunks.par_iter().for_each_init(
                 || Worker {

@@ -302,7 +302,7 @@ impl GpuBackend {
         let batch = self.prepared.as_ref().map_or(1, |p| p.plan.batch);
         let chunks = acc.chunks(range, u64::from(batch));
         let mut inflight: VecDeque<InFlight> = VecDeque::with_capacity(SLOTS);
-        for (i, ch) in chunks.iter().enumerate() {
+        for (i, ch) in chunks.enumerate() {
             // Generate and upload while the device works on the chunks in flight.
             self.upload(i % SLOTS, job, ch.clone())?;
             if inflight.len() == SLOTS
