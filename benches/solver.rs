@@ -84,7 +84,7 @@ fn checkpoint(c: &mut Criterion) {
         g.bench_function(BenchmarkId::new("save", format!("refraction-N{n}")), |b| {
             b.iter(|| {
                 done += 1;
-                ck.save(&sc, &acc, done).expect("checkpoint saved");
+                ck.save(&sc, &acc, &(0..n), done).expect("checkpoint saved");
             })
         });
     }

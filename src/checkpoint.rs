@@ -40,7 +40,11 @@ pub struct Manifest {
     pub scenario_toml: String,
     /// CRC-32 of `scenario_toml`.
     pub scenario_crc32: u32,
-    /// Realizations `[0, done)` are in the state.
+    /// The part of the ensemble the run computes, `[start, end)`.
+    pub start: u64,
+    /// End of the part.
+    pub end: u64,
+    /// Realizations `[start, done)` are in the state.
     pub done: u64,
     /// The state file, relative to the checkpoint folder.
     pub state_file: String,
@@ -85,8 +89,15 @@ impl Checkpoint {
         self.dir.join("manifest.json").is_file()
     }
 
-    /// Saves the state of `acc` after realizations `[0, done)` of `sc`.
-    pub fn save(&self, sc: &Scenario, acc: &Accumulator, done: u64) -> Result<()> {
+    /// Saves the state of `acc` after realizations `[part.start, done)` of
+    /// `sc`, in a run of the part `part` of the ensemble.
+    pub fn save(
+        &self,
+        sc: &Scenario,
+        acc: &Accumulator,
+        part: &std::ops::Range<u64>,
+        done: u64,
+    ) -> Result<()> {
         fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
         let state = acc.to_bytes();
         let state_file = format!("state-{done}.bin");
@@ -97,6 +108,8 @@ impl Checkpoint {
             version: env!("CARGO_PKG_VERSION").into(),
             scenario_crc32: crc32fast::hash(toml.as_bytes()),
             scenario_toml: toml,
+            start: part.start,
+            end: part.end,
             done,
             state_bytes: state.len() as u64,
             state_crc32: crc32fast::hash(&state),
@@ -204,8 +217,8 @@ mod tests {
     fn saves_atomically_and_loads_what_it_saved() {
         let (_d, c, sc, acc) = setup();
         assert!(!c.exists());
-        c.save(&sc, &acc, 10).unwrap();
-        c.save(&sc, &acc, 20).unwrap();
+        c.save(&sc, &acc, &(0..30), 10).unwrap();
+        c.save(&sc, &acc, &(0..30), 20).unwrap();
         let (m, state) = c.load().unwrap();
         assert_eq!(m.done, 20);
         assert_eq!(state, acc.to_bytes());
@@ -223,7 +236,7 @@ mod tests {
     #[test]
     fn refuses_a_corrupt_state_another_version_or_an_edited_scenario() {
         let (_d, c, sc, acc) = setup();
-        c.save(&sc, &acc, 5).unwrap();
+        c.save(&sc, &acc, &(0..30), 5).unwrap();
         let state = c.dir().join("state-5.bin");
         let mut bytes = fs::read(&state).unwrap();
         bytes[20] ^= 1;
@@ -234,7 +247,7 @@ mod tests {
             "{e}"
         );
 
-        c.save(&sc, &acc, 6).unwrap();
+        c.save(&sc, &acc, &(0..30), 6).unwrap();
         let mpath = c.dir().join("manifest.json");
         let text = fs::read_to_string(&mpath).unwrap();
         let this = format!("\"{}\"", env!("CARGO_PKG_VERSION"));

@@ -306,6 +306,43 @@ impl Accumulator {
         Ok(fresh)
     }
 
+    /// Adds everything `other` holds (another part of the same ensemble, of
+    /// the same or a smaller N) to this accumulator: integer sums, so the
+    /// order of absorbing never matters. Refuses another grid, batch count
+    /// or block size.
+    pub fn absorb(&self, other: &Accumulator) -> Result<(), String> {
+        if other.grid.cells() != self.grid.cells()
+            || other.grid.ny != self.grid.ny
+            || other.batches != self.batches
+            || other.block != self.block
+            || other.realizations > self.realizations
+        {
+            return Err("a part of another ensemble (grid, batches, block or N differ)".into());
+        }
+        let o = other.inner.lock().expect("accumulator lock");
+        let mut g = self.inner.lock().expect("accumulator lock");
+        for (d, &x) in g.diff.iter_mut().zip(&o.diff) {
+            *d += x;
+        }
+        for (m, x) in g.moments.iter_mut().zip(&o.moments) {
+            m.n += x.n;
+            m.sum += x.sum;
+            m.sum_sq += x.sum_sq;
+        }
+        for (h, &x) in g.hist.iter_mut().zip(&o.hist) {
+            *h += x;
+        }
+        g.flagged.extend_from_slice(&o.flagged);
+        if let (Some(ex), Some(oe)) = (g.exits.as_mut(), o.exits.as_ref()) {
+            for (e, &y) in ex.iter_mut().zip(oe) {
+                if !y.is_nan() {
+                    *e = y;
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Adds a tally. Order of calls does not matter.
     pub fn merge(&self, t: &Tally) {
         let cells = self.grid.cells();

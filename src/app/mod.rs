@@ -6,6 +6,7 @@
 
 pub mod calibrate;
 pub mod fig5;
+pub mod merge;
 pub mod run;
 pub mod sweep;
 
@@ -166,7 +167,7 @@ pub struct RunStats {
     pub bonds: usize,
     /// Distinct lattices used.
     pub lattices_drawn: u64,
-    /// Realizations `[0, done)` are in the accumulator.
+    /// Realizations `[part.start, done)` are in the accumulator.
     pub done: u64,
     /// Wall time of the ensemble (s).
     pub elapsed_s: f64,
@@ -197,7 +198,8 @@ pub fn run_ensemble_partial(
     obs: &dyn Observer,
 ) -> (EnsembleResult, RunStats, Option<Error>) {
     let acc = Accumulator::new(sc, Grid::new(sc));
-    let (stats, err) = drive(sc, backend, obs, &acc, 0, &mut |_, _| Ok(()));
+    let n = sc.ensemble.realizations;
+    let (stats, err) = drive(sc, backend, obs, &acc, 0..n, 0, &mut |_, _| Ok(()));
     (acc.finish(), stats, err)
 }
 
@@ -214,7 +216,7 @@ pub(crate) fn per_lattice(sc: &Scenario) -> u64 {
     }
 }
 
-/// Solves realizations `[start, N)` of the scenario into `acc`, in order,
+/// Solves realizations `[start, part.end)` of the scenario into `acc`, in order,
 /// in pieces of about [`PIECE_SECONDS`] of work. After each piece it calls
 /// `after_piece(acc, done)` (realizations `[0, done)` are then merged; a
 /// checkpoint may be written) and asks `obs` whether to stop. Nothing is
@@ -226,13 +228,14 @@ pub(crate) fn drive(
     backend: &mut dyn Backend,
     obs: &dyn Observer,
     acc: &Accumulator,
+    part: std::ops::Range<u64>,
     start: u64,
     after_piece: &mut dyn FnMut(&Accumulator, u64) -> Result<()>,
 ) -> (RunStats, Option<Error>) {
     let clock = Instant::now();
     let grid = *acc.grid();
     let medium = Medium::new(sc);
-    let n = sc.ensemble.realizations;
+    let n = part.end.min(sc.ensemble.realizations);
     let per = per_lattice(sc);
     let lattices = n.div_ceil(per);
     let tick = |k: u64| obs.advance(k);
@@ -390,6 +393,7 @@ pub(crate) fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> S
         complete: true,
         error: None,
         completed_ranges: vec![[0, ensemble.realizations + ensemble.flagged.len() as u64]],
+        ensemble_crc32: 0,
         elapsed_s: stats.elapsed_s,
         realizations_per_s: ensemble.realizations as f64 / stats.elapsed_s.max(1e-9),
     }

@@ -12,6 +12,7 @@
 //! sum, a run resumed any number of times ends with the same bytes as one that
 //! never stopped; only timing and backend fields of `summary.json` differ.
 
+use std::ops::Range;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -41,11 +42,16 @@ pub struct RunOptions {
     /// Save the in-progress state this often; `None` never (an interrupt or a
     /// failure still saves it).
     pub checkpoint_every: Option<Duration>,
+    /// Compute only the realizations `[a, b)` of the ensemble (a shard, or
+    /// the missing part of a result to be extended); `None` for all of it.
+    /// The folder then holds exactly those realizations, ready for `merge`.
+    pub part: Option<Range<u64>>,
 }
 
 impl Default for RunOptions {
     fn default() -> Self {
         Self {
+            part: None,
             engine: EngineSpec::default(),
             force: false,
             checkpoint_every: Some(Duration::from_secs(DEFAULT_CHECKPOINT_SECONDS)),
@@ -99,16 +105,55 @@ pub fn run(
     opts: &RunOptions,
     obs: &dyn Observer,
 ) -> Result<(Measured, Summary)> {
+    let part = part_of(sc, opts.part.as_ref())?;
     let claim = claim_for_run(sc, out, opts.force, obs)?;
     let mut backend = open_backend(&opts.engine, obs)?;
     execute(
         sc,
         claim,
+        part,
         None,
         backend.as_mut(),
         opts.checkpoint_every,
         obs,
     )
+}
+
+/// The part a run computes: all of `[0, N)`, or a validated `[a, b)` in it.
+fn part_of(sc: &Scenario, part: Option<&Range<u64>>) -> Result<Range<u64>> {
+    let n = sc.ensemble.realizations;
+    match part {
+        None => Ok(0..n),
+        Some(r) if r.start < r.end && r.end <= n => Ok(r.clone()),
+        Some(r) => Err(Error::scenario(
+            "--range",
+            format!("{}:{}", r.start, r.end),
+            format!("A:B with 0 <= A < B <= N = {n} (the scenario's realizations)"),
+        )),
+    }
+}
+
+/// Realizations `[a, b)` of shard `index` of `count` (0-based, like
+/// `SLURM_ARRAY_TASK_ID`): the ensemble's blocks of `lattice.redraw_every`
+/// realizations split into `count` contiguous runs of whole blocks, as even
+/// as blocks allow. At most one shard per block.
+pub fn shard_range(sc: &Scenario, index: u64, count: u64) -> Result<Range<u64>> {
+    let n = sc.ensemble.realizations;
+    let block = sc.redraw_every();
+    let blocks = n.div_ceil(block);
+    if count == 0 || index >= count || count > blocks {
+        return Err(Error::scenario(
+            "--shard",
+            format!("{index}/{count}"),
+            format!(
+                "I/K with 0 <= I < K <= {blocks} (the ensemble has {blocks} blocks of {block} \
+                 realizations; a shard holds whole blocks)"
+            ),
+        ));
+    }
+    let at =
+        |i: u64| ((u128::from(i) * u128::from(blocks) / u128::from(count)) as u64 * block).min(n);
+    Ok(at(index)..at(index + 1))
 }
 
 /// [`run`] on a backend the caller opened.
@@ -119,8 +164,9 @@ pub fn run_on(
     backend: &mut dyn Backend,
     obs: &dyn Observer,
 ) -> Result<(Measured, Summary)> {
+    let part = part_of(sc, opts.part.as_ref())?;
     let claim = claim_for_run(sc, out, opts.force, obs)?;
-    execute(sc, claim, None, backend, opts.checkpoint_every, obs)
+    execute(sc, claim, part, None, backend, opts.checkpoint_every, obs)
 }
 
 /// The pre-flight of a fresh run: claims OUT and deals with a checkpoint an
@@ -194,6 +240,7 @@ pub fn resume(
     let (m, s) = execute(
         &sc,
         claim,
+        manifest.start..manifest.end,
         Some((acc, manifest.done)),
         backend.as_mut(),
         opts.checkpoint_every,
@@ -202,35 +249,45 @@ pub fn resume(
     Ok((sc, m, s))
 }
 
-/// Runs (or continues) the ensemble into a claimed OUT.
+/// Runs (or continues) the part `part` of the ensemble into a claimed OUT;
+/// `from` is a restored accumulator holding `[part.start, done)`.
 fn execute(
     sc: &Scenario,
     claim: Claim,
+    part: Range<u64>,
     from: Option<(Accumulator, u64)>,
     backend: &mut dyn Backend,
     every: Option<Duration>,
     obs: &dyn Observer,
 ) -> Result<(Measured, Summary)> {
     let ckpt = checkpoint_of(&claim);
-    let (acc, start) = from.unwrap_or_else(|| (Accumulator::new(sc, Grid::new(sc)), 0));
-    obs.begin(sc.ensemble.realizations);
-    obs.advance(start);
+    let (acc, start) = from.unwrap_or_else(|| (Accumulator::new(sc, Grid::new(sc)), part.start));
+    obs.begin(part.end - part.start);
+    obs.advance(start - part.start);
     let mut last = Instant::now();
-    let (stats, failure) = drive(sc, backend, obs, &acc, start, &mut |acc, done| {
-        if every.is_some_and(|e| last.elapsed() >= e) && done < sc.ensemble.realizations {
-            ckpt.save(sc, acc, done)?;
-            last = Instant::now();
-        }
-        Ok(())
-    });
+    let (stats, failure) = drive(
+        sc,
+        backend,
+        obs,
+        &acc,
+        part.clone(),
+        start,
+        &mut |acc, done| {
+            if every.is_some_and(|e| last.elapsed() >= e) && done < part.end {
+                ckpt.save(sc, acc, &part, done)?;
+                last = Instant::now();
+            }
+            Ok(())
+        },
+    );
     obs.end();
     let failure = match failure {
         // Nothing new and nothing before: there is nothing to write.
-        Some(e) if stats.done == 0 => return Err(e),
+        Some(e) if stats.done == part.start => return Err(e),
         Some(e) => {
             // Bring the checkpoint up to what is merged, so `resume` loses
             // nothing; if even that fails, say so but still write the result.
-            if let Err(ce) = ckpt.save(sc, &acc, stats.done) {
+            if let Err(ce) = ckpt.save(sc, &acc, &part, stats.done) {
                 obs.notice(Notice::Warning(format!(
                     "could not save the checkpoint {}: {ce}",
                     ckpt.dir().display()
@@ -240,6 +297,7 @@ fn execute(
         }
         None => None,
     };
+    let state = acc.to_bytes();
     let ensemble = acc.finish();
     let m = Measured {
         analysis: analyse(sc, &ensemble),
@@ -251,7 +309,8 @@ fn execute(
     let mut summary = summarize(sc, backend, &m);
     summary.error = failure.as_ref().map(ToString::to_string);
     summary.complete = failure.is_none();
-    summary.completed_ranges = vec![[0, m.stats.done]];
+    summary.completed_ranges = vec![[part.start, m.stats.done]];
+    summary.ensemble_crc32 = crc32fast::hash(&state);
     if !m.ensemble.flagged.is_empty() {
         obs.notice(Notice::Warning(format!(
             "{} realization(s) had no traceable path and were left out (see summary.json)",
@@ -269,6 +328,7 @@ fn execute(
                 analysis: &m.analysis,
                 summary: &summary,
                 overlays: &overlays,
+                state: &state,
             },
         )
     })?;
@@ -278,7 +338,7 @@ fn execute(
             Ok((m, summary))
         }
         Some(e) => Err(Error::Partial {
-            realizations: m.stats.done,
+            realizations: m.stats.done - part.start,
             out,
             source: Box::new(e),
         }),

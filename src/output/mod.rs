@@ -101,6 +101,8 @@ pub struct Summary {
     pub error: Option<String>,
     /// The realization ranges `[start, end)` the files hold.
     pub completed_ranges: Vec<[u64; 2]>,
+    /// CRC-32 of `ensemble.bin`, the raw integers `merge` combines.
+    pub ensemble_crc32: u32,
     /// Wall time of the ensemble (s).
     pub elapsed_s: f64,
     /// Throughput.
@@ -188,6 +190,8 @@ pub(crate) struct RunFiles<'a> {
     pub summary: &'a Summary,
     /// Paths drawn over the maps (e.g. the noise-free solution).
     pub overlays: &'a [Overlay],
+    /// The accumulator's integers ([`crate::ensemble::Accumulator::to_bytes`]).
+    pub state: &'a [u8],
 }
 
 /// Writes every file of a run into `dir` (a fresh directory).
@@ -198,6 +202,8 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
         .map_err(|e| Error::Runtime(format!("summary.json: {e}")))?;
     text(&dir.join("summary.json"), &(json + "\n"))?;
     text(&dir.join("scenario.toml"), &f.scenario.to_toml())?;
+    let bin = dir.join("ensemble.bin");
+    fs::write(&bin, f.state).map_err(|e| Error::io(&bin, e))?;
     npy(&dir.join("counts.npy"), &a.counts)?;
     npy(&dir.join("displacement.npy"), &a.displacement)?;
     npy(&dir.join("strain.npy"), &a.strain)?;

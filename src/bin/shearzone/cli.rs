@@ -38,6 +38,9 @@ pub enum Command {
     Run(RunArgs),
     /// Continue an interrupted run from its checkpoint and finish it.
     Resume(ResumeArgs),
+    /// Merge result folders of parts of one ensemble (shards, extensions)
+    /// into the result of the whole, byte-identical to a single run.
+    Merge(MergeArgs),
     /// The noise-free (continuum) zone of a scenario: exit, angles, path.
     Continuum(ContinuumArgs),
     /// Run one scenario per parameter value and measure the Snell ratio.
@@ -77,9 +80,35 @@ pub struct RunArgs {
     /// so that `shearzone resume` can continue after a crash.
     #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS as f64)]
     pub checkpoint_every: f64,
+    /// Compute only shard I of K (0-based, e.g. $SLURM_ARRAY_TASK_ID/K):
+    /// contiguous whole blocks of realizations; `merge` joins the shards.
+    #[arg(long, value_name = "I/K", conflicts_with = "range")]
+    pub shard: Option<String>,
+    /// Compute only realizations A..B (e.g. the missing part of a result to
+    /// extend with `merge`).
+    #[arg(long, value_name = "A:B")]
+    pub range: Option<String>,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,
+}
+
+/// Arguments of `shearzone merge`.
+#[derive(Debug, clap::Args)]
+pub struct MergeArgs {
+    /// Result folders of parts of one ensemble (shards, a result and its
+    /// extension, partial results).
+    #[arg(required = true, num_args = 1..)]
+    pub dirs: Vec<PathBuf>,
+    /// The merged result folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace an existing shearzone output folder.
+    #[arg(long)]
+    pub force: bool,
+    /// No notices.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// Arguments of `shearzone resume`.

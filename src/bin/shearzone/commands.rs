@@ -14,7 +14,7 @@ use shearzone::{Error, Result, Scenario};
 
 use crate::cli::{
     BenchArgs, BenchBackend, CalibrateArgs, ContinuumArgs, DevicesArgs, EngineArgs, FigureArgs,
-    FigureName, PresetAction, PresetsArgs, ResumeArgs, RunArgs, ScenarioArgs, SweepArgs,
+    FigureName, MergeArgs, PresetAction, PresetsArgs, ResumeArgs, RunArgs, ScenarioArgs, SweepArgs,
 };
 use crate::terminal::Terminal;
 
@@ -86,13 +86,42 @@ pub fn run(a: RunArgs) -> Result<()> {
     let out = a
         .out
         .unwrap_or_else(|| PathBuf::from("results").join(&sc.name));
+    let part = match (&a.shard, &a.range) {
+        (Some(s), _) => {
+            let (i, k) = parse_pair(s, '/', "--shard", "I/K with 0 <= I < K, e.g. 3/8")?;
+            Some(app::run::shard_range(&sc, i, k)?)
+        }
+        (None, Some(r)) => {
+            let (x, y) = parse_pair(r, ':', "--range", "A:B with A < B, e.g. 10000:20000")?;
+            Some(x..y)
+        }
+        (None, None) => None,
+    };
     let opts = RunOptions {
         engine: a.engine.spec(),
         force: a.force,
         checkpoint_every: every(a.checkpoint_every)?,
+        part,
     };
     let (_, s) = app::run(&sc, &out, &opts, &term)?;
     report_run(&sc, &s, &out)
+}
+
+/// `X<sep>Y` of two integers, for `--shard` and `--range`.
+fn parse_pair(s: &str, sep: char, flag: &str, allowed: &str) -> Result<(u64, u64)> {
+    let bad = || Error::scenario(flag, s, allowed);
+    let (x, y) = s.split_once(sep).ok_or_else(bad)?;
+    Ok((
+        x.trim().parse().map_err(|_| bad())?,
+        y.trim().parse().map_err(|_| bad())?,
+    ))
+}
+
+/// `shearzone merge`.
+pub fn merge(a: MergeArgs) -> Result<()> {
+    let term = Terminal::new(a.quiet);
+    let (sc, _, s) = app::merge::merge(&a.dirs, &a.out, a.force, &term)?;
+    report_run(&sc, &s, &a.out)
 }
 
 /// `--checkpoint-every SECONDS`; 0 saves only when interrupted.
@@ -119,6 +148,7 @@ pub fn resume(a: ResumeArgs) -> Result<()> {
         engine: a.engine.spec(),
         force: true,
         checkpoint_every: every(a.checkpoint_every)?,
+        part: None,
     };
     let (sc, _, s) = app::resume(&a.out, &opts, &term)?;
     report_run(&sc, &s, &a.out)

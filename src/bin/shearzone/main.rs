@@ -19,6 +19,7 @@ fn main() -> ExitCode {
     let outcome = match cli.command {
         Command::Run(a) => commands::run(a),
         Command::Resume(a) => commands::resume(a),
+        Command::Merge(a) => commands::merge(a),
         Command::Continuum(a) => commands::continuum(a),
         Command::Sweep(a) => commands::sweep(a),
         Command::Calibrate(a) => commands::calibrate(a),
