@@ -1,0 +1,163 @@
+//! Studies that split and merge: any split into shards, merged in any order,
+//! and any extension of a smaller result, give the bytes of the single run.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::scenario;
+use proptest::prelude::*;
+use shearzone::Scenario;
+use shearzone::app::merge::merge;
+use shearzone::app::run::shard_range;
+use shearzone::app::{RunOptions, run_on};
+use shearzone::backend::CpuBackend;
+use shearzone::observer::Silent;
+
+/// The files that must be byte-identical.
+const EXACT: [&str; 5] = [
+    "counts.npy",
+    "batch_counts.npy",
+    "exits.npy",
+    "exit_histogram.npy",
+    "ensemble.bin",
+];
+
+/// A quick scenario: a coarse homogeneous cell, blocks of 25 realizations.
+fn quick(n: u64) -> Scenario {
+    scenario(
+        "homogeneous",
+        &[
+            &format!("ensemble.realizations={n}"),
+            "ensemble.batches=4",
+            "lattice.redraw_every=25",
+            "lattice.spacing_cm=0.2",
+            "grid.cell_cm=0.2",
+            "cell.width_cm=3.0",
+            "cell.height_cm=2.0",
+        ],
+    )
+}
+
+fn run_part(sc: &Scenario, part: Option<std::ops::Range<u64>>, out: &Path) {
+    let mut cpu = CpuBackend::new(1).unwrap();
+    let opts = RunOptions {
+        part,
+        ..RunOptions::default()
+    };
+    run_on(sc, out, &opts, &mut cpu, &Silent).unwrap();
+}
+
+fn same(a: &Path, b: &Path) -> Result<(), TestCaseError> {
+    for f in EXACT {
+        prop_assert!(
+            std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    let strip = |p: &Path| {
+        let mut v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(p.join("summary.json")).unwrap()).unwrap();
+        for k in [
+            "elapsed_s",
+            "realizations_per_s",
+            "backend",
+            "backend_detail",
+            "backend_info",
+            "threads",
+        ] {
+            v.as_object_mut().unwrap().remove(k);
+        }
+        v
+    };
+    prop_assert_eq!(strip(a), strip(b));
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    /// K shards of N, merged in a shuffled order.
+    #[test]
+    fn shards_merge_to_the_single_run(n in 30u64..400, k in 1u64..6, seed in any::<u64>()) {
+        let tmp = tempfile::tempdir().unwrap();
+        let sc = quick(n);
+        let single = tmp.path().join("single");
+        run_part(&sc, None, &single);
+        let blocks = n.div_ceil(25);
+        let k = k.min(blocks);
+        let mut dirs: Vec<PathBuf> = Vec::new();
+        for i in 0..k {
+            let d = tmp.path().join(format!("shard-{i}"));
+            run_part(&sc, Some(shard_range(&sc, i, k).unwrap()), &d);
+            dirs.push(d);
+        }
+        // A deterministic shuffle from the case's seed.
+        let mut order: Vec<usize> = (0..dirs.len()).collect();
+        let mut s = seed | 1;
+        for i in (1..order.len()).rev() {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            order.swap(i, (s % (i as u64 + 1)) as usize);
+        }
+        let shuffled: Vec<PathBuf> = order.iter().map(|&i| dirs[i].clone()).collect();
+        let merged = tmp.path().join("merged");
+        merge(&shuffled, &merged, false, &Silent).unwrap();
+        same(&single, &merged)?;
+    }
+
+    /// A result of N1 < N extended by the range [N1, N) run at N, merged in
+    /// either order, equals the run of N.
+    #[test]
+    fn an_extended_result_equals_the_larger_run(n in 60u64..400, frac in 0.05f64..0.95, first in any::<bool>()) {
+        let tmp = tempfile::tempdir().unwrap();
+        let n1 = ((n as f64 * frac) as u64).max(1);
+        let small = tmp.path().join("small");
+        run_part(&quick(n1), None, &small);
+        let ext = tmp.path().join("ext");
+        run_part(&quick(n), Some(n1..n), &ext);
+        let single = tmp.path().join("single");
+        run_part(&quick(n), None, &single);
+        let dirs = if first { vec![small, ext] } else { vec![ext, small] };
+        let merged = tmp.path().join("merged");
+        merge(&dirs, &merged, false, &Silent).unwrap();
+        same(&single, &merged)?;
+    }
+}
+
+#[test]
+fn merge_refuses_other_scenarios_overlaps_and_gaps() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sc = quick(100);
+    let d = |name: &str| tmp.path().join(name);
+    run_part(&sc, Some(0..40), &d("a"));
+    run_part(&sc, Some(30..70), &d("b"));
+    run_part(&sc, Some(70..100), &d("c"));
+    let other = quick(100).derive(|s| s.ensemble.seed = 99).unwrap();
+    run_part(&other, Some(40..70), &d("seed99"));
+    let err = |dirs: &[&str]| {
+        let dirs: Vec<PathBuf> = dirs.iter().map(|n| d(n)).collect();
+        let e = merge(&dirs, &d("out"), false, &Silent).unwrap_err();
+        assert!(e.is_input_error(), "{e}");
+        assert!(!d("out").exists());
+        e.to_string()
+    };
+    let e = err(&["a", "c"]);
+    assert!(e.contains("[40, 70)"), "{e}");
+    let e = err(&["a", "b", "c"]);
+    assert!(e.contains("overlap on [30, 40)"), "{e}");
+    let e = err(&["a", "seed99", "c"]);
+    assert!(e.contains("ensemble.seed"), "{e}");
+    // A folder that is not a result.
+    std::fs::create_dir(d("plain")).unwrap();
+    let e = err(&["plain"]);
+    assert!(e.contains("not a shearzone result"), "{e}");
+    // A damaged ensemble.bin is caught by its checksum.
+    let bin = d("c").join("ensemble.bin");
+    let mut bytes = std::fs::read(&bin).unwrap();
+    bytes[40] ^= 1;
+    std::fs::write(&bin, bytes).unwrap();
+    let e = err(&["c"]);
+    assert!(e.contains("checksum"), "{e}");
+}
