@@ -376,12 +376,19 @@ fn validate(sc: &Scenario, opts: &SlurmOptions) -> Result<()> {
     let usage = |flag: &str, value: &dyn std::fmt::Display, why: &str| {
         Err(Error::Usage(format!("{flag} {value}: {why}")))
     };
-    let n = sc.ensemble.realizations;
-    if opts.shards == 0 || opts.shards > n {
+    // The rule of `run --shard I/K` (`run::shard_range`): whole blocks of
+    // `lattice.redraw_every` realizations, at most one shard per block.
+    let (n, block) = (sc.ensemble.realizations, sc.redraw_every());
+    let blocks = n.div_ceil(block);
+    if opts.shards == 0 || opts.shards > blocks {
         return usage(
             "--shards",
             &opts.shards,
-            &format!("the number of array tasks, 1 to the {n} realizations"),
+            &format!(
+                "the number of array tasks, 1 to {blocks}: a shard holds whole blocks of \
+                 lattice.redraw_every = {block} realizations, and the {n} realizations make \
+                 {blocks} blocks"
+            ),
         );
     }
     if opts.cpus_per_task == 0 {
@@ -531,8 +538,16 @@ mod tests {
     use super::*;
     use std::process::Command;
 
+    /// The homogeneous preset with N realizations in blocks of 10.
     fn sc(n: u64) -> Scenario {
-        Scenario::preset("homogeneous", &[format!("ensemble.realizations={n}")]).unwrap()
+        Scenario::preset(
+            "homogeneous",
+            &[
+                format!("ensemble.realizations={n}"),
+                "lattice.redraw_every=10".into(),
+            ],
+        )
+        .unwrap()
     }
 
     fn opts(k: u64) -> SlurmOptions {
@@ -590,6 +605,17 @@ mod tests {
                 run[0]
             );
             assert!(s.readme.contains(&format!("0..{}", k - 1)));
+        }
+    }
+
+    #[test]
+    fn the_shard_count_follows_the_rule_of_run_shard() {
+        // 995 realizations in blocks of 10: 100 blocks, the last one short.
+        let sc = sc(995);
+        for k in [1, 7, 99, 100, 101, 1000] {
+            let ours = scripts(&sc, Path::new("/data/study"), &opts(k)).is_ok();
+            let runs = (0..k).all(|i| crate::app::run::shard_range(&sc, i, k).is_ok());
+            assert_eq!(ours, runs, "K = {k}");
         }
     }
 
@@ -776,7 +802,7 @@ mod tests {
             assert!(e.to_string().contains(needle), "{needle}: {e}");
         };
         bad(&|o| o.shards = 0, "--shards");
-        bad(&|o| o.shards = 1001, "--shards");
+        bad(&|o| o.shards = 101, "--shards");
         bad(&|o| o.cpus_per_task = 0, "--cpus-per-task");
         bad(&|o| o.gpus_per_task = 2, "--gpus-per-task");
         bad(
