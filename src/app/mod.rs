@@ -87,8 +87,13 @@ pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Bac
     }
     #[cfg(feature = "gpu")]
     if let Some(a) = &spec.adapter {
-        crate::backend::gpu::adapter::check_filter(a)
-            .map_err(|e| Error::Usage(format!("--adapter: {e}")))?;
+        use crate::backend::gpu::{GpuError, adapter::check_filter};
+        check_filter(a).map_err(|e| match e {
+            GpuError::InvalidOption { value, allowed, .. } => {
+                Error::Usage(format!("--adapter {value}: {allowed}"))
+            }
+            other => Error::from(other),
+        })?;
     }
     match spec.choice {
         BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(spec.threads)?)),

@@ -429,6 +429,18 @@ fn validate(sc: &Scenario, opts: &SlurmOptions) -> Result<()> {
             "a non-empty name without control characters",
         );
     }
+    #[cfg(feature = "gpu")]
+    if let Some(a) = &opts.adapter
+        && let Err(crate::backend::gpu::GpuError::InvalidOption { allowed, .. }) =
+            crate::backend::gpu::adapter::check_filter(a)
+    {
+        return usage("--adapter", a, &allowed);
+    }
+    if !cfg!(feature = "gpu") && (opts.backend == BackendChoice::Gpu || opts.gpus_per_task > 0) {
+        return Err(Error::Usage(
+            "this build of shearzone has no GPU backend (rebuild with the `gpu` feature)".into(),
+        ));
+    }
     if let Some(p) = &opts.partition
         && (p.is_empty()
             || !p
@@ -826,6 +838,8 @@ mod tests {
             },
             "GPU backend only",
         );
+        #[cfg(feature = "gpu")]
+        bad(&|o| o.adapter = Some("pci:GPU-12".into()), "pci:BUSID");
         bad(&|o| o.partition = Some("a b".into()), "--partition");
         bad(
             &|o| o.partition = Some("x\n#SBATCH --foo".into()),
