@@ -161,3 +161,37 @@ fn merge_refuses_other_scenarios_overlaps_and_gaps() {
     let e = err(&["c"]);
     assert!(e.contains("checksum"), "{e}");
 }
+
+#[test]
+fn a_sweep_sharded_by_point_merges_to_the_single_sweep() {
+    use shearzone::app::sweep::{Gravity, SweepSpec, merge_sweeps, shard_points, sweep};
+    let tmp = tempfile::tempdir().unwrap();
+    let base = scenario("refraction", &["ensemble.realizations=60"]);
+    let spec = SweepSpec {
+        param: "layout.regions.0.phi_deg".into(),
+        values: vec![50.0, 60.0, 70.0],
+        gravity: Gravity::Both,
+        auto_geometry: true,
+    };
+    let mut cpu = CpuBackend::new(1).unwrap();
+    let full = tmp.path().join("full");
+    sweep(&base, &spec, None, &full, false, &mut cpu, &Silent).unwrap();
+    let mut dirs = Vec::new();
+    for i in [2, 0, 3, 1] {
+        let d = tmp.path().join(format!("part-{i}"));
+        let part = shard_points(spec.points(), i, 4).unwrap();
+        sweep(&base, &spec, Some(part), &d, false, &mut cpu, &Silent).unwrap();
+        dirs.push(d);
+    }
+    let merged = tmp.path().join("merged");
+    merge_sweeps(&dirs, &merged, false, &Silent).unwrap();
+    for f in ["sweep.csv", "sweep.json", "sweep_part.json"] {
+        assert_eq!(
+            std::fs::read(full.join(f)).unwrap(),
+            std::fs::read(merged.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    let e = merge_sweeps(&dirs[..3], &tmp.path().join("gap"), false, &Silent).unwrap_err();
+    assert!(e.to_string().contains("missing"), "{e}");
+}

@@ -70,6 +70,13 @@ pub struct SweepRow {
     pub width_cm: f64,
 }
 
+impl SweepSpec {
+    /// Points of the sweep: values × pressure laws.
+    pub fn points(&self) -> usize {
+        self.values.len() * if self.gravity == Gravity::Both { 2 } else { 1 }
+    }
+}
+
 /// What to sweep.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SweepSpec {
@@ -192,17 +199,20 @@ pub fn run_sweep(
     backend: &mut dyn Backend,
     obs: &dyn Observer,
 ) -> Result<Vec<SweepRow>> {
-    run_sweep_from(base, spec, backend, obs, Vec::new(), &mut |_| Ok(()))
+    let all = 0..spec.points();
+    run_sweep_from(base, spec, backend, obs, all, Vec::new(), &mut |_| Ok(()))
 }
 
-/// [`run_sweep`] continuing after the points in `done` (the first
-/// `done.len()` points, in order); `after_point` sees all rows so far after
-/// each new point (to save a checkpoint).
+/// [`run_sweep`] of the points `part` (indices into the sweep's points, in
+/// order: all values with gravity, then all without), continuing after the
+/// points in `done` (the first `done.len()` points of `part`); `after_point`
+/// sees all rows so far after each new point (to save a checkpoint).
 pub fn run_sweep_from(
     base: &Scenario,
     spec: &SweepSpec,
     backend: &mut dyn Backend,
     obs: &dyn Observer,
+    part: std::ops::Range<usize>,
     done: Vec<SweepRow>,
     after_point: &mut dyn FnMut(&[SweepRow]) -> Result<()>,
 ) -> Result<Vec<SweepRow>> {
@@ -219,6 +229,15 @@ pub fn run_sweep_from(
             points.push((v, g, sc, y_t));
         }
     }
+    if part.start > part.end || part.end > points.len() {
+        return Err(Error::Usage(format!(
+            "sweep points {}..{} of a sweep of {}",
+            part.start,
+            part.end,
+            points.len()
+        )));
+    }
+    let points: Vec<_> = points.drain(part).collect();
     if done.len() > points.len()
         || done
             .iter()
@@ -278,14 +297,19 @@ fn crossing_name(c: Option<Crossing>) -> String {
 
 /// Writes `sweep.csv`, `sweep.json` and `snell.png` into the claimed folder
 /// (atomically); returns where they went.
-pub fn write_sweep(
+fn write_sweep(
     claim: Claim,
     obs: &dyn Observer,
     spec: &SweepSpec,
     friction_ratio: Option<f64>,
     rows: &[SweepRow],
+    record: &SweepPart,
 ) -> Result<std::path::PathBuf> {
     claim.commit(obs, |tmp| {
+        let p = tmp.join("sweep_part.json");
+        let text = serde_json::to_string_pretty(record)
+            .map_err(|e| Error::Runtime(format!("sweep_part.json: {e}")))?;
+        std::fs::write(&p, text + "\n").map_err(|e| Error::io(&p, e))?;
         let mut csv = String::from(
             "value,gravity,ratio,stderr,alpha_deg,beta_deg,top_center_cm,top_width_cm,crossing,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm\n",
         );
@@ -345,7 +369,127 @@ struct SweepCheckpoint {
     version: String,
     scenario_toml: String,
     spec: SweepSpec,
+    part: [usize; 2],
     rows: Vec<SweepRow>,
+}
+
+/// `sweep_part.json` in every sweep folder: which sweep, and which of its
+/// points the folder holds, so that shards of a sweep merge exactly.
+#[derive(Debug, PartialEq, Serialize, Deserialize)]
+struct SweepPart {
+    format: u32,
+    version: String,
+    scenario_toml: String,
+    spec: SweepSpec,
+    /// The points `[a, b)` of the sweep this folder holds.
+    part: [usize; 2],
+    /// Points of the whole sweep.
+    points: usize,
+}
+
+/// Points `[a, b)` of shard `index` of `count` of a sweep of `points` points.
+pub fn shard_points(points: usize, index: u64, count: u64) -> Result<std::ops::Range<usize>> {
+    if count == 0 || index >= count || count > points as u64 {
+        return Err(Error::scenario(
+            "--shard",
+            format!("{index}/{count}"),
+            format!("I/K with 0 <= I < K <= {points} (the sweep's points)"),
+        ));
+    }
+    let at = |i: u64| (i as usize * points) / count as usize;
+    Ok(at(index)..at(index + 1))
+}
+
+/// Merges sweep folders that hold parts of one sweep into `out`, whose
+/// `sweep.csv` and `sweep.json` equal the single sweep's. Refuses parts of
+/// another sweep or version, overlaps and gaps.
+pub fn merge_sweeps(
+    dirs: &[std::path::PathBuf],
+    out: &std::path::Path,
+    force: bool,
+    obs: &dyn Observer,
+) -> Result<(SweepSpec, Vec<SweepRow>, std::path::PathBuf)> {
+    let refuse =
+        |d: &std::path::Path, why: String| Error::Usage(format!("merge: {}: {why}", d.display()));
+    let mut parts = Vec::new();
+    for d in dirs {
+        let p = d.join("sweep_part.json");
+        let rec: SweepPart = serde_json::from_slice(
+            &std::fs::read(&p).map_err(|e| refuse(d, format!("sweep_part.json: {e}")))?,
+        )
+        .map_err(|e| refuse(d, format!("sweep_part.json: {e}")))?;
+        if rec.version != env!("CARGO_PKG_VERSION") {
+            return Err(refuse(d, format!("written by shearzone {}", rec.version)));
+        }
+        let json: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(d.join("sweep.json"))
+                .map_err(|e| refuse(d, format!("sweep.json: {e}")))?,
+        )
+        .map_err(|e| refuse(d, format!("sweep.json: {e}")))?;
+        let rows: Vec<SweepRow> = serde_json::from_value(json["rows"].clone())
+            .map_err(|e| refuse(d, format!("sweep.json rows: {e}")))?;
+        if rows.len() != rec.part[1] - rec.part[0] {
+            return Err(refuse(
+                d,
+                "sweep.json holds another number of points".into(),
+            ));
+        }
+        parts.push((d.clone(), rec, rows));
+    }
+    for (d, rec, _) in &parts[1..] {
+        if rec.scenario_toml != parts[0].1.scenario_toml || rec.spec != parts[0].1.spec {
+            return Err(refuse(
+                d,
+                format!(
+                    "a different sweep than {} (scenario or swept values)",
+                    parts[0].0.display()
+                ),
+            ));
+        }
+    }
+    parts.sort_by_key(|p| p.1.part[0]);
+    let first = &parts[0].1;
+    let mut at = 0;
+    let mut rows = Vec::new();
+    for (d, rec, r) in &parts {
+        if rec.part[0] < at {
+            return Err(refuse(
+                d,
+                format!(
+                    "its points {}..{} overlap another part",
+                    rec.part[0], rec.part[1]
+                ),
+            ));
+        }
+        if rec.part[0] > at {
+            return Err(Error::Usage(format!(
+                "merge: sweep points {at}..{} of {} are missing",
+                rec.part[0], first.points
+            )));
+        }
+        at = rec.part[1];
+        rows.extend(r.iter().cloned());
+    }
+    if at < first.points {
+        return Err(Error::Usage(format!(
+            "merge: sweep points {at}..{} of {} are missing",
+            first.points, first.points
+        )));
+    }
+    let base = Scenario::from_toml(&first.scenario_toml, Some("sweep_part.json"), &[])?;
+    let spec = first.spec.clone();
+    let claim = Claim::acquire(out, force, OutputKind::Sweep, 16 << 20, obs)?;
+    let record = SweepPart {
+        format: SWEEP_CHECKPOINT_FORMAT,
+        version: env!("CARGO_PKG_VERSION").into(),
+        scenario_toml: first.scenario_toml.clone(),
+        spec: spec.clone(),
+        part: [0, first.points],
+        points: first.points,
+    };
+    let ratio = crate::refraction::friction_ratio(&base);
+    let dir = write_sweep(claim, obs, &spec, ratio, &rows, &record)?;
+    Ok((spec, rows, dir))
 }
 
 fn checkpoint_file(claim: &Claim) -> std::path::PathBuf {
@@ -388,7 +532,8 @@ pub fn has_checkpoint(out: &std::path::Path) -> bool {
         .is_file()
 }
 
-/// `shearzone sweep` into `out`: pre-flight, every point, the files. When
+/// `shearzone sweep` into `out`: pre-flight, every point of `part` (a
+/// shard of the points; `None` for all), the files. When
 /// an interrupted run of the same sweep (same scenario, parameter, values and
 /// pressure laws) left a checkpoint, its finished points are kept and the
 /// sweep continues after them; a checkpoint of anything else is refused
@@ -398,11 +543,13 @@ pub fn has_checkpoint(out: &std::path::Path) -> bool {
 pub fn sweep(
     base: &Scenario,
     spec: &SweepSpec,
+    part: Option<std::ops::Range<usize>>,
     out: &std::path::Path,
     force: bool,
     backend: &mut dyn Backend,
     obs: &dyn Observer,
 ) -> Result<(Vec<SweepRow>, std::path::PathBuf)> {
+    let part = part.unwrap_or(0..spec.points());
     let claim = Claim::acquire(out, force, OutputKind::Sweep, 16 << 20, obs)?;
     let path = checkpoint_file(&claim);
     let toml = base.to_toml();
@@ -424,7 +571,8 @@ pub fn sweep(
             if cp.format == SWEEP_CHECKPOINT_FORMAT
                 && cp.version == env!("CARGO_PKG_VERSION")
                 && cp.scenario_toml == toml
-                && cp.spec == *spec =>
+                && cp.spec == *spec
+                && cp.part == [part.start, part.end] =>
         {
             obs.notice(Notice::Info(format!(
                 "resuming the interrupted sweep: {} point(s) already done",
@@ -436,8 +584,8 @@ pub fn sweep(
         None if claim.sibling("partial").exists() => stale("an interrupted run")?,
         None => Vec::new(),
     };
-    let points = spec.values.len() * if spec.gravity == Gravity::Both { 2 } else { 1 };
-    let rows = match run_sweep_from(base, spec, backend, obs, done, &mut |rows| {
+    let points = part.end - part.start;
+    let rows = match run_sweep_from(base, spec, backend, obs, part.clone(), done, &mut |rows| {
         save_checkpoint(
             &path,
             &SweepCheckpoint {
@@ -445,6 +593,7 @@ pub fn sweep(
                 version: env!("CARGO_PKG_VERSION").into(),
                 scenario_toml: toml.clone(),
                 spec: spec.clone(),
+                part: [part.start, part.end],
                 rows: rows.to_vec(),
             },
         )
@@ -465,7 +614,15 @@ pub fn sweep(
         }
     };
     let ratio = crate::refraction::friction_ratio(base);
-    let dir = write_sweep(claim, obs, spec, ratio, &rows)?;
+    let record = SweepPart {
+        format: SWEEP_CHECKPOINT_FORMAT,
+        version: env!("CARGO_PKG_VERSION").into(),
+        scenario_toml: toml.clone(),
+        spec: spec.clone(),
+        part: [part.start, part.end],
+        points: spec.points(),
+    };
+    let dir = write_sweep(claim, obs, spec, ratio, &rows, &record)?;
     crate::checkpoint::Checkpoint::at(crate::output::claim::sibling_of(&dir, "partial"))
         .remove()?;
     Ok((rows, dir))
@@ -497,6 +654,7 @@ pub fn resume_sweep(
         )));
     }
     let base = Scenario::from_toml(&cp.scenario_toml, Some("sweep checkpoint"), &[])?;
-    let (rows, dir) = sweep(&base, &cp.spec, out, false, backend, obs)?;
+    let part = cp.part[0]..cp.part[1];
+    let (rows, dir) = sweep(&base, &cp.spec, Some(part), out, false, backend, obs)?;
     Ok((cp.spec, rows, dir))
 }

@@ -157,6 +157,10 @@ pub struct SweepArgs {
     /// Realizations per point (overrides ensemble.realizations).
     #[arg(long)]
     pub realizations: Option<u64>,
+    /// Compute only shard I of K of the sweep's points (0-based); `merge`
+    /// joins the shards.
+    #[arg(long, value_name = "I/K")]
+    pub shard: Option<String>,
     /// Output directory (default: results/sweep-NAME, NAME = the scenario name).
     #[arg(long)]
     pub out: Option<PathBuf>,

@@ -117,9 +117,16 @@ fn parse_pair(s: &str, sep: char, flag: &str, allowed: &str) -> Result<(u64, u64
     ))
 }
 
-/// `shearzone merge`.
+/// `shearzone merge`: runs, or sweeps (when the first folder is a sweep).
 pub fn merge(a: MergeArgs) -> Result<()> {
     let term = Terminal::new(a.quiet);
+    if a.dirs
+        .first()
+        .is_some_and(|d| d.join("sweep_part.json").is_file())
+    {
+        let (spec, rows, out) = app::sweep::merge_sweeps(&a.dirs, &a.out, a.force, &term)?;
+        return report_sweep(&spec, &rows, &out);
+    }
     let (sc, _, s) = app::merge::merge(&a.dirs, &a.out, a.force, &term)?;
     report_run(&sc, &s, &a.out)
 }
@@ -212,7 +219,14 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         .out
         .unwrap_or_else(|| PathBuf::from("results").join(format!("sweep-{}", sc.name)));
     let mut backend = open(&a.engine, &term)?;
-    let (rows, out) = app::sweep::sweep(&sc, &spec, &out, a.force, backend.as_mut(), &term)?;
+    let part = match &a.shard {
+        Some(s) => {
+            let (i, k) = parse_pair(s, '/', "--shard", "I/K with 0 <= I < K, e.g. 1/4")?;
+            Some(app::sweep::shard_points(spec.points(), i, k)?)
+        }
+        None => None,
+    };
+    let (rows, out) = app::sweep::sweep(&sc, &spec, part, &out, a.force, backend.as_mut(), &term)?;
     report_sweep(&spec, &rows, &out)
 }
 
