@@ -306,6 +306,25 @@ impl Accumulator {
         Ok(fresh)
     }
 
+    /// An empty accumulator of the same shape (a private one for a unit of
+    /// work that must be added whole or not at all).
+    pub fn empty_like(&self) -> Accumulator {
+        let g = self.inner.lock().expect("accumulator lock");
+        Accumulator {
+            grid: self.grid,
+            realizations: self.realizations,
+            batches: self.batches,
+            block: self.block,
+            inner: Mutex::new(Inner {
+                diff: vec![0; g.diff.len()],
+                moments: vec![Moments::default(); g.moments.len()],
+                exits: g.exits.as_ref().map(|e| vec![f32::NAN; e.len()]),
+                hist: vec![0; g.hist.len()],
+                flagged: Vec::new(),
+            }),
+        }
+    }
+
     /// Adds everything `other` holds (another part of the same ensemble, of
     /// the same or a smaller N) to this accumulator: integer sums, so the
     /// order of absorbing never matters. Refuses another grid, batch count

@@ -561,3 +561,88 @@ fn gpu_run_writes_the_same_bytes_as_the_cpu_run() {
     assert_eq!(s["backend"], "gpu");
     assert!(s["backend_info"]["adapter"]["name"].is_string());
 }
+
+/// Every device of the machine side by side: on a machine with Mesa, the
+/// Vulkan and GL llvmpipe adapters are two devices, plus the CPU backend as
+/// a third worker. The result equals the CPU run byte for byte and
+/// summary.json says how many realizations each device did.
+#[test]
+fn several_devices_deal_the_work_and_give_the_same_bytes() {
+    let list = Command::new(env!("CARGO_BIN_EXE_shearzone"))
+        .args(["devices", "--json"])
+        .env_remove("WGPU_BACKEND")
+        .output()
+        .unwrap();
+    let adapters: serde_json::Value = serde_json::from_slice(&list.stdout).unwrap_or_default();
+    let n = adapters.as_array().map_or(0, Vec::len);
+    if n < 2 {
+        assert!(
+            std::env::var_os("SHEARZONE_REQUIRE_GPU").is_none_or(|v| v != "1"),
+            "SHEARZONE_REQUIRE_GPU=1 but only {n} adapter(s) with WGPU_BACKEND unset \
+             (Mesa gives llvmpipe through Vulkan and GL)"
+        );
+        eprintln!("skipping: fewer than two GPU adapters");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let scenario = [
+        "--preset",
+        "homogeneous",
+        "--set",
+        "lattice.kind=\"square8\"",
+        "--set",
+        "lattice.spacing_cm=0.1",
+        "--set",
+        "lattice.redraw_every=50",
+        "--realizations",
+        "1500",
+    ];
+    let run = |out: &Path, extra: &[&str]| {
+        let mut args = vec!["run", "--quiet", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(&scenario);
+        args.extend_from_slice(extra);
+        let o = Command::new(env!("CARGO_BIN_EXE_shearzone"))
+            .args(&args)
+            .env_remove("WGPU_BACKEND")
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let cpu = tmp.path().join("cpu");
+    run(&cpu, &["--backend", "cpu"]);
+    let multi = tmp.path().join("multi");
+    run(&multi, &["--device", "0,1,cpu"]);
+    for f in [
+        "counts.npy",
+        "batch_counts.npy",
+        "exits.npy",
+        "exit_histogram.npy",
+    ] {
+        assert_eq!(
+            std::fs::read(cpu.join(f)).unwrap(),
+            std::fs::read(multi.join(f)).unwrap(),
+            "{f} differs between the CPU run and the three-device run"
+        );
+    }
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(multi.join("summary.json")).unwrap()).unwrap();
+    let devices = s["backend_info"]["devices"].as_array().unwrap();
+    assert_eq!(devices.len(), 3);
+    let total: u64 = devices
+        .iter()
+        .map(|d| d["realizations"].as_u64().unwrap())
+        .sum();
+    assert_eq!(total, 1500);
+    // --device with the CPU backend is refused.
+    let o = shearzone(&[
+        "run",
+        "--quiet",
+        "--backend",
+        "cpu",
+        "--device",
+        "cpu",
+        "--out",
+        tmp.path().join("x").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+}

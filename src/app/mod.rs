@@ -51,6 +51,49 @@ pub struct EngineSpec {
     pub adapter: Option<String>,
     /// GPU: generate the bond weights in the kernel instead of uploading them.
     pub device_weights: bool,
+    /// Several devices side by side (`--device`): work is dealt to all of
+    /// them ([`crate::backend::MultiBackend`]); `None` for one backend.
+    pub devices: Option<Vec<Device>>,
+}
+
+/// One entry of `--device LIST`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Device {
+    /// Adapter number N of `shearzone devices`.
+    Adapter(usize),
+    /// Every hardware GPU adapter.
+    AllHardware,
+    /// The CPU backend, as one more worker.
+    Cpu,
+}
+
+/// Parses `--device LIST`: comma-separated adapter numbers (as `shearzone
+/// devices` lists them), `all` (every hardware adapter) and `cpu`.
+pub fn parse_devices(list: &str) -> Result<Vec<Device>> {
+    let bad = |item: &str| {
+        Error::scenario(
+            "--device",
+            item,
+            "a comma-separated list of adapter numbers from `shearzone devices`, `all` \
+             (every hardware GPU) and `cpu`, e.g. 0,1,cpu",
+        )
+    };
+    let mut out = Vec::new();
+    for item in list.split(',').map(str::trim) {
+        let d = match item {
+            "all" => Device::AllHardware,
+            "cpu" => Device::Cpu,
+            n => Device::Adapter(n.parse().map_err(|_| bad(item))?),
+        };
+        if out.contains(&d) {
+            return Err(bad(item));
+        }
+        out.push(d);
+    }
+    if out.is_empty() {
+        return Err(bad(list));
+    }
+    Ok(out)
 }
 
 /// Opens the backend the user asked for. `gpu` fails with a clear error when
@@ -82,6 +125,16 @@ pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Bac
             ));
         }
     }
+    if let Some(devices) = &spec.devices {
+        if spec.choice == BackendChoice::Cpu {
+            return Err(Error::Usage(
+                "--device applies to the GPU backend (use --backend gpu or auto, and add \
+                 `cpu` to the list to use the CPU too)"
+                    .into(),
+            ));
+        }
+        return open_devices(spec, devices, obs);
+    }
     match spec.choice {
         BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(spec.threads)?)),
         BackendChoice::Gpu => open_gpu(spec),
@@ -110,6 +163,67 @@ pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Bac
             }
         }
     }
+}
+
+/// Opens every device of `--device` as one [`crate::backend::MultiBackend`].
+fn open_devices(
+    spec: &EngineSpec,
+    devices: &[Device],
+    obs: &dyn Observer,
+) -> Result<Box<dyn Backend>> {
+    let mut backends: Vec<(String, Box<dyn Backend>)> = Vec::new();
+    for d in devices {
+        match d {
+            Device::Cpu => backends.push(("cpu".into(), Box::new(CpuBackend::new(spec.threads)?))),
+            Device::Adapter(i) => {
+                let one = EngineSpec {
+                    adapter: Some(format!("#{i}")),
+                    devices: None,
+                    choice: BackendChoice::Gpu,
+                    ..spec.clone()
+                };
+                backends.push((format!("#{i}"), open_gpu(&one)?));
+            }
+            Device::AllHardware => {
+                let hardware = hardware_adapters();
+                if hardware.is_empty() {
+                    return Err(Error::Usage(
+                        "--device all: no hardware GPU adapter found (see `shearzone \
+                         devices`; name software adapters by number)"
+                            .into(),
+                    ));
+                }
+                for i in hardware {
+                    let one = EngineSpec {
+                        adapter: Some(format!("#{i}")),
+                        devices: None,
+                        choice: BackendChoice::Gpu,
+                        ..spec.clone()
+                    };
+                    backends.push((format!("#{i}"), open_gpu(&one)?));
+                }
+            }
+        }
+    }
+    let multi = crate::backend::MultiBackend::new(backends)?;
+    obs.notice(Notice::Info(format!("devices: {}", multi.describe())));
+    Ok(Box::new(multi))
+}
+
+/// Numbers of the hardware adapters in `shearzone devices`.
+#[cfg(feature = "gpu")]
+fn hardware_adapters() -> Vec<usize> {
+    crate::backend::gpu::list_adapters()
+        .iter()
+        .enumerate()
+        .filter(|(_, a)| a.hardware)
+        .map(|(i, _)| i)
+        .collect()
+}
+
+#[cfg(not(feature = "gpu"))]
+fn hardware_adapters() -> Vec<usize> {
+    Vec::new()
 }
 
 /// Whether `auto` should try the GPU: an adapter was named, or a hardware

@@ -6,6 +6,7 @@
 pub mod cpu;
 #[cfg(feature = "gpu")]
 pub mod gpu;
+pub mod multi;
 
 use std::ops::Range;
 
@@ -18,6 +19,7 @@ use crate::raster::Crossings;
 pub use cpu::CpuBackend;
 #[cfg(feature = "gpu")]
 pub use gpu::{GpuBackend, GpuOptions, MemoryVariant};
+pub use multi::MultiBackend;
 
 /// One lattice's work: the graph, its crossing table and the medium.
 #[derive(Clone, Copy, Debug)]
@@ -30,8 +32,9 @@ pub struct Job<'a> {
     pub medium: &'a Medium,
 }
 
-/// An ensemble solver.
-pub trait Backend {
+/// An ensemble solver. `Send`, so that several devices can work side by
+/// side ([`MultiBackend`]).
+pub trait Backend: Send {
     /// Human-readable description (e.g. `cpu (2 threads)`).
     fn describe(&self) -> String;
 

@@ -195,6 +195,16 @@ fn choose(
             format!("available: {}", seen())
         }
     };
+    // `#N`: the N-th adapter in discovery order, as `shearzone devices`
+    // numbers them (two adapters may share a name: llvmpipe via Vulkan and GL).
+    if let Some(n) = filter.and_then(|f| f.strip_prefix('#')) {
+        return match n.parse::<usize>() {
+            Ok(i) if i < all.len() => Ok(i),
+            _ => Err(GpuError::NoAdapter {
+                reason: format!("no adapter #{n}; {}", seen()),
+            }),
+        };
+    }
     let candidates: Vec<usize> = match filter {
         Some(text) => {
             let needle = text.to_lowercase();

@@ -266,9 +266,15 @@ pub struct EngineArgs {
     /// Backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
-    /// GPU adapter whose name contains this text (e.g. llvmpipe).
-    #[arg(long)]
+    /// GPU adapter whose name contains this text (e.g. llvmpipe), or `#N`
+    /// for adapter N of `shearzone devices`.
+    #[arg(long, conflicts_with = "device")]
     pub adapter: Option<String>,
+    /// Several devices side by side, work dealt dynamically: adapter numbers
+    /// from `shearzone devices`, `all` (every hardware GPU), `cpu` (the CPU
+    /// backend as one more worker), e.g. --device 0,1,cpu.
+    #[arg(long, value_name = "LIST")]
+    pub device: Option<String>,
     /// Host threads (default: all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -283,13 +289,18 @@ pub struct EngineArgs {
 
 impl EngineArgs {
     /// The backend these flags ask for.
-    pub fn spec(&self) -> EngineSpec {
-        EngineSpec {
+    pub fn spec(&self) -> shearzone::Result<EngineSpec> {
+        Ok(EngineSpec {
             choice: self.backend.into(),
             threads: self.threads,
             adapter: self.adapter.clone(),
             device_weights: self.device_weights,
-        }
+            devices: self
+                .device
+                .as_deref()
+                .map(shearzone::app::parse_devices)
+                .transpose()?,
+        })
     }
 }
 

@@ -62,7 +62,7 @@ fn json<T: serde::Serialize>(value: &T) -> Result<String> {
 }
 
 fn open(engine: &EngineArgs, term: &Terminal) -> Result<Box<dyn Backend>> {
-    app::open_backend(&engine.spec(), term)
+    app::open_backend(&engine.spec()?, term)
 }
 
 /// `shearzone run`.
@@ -98,7 +98,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         (None, None) => None,
     };
     let opts = RunOptions {
-        engine: a.engine.spec(),
+        engine: a.engine.spec()?,
         force: a.force,
         checkpoint_every: every(a.checkpoint_every)?,
         part,
@@ -152,7 +152,7 @@ pub fn resume(a: ResumeArgs) -> Result<()> {
         return report_sweep(&spec, &rows, &out);
     }
     let opts = RunOptions {
-        engine: a.engine.spec(),
+        engine: a.engine.spec()?,
         force: true,
         checkpoint_every: every(a.checkpoint_every)?,
         part: None,
@@ -309,9 +309,9 @@ pub fn devices(a: DevicesArgs) -> Result<()> {
     } else if list.is_empty() {
         say!("no GPU adapters found (is a Vulkan driver installed?)");
     } else {
-        for a in &list {
+        for (i, a) in list.iter().enumerate() {
             let l = &a.limits;
-            say!("{}", a.short());
+            say!("#{i} {}", a.short());
             say!(
                 "    workgroup storage {} B, storage binding {} MiB, max buffer {} MiB, \
                  {} invocations/workgroup, {} workgroups/dim, timestamps {}",
@@ -411,6 +411,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                     threads: t,
                     adapter: a.adapter.clone(),
                     device_weights: a.device_weights,
+                    devices: None,
                 };
                 let mut be = app::open_backend(&spec, &quiet)?;
                 let r = shearzone::bench::bench(label, sc, be.as_mut(), a.realizations)?;

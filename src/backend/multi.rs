@@ -1,0 +1,247 @@
+//! Multi: every device of a workstation as one backend. The realizations of
+//! each call are cut into work units (whole blocks of `lattice.redraw_every`
+//! realizations, never straddling a batch) and dealt out dynamically, one
+//! thread per device: a fast GPU takes more units than a slow one or the CPU.
+//!
+//! A unit is atomic: it is solved into a private accumulator and added to
+//! the run's only when it completed, so when a device fails (a lost GPU) its
+//! unfinished unit goes back to the queue and another device solves it, with
+//! a notice in `details()`; the failed device takes no more work. Because all
+//! accumulators are integer sums, the result is byte-identical to a
+//! single-device run whatever the dealing. Only when every device has failed
+//! does a call fail.
+
+use std::collections::VecDeque;
+use std::ops::Range;
+use std::sync::Mutex;
+
+use super::{Backend, Job};
+use crate::ensemble::Accumulator;
+use crate::error::{Error, Result};
+
+/// One device's worker.
+struct Worker {
+    label: String,
+    backend: Box<dyn Backend>,
+    realizations: u64,
+    lost: Option<String>,
+}
+
+/// Several backends dealt work units dynamically.
+pub struct MultiBackend {
+    workers: Vec<Worker>,
+}
+
+impl MultiBackend {
+    /// Backends with the labels they report under (e.g. `#0 NVIDIA H100`,
+    /// `cpu`). At least one.
+    pub fn new(backends: Vec<(String, Box<dyn Backend>)>) -> Result<Self> {
+        if backends.is_empty() {
+            return Err(Error::Usage("--device: no device given".into()));
+        }
+        Ok(Self {
+            workers: backends
+                .into_iter()
+                .map(|(label, backend)| Worker {
+                    label,
+                    backend,
+                    realizations: 0,
+                    lost: None,
+                })
+                .collect(),
+        })
+    }
+
+    /// Realizations each device solved so far, with its label.
+    pub fn realizations_per_device(&self) -> Vec<(String, u64)> {
+        self.workers
+            .iter()
+            .map(|w| (w.label.clone(), w.realizations))
+            .collect()
+    }
+}
+
+impl Backend for MultiBackend {
+    fn describe(&self) -> String {
+        let names: Vec<String> = self.workers.iter().map(|w| w.backend.describe()).collect();
+        format!("{} devices: {}", self.workers.len(), names.join(" + "))
+    }
+
+    fn name(&self) -> &'static str {
+        "multi"
+    }
+
+    fn threads(&self) -> usize {
+        self.workers.iter().map(|w| w.backend.threads()).sum()
+    }
+
+    fn details(&self) -> serde_json::Value {
+        serde_json::json!({
+            "devices": self.workers.iter().map(|w| serde_json::json!({
+                "device": w.label,
+                "backend": w.backend.describe(),
+                "realizations": w.realizations,
+                "lost": w.lost,
+                "details": w.backend.details(),
+            })).collect::<Vec<_>>(),
+        })
+    }
+
+    fn reset_timings(&mut self) {
+        for w in &mut self.workers {
+            w.backend.reset_timings();
+        }
+    }
+
+    fn run(
+        &mut self,
+        job: Job<'_>,
+        range: Range<u64>,
+        acc: &Accumulator,
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
+        let units: VecDeque<Range<u64>> = acc.chunks(range, u64::MAX).collect();
+        let queue = Mutex::new(units);
+        let last_error: Mutex<Option<Error>> = Mutex::new(None);
+        std::thread::scope(|s| {
+            for w in self.workers.iter_mut().filter(|w| w.lost.is_none()) {
+                let (queue, last_error) = (&queue, &last_error);
+                s.spawn(move || {
+                    loop {
+                        let Some(unit) = queue.lock().expect("queue").pop_front() else {
+                            break;
+                        };
+                        let own = acc.empty_like();
+                        match w.backend.run(job, unit.clone(), &own, &|_| {}) {
+                            Ok(()) => {
+                                acc.absorb(&own).expect("same shape by construction");
+                                w.realizations += unit.end - unit.start;
+                                progress(unit.end - unit.start);
+                            }
+                            Err(e) => {
+                                // Give the unit back; this device takes no more.
+                                queue.lock().expect("queue").push_front(unit);
+                                w.lost = Some(e.to_string());
+                                *last_error.lock().expect("error") = Some(e);
+                                break;
+                            }
+                        }
+                    }
+                });
+            }
+        });
+        let left = queue.into_inner().expect("queue");
+        if left.is_empty() {
+            return Ok(());
+        }
+        // Every device has failed and work is left.
+        Err(last_error
+            .into_inner()
+            .expect("error")
+            .unwrap_or_else(|| Error::Runtime("no device left to run on".into())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::CpuBackend;
+    use crate::medium::Medium;
+    use crate::raster::Grid;
+    use crate::scenario::Scenario;
+
+    /// The CPU backend, failing from its `fail_after`-th unit on.
+    struct Flaky {
+        cpu: CpuBackend,
+        calls: usize,
+        fail_after: usize,
+    }
+
+    impl Backend for Flaky {
+        fn describe(&self) -> String {
+            "flaky".into()
+        }
+        fn name(&self) -> &'static str {
+            "flaky"
+        }
+        fn threads(&self) -> usize {
+            1
+        }
+        fn run(
+            &mut self,
+            job: Job<'_>,
+            range: Range<u64>,
+            acc: &Accumulator,
+            p: &(dyn Fn(u64) + Sync),
+        ) -> Result<()> {
+            self.calls += 1;
+            if self.calls > self.fail_after {
+                // Merge half of the unit first: a real device may fail part way.
+                let half = range.start..(range.start + range.end) / 2;
+                self.cpu.run(job, half, acc, p)?;
+                return Err(Error::Runtime("device lost (injected)".into()));
+            }
+            self.cpu.run(job, range, acc, p)
+        }
+    }
+
+    fn run_with(
+        sc: &Scenario,
+        backend: &mut dyn Backend,
+    ) -> Result<crate::ensemble::EnsembleResult> {
+        let grid = Grid::new(sc);
+        let p = crate::app::prepare(sc, &grid, 0);
+        let medium = Medium::new(sc);
+        let job = Job {
+            lattice: &p.lattice,
+            crossings: &p.crossings,
+            medium: &medium,
+        };
+        let acc = Accumulator::new(sc, grid);
+        backend.run(job, 0..sc.ensemble.realizations, &acc, &|_| {})?;
+        Ok(acc.finish())
+    }
+
+    #[test]
+    fn a_lost_device_hands_its_units_to_the_others_and_the_result_is_unchanged() {
+        let sc = Scenario::preset("homogeneous", &[])
+            .unwrap()
+            .derive(|s| {
+                s.ensemble.realizations = 240;
+                s.lattice.kind = crate::scenario::LatticeKind::Square8;
+                s.lattice.redraw_every = Some(20);
+                s.ensemble.batches = 3;
+            })
+            .unwrap();
+        let reference = run_with(&sc, &mut CpuBackend::new(1).unwrap()).unwrap();
+        let mut multi = MultiBackend::new(vec![
+            (
+                "flaky".into(),
+                Box::new(Flaky {
+                    cpu: CpuBackend::new(1).unwrap(),
+                    calls: 0,
+                    fail_after: 2,
+                }) as Box<dyn Backend>,
+            ),
+            ("cpu".into(), Box::new(CpuBackend::new(1).unwrap())),
+        ])
+        .unwrap();
+        let got = run_with(&sc, &mut multi).unwrap();
+        assert_eq!(got, reference);
+        let per = multi.realizations_per_device();
+        assert_eq!(per[0].1, 40, "the flaky device finished two units of 20");
+        assert_eq!(per[0].1 + per[1].1, 240);
+        assert!(multi.details()["devices"][0]["lost"].is_string());
+        // With every device lost, the call fails.
+        let mut dead = MultiBackend::new(vec![(
+            "flaky".into(),
+            Box::new(Flaky {
+                cpu: CpuBackend::new(1).unwrap(),
+                calls: 0,
+                fail_after: 0,
+            }) as Box<dyn Backend>,
+        )])
+        .unwrap();
+        assert!(run_with(&sc, &mut dead).is_err());
+    }
+}
