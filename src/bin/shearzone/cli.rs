@@ -211,6 +211,10 @@ pub struct SweepArgs {
     /// Realizations per point (overrides ensemble.realizations).
     #[arg(long)]
     pub realizations: Option<u64>,
+    /// Compute only shard I of K of the sweep's points (0-based); `merge`
+    /// joins the shards.
+    #[arg(long, value_name = "I/K")]
+    pub shard: Option<String>,
     /// Output directory (default: results/sweep-NAME, NAME = the scenario name).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -316,11 +320,17 @@ pub struct EngineArgs {
     /// Backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
-    /// GPU adapter whose name contains this text (e.g. llvmpipe), or
-    /// pci:BUSID for the one at that PCI bus address (e.g. pci:0000:3b:00.0,
-    /// as `shearzone devices` or `nvidia-smi --query-gpu=pci.bus_id` print it).
-    #[arg(long)]
+    /// GPU adapter whose name contains this text (e.g. llvmpipe), `#N` for
+    /// adapter N of `shearzone devices`, or pci:BUSID for the one at that PCI
+    /// bus address (e.g. pci:0000:3b:00.0, as `shearzone devices` or
+    /// `nvidia-smi --query-gpu=pci.bus_id` print it).
+    #[arg(long, conflicts_with = "device")]
     pub adapter: Option<String>,
+    /// Several devices side by side, work dealt dynamically: adapter numbers
+    /// from `shearzone devices`, `all` (every hardware GPU), `cpu` (the CPU
+    /// backend as one more worker), e.g. --device 0,1,cpu.
+    #[arg(long, value_name = "LIST")]
+    pub device: Option<String>,
     /// Host threads (default: all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -335,13 +345,18 @@ pub struct EngineArgs {
 
 impl EngineArgs {
     /// The backend these flags ask for.
-    pub fn spec(&self) -> EngineSpec {
-        EngineSpec {
+    pub fn spec(&self) -> shearzone::Result<EngineSpec> {
+        Ok(EngineSpec {
             choice: self.backend.into(),
             threads: self.threads,
             adapter: self.adapter.clone(),
             device_weights: self.device_weights,
-        }
+            devices: self
+                .device
+                .as_deref()
+                .map(shearzone::app::parse_devices)
+                .transpose()?,
+        })
     }
 }
 

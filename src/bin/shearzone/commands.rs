@@ -64,7 +64,7 @@ fn json<T: serde::Serialize>(value: &T) -> Result<String> {
 }
 
 fn open(engine: &EngineArgs, term: &Terminal) -> Result<Box<dyn Backend>> {
-    app::open_backend(&engine.spec(), term)
+    app::open_backend(&engine.spec()?, term)
 }
 
 /// The scenario of `run` and `slurm`: the selection, then `--realizations`
@@ -108,7 +108,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         (None, None) => None,
     };
     let opts = RunOptions {
-        engine: a.engine.spec(),
+        engine: a.engine.spec()?,
         force: a.force,
         checkpoint_every: every(a.checkpoint_every)?,
         part,
@@ -166,9 +166,16 @@ fn parse_pair(s: &str, sep: char, flag: &str, allowed: &str) -> Result<(u64, u64
     ))
 }
 
-/// `shearzone merge`.
+/// `shearzone merge`: runs, or sweeps (when the first folder is a sweep).
 pub fn merge(a: MergeArgs) -> Result<()> {
     let term = Terminal::new(a.quiet);
+    if a.dirs
+        .first()
+        .is_some_and(|d| d.join("sweep_part.json").is_file())
+    {
+        let (spec, rows, out) = app::sweep::merge_sweeps(&a.dirs, &a.out, a.force, &term)?;
+        return report_sweep(&spec, &rows, &out);
+    }
     let (sc, _, s) = app::merge::merge(&a.dirs, &a.out, a.force, &term)?;
     report_run(&sc, &s, &a.out)
 }
@@ -194,7 +201,7 @@ pub fn resume(a: ResumeArgs) -> Result<()> {
         return report_sweep(&spec, &rows, &out);
     }
     let opts = RunOptions {
-        engine: a.engine.spec(),
+        engine: a.engine.spec()?,
         force: true,
         checkpoint_every: every(a.checkpoint_every)?,
         part: None,
@@ -261,7 +268,14 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         .out
         .unwrap_or_else(|| PathBuf::from("results").join(format!("sweep-{}", sc.name)));
     let mut backend = open(&a.engine, &term)?;
-    let (rows, out) = app::sweep::sweep(&sc, &spec, &out, a.force, backend.as_mut(), &term)?;
+    let part = match &a.shard {
+        Some(s) => {
+            let (i, k) = parse_pair(s, '/', "--shard", "I/K with 0 <= I < K, e.g. 1/4")?;
+            Some(app::sweep::shard_points(spec.points(), i, k)?)
+        }
+        None => None,
+    };
+    let (rows, out) = app::sweep::sweep(&sc, &spec, part, &out, a.force, backend.as_mut(), &term)?;
     report_sweep(&spec, &rows, &out)
 }
 
@@ -344,11 +358,11 @@ pub fn devices(a: DevicesArgs) -> Result<()> {
     } else if list.is_empty() {
         say!("no GPU adapters found (is a Vulkan driver installed?)");
     } else {
-        for a in &list {
+        for (i, a) in list.iter().enumerate() {
             let l = &a.limits;
             match a.pci_bus_id.as_str() {
-                "" => say!("{}", a.short()),
-                id => say!("{}  pci:{id}", a.short()),
+                "" => say!("#{i} {}", a.short()),
+                id => say!("#{i} {}  pci:{id}", a.short()),
             }
             say!(
                 "    workgroup storage {} B, storage binding {} MiB, max buffer {} MiB, \
@@ -449,6 +463,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                     threads: t,
                     adapter: a.adapter.clone(),
                     device_weights: a.device_weights,
+                    devices: None,
                 };
                 let mut be = app::open_backend(&spec, &quiet)?;
                 let r = shearzone::bench::bench(label, sc, be.as_mut(), a.realizations)?;
