@@ -7,8 +7,8 @@
 # path has a space, submits it with its submit.sh, waits for the array and
 # the merge to leave squeue, and compares the merged result with one
 # `shearzone run` of the same scenario: counts.npy, batch_counts.npy,
-# exits.npy and exit_histogram.npy byte for byte, summary.json up to its
-# timing and backend fields.
+# exits.npy, exit_histogram.npy and ensemble.bin byte for byte, summary.json
+# up to its timing and backend fields.
 #
 # The daemons are started in the foreground, in the background of this
 # script, and stopped by their own PIDs when it ends, pass or fail; daemons
@@ -246,7 +246,7 @@ done
 say "one run of the same scenario, for comparison"
 "$bin" run "$study/scenario.toml" --backend cpu --quiet --out "$work/single" >&2
 
-for f in counts.npy batch_counts.npy exits.npy exit_histogram.npy; do
+for f in counts.npy batch_counts.npy exits.npy exit_histogram.npy ensemble.bin; do
     cmp "$study/result/$f" "$work/single/$f" >&2 || fail "$f of the merged result differs from one run's"
 done
 python3 - "$study/result/summary.json" "$work/single/summary.json" <<'EOF' || fail "summary.json differs"

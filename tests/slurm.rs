@@ -151,11 +151,12 @@ fn script(dir: &Path, name: &str, task: Option<u64>) -> Command {
 }
 
 /// The integer outputs that must be byte-identical to one run's.
-const EXACT: [&str; 4] = [
+const EXACT: [&str; 5] = [
     "counts.npy",
     "batch_counts.npy",
     "exits.npy",
     "exit_histogram.npy",
+    "ensemble.bin",
 ];
 
 fn assert_same_bytes(a: &Path, b: &Path) {

@@ -2,8 +2,9 @@
 //! and the choice of one for the GPU backend.
 //!
 //! Input: the environment (installed drivers; `WGPU_BACKEND` and friends are
-//! honoured), an optional filter (a name substring, or `pci:BUSID` for the
-//! device at one PCI bus address) and whether a software adapter may stand in
+//! honoured), an optional filter (a name substring, `#N` for the N-th adapter
+//! in discovery order, or `pci:BUSID` for the device at one PCI bus address)
+//! and whether a software adapter may stand in
 //! for a missing GPU. Output: [`AdapterReport`]s, or the chosen
 //! `wgpu::Adapter`. One rule (`choose`) decides for the backend, the tests,
 //! the benches and the examples alike. Without a filter only hardware adapters
@@ -274,12 +275,12 @@ fn rank(c: &Candidate) -> (u8, u8) {
     (t, b)
 }
 
-/// The selection rule, over what wgpu reported: the index of the best
-/// adapter that `filter` matches — its name contains the filter
-/// (case-insensitive), or, for `pci:BUSID`, its PCI bus address is BUSID
-/// (compared as numbers, so a domain written with 4 or 8 digits, or left
-/// out, and either case all match); without a
-/// filter the best hardware adapter, or with `software_fallback` the best
+/// The selection rule, over what wgpu reported: adapter N for `#N`, else the
+/// index of the best adapter that `filter` matches — its name contains the
+/// filter (case-insensitive), or, for `pci:BUSID`, its PCI bus address is
+/// BUSID (compared as numbers, so a domain written with 4 or 8 digits, or
+/// left out, and either case all match); without a filter the best hardware
+/// adapter, or with `software_fallback` the best
 /// adapter of any kind when there is no hardware one. `seen` describes
 /// every adapter for the error message.
 fn choose(
