@@ -132,6 +132,11 @@ if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null \
     export DEBIAN_FRONTEND=noninteractive
     apt-get update -q >&2
     apt-get install -y -q --no-install-recommends slurm-wlm munge >&2
+    # The packages enable their services for the next boot; a machine that
+    # rebooted would then run them, and this check would refuse to start.
+    if command -v systemctl >/dev/null; then
+        systemctl disable --quiet munge.service slurmctld.service slurmd.service 2>/dev/null || true
+    fi
     if [ -n "$policy_rc" ]; then
         rm -f "$policy_rc"
         policy_rc=""
