@@ -37,10 +37,53 @@ pub struct Analysis {
     pub centerline: Vec<CenterRow>,
     /// Mean exit position at the free surface (cm).
     pub top_center_cm: f64,
-    /// Standard error of the mean exit position (cm).
+    /// Standard error of the mean exit position (cm), by [`ErrorMethod`].
     pub top_center_stderr_cm: f64,
     /// Standard deviation of the exit position: the top-surface width (cm).
     pub top_width_cm: f64,
+    /// Standard error of the top width (cm), by [`ErrorMethod`].
+    pub top_width_stderr_cm: f64,
+    /// How the standard errors were estimated.
+    pub error_method: ErrorMethod,
+}
+
+/// How a reported standard error is estimated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorMethod {
+    /// Batch means: the scatter between batches, each made of whole lattice
+    /// draws (blocks of `lattice.redraw_every` realizations), so it includes
+    /// the scatter between point sets as well as between media:
+    /// s.e.² = Σ_b n_b (x_b − x)² / ((B' − 1) N) over the B' batches that hold
+    /// realizations.
+    BatchMeans,
+    /// Fewer than two batches hold realizations: the i.i.d. formula
+    /// (std / √N for the centre, std / √(2(N − 1)) for the width), which leaves
+    /// out the scatter between lattice draws.
+    Iid,
+}
+
+/// Batch-means standard errors of the mean and of the std of the exit, from
+/// the batches' own means and stds (batches without realizations skipped).
+fn batch_errors(res: &EnsembleResult) -> Option<(f64, f64)> {
+    let used: Vec<_> = res.batch_exits.iter().filter(|b| b.n > 0).collect();
+    if used.len() < 2 {
+        return None;
+    }
+    let n = used.iter().map(|b| b.n).sum::<u64>() as f64;
+    let (m, s) = (res.exit.mean_cm, res.exit.std_cm);
+    let dof = (used.len() - 1) as f64;
+    let var_m = used
+        .iter()
+        .map(|b| b.n as f64 * (b.mean_cm - m).powi(2))
+        .sum::<f64>()
+        / (dof * n);
+    let var_s = used
+        .iter()
+        .map(|b| b.n as f64 * (b.std_cm - s).powi(2))
+        .sum::<f64>()
+        / (dof * n);
+    Some((var_m.sqrt(), var_s.sqrt()))
 }
 
 /// Right-of-path fraction D_right(row, col) of a count array of `n`
@@ -129,6 +172,14 @@ pub fn analyse(sc: &Scenario, res: &EnsembleResult) -> Analysis {
     let displacement = counts.mapv(|c| c as f64 / nf);
     let strain = strain(&displacement, &grid);
     let ex = res.exit;
+    let (top_center_stderr_cm, top_width_stderr_cm, error_method) = match batch_errors(res) {
+        Some((m, s)) => (m, s, ErrorMethod::BatchMeans),
+        None => (
+            ex.std_cm / nf.sqrt(),
+            ex.std_cm / (2.0 * (nf - 1.0)).max(1.0).sqrt(),
+            ErrorMethod::Iid,
+        ),
+    };
     Analysis {
         realizations: n,
         centerline: centerline(&d_right, &grid),
@@ -136,8 +187,10 @@ pub fn analyse(sc: &Scenario, res: &EnsembleResult) -> Analysis {
         displacement,
         strain,
         top_center_cm: ex.mean_cm,
-        top_center_stderr_cm: ex.std_cm / nf.sqrt(),
+        top_center_stderr_cm,
         top_width_cm: ex.std_cm,
+        top_width_stderr_cm,
+        error_method,
     }
 }
 

@@ -5,6 +5,7 @@
 mod common;
 
 use common::{run_cpu, scenario};
+use shearzone::analysis::analyse;
 use shearzone::continuum::{Crossing, surface_y_for_crossing};
 use shearzone::refraction::measure;
 
@@ -83,4 +84,46 @@ fn deflection_at_59_degrees_but_refraction_at_30() {
     assert_eq!(rep.crossing, Crossing::Refracted, "{rep:?}");
     let pred = shearzone::refraction::prediction(&shallow).unwrap();
     assert_eq!(pred.crossing, Crossing::Refracted);
+}
+
+/// The reported standard error of the top centre is honest: over 40 seeds,
+/// the observed variance of the top centre matches the mean reported
+/// variance within the two-sided 99.9 % band of χ² with 39 degrees of
+/// freedom (Wilson–Hilferty: 16.2 … 74.8, i.e. a ratio of 0.415 … 1.919).
+/// Batches hold whole lattice draws, so the estimate includes the scatter
+/// between point sets; the i.i.d. std/√N leaves it out and is reported for
+/// comparison.
+#[test]
+fn reported_top_centre_errors_match_the_scatter_over_40_seeds() {
+    let seeds = 40;
+    let (mut centres, mut reported, mut iid) = (Vec::new(), Vec::new(), Vec::new());
+    for seed in 1..=seeds {
+        let sc = scenario(
+            "refraction",
+            &[
+                "ensemble.realizations=1000",
+                "ensemble.batches=5",
+                &format!("ensemble.seed={seed}"),
+            ],
+        );
+        let res = run_cpu(&sc, 2);
+        let a = analyse(&sc, &res);
+        assert_eq!(a.error_method, shearzone::analysis::ErrorMethod::BatchMeans);
+        centres.push(a.top_center_cm);
+        reported.push(a.top_center_stderr_cm.powi(2));
+        iid.push((a.top_width_cm / (res.realizations as f64).sqrt()).powi(2));
+    }
+    let s = seeds as f64;
+    let mean = centres.iter().sum::<f64>() / s;
+    let observed = centres.iter().map(|c| (c - mean).powi(2)).sum::<f64>() / (s - 1.0);
+    let ratio = observed / (reported.iter().sum::<f64>() / s);
+    let iid_ratio = observed / (iid.iter().sum::<f64>() / s);
+    eprintln!(
+        "observed sd {:.4} cm; batch-means ratio {ratio:.2}, i.i.d. ratio {iid_ratio:.2}",
+        observed.sqrt()
+    );
+    assert!(
+        (0.415..=1.919).contains(&ratio),
+        "observed/reported variance {ratio:.3} outside the chi-square band (i.i.d.: {iid_ratio:.3})"
+    );
 }

@@ -52,12 +52,10 @@ fn evaluate(
 ) -> Result<Evaluation> {
     let sc = sc.derive(|s| s.noise.delta = delta)?;
     let m = measure_run(&sc, backend, obs)?;
-    let n = m.analysis.realizations as f64;
-    let w = m.analysis.top_width_cm;
     Ok(Evaluation {
         delta,
-        top_width_cm: w,
-        top_width_stderr_cm: w / (2.0 * (n - 1.0)).max(1.0).sqrt(),
+        top_width_cm: m.analysis.top_width_cm,
+        top_width_stderr_cm: m.analysis.top_width_stderr_cm,
     })
 }
 

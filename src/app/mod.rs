@@ -489,6 +489,8 @@ pub(crate) fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> S
         top_center_cm: analysis.top_center_cm,
         top_center_stderr_cm: analysis.top_center_stderr_cm,
         top_width_cm: analysis.top_width_cm,
+        top_width_stderr_cm: analysis.top_width_stderr_cm,
+        error_method: analysis.error_method,
         batches: ensemble
             .batch_exits
             .iter()

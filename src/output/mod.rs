@@ -78,6 +78,11 @@ pub struct Summary {
     pub top_center_stderr_cm: f64,
     /// Std of the exit position (cm).
     pub top_width_cm: f64,
+    /// Its standard error (cm).
+    pub top_width_stderr_cm: f64,
+    /// How the standard errors are estimated: `batch_means` (batches of
+    /// whole lattice draws) or `iid` (fewer than two batches hold data).
+    pub error_method: crate::analysis::ErrorMethod,
     /// Per-batch exit statistics.
     pub batches: Vec<BatchSummary>,
     /// Exit position of the noise-free (continuum) zone (cm), when the layout
