@@ -16,14 +16,14 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::{Measured, RunStats, per_lattice, prediction_overlay, summarize};
+use super::{Measured, RunStats, commit_run, per_lattice, summarize};
 use crate::analysis::analyse;
 use crate::backend::Backend;
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
 use crate::lattice::Lattice;
 use crate::observer::Observer;
-use crate::output::{Claim, OutputKind, RunFiles, Summary, is_output, run_bytes, write_run_files};
+use crate::output::{Claim, OutputKind, Summary, is_output, run_bytes};
 use crate::raster::Grid;
 use crate::refraction::{measure, prediction};
 use crate::scenario::Scenario;
@@ -252,19 +252,6 @@ pub fn merge(
     let mut summary = summarize(&target, &MergeOnly(parts.len()), &m);
     summary.completed_ranges = vec![[0, n]];
     summary.ensemble_crc32 = crc32fast::hash(&state);
-    let overlays = prediction_overlay(m.prediction.as_ref());
-    claim.commit(obs, |dir| {
-        write_run_files(
-            dir,
-            &RunFiles {
-                scenario: &target,
-                ensemble: &m.ensemble,
-                analysis: &m.analysis,
-                summary: &summary,
-                overlays: &overlays,
-                state: &state,
-            },
-        )
-    })?;
+    commit_run(claim, &target, &m, &summary, &state, obs)?;
     Ok((target, m, summary))
 }

@@ -175,15 +175,7 @@ fn open_devices(
     for d in devices {
         match d {
             Device::Cpu => backends.push(("cpu".into(), Box::new(CpuBackend::new(spec.threads)?))),
-            Device::Adapter(i) => {
-                let one = EngineSpec {
-                    adapter: Some(format!("#{i}")),
-                    devices: None,
-                    choice: BackendChoice::Gpu,
-                    ..spec.clone()
-                };
-                backends.push((format!("#{i}"), open_gpu(&one)?));
-            }
+            Device::Adapter(i) => backends.push(open_adapter(spec, *i)?),
             Device::AllHardware => {
                 let hardware = hardware_adapters();
                 if hardware.is_empty() {
@@ -194,13 +186,7 @@ fn open_devices(
                     ));
                 }
                 for i in hardware {
-                    let one = EngineSpec {
-                        adapter: Some(format!("#{i}")),
-                        devices: None,
-                        choice: BackendChoice::Gpu,
-                        ..spec.clone()
-                    };
-                    backends.push((format!("#{i}"), open_gpu(&one)?));
+                    backends.push(open_adapter(spec, i)?);
                 }
             }
         }
@@ -208,6 +194,42 @@ fn open_devices(
     let multi = crate::backend::MultiBackend::new(backends)?;
     obs.notice(Notice::Info(format!("devices: {}", multi.describe())));
     Ok(Box::new(multi))
+}
+
+/// Adapter number `i` of `shearzone devices`, with its label.
+fn open_adapter(spec: &EngineSpec, i: usize) -> Result<(String, Box<dyn Backend>)> {
+    let one = EngineSpec {
+        adapter: Some(format!("#{i}")),
+        devices: None,
+        choice: BackendChoice::Gpu,
+        ..spec.clone()
+    };
+    Ok((format!("#{i}"), open_gpu(&one)?))
+}
+
+/// Writes a run folder's files through its claim (a run, a resume, a merge).
+pub(crate) fn commit_run(
+    claim: crate::output::Claim,
+    sc: &Scenario,
+    m: &Measured,
+    summary: &Summary,
+    state: &[u8],
+    obs: &dyn Observer,
+) -> Result<std::path::PathBuf> {
+    let overlays = prediction_overlay(m.prediction.as_ref());
+    claim.commit(obs, |dir| {
+        crate::output::write_run_files(
+            dir,
+            &crate::output::RunFiles {
+                scenario: sc,
+                ensemble: &m.ensemble,
+                analysis: &m.analysis,
+                summary,
+                overlays: &overlays,
+                state,
+            },
+        )
+    })
 }
 
 /// Numbers of the hardware adapters in `shearzone devices`.

@@ -16,14 +16,14 @@ use std::ops::Range;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use super::{EngineSpec, Measured, drive, open_backend, prediction_overlay, summarize};
+use super::{EngineSpec, Measured, commit_run, drive, open_backend, summarize};
 use crate::analysis::analyse;
 use crate::backend::Backend;
 use crate::checkpoint::Checkpoint;
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
 use crate::observer::{Notice, Observer};
-use crate::output::{Claim, OutputKind, RunFiles, Summary, run_bytes, write_run_files};
+use crate::output::{Claim, OutputKind, Summary, run_bytes};
 use crate::raster::Grid;
 use crate::refraction::{measure, prediction};
 use crate::scenario::Scenario;
@@ -317,21 +317,7 @@ fn execute(
             m.ensemble.flagged.len()
         )));
     }
-    let overlays = prediction_overlay(m.prediction.as_ref());
-    let out = claim.out().to_path_buf();
-    claim.commit(obs, |dir| {
-        write_run_files(
-            dir,
-            &RunFiles {
-                scenario: sc,
-                ensemble: &m.ensemble,
-                analysis: &m.analysis,
-                summary: &summary,
-                overlays: &overlays,
-                state: &state,
-            },
-        )
-    })?;
+    let out = commit_run(claim, sc, &m, &summary, &state, obs)?;
     match failure {
         None => {
             ckpt.remove()?;
