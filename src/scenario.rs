@@ -521,9 +521,12 @@ impl Scenario {
         toml::to_string(&self.spec).expect("a validated scenario serialises")
     }
 
-    /// Bytes a run of this scenario needs at least: one lattice with its
-    /// solver scratch and crossing tables, plus the accumulators. An estimate
-    /// for the run's pre-flight, independent of the machine.
+    /// Bytes a run of this scenario needs at its peak: two lattices (the one
+    /// being solved and the next, built ahead) with solver scratch and
+    /// crossing tables, and the accumulators three times over (the integers,
+    /// their prefix sums when the run finishes, and the per-batch count array
+    /// written out), the stored exits likewise. An estimate for the run's
+    /// pre-flight, independent of the machine.
     pub fn memory_estimate_bytes(&self) -> f64 {
         let (w, h, a) = (
             self.cell.width_cm,
@@ -532,7 +535,8 @@ impl Scenario {
         );
         let (ny, nz) = self.grid_shape();
         let acc = f64::from(self.ensemble.batches) * (ny * nz) as f64 * 8.0;
-        lattice_bytes(estimated_nodes(w, h, a), self.lattice.kind) + acc
+        let exits = self.ensemble.realizations.min(1_000_000) as f64 * 4.0;
+        2.0 * lattice_bytes(estimated_nodes(w, h, a), self.lattice.kind) + 3.0 * (acc + exits)
     }
 
     /// Sign applied to y when the scenario is mirrored (−1) or not (+1).
