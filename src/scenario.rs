@@ -535,7 +535,11 @@ impl Scenario {
         );
         let (ny, nz) = self.grid_shape();
         let acc = f64::from(self.ensemble.batches) * (ny * nz) as f64 * 8.0;
-        let exits = self.ensemble.realizations.min(1_000_000) as f64 * 4.0;
+        let exits = self
+            .ensemble
+            .realizations
+            .min(crate::ensemble::MAX_STORED_EXITS) as f64
+            * 4.0;
         2.0 * lattice_bytes(estimated_nodes(w, h, a), self.lattice.kind) + 3.0 * (acc + exits)
     }
 
