@@ -104,6 +104,91 @@ pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
     Some(sol)
 }
 
+/// Thresholds of a scenario's interface, from the noise-free solver (so a
+/// referee does not bisect them by hand).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Thresholds {
+    /// arcsin(μ_low / μ_high) (degrees): with gravity and the split in the
+    /// low-friction material, no refracted zone exists for φ above it and the
+    /// zone is deflected along the interface (docs/model.md §4.4). 37.90° for
+    /// the presets' tan 33.2° / tan 21.9°. `None` for equal frictions.
+    pub critical_angle_deg: Option<f64>,
+    /// The inclination φ (degrees) at which the noise-free zone of this
+    /// scenario's geometry (interface through the same surface point, same
+    /// cell and split) switches between crossing and deflection, with each
+    /// pressure law; `None` where it never switches for φ in (0°, 90°].
+    pub deflection_threshold_deg: DeflectionThreshold,
+}
+
+/// [`Thresholds::deflection_threshold_deg`] for both pressure laws.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct DeflectionThreshold {
+    /// Hydrostatic pressure (gravity).
+    pub gravity: Option<f64>,
+    /// Uniform pressure (no gravity).
+    pub no_gravity: Option<f64>,
+}
+
+/// The first φ in (0°, 90°] where the noise-free zone of `cell` switches
+/// between refracted and deflected: a scan in steps of 0.25°, then
+/// bisection to 10⁻⁶°.
+fn switch_angle(cell: &ContinuumCell) -> Option<f64> {
+    let iface = cell.interface?;
+    let kind = |phi: f64| {
+        let mut c = *cell;
+        c.interface = Some(continuum::Interface {
+            phi_deg: phi,
+            surface_y: iface.surface_y,
+        });
+        continuum::solve(&c)
+            .ok()
+            .map(|s| s.crossing == Crossing::Deflected)
+    };
+    let mut prev: Option<(f64, bool)> = None;
+    for i in 1..=360 {
+        let phi = f64::from(i) * 0.25;
+        let Some(k) = kind(phi) else { continue };
+        if let Some((p0, k0)) = prev
+            && k0 != k
+        {
+            let (mut lo, mut hi) = (p0, phi);
+            while hi - lo > 1e-6 {
+                let mid = 0.5 * (lo + hi);
+                match kind(mid) {
+                    Some(m) if m == k0 => lo = mid,
+                    Some(_) => hi = mid,
+                    None => break,
+                }
+            }
+            return Some(0.5 * (lo + hi));
+        }
+        prev = Some((phi, k));
+    }
+    None
+}
+
+/// The thresholds of a scenario with one half-plane interface.
+pub fn thresholds(sc: &Scenario) -> Option<Thresholds> {
+    let cell = continuum_cell(sc)?;
+    cell.interface?;
+    let (lo, hi) = (
+        cell.mu_below.min(cell.mu_above),
+        cell.mu_below.max(cell.mu_above),
+    );
+    let with = |hydrostatic: bool| {
+        let mut c = cell;
+        c.hydrostatic = hydrostatic;
+        switch_angle(&c)
+    };
+    Some(Thresholds {
+        critical_angle_deg: (hi > lo).then(|| (lo / hi).asin().to_degrees()),
+        deflection_threshold_deg: DeflectionThreshold {
+            gravity: with(true),
+            no_gravity: with(false),
+        },
+    })
+}
+
 /// Snell measurement of an ensemble, as written to `summary.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct SnellReport {

@@ -127,3 +127,52 @@ fn reported_top_centre_errors_match_the_scatter_over_40_seeds() {
         "observed/reported variance {ratio:.3} outside the chi-square band (i.i.d.: {iid_ratio:.3})"
     );
 }
+
+/// The thresholds a referee asks for come out of the noise-free solver: the
+/// critical angle arcsin(μ_low/μ_high) = 37.90° for the presets' pair, with
+/// gravity the deflection threshold of the deflection cell equals it (the
+/// criterion μ_high sin φ > μ_low does not depend on the geometry), and each
+/// reported threshold really separates refraction from deflection.
+#[test]
+fn thresholds_are_reported_and_separate_the_regimes() {
+    use shearzone::refraction::{prediction, thresholds};
+    let exact = (21.9f64.to_radians().tan() / 33.2f64.to_radians().tan())
+        .asin()
+        .to_degrees();
+    for preset in ["refraction", "deflection"] {
+        let t = thresholds(&scenario(preset, &[])).expect("one interface");
+        assert!(
+            (t.critical_angle_deg.unwrap() - exact).abs() < 1e-9,
+            "{preset}"
+        );
+    }
+    // Split in the high-friction material: the zone never deflects.
+    let r = thresholds(&scenario("refraction", &[])).unwrap();
+    assert_eq!(r.deflection_threshold_deg.gravity, None);
+    let d = thresholds(&scenario("deflection", &[])).unwrap();
+    let g = d
+        .deflection_threshold_deg
+        .gravity
+        .expect("switches with gravity");
+    assert!((g - exact).abs() < 1e-4, "{g} vs {exact}");
+    for (law, phi_t) in [
+        ("hydrostatic", g),
+        (
+            "uniform",
+            d.deflection_threshold_deg.no_gravity.expect("switches"),
+        ),
+    ] {
+        let at = |phi: f64| {
+            let sc = scenario(
+                "deflection",
+                &[
+                    &format!("pressure.law=\"{law}\""),
+                    &format!("layout.regions.0.phi_deg={phi}"),
+                ],
+            );
+            prediction(&sc).unwrap().crossing
+        };
+        assert_eq!(at(phi_t - 0.01), Crossing::Refracted, "{law} below {phi_t}");
+        assert_eq!(at(phi_t + 0.01), Crossing::Deflected, "{law} above {phi_t}");
+    }
+}

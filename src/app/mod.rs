@@ -537,6 +537,7 @@ pub(crate) fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> S
             .collect(),
         continuum_top_cm: m.prediction.as_ref().map(|p| p.top_cm),
         continuum: m.prediction.as_ref().map(ContinuumSummary::from),
+        thresholds: crate::refraction::thresholds(sc),
         crossing: interface.map(|i| i.crossing),
         snell: interface.and_then(|i| i.snell.clone()),
         snell_unavailable: interface.and_then(|i| i.snell_unavailable.clone()),

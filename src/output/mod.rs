@@ -90,6 +90,8 @@ pub struct Summary {
     pub continuum_top_cm: Option<f64>,
     /// The noise-free solution without its polyline: crossing, angles, cost.
     pub continuum: Option<ContinuumSummary>,
+    /// The critical angle and the deflection thresholds of the interface.
+    pub thresholds: Option<crate::refraction::Thresholds>,
     /// `refracted` or `deflected` (measured), when there is an interface.
     pub crossing: Option<crate::continuum::Crossing>,
     /// Measured angles and sin α / sin β with its batch error bar.

@@ -237,8 +237,17 @@ pub fn continuum(a: ContinuumArgs) -> Result<()> {
             sc.name
         ))
     })?;
+    let th = shearzone::refraction::thresholds(&sc);
     if a.json {
-        say!("{}", json(&sol)?);
+        let mut v = serde_json::to_value(&sol).map_err(|e| Error::Runtime(e.to_string()))?;
+        if let (Some(obj), Some(t)) = (v.as_object_mut(), &th) {
+            obj.insert("critical_angle_deg".into(), t.critical_angle_deg.into());
+            obj.insert(
+                "deflection_threshold_deg".into(),
+                serde_json::json!(t.deflection_threshold_deg),
+            );
+        }
+        say!("{}", json(&v)?);
         return Ok(());
     }
     let deg = |v: Option<f64>| v.map(|x| format!("{x:.3}°")).unwrap_or("-".into());
@@ -251,6 +260,18 @@ pub fn continuum(a: ContinuumArgs) -> Result<()> {
         say!("crosses at y = {y:.4} cm, z = {z:.4} cm");
     }
     say!("cost       {:.6}", sol.cost);
+    if let Some(t) = &th {
+        let deg = |v: Option<f64>| v.map(|x| format!("{x:.3}°")).unwrap_or("none".into());
+        say!(
+            "critical angle arcsin(mu_low/mu_high)  {}",
+            deg(t.critical_angle_deg)
+        );
+        say!(
+            "deflection threshold (this geometry)  gravity {}, no gravity {}",
+            deg(t.deflection_threshold_deg.gravity),
+            deg(t.deflection_threshold_deg.no_gravity)
+        );
+    }
     Ok(())
 }
 
