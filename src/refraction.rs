@@ -13,7 +13,7 @@ use crate::analysis::{centerline, fractions};
 use crate::continuum::{self, ContinuumCell, ContinuumSolution, Crossing, Interface};
 use crate::ensemble::EnsembleResult;
 use crate::scenario::{PressureLaw, Region, Scenario, Side, half_plane_g};
-use crate::snell::{self, DEFAULT_MARGIN_CM, SnellGeometry, SnellMethod, SplitSide};
+use crate::snell::{self, SnellGeometry, SnellMethod, SplitSide};
 
 /// The scenario as a two-material continuum cell (unmirrored frame), when its
 /// layout is a base material plus at most one half-plane region.
@@ -219,6 +219,48 @@ pub struct InterfaceReport {
     pub snell: Option<SnellReport>,
     /// Why `snell` is `null`, if it is.
     pub snell_unavailable: Option<String>,
+    /// With a catenary fit: the straight-line (chord) estimate of the same
+    /// ensemble, the one experiments make.
+    pub snell_straight: Option<SnellReport>,
+}
+
+/// The Snell measurement of the whole ensemble with its batch error bar.
+fn snell_report(
+    res: &EnsembleResult,
+    s: f64,
+    geom: &SnellGeometry,
+) -> Result<SnellReport, snell::SnellError> {
+    let grid = res.grid;
+    let fit_counts = |counts: &[u64], n: u64| {
+        let d = fractions(counts, n, &grid);
+        let pts: Vec<(f64, f64)> = centerline(&d, &grid)
+            .iter()
+            .map(|r| (r.z_cm, s * r.y_center_cm))
+            .collect();
+        snell::measure(&pts, geom)
+    };
+    let fit = fit_counts(&res.total_right_counts(), res.realizations)?;
+    let ratios: Vec<f64> = res
+        .right_counts
+        .iter()
+        .zip(&res.batch_exits)
+        .filter(|(_, b)| b.n > 0)
+        .filter_map(|(c, b)| fit_counts(c, b.n).ok().map(|f| f.ratio))
+        .collect();
+    let nb = ratios.len();
+    let stderr = (nb >= 2).then(|| {
+        let mean = ratios.iter().sum::<f64>() / nb as f64;
+        let var = ratios.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (nb - 1) as f64;
+        (var / nb as f64).sqrt()
+    });
+    Ok(SnellReport {
+        alpha_deg: fit.alpha_deg,
+        beta_deg: fit.beta_deg,
+        ratio: fit.ratio,
+        ratio_stderr: stderr,
+        method: fit.method,
+        batches_used: nb,
+    })
 }
 
 /// Measures an ensemble against the scenario's interface; `None` without a
@@ -253,46 +295,14 @@ pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
         split_y: cell.split_y,
         interface: iface,
         hydrostatic: cell.hydrostatic,
-        margin_cm: DEFAULT_MARGIN_CM,
+        margin_cm: sc.snell.margin_cm,
         split_side,
+        method: sc.snell.method.method(),
     };
-    let grid = res.grid;
-    let fit_counts = |counts: &[u64], n: u64| {
-        let d = fractions(counts, n, &grid);
-        let pts: Vec<(f64, f64)> = centerline(&d, &grid)
-            .iter()
-            .map(|r| (r.z_cm, s * r.y_center_cm))
-            .collect();
-        snell::measure(&pts, &geom)
-    };
-    let (snell, snell_unavailable) = if crossing == Crossing::Refracted {
-        match fit_counts(&res.total_right_counts(), res.realizations) {
-            Ok(fit) => {
-                let ratios: Vec<f64> = res
-                    .right_counts
-                    .iter()
-                    .zip(&res.batch_exits)
-                    .filter_map(|(c, b)| fit_counts(c, b.n).ok().map(|f| f.ratio))
-                    .collect();
-                let nb = ratios.len();
-                let stderr = (nb >= 2).then(|| {
-                    let mean = ratios.iter().sum::<f64>() / nb as f64;
-                    let var =
-                        ratios.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (nb - 1) as f64;
-                    (var / nb as f64).sqrt()
-                });
-                (
-                    Some(SnellReport {
-                        alpha_deg: fit.alpha_deg,
-                        beta_deg: fit.beta_deg,
-                        ratio: fit.ratio,
-                        ratio_stderr: stderr,
-                        method: fit.method,
-                        batches_used: nb,
-                    }),
-                    None,
-                )
-            }
+    let refracted = crossing == Crossing::Refracted;
+    let (snell, snell_unavailable) = if refracted {
+        match snell_report(res, s, &geom) {
+            Ok(r) => (Some(r), None),
             Err(e) => (None, Some(e.to_string())),
         }
     } else {
@@ -301,10 +311,23 @@ pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
             Some("the zone is deflected along the interface".into()),
         )
     };
+    // Experiments draw straight lines (chords) through the zone on both
+    // sides: with a catenary fit, report that estimate beside it.
+    let snell_straight = match &snell {
+        Some(r) if refracted && r.method == SnellMethod::Catenary => {
+            let chord = SnellGeometry {
+                method: Some(SnellMethod::Straight),
+                ..geom
+            };
+            snell_report(res, s, &chord).ok()
+        }
+        _ => None,
+    };
     Some(InterfaceReport {
         crossing,
         exit_depth_far_cm: exit_depth,
         snell,
         snell_unavailable,
+        snell_straight,
     })
 }

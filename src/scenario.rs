@@ -215,6 +215,57 @@ pub struct Layout {
     pub regions: Vec<Region>,
 }
 
+/// How sin α / sin β is measured from an ensemble (docs/model.md §5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SnellSpec {
+    /// `auto` (catenary fit of the split side with gravity, straight
+    /// without), `catenary` or `straight` (straight lines on both sides, the
+    /// chord estimate experiments use).
+    #[serde(default)]
+    pub method: SnellChoice,
+    /// Rows closer than this to the interface (cm) are left out of the fits.
+    #[serde(default = "default_snell_margin")]
+    pub margin_cm: f64,
+}
+
+fn default_snell_margin() -> f64 {
+    crate::snell::DEFAULT_MARGIN_CM
+}
+
+impl Default for SnellSpec {
+    fn default() -> Self {
+        Self {
+            method: SnellChoice::Auto,
+            margin_cm: default_snell_margin(),
+        }
+    }
+}
+
+/// `snell.method`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SnellChoice {
+    /// Catenary with gravity, straight without.
+    #[default]
+    Auto,
+    /// A catenary pinned at the split on the split side.
+    Catenary,
+    /// Straight least-squares lines on both sides.
+    Straight,
+}
+
+impl SnellChoice {
+    /// The fit to use, or `None` to decide by the pressure law.
+    pub fn method(self) -> Option<crate::snell::SnellMethod> {
+        match self {
+            SnellChoice::Auto => None,
+            SnellChoice::Catenary => Some(crate::snell::SnellMethod::Catenary),
+            SnellChoice::Straight => Some(crate::snell::SnellMethod::Straight),
+        }
+    }
+}
+
 /// Noise section.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -362,6 +413,9 @@ pub struct ScenarioSpec {
     /// Evaluation grid.
     #[serde(default)]
     pub grid: GridSpec,
+    /// How refraction angles are measured.
+    #[serde(default)]
+    pub snell: SnellSpec,
 }
 
 fn default_name() -> String {
@@ -757,6 +811,17 @@ fn validate(spec: ScenarioSpec) -> Result<Scenario> {
     validate_noise(&spec.noise)?;
     validate_ensemble(&spec.ensemble)?;
     validate_grid(&spec.grid, &spec.cell, spec.ensemble.batches)?;
+    let m = spec.snell.margin_cm;
+    if !(m.is_finite() && m >= 0.0 && m < spec.cell.height_cm / 2.0) {
+        return Err(Error::scenario(
+            "snell.margin_cm",
+            m,
+            format!(
+                "a margin in [0, {:.4}) cm (half the cell height)",
+                spec.cell.height_cm / 2.0
+            ),
+        ));
+    }
     Ok(Scenario {
         spec,
         resolved,

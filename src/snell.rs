@@ -61,10 +61,13 @@ pub struct SnellGeometry {
     pub margin_cm: f64,
     /// The side of the interface that holds the split.
     pub split_side: SplitSide,
+    /// The split-side fit: `None` chooses by the pressure law (catenary with
+    /// gravity, straight without).
+    pub method: Option<SnellMethod>,
 }
 
 /// How the split side was fitted.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SnellMethod {
     /// Straight least-squares fits on both sides (no gravity).
@@ -352,7 +355,10 @@ pub fn measure(centre: &[(f64, f64)], geom: &SnellGeometry) -> Result<SnellFit, 
     let alpha = line
         .incidence(b_far, 1.0)
         .ok_or(SnellError::Degenerate("far-side direction"))?;
-    let (beta, method) = if geom.hydrostatic {
+    let catenary = geom
+        .method
+        .map_or(geom.hydrostatic, |m| m == SnellMethod::Catenary);
+    let (beta, method) = if catenary {
         let c =
             fit_catenary(&near, h, geom.split_y).ok_or(SnellError::Degenerate("catenary fit"))?;
         let u_x =
@@ -422,6 +428,7 @@ mod tests {
             hydrostatic: grav,
             margin_cm: DEFAULT_MARGIN_CM,
             split_side: side,
+            method: None,
         }
     }
 
@@ -662,6 +669,7 @@ mod tests {
                     surface_y: 4.0 * (next() - 0.5),
                 },
                 hydrostatic: k % 2 == 0,
+                method: None,
                 margin_cm: next(),
                 split_side: if k % 3 == 0 {
                     SplitSide::Above

@@ -176,3 +176,36 @@ fn thresholds_are_reported_and_separate_the_regimes() {
         assert_eq!(at(phi_t + 0.01), Crossing::Deflected, "{law} above {phi_t}");
     }
 }
+
+/// The estimator is the referee's choice: `snell.method` and
+/// `snell.margin_cm` are scenario keys, and a gravity run reports the
+/// straight-line (chord) estimate beside the catenary one.
+#[test]
+fn the_snell_estimator_and_margin_are_scenario_keys() {
+    use shearzone::snell::SnellMethod;
+    let base = ["ensemble.realizations=1500"];
+    let sc = scenario("refraction", &base);
+    let res = run_cpu(&sc, 2);
+    let auto = measure(&sc, &res).unwrap();
+    let cat = auto.snell.expect("refracted");
+    let chord = auto
+        .snell_straight
+        .expect("the chord estimate beside the catenary");
+    assert_eq!(cat.method, SnellMethod::Catenary);
+    assert_eq!(chord.method, SnellMethod::Straight);
+    assert_ne!(cat.ratio, chord.ratio);
+    // The same ensemble measured with straight lines only: the chord value.
+    let st = scenario("refraction", &[base[0], "snell.method=\"straight\""]);
+    let only = measure(&st, &res).unwrap();
+    assert_eq!(only.snell.as_ref().unwrap().ratio, chord.ratio);
+    assert!(only.snell_straight.is_none());
+    // A wider margin leaves rows out, so the fit changes; a margin of half
+    // the cell or more is refused with its field.
+    let wide = scenario("refraction", &[base[0], "snell.margin_cm=0.6"]);
+    assert_ne!(
+        measure(&wide, &res).unwrap().snell.unwrap().ratio,
+        cat.ratio
+    );
+    let e = shearzone::Scenario::preset("refraction", &["snell.margin_cm=3".into()]).unwrap_err();
+    assert!(e.to_string().contains("snell.margin_cm"), "{e}");
+}

@@ -541,6 +541,7 @@ pub(crate) fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> S
         crossing: interface.map(|i| i.crossing),
         snell: interface.and_then(|i| i.snell.clone()),
         snell_unavailable: interface.and_then(|i| i.snell_unavailable.clone()),
+        snell_straight: interface.and_then(|i| i.snell_straight.clone()),
         flagged_realizations: ensemble.flagged.clone(),
         complete: true,
         error: None,

@@ -98,6 +98,9 @@ pub struct Summary {
     pub snell: Option<crate::refraction::SnellReport>,
     /// Why `snell` is missing although there is an interface.
     pub snell_unavailable: Option<String>,
+    /// With a catenary fit (gravity): the straight-line (chord) estimate of
+    /// the same ensemble, as experiments measure it.
+    pub snell_straight: Option<crate::refraction::SnellReport>,
     /// Realizations whose path could not be traced (left out of the counts).
     pub flagged_realizations: Vec<u64>,
     /// False when the backend failed part way; the files then hold the
