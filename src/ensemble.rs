@@ -306,6 +306,12 @@ impl Accumulator {
         Ok(fresh)
     }
 
+    /// Realizations merged so far (flagged ones included).
+    pub fn solved(&self) -> u64 {
+        let g = self.inner.lock().expect("accumulator lock");
+        g.moments.iter().map(|m| m.n).sum::<u64>() + g.flagged.len() as u64
+    }
+
     /// An empty accumulator of the same shape (a private one for a unit of
     /// work that must be added whole or not at all).
     pub fn empty_like(&self) -> Accumulator {

@@ -801,10 +801,15 @@ fn check_finite(field: &str, v: f64) -> Result<()> {
 
 /// Validates every section in dependency order (cell, lattice, materials and
 /// layout, pressure and noise, ensemble, grid) and seals the result.
-fn validate(spec: ScenarioSpec) -> Result<Scenario> {
+fn validate(mut spec: ScenarioSpec) -> Result<Scenario> {
     validate_name(&spec.name)?;
     validate_cell(&spec.cell)?;
     validate_lattice(&spec.lattice, &spec.cell)?;
+    // Recorded, so that scenario.toml reproduces the run even if the default
+    // ever changes.
+    spec.lattice
+        .redraw_every
+        .get_or_insert(DEFAULT_REDRAW_EVERY);
     let resolved = resolve_materials(&spec.materials)?;
     let (base_id, region_ids) = validate_layout(&spec.layout, &spec.cell, &resolved)?;
     validate_pressure(&spec.pressure)?;

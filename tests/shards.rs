@@ -153,6 +153,22 @@ fn merge_refuses_other_scenarios_overlaps_and_gaps() {
     std::fs::create_dir(d("plain")).unwrap();
     let e = err(&["plain"]);
     assert!(e.contains("not a shearzone result"), "{e}");
+    // The ranges summary.json claims must match what ensemble.bin holds.
+    std::fs::create_dir(d("edited")).unwrap();
+    for e in std::fs::read_dir(d("b")).unwrap().flatten() {
+        std::fs::copy(e.path(), d("edited").join(e.file_name())).unwrap();
+    }
+    let sj = d("edited").join("summary.json");
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&sj).unwrap()).unwrap();
+    v["completed_ranges"] = serde_json::json!([[40, 70]]);
+    std::fs::write(&sj, v.to_string()).unwrap();
+    let e = err(&["a", "edited", "c"]);
+    assert!(e.contains("ensemble.bin holds 40"), "{e}");
+    // The output cannot be one of the inputs.
+    let dirs = vec![d("a"), d("c")];
+    let e = merge(&dirs, &d("a"), true, &Silent).unwrap_err();
+    assert!(e.to_string().contains("also the output folder"), "{e}");
+    assert!(d("a").join("ensemble.bin").is_file());
     // A damaged ensemble.bin is caught by its checksum.
     let bin = d("c").join("ensemble.bin");
     let mut bytes = std::fs::read(&bin).unwrap();

@@ -201,6 +201,17 @@ pub fn merge(
         .iter()
         .map(|d| read_part(d))
         .collect::<Result<Vec<_>>>()?;
+    let out_real = std::fs::canonicalize(out).ok();
+    if let Some(o) = &out_real
+        && let Some(p) = parts
+            .iter()
+            .find(|p| std::fs::canonicalize(&p.dir).ok().as_ref() == Some(o))
+    {
+        return Err(refuse(
+            &p.dir,
+            "is also the output folder; merge into a new folder",
+        ));
+    }
     let first = identity(&parts[0].scenario)?;
     for p in &parts[1..] {
         let this = identity(&p.scenario)?;
@@ -230,6 +241,18 @@ pub fn merge(
     for p in &parts {
         let a = Accumulator::restore(&p.scenario, Grid::new(&p.scenario), &p.state)
             .map_err(|why| refuse(&p.dir, format!("ensemble.bin: {why}")))?;
+        let claimed: u64 = p.ranges.iter().map(|r| r.end - r.start).sum();
+        let part_n = p.scenario.ensemble.realizations;
+        if a.solved() != claimed || p.ranges.iter().any(|r| r.end > part_n) {
+            return Err(refuse(
+                &p.dir,
+                format!(
+                    "summary.json claims {claimed} realizations in {:?}, ensemble.bin holds {}",
+                    p.ranges,
+                    a.solved()
+                ),
+            ));
+        }
         acc.absorb(&a).map_err(|why| refuse(&p.dir, why))?;
     }
     let state = acc.to_bytes();

@@ -89,7 +89,11 @@ pub fn parse_devices(list: &str) -> Result<Vec<Device>> {
             n => Device::Adapter(n.parse().map_err(|_| bad(item))?),
         };
         if out.contains(&d) {
-            return Err(bad(item));
+            return Err(Error::scenario(
+                "--device",
+                list,
+                format!("each device at most once (`{item}` appears twice)"),
+            ));
         }
         out.push(d);
     }
@@ -211,6 +215,16 @@ fn open_devices(
 
 /// Adapter number `i` of `shearzone devices`, with its label.
 fn open_adapter(spec: &EngineSpec, i: usize) -> Result<(String, Box<dyn Backend>)> {
+    let count = adapter_count();
+    if i >= count {
+        return Err(Error::scenario(
+            "--device",
+            i,
+            format!(
+                "an adapter number of `shearzone devices` (0 to {count} - 1; this machine has {count})"
+            ),
+        ));
+    }
     let one = EngineSpec {
         adapter: Some(format!("#{i}")),
         devices: None,
@@ -243,6 +257,17 @@ pub(crate) fn commit_run(
             },
         )
     })
+}
+
+/// How many adapters `shearzone devices` lists.
+#[cfg(feature = "gpu")]
+fn adapter_count() -> usize {
+    crate::backend::gpu::list_adapters().len()
+}
+
+#[cfg(not(feature = "gpu"))]
+fn adapter_count() -> usize {
+    0
 }
 
 /// Numbers of the hardware adapters in `shearzone devices`.

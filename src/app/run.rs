@@ -229,12 +229,23 @@ pub fn resume(
             stored.display()
         )));
     }
-    let acc = Accumulator::restore(&sc, Grid::new(&sc), &state).map_err(|why| {
+    let inconsistent = |why: String| {
         Error::Usage(format!(
             "checkpoint {}: {why}; it cannot be resumed (run again with --force to start over)",
             ckpt.dir().display()
         ))
-    })?;
+    };
+    let acc = Accumulator::restore(&sc, Grid::new(&sc), &state).map_err(inconsistent)?;
+    let (start, done, end) = (manifest.start, manifest.done, manifest.end);
+    if !(start <= done && done <= end && end <= sc.ensemble.realizations)
+        || acc.solved() != done - start
+    {
+        return Err(inconsistent(format!(
+            "the manifest says realizations [{start}, {done}) of [{start}, {end}) are done, \
+             the state holds {}",
+            acc.solved()
+        )));
+    }
     crate::budget::check(&sc)?;
     let mut backend = open_backend(&opts.engine, obs)?;
     let (m, s) = execute(

@@ -231,6 +231,10 @@ if [ -z \"$gpu\" ]; then
   echo \"shard $task: Slurm assigned no GPU (CUDA_VISIBLE_DEVICES, SLURM_STEP_GPUS and SLURM_JOB_GPUS are empty)\" >&2
   exit 1
 fi
+if ! command -v nvidia-smi >/dev/null 2>&1; then
+  echo \"shard $task: nvidia-smi not found: it is needed to match Slurm's GPU $gpu to a Vulkan adapter by PCI bus id\" >&2
+  exit 1
+fi
 bus_id=$(nvidia-smi --query-gpu=pci.bus_id --format=csv,noheader -i \"$gpu\" | head -n 1)
 bus_id=\"${bus_id//[[:space:]]/}\"
 if [ -z \"$bus_id\" ]; then
@@ -752,7 +756,11 @@ mod tests {
         let sh = &s.shard;
         assert_eq!(lines(sh, "#SBATCH --gres="), ["#SBATCH --gres=gpu:1"]);
         assert!(sh.contains(
-            "bus_id=$(nvidia-smi --query-gpu=pci.bus_id --format=csv,noheader -i \"$gpu\" | head -n 1)"
+            "if ! command -v nvidia-smi >/dev/null 2>&1; then
+  echo \"shard $task: nvidia-smi not found: it is needed to match Slurm's GPU $gpu to a Vulkan adapter by PCI bus id\" >&2
+  exit 1
+fi
+bus_id=$(nvidia-smi --query-gpu=pci.bus_id --format=csv,noheader -i \"$gpu\" | head -n 1)"
         ));
         assert!(
             sh.contains("gpu=\"${CUDA_VISIBLE_DEVICES:-${SLURM_STEP_GPUS:-${SLURM_JOB_GPUS:-}}}\"")

@@ -56,6 +56,8 @@ pub struct SweepRow {
     pub beta_deg: Option<f64>,
     /// Mean exit position (cm).
     pub top_center_cm: f64,
+    /// Its standard error (cm; batch means, see `analysis::ErrorMethod`).
+    pub top_center_stderr_cm: f64,
     /// Std of the exit position (cm).
     pub top_width_cm: f64,
     /// Measured crossing, when there is an interface.
@@ -270,6 +272,7 @@ pub fn run_sweep_from(
             alpha_deg: snell.map(|s| s.alpha_deg),
             beta_deg: snell.map(|s| s.beta_deg),
             top_center_cm: m.analysis.top_center_cm,
+            top_center_stderr_cm: m.analysis.top_center_stderr_cm,
             top_width_cm: m.analysis.top_width_cm,
             crossing: m.interface.as_ref().map(|i| i.crossing),
             continuum_top_cm: m.prediction.as_ref().map(|p| p.top_cm),
@@ -281,6 +284,87 @@ pub fn run_sweep_from(
     }
     obs.end();
     Ok(rows)
+}
+
+/// A weighted straight line y = a + b·x through (x, y, s.e.) points: the
+/// intercept a with its standard error, and the slope. `None` with fewer
+/// than two points or without positive errors.
+pub fn line_fit(points: &[(f64, f64, f64)]) -> Option<LineFit> {
+    let pts: Vec<_> = points
+        .iter()
+        .filter(|p| p.2.is_finite() && p.2 > 0.0 && p.0.is_finite() && p.1.is_finite())
+        .collect();
+    if pts.len() < 2 {
+        return None;
+    }
+    let (mut s, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for &&(x, y, e) in &pts {
+        let w = 1.0 / (e * e);
+        s += w;
+        sx += w * x;
+        sy += w * y;
+        sxx += w * x * x;
+        sxy += w * x * y;
+    }
+    let det = s * sxx - sx * sx;
+    if det.abs() < 1e-300 {
+        return None;
+    }
+    Some(LineFit {
+        at_zero: (sxx * sy - sx * sxy) / det,
+        at_zero_stderr: (sxx / det).sqrt(),
+        slope: (s * sxy - sx * sy) / det,
+        points: pts.len(),
+    })
+}
+
+/// A weighted straight-line fit (see [`line_fit`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct LineFit {
+    /// The intercept: the value extrapolated to x = 0.
+    pub at_zero: f64,
+    /// Its standard error (from the points' errors).
+    pub at_zero_stderr: f64,
+    /// The slope.
+    pub slope: f64,
+    /// Points used.
+    pub points: usize,
+}
+
+/// For a sweep of Δ: sin α / sin β and the top centre extrapolated to
+/// Δ → 0 by a weighted straight line, per pressure law.
+#[derive(Clone, Debug, Serialize)]
+pub struct DeltaExtrapolation {
+    /// `on` (gravity) or `off`.
+    pub gravity: &'static str,
+    /// The Snell ratio against Δ.
+    pub ratio: Option<LineFit>,
+    /// The top centre (cm) against Δ.
+    pub top_center: Option<LineFit>,
+}
+
+fn extrapolate(rows: &[SweepRow]) -> Vec<DeltaExtrapolation> {
+    [true, false]
+        .into_iter()
+        .filter(|g| rows.iter().any(|r| r.gravity == *g))
+        .map(|g| {
+            let pts: Vec<(f64, f64, f64)> = rows
+                .iter()
+                .filter(|r| r.gravity == g)
+                .filter_map(|r| Some((r.value, r.ratio?, r.ratio_stderr?)))
+                .collect();
+            let centre: Vec<(f64, f64, f64)> = rows
+                .iter()
+                .filter(|r| r.gravity == g)
+                .map(|r| (r.value, r.top_center_cm, r.top_center_stderr_cm))
+                .collect();
+            DeltaExtrapolation {
+                gravity: if g { "on" } else { "off" },
+                ratio: line_fit(&pts),
+                top_center: line_fit(&centre),
+            }
+        })
+        .collect()
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -311,11 +395,11 @@ fn write_sweep(
             .map_err(|e| Error::Runtime(format!("sweep_part.json: {e}")))?;
         std::fs::write(&p, text + "\n").map_err(|e| Error::io(&p, e))?;
         let mut csv = String::from(
-            "value,gravity,ratio,stderr,alpha_deg,beta_deg,top_center_cm,top_width_cm,crossing,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm\n",
+            "value,gravity,ratio,stderr,alpha_deg,beta_deg,top_center_cm,top_center_stderr_cm,top_width_cm,crossing,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm\n",
         );
         for r in rows {
             csv.push_str(&format!(
-                "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                 r.value,
                 if r.gravity { "on" } else { "off" },
                 opt(r.ratio),
@@ -323,6 +407,7 @@ fn write_sweep(
                 opt(r.alpha_deg),
                 opt(r.beta_deg),
                 r.top_center_cm,
+                r.top_center_stderr_cm,
                 r.top_width_cm,
                 crossing_name(r.crossing),
                 opt(r.continuum_top_cm),
@@ -333,11 +418,15 @@ fn write_sweep(
         }
         let p = tmp.join("sweep.csv");
         std::fs::write(&p, csv).map_err(|e| Error::io(&p, e))?;
-        let json = serde_json::json!({
+        let mut json = serde_json::json!({
             "param": spec.param,
             "friction_ratio": friction_ratio,
             "rows": rows,
         });
+        if spec.param == "noise.delta" {
+            json["extrapolation_to_zero_delta"] = serde_json::to_value(extrapolate(rows))
+                .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;
+        }
         let p = tmp.join("sweep.json");
         let text = serde_json::to_string_pretty(&json)
             .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;

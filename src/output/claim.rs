@@ -294,6 +294,10 @@ fn resolve(out: &Path) -> Result<PathBuf> {
     if out.as_os_str().is_empty() {
         return Err(Error::Usage("--out: an empty path".into()));
     }
+    // `DIR/.` is `DIR`: a path whose last component is `.` cannot be
+    // renamed into place. `components()` drops non-leading `.`s.
+    let out: PathBuf = out.components().collect();
+    let out = out.as_path();
     match fs::symlink_metadata(out) {
         Ok(m) if m.file_type().is_symlink() => fs::canonicalize(out)
             .map_err(|e| usage(out, format!("a symlink whose target cannot be used: {e}"))),
@@ -512,6 +516,20 @@ mod tests {
         assert!(e.to_string().contains("MiB free"), "{e}");
         let left: Vec<_> = fs::read_dir(d.path()).unwrap().flatten().collect();
         assert!(left.is_empty(), "{left:?}");
+    }
+
+    #[test]
+    fn a_trailing_dot_names_the_folder_itself() {
+        let d = tempfile::tempdir().unwrap();
+        let out = d.path().join("r");
+        fs::create_dir(&out).unwrap();
+        let c = Claim::acquire(&out.join("."), false, OutputKind::Run, 0, &Silent).unwrap();
+        assert_eq!(c.out(), out.as_path());
+        c.commit(&Silent, |t| {
+            fs::write(t.join("f"), "1").map_err(|e| Error::io(t, e))
+        })
+        .unwrap();
+        assert!(out.join("f").is_file());
     }
 
     #[test]

@@ -13,6 +13,20 @@ use std::process::ExitCode;
 use clap::Parser;
 use cli::{Cli, Command};
 
+/// A path as a shell word: quoted when it holds anything but
+/// `A-Za-z0-9/._-+:@%`, so that the printed command can be pasted.
+fn shell_word(p: &std::path::Path) -> String {
+    let s = p.display().to_string();
+    if !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "/._-+:@%".contains(c))
+    {
+        s
+    } else {
+        format!("'{}'", s.replace('\'', r"'\''"))
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     signals::install();
@@ -36,7 +50,7 @@ fn main() -> ExitCode {
             out,
             source,
         }) => {
-            let resume = format!("shearzone resume {}", out.display());
+            let resume = format!("shearzone resume {}", shell_word(&out));
             if matches!(*source, shearzone::Error::Cancelled) {
                 eprintln!(
                     "stopped: the {realizations} realizations finished were written to {} \
@@ -60,7 +74,7 @@ fn main() -> ExitCode {
             out,
             source,
         }) => {
-            let resume = format!("shearzone resume {}", out.display());
+            let resume = format!("shearzone resume {}", shell_word(&out));
             let cancelled = matches!(*source, shearzone::Error::Cancelled);
             if !cancelled {
                 eprintln!("error: {source}");
