@@ -332,15 +332,22 @@ pub struct LineFit {
 }
 
 /// For a sweep of Δ: sin α / sin β and the top centre extrapolated to
-/// Δ → 0 by a weighted straight line, per pressure law.
+/// Δ → 0 by weighted straight lines, per pressure law: against Δ² (the
+/// leading bias of a noise symmetric about 1 is even in Δ) and, for
+/// comparison, against Δ. The points share their seed, so their errors are
+/// correlated and the intercepts' errors are indicative only.
 #[derive(Clone, Debug, Serialize)]
 pub struct DeltaExtrapolation {
     /// `on` (gravity) or `off`.
     pub gravity: &'static str,
+    /// The Snell ratio against Δ².
+    pub ratio_in_delta_squared: Option<LineFit>,
     /// The Snell ratio against Δ.
-    pub ratio: Option<LineFit>,
+    pub ratio_in_delta: Option<LineFit>,
+    /// The top centre (cm) against Δ².
+    pub top_center_in_delta_squared: Option<LineFit>,
     /// The top centre (cm) against Δ.
-    pub top_center: Option<LineFit>,
+    pub top_center_in_delta: Option<LineFit>,
 }
 
 fn extrapolate(rows: &[SweepRow]) -> Vec<DeltaExtrapolation> {
@@ -358,10 +365,15 @@ fn extrapolate(rows: &[SweepRow]) -> Vec<DeltaExtrapolation> {
                 .filter(|r| r.gravity == g)
                 .map(|r| (r.value, r.top_center_cm, r.top_center_stderr_cm))
                 .collect();
+            let sq = |p: &[(f64, f64, f64)]| -> Vec<(f64, f64, f64)> {
+                p.iter().map(|&(x, y, e)| (x * x, y, e)).collect()
+            };
             DeltaExtrapolation {
                 gravity: if g { "on" } else { "off" },
-                ratio: line_fit(&pts),
-                top_center: line_fit(&centre),
+                ratio_in_delta_squared: line_fit(&sq(&pts)),
+                ratio_in_delta: line_fit(&pts),
+                top_center_in_delta_squared: line_fit(&sq(&centre)),
+                top_center_in_delta: line_fit(&centre),
             }
         })
         .collect()
