@@ -35,6 +35,16 @@ pub enum Error {
         /// The parser's message (it names the key and the line).
         message: String,
     },
+    /// A command-line option has an invalid value.
+    #[error("invalid option: `{flag}` = {value}: {allowed}")]
+    Option {
+        /// The option, e.g. `--threads`.
+        flag: String,
+        /// The value given.
+        value: String,
+        /// What would have been accepted.
+        allowed: String,
+    },
     /// Bad command-line usage that clap cannot catch on its own.
     #[error("{0}")]
     Usage(String),
@@ -96,7 +106,8 @@ pub enum Error {
 }
 
 impl Error {
-    /// Shorthand for a [`Error::Scenario`].
+    /// Shorthand for a [`Error::Scenario`], or an [`Error::Option`] when the
+    /// field is a command-line flag (`--threads`).
     pub fn scenario(
         field: impl Into<String>,
         value: impl std::fmt::Display,
@@ -108,8 +119,16 @@ impl Error {
             Ok(x) if value.len() > 16 => format!("{x:e}"),
             _ => value,
         };
+        let field = field.into();
+        if field.starts_with("--") {
+            return Error::Option {
+                flag: field,
+                value,
+                allowed: allowed.into(),
+            };
+        }
         Error::Scenario {
-            field: field.into(),
+            field,
             value,
             allowed: allowed.into(),
         }
@@ -128,7 +147,11 @@ impl Error {
     pub fn is_input_error(&self) -> bool {
         matches!(
             self,
-            Error::Scenario { .. } | Error::Parse { .. } | Error::Usage(_) | Error::OutputExists(_)
+            Error::Scenario { .. }
+                | Error::Option { .. }
+                | Error::Parse { .. }
+                | Error::Usage(_)
+                | Error::OutputExists(_)
         )
     }
 }

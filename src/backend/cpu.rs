@@ -64,7 +64,11 @@ fn solve_one(job: &Job<'_>, k: u64, w: &mut Worker) {
 
 impl Backend for CpuBackend {
     fn describe(&self) -> String {
-        format!("cpu (Dijkstra/Dial, {} threads)", self.threads())
+        let t = self.threads();
+        format!(
+            "cpu (Dijkstra/Dial, {t} thread{})",
+            if t == 1 { "" } else { "s" }
+        )
     }
 
     fn name(&self) -> &'static str {

@@ -314,8 +314,14 @@ fn is_nonempty_dir(dir: &Path) -> Result<bool> {
 }
 
 /// Whether a folder is a shearzone output (holds the [`MARKER`]).
+/// Whether a folder is a shearzone output: it holds the [`MARKER`] file,
+/// and that file is the JSON shearzone writes (`kind` and `version`), so an
+/// empty file of that name does not make a folder replaceable.
 pub fn is_output(dir: &Path) -> bool {
-    dir.join(MARKER).is_file()
+    std::fs::read(dir.join(MARKER))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .is_some_and(|v| v["kind"].is_string() && v["version"].is_string())
 }
 
 /// OUT may be written: absent, an empty folder, or (with `force`) a
@@ -460,6 +466,10 @@ mod tests {
         let e = Claim::acquire(&out, true, OutputKind::Run, 0, &Silent).unwrap_err();
         assert!(e.to_string().contains("not a shearzone output"), "{e}");
         assert!(out.join("precious.txt").exists());
+        // An empty file of the marker's name is not the marker.
+        fs::write(out.join(MARKER), "").unwrap();
+        assert!(Claim::acquire(&out, true, OutputKind::Run, 0, &Silent).is_err());
+        fs::remove_file(out.join(MARKER)).unwrap();
         fs::remove_file(out.join("precious.txt")).unwrap();
         // An empty folder is taken without force, and marked.
         let c = Claim::acquire(&out, false, OutputKind::Run, 0, &Silent).unwrap();
