@@ -78,6 +78,18 @@ fn wait_for(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
     false
 }
 
+/// Starts a run of `args` and waits until it holds its output folder `out`
+/// (its lock exists), i.e. until it has passed the pre-flight.
+fn spawn_claimed(args: &[&str], out: &Path) -> Child {
+    let child = spawn(args);
+    assert!(
+        wait_for(Duration::from_secs(60), || !siblings(out, "lock")
+            .is_empty()),
+        "the run never claimed its folder"
+    );
+    child
+}
+
 /// Waits for the child to exit within `limit`, killing it otherwise.
 fn finish(mut child: Child, limit: Duration) -> (Output, Duration) {
     let t = Instant::now();
@@ -233,12 +245,7 @@ fn killed_twice_and_resumed_gives_the_same_bytes() {
 /// a second; checks the exit code, the speed of the stop and the partial
 /// result.
 fn interrupt(args: &[&str], out: &Path, sig: &str, code: i32) {
-    let child = spawn(args);
-    assert!(
-        wait_for(Duration::from_secs(60), || !siblings(out, "lock")
-            .is_empty()),
-        "the run never claimed its folder"
-    );
+    let child = spawn_claimed(args, out);
     std::thread::sleep(Duration::from_millis(1200));
     signal(&child, sig);
     let (o, took) = finish(child, Duration::from_secs(20));
@@ -339,11 +346,7 @@ fn a_second_interrupt_aborts_at_once_and_leaves_no_temporary() {
     let mut args = vec!["run", "--quiet", "--out", out.to_str().unwrap()];
     args.extend_from_slice(&SCENARIO);
     args.extend_from_slice(&["--set", "ensemble.realizations=100000000"]);
-    let child = spawn(&args);
-    assert!(wait_for(Duration::from_secs(60), || !siblings(
-        &out, "lock"
-    )
-    .is_empty()));
+    let child = spawn_claimed(&args, &out);
     std::thread::sleep(Duration::from_millis(500));
     signal(&child, "-INT");
     signal(&child, "-INT");
@@ -361,11 +364,7 @@ fn a_second_run_into_a_folder_being_written_stops_at_once() {
     let mut args = vec!["run", "--quiet", "--out", out.to_str().unwrap()];
     args.extend_from_slice(&SCENARIO);
     args.extend_from_slice(&["--set", "ensemble.realizations=100000000"]);
-    let first = spawn(&args);
-    assert!(wait_for(Duration::from_secs(60), || !siblings(
-        &out, "lock"
-    )
-    .is_empty()));
+    let first = spawn_claimed(&args, &out);
     let t = Instant::now();
     let second = run(&args);
     let err = String::from_utf8_lossy(&second.stderr);

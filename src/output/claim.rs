@@ -167,11 +167,6 @@ impl Claim {
         &self.out
     }
 
-    /// Whether an existing result may be replaced.
-    pub fn force(&self) -> bool {
-        self.force
-    }
-
     /// The sibling `.NAME.SUFFIX` of OUT.
     pub fn sibling(&self, suffix: &str) -> PathBuf {
         self.parent.join(format!(".{}.{suffix}", self.name))

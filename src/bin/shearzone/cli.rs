@@ -79,10 +79,9 @@ pub struct RunArgs {
     /// discarding the checkpoint of an interrupted run into it.
     #[arg(long)]
     pub force: bool,
-    /// Save the in-progress state every SECONDS (0: only when interrupted),
-    /// so that `shearzone resume` can continue after a crash.
-    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS as f64)]
-    pub checkpoint_every: f64,
+    /// Checkpoint interval.
+    #[command(flatten)]
+    pub checkpoint: CheckpointArgs,
     /// Compute only shard I of K (0-based, e.g. $SLURM_ARRAY_TASK_ID/K):
     /// contiguous whole blocks of realizations; `merge` joins the shards.
     #[arg(long, value_name = "I/K", conflicts_with = "range")]
@@ -165,14 +164,23 @@ pub struct MergeArgs {
     pub quiet: bool,
 }
 
+/// `--checkpoint-every`, shared by `run` and `resume`.
+#[derive(Debug, clap::Args)]
+pub struct CheckpointArgs {
+    /// Save the in-progress state every SECONDS (0: only when interrupted),
+    /// so that `shearzone resume` can continue after a crash.
+    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS as f64)]
+    pub checkpoint_every: f64,
+}
+
 /// Arguments of `shearzone resume`.
 #[derive(Debug, clap::Args)]
 pub struct ResumeArgs {
     /// The output folder of the interrupted run (its checkpoint is beside it).
     pub out: PathBuf,
-    /// Save the in-progress state every SECONDS (0: only when interrupted).
-    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS as f64)]
-    pub checkpoint_every: f64,
+    /// Checkpoint interval.
+    #[command(flatten)]
+    pub checkpoint: CheckpointArgs,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,

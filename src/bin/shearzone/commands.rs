@@ -110,7 +110,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     let opts = RunOptions {
         engine: a.engine.spec()?,
         force: a.force,
-        checkpoint_every: every(a.checkpoint_every)?,
+        checkpoint_every: every(a.checkpoint.checkpoint_every)?,
         part,
     };
     let (_, s) = app::run(&sc, &out, &opts, &term)?;
@@ -203,7 +203,7 @@ pub fn resume(a: ResumeArgs) -> Result<()> {
     let opts = RunOptions {
         engine: a.engine.spec()?,
         force: true,
-        checkpoint_every: every(a.checkpoint_every)?,
+        checkpoint_every: every(a.checkpoint.checkpoint_every)?,
         part: None,
     };
     let (sc, _, s) = app::resume(&a.out, &opts, &term)?;
