@@ -38,7 +38,7 @@ pub mod checkpoint;
 pub mod continuum;
 pub mod ensemble;
 pub mod error;
-pub(crate) mod figure;
+pub mod figure;
 pub mod lattice;
 pub mod medium;
 pub mod observer;

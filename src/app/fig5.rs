@@ -4,13 +4,14 @@
 
 use std::path::Path;
 
-use plotters::prelude::*;
 use serde::Serialize;
 
-use super::{Measured, measure_run, prediction_overlay};
+use super::{Measured, material_labels, measure_run, prediction_overlay};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
-use crate::figure::{MapSpec, Profile, draw_map_on, draw_profiles, map_size};
+use crate::figure::layout::TWO_COLUMN_CM;
+use crate::figure::map::color_range;
+use crate::figure::{FigureFormat, MapFigure, MapPanel, Profile, draw_profiles};
 use crate::observer::Observer;
 use crate::output::{Claim, OutputKind};
 use crate::scenario::Scenario;
@@ -39,12 +40,14 @@ pub struct Fig5Panel {
     pub paper_experiment_cm: f64,
 }
 
-/// Runs both presets with `realizations` each and writes `fig5.png`,
-/// `fig5_profiles.png` and `fig5.json` into `out`.
+/// Runs both presets with `realizations` each and writes `fig5.FORMAT`
+/// (both strain maps on one colour scale, panels (a) and (b)),
+/// `fig5_profiles.FORMAT` and `fig5.json` into `out`.
 pub fn fig5(
     out: &Path,
     force: bool,
     realizations: Option<u64>,
+    format: FigureFormat,
     backend: &mut dyn Backend,
     obs: &dyn Observer,
 ) -> Result<Vec<Fig5Panel>> {
@@ -80,45 +83,27 @@ pub fn fig5(
         })
         .collect();
     claim.commit(obs, |dir| {
-        let titles: Vec<String> = panels
-            .iter()
-            .map(|p| {
-                format!(
-                    "{}: top {:.2} cm (paper {:.2} / {:.2})",
-                    p.preset, p.top_center_cm, p.paper_simulation_cm, p.paper_experiment_cm
-                )
-            })
-            .collect();
         let interfaces: Vec<_> = scs.iter().map(|s| s.interface_segments()).collect();
         let overlays: Vec<_> = runs
             .iter()
             .map(|m| prediction_overlay(m.prediction.as_ref()))
             .collect();
         let grids: Vec<_> = runs.iter().map(|m| m.ensemble.grid).collect();
-        let specs: Vec<MapSpec<'_>> = (0..2)
-            .map(|i| MapSpec {
-                title: &titles[i],
-                colorbar: "½|∇D| (1/cm), clipped at 99th pct",
-                field: &runs[i].analysis.strain,
-                grid: &grids[i],
-                height_cm: scs[i].cell.height_cm,
-                interfaces: &interfaces[i],
-                overlays: &overlays[i],
-                clip_quantile: 0.99,
-            })
+        let materials: Vec<_> = scs
+            .iter()
+            .zip(&grids)
+            .map(|(s, g)| material_labels(s, g))
             .collect();
-        let (w, h) = map_size(&specs[0]);
-        let path = dir.join("fig5.png");
-        {
-            let root = BitMapBackend::new(&path, (2 * w, h)).into_drawing_area();
-            root.fill(&WHITE)
-                .map_err(|e| Error::Runtime(format!("fig5: {e}")))?;
-            let (left, right) = root.split_horizontally(w);
-            draw_map_on(&left, &specs[0])?;
-            draw_map_on(&right, &specs[1])?;
-            root.present()
-                .map_err(|e| Error::Runtime(format!("fig5: {e}")))?;
-        }
+        let fig = fig5_figure(
+            &panels,
+            &runs,
+            &scs,
+            &grids,
+            &interfaces,
+            &overlays,
+            &materials,
+        );
+        crate::figure::save(&fig, &format.path(dir, "fig5"), format)?;
         let profiles: Vec<Profile> = runs
             .iter()
             .zip(&panels)
@@ -126,7 +111,11 @@ pub fn fig5(
                 let g = m.ensemble.grid;
                 let top = g.nz - 1;
                 Profile {
-                    label: format!("{} (centre {:.3} cm)", p.preset, p.top_center_cm),
+                    label: format!(
+                        "{}, centre {} cm",
+                        p.preset,
+                        crate::figure::tick_label(p.top_center_cm, 0.001)
+                    ),
                     displacement: (0..g.ny)
                         .map(|c| (g.y_center(c), m.analysis.displacement[[top, c]]))
                         .collect(),
@@ -137,15 +126,54 @@ pub fn fig5(
                 }
             })
             .collect();
-        draw_profiles(
-            &dir.join("fig5_profiles.png"),
-            "Top-surface profiles",
-            &profiles,
-        )?;
+        draw_profiles(&format.path(dir, "fig5_profiles"), format, &profiles)?;
         let p = dir.join("fig5.json");
         let text = serde_json::to_string_pretty(&panels)
             .map_err(|e| Error::Runtime(format!("fig5.json: {e}")))?;
         std::fs::write(&p, text + "\n").map_err(|e| Error::io(&p, e))
     })?;
     Ok(panels)
+}
+
+/// The two strain maps side by side, on one colour scale (the 99th
+/// percentile of both fields together) with one colour bar.
+fn fig5_figure<'a>(
+    panels: &[Fig5Panel],
+    runs: &'a [Measured],
+    scs: &[Scenario],
+    grids: &'a [crate::raster::Grid],
+    interfaces: &'a [Vec<[(f64, f64); 2]>],
+    overlays: &'a [Vec<crate::figure::Overlay>],
+    materials: &'a [Vec<crate::figure::MaterialLabel>],
+) -> MapFigure<'a> {
+    let fields: Vec<_> = runs.iter().map(|m| &m.analysis.strain).collect();
+    let range = color_range(&fields, 0.99);
+    let maps = (0..runs.len())
+        .map(|i| MapPanel {
+            title: format!(
+                "{}: top {} cm (paper {:.2} / {:.2})",
+                panels[i].preset,
+                crate::figure::tick_label(panels[i].top_center_cm, 0.01),
+                panels[i].paper_simulation_cm,
+                panels[i].paper_experiment_cm
+            )
+            .replace('-', "\u{2212}"),
+            letter: Some(format!("({})", (b'a' + i as u8) as char)),
+            field: fields[i],
+            grid: &grids[i],
+            height_cm: scs[i].cell.height_cm,
+            interfaces: &interfaces[i],
+            overlays: &overlays[i],
+            materials: &materials[i],
+        })
+        .collect();
+    MapFigure::new(
+        maps,
+        vec![
+            "γ = ½|∇D| (1/cm),".into(),
+            "clipped at the 99th percentile".into(),
+        ],
+        range,
+        TWO_COLUMN_CM,
+    )
 }

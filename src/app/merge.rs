@@ -275,6 +275,14 @@ pub fn merge(
     let mut summary = summarize(&target, &MergeOnly(parts.len()), &m);
     summary.completed_ranges = vec![[0, n]];
     summary.ensemble_crc32 = crc32fast::hash(&state);
-    commit_run(claim, &target, &m, &summary, &state, obs)?;
+    commit_run(
+        claim,
+        &target,
+        &m,
+        &summary,
+        &state,
+        crate::figure::FigureFormat::default(),
+        obs,
+    )?;
     Ok((target, m, summary))
 }

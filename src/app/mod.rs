@@ -21,7 +21,7 @@ use crate::backend::{Backend, CpuBackend, Job};
 use crate::continuum::ContinuumSolution;
 use crate::ensemble::{Accumulator, EnsembleResult};
 use crate::error::{Error, Result};
-use crate::figure::Overlay;
+use crate::figure::{FigureFormat, MaterialLabel, Overlay};
 use crate::lattice::Lattice;
 use crate::medium::Medium;
 use crate::observer::{Notice, Observer};
@@ -241,9 +241,11 @@ pub(crate) fn commit_run(
     m: &Measured,
     summary: &Summary,
     state: &[u8],
+    figure_format: FigureFormat,
     obs: &dyn Observer,
 ) -> Result<std::path::PathBuf> {
     let overlays = prediction_overlay(m.prediction.as_ref());
+    let materials = material_labels(sc, &m.ensemble.grid);
     claim.commit(obs, |dir| {
         crate::output::write_run_files(
             dir,
@@ -253,6 +255,8 @@ pub(crate) fn commit_run(
                 analysis: &m.analysis,
                 summary,
                 overlays: &overlays,
+                materials: &materials,
+                figure_format,
                 state,
             },
         )
@@ -515,6 +519,23 @@ pub(crate) fn prediction_overlay(prediction: Option<&ContinuumSolution>) -> Vec<
             dashed: true,
             label: "noise-free path".into(),
         })
+        .collect()
+}
+
+/// Each material of the layout that occupies some of the grid, with its
+/// cells, for the names on the maps.
+pub(crate) fn material_labels(sc: &Scenario, g: &Grid) -> Vec<MaterialLabel> {
+    let ids = ndarray::Array2::from_shape_fn((g.nz, g.ny), |(j, c)| {
+        sc.material_at(g.y_center(c), g.z_center(j))
+    });
+    sc.resolved()
+        .iter()
+        .enumerate()
+        .map(|(id, m)| MaterialLabel {
+            name: m.name.clone(),
+            mask: ids.mapv(|i| i == id),
+        })
+        .filter(|m| m.mask.iter().any(|&b| b))
         .collect()
 }
 

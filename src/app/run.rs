@@ -22,6 +22,7 @@ use crate::backend::Backend;
 use crate::checkpoint::Checkpoint;
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
+use crate::figure::FigureFormat;
 use crate::observer::{Notice, Observer};
 use crate::output::{Claim, OutputKind, Summary, run_bytes};
 use crate::raster::Grid;
@@ -46,6 +47,8 @@ pub struct RunOptions {
     /// the missing part of a result to be extended); `None` for all of it.
     /// The folder then holds exactly those realizations, ready for `merge`.
     pub part: Option<Range<u64>>,
+    /// File format of the maps (`--figure-format`).
+    pub figure_format: FigureFormat,
 }
 
 impl Default for RunOptions {
@@ -55,6 +58,7 @@ impl Default for RunOptions {
             engine: EngineSpec::default(),
             force: false,
             checkpoint_every: Some(Duration::from_secs(DEFAULT_CHECKPOINT_SECONDS)),
+            figure_format: FigureFormat::default(),
         }
     }
 }
@@ -108,15 +112,7 @@ pub fn run(
     let part = part_of(sc, opts.part.as_ref())?;
     let claim = claim_for_run(sc, out, opts.force, obs)?;
     let mut backend = open_backend(&opts.engine, obs)?;
-    execute(
-        sc,
-        claim,
-        part,
-        None,
-        backend.as_mut(),
-        opts.checkpoint_every,
-        obs,
-    )
+    execute(sc, claim, part, None, backend.as_mut(), opts, obs)
 }
 
 /// The part a run computes: all of `[0, N)`, or a validated `[a, b)` in it.
@@ -166,7 +162,7 @@ pub fn run_on(
 ) -> Result<(Measured, Summary)> {
     let part = part_of(sc, opts.part.as_ref())?;
     let claim = claim_for_run(sc, out, opts.force, obs)?;
-    execute(sc, claim, part, None, backend, opts.checkpoint_every, obs)
+    execute(sc, claim, part, None, backend, opts, obs)
 }
 
 /// The pre-flight of a fresh run: claims OUT and deals with a checkpoint an
@@ -254,7 +250,7 @@ pub fn resume(
         manifest.start..manifest.end,
         Some((acc, manifest.done)),
         backend.as_mut(),
-        opts.checkpoint_every,
+        opts,
         obs,
     )?;
     Ok((sc, m, s))
@@ -268,9 +264,10 @@ fn execute(
     part: Range<u64>,
     from: Option<(Accumulator, u64)>,
     backend: &mut dyn Backend,
-    every: Option<Duration>,
+    opts: &RunOptions,
     obs: &dyn Observer,
 ) -> Result<(Measured, Summary)> {
+    let every = opts.checkpoint_every;
     let ckpt = checkpoint_of(&claim);
     let (acc, start) = from.unwrap_or_else(|| (Accumulator::new(sc, Grid::new(sc)), part.start));
     obs.begin(part.end - part.start);
@@ -328,7 +325,7 @@ fn execute(
             m.ensemble.flagged.len()
         )));
     }
-    let out = commit_run(claim, sc, &m, &summary, &state, obs)?;
+    let out = commit_run(claim, sc, &m, &summary, &state, opts.figure_format, obs)?;
     match failure {
         None => {
             ckpt.remove()?;

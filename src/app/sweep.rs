@@ -16,7 +16,7 @@ use super::measure_run;
 use crate::backend::Backend;
 use crate::continuum::{self, Crossing};
 use crate::error::{Error, Result};
-use crate::figure::{SnellPoint, draw_snell};
+use crate::figure::{FigureFormat, SnellPoint, draw_snell};
 use crate::observer::Notice;
 use crate::observer::Observer;
 use crate::output::{Claim, OutputKind};
@@ -90,6 +90,10 @@ pub struct SweepSpec {
     pub gravity: Gravity,
     /// Choose the interface position and cell width per φ value.
     pub auto_geometry: bool,
+    /// File format of `snell` (`--figure-format`); not part of what is
+    /// computed, so a sweep resumes whatever format it was asked for.
+    #[serde(default)]
+    pub figure_format: FigureFormat,
 }
 
 /// Parses `A:B:STEP` (inclusive) or a comma-separated list.
@@ -454,7 +458,18 @@ fn write_sweep(
                 })
             })
             .collect();
-        draw_snell(&tmp.join("snell.png"), &spec.param, &points, friction_ratio)
+        // One ratio for the whole sweep: the reference is the same at every
+        // point (a flat dashed line).
+        let reference: Vec<(f64, f64)> = friction_ratio
+            .map(|r| points.iter().map(|p| (p.x, r)).collect())
+            .unwrap_or_default();
+        draw_snell(
+            &spec.figure_format.path(tmp, "snell"),
+            spec.figure_format,
+            &spec.param,
+            &points,
+            &reference,
+        )
     })
 }
 
@@ -672,7 +687,10 @@ pub fn sweep(
             if cp.format == SWEEP_CHECKPOINT_FORMAT
                 && cp.version == env!("CARGO_PKG_VERSION")
                 && cp.scenario_toml == toml
-                && cp.spec == *spec
+                && SweepSpec {
+                    figure_format: spec.figure_format,
+                    ..cp.spec.clone()
+                } == *spec
                 && cp.part == [part.start, part.end] =>
         {
             obs.notice(Notice::Info(format!(
@@ -734,6 +752,7 @@ pub fn sweep(
 /// rows and the folder written.
 pub fn resume_sweep(
     out: &std::path::Path,
+    figure_format: Option<FigureFormat>,
     backend: &mut dyn Backend,
     obs: &dyn Observer,
 ) -> Result<(SweepSpec, Vec<SweepRow>, std::path::PathBuf)> {
@@ -756,6 +775,10 @@ pub fn resume_sweep(
     }
     let base = Scenario::from_toml(&cp.scenario_toml, Some("sweep checkpoint"), &[])?;
     let part = cp.part[0]..cp.part[1];
-    let (rows, dir) = sweep(&base, &cp.spec, Some(part), out, false, backend, obs)?;
-    Ok((cp.spec, rows, dir))
+    let mut spec = cp.spec;
+    if let Some(f) = figure_format {
+        spec.figure_format = f;
+    }
+    let (rows, dir) = sweep(&base, &spec, Some(part), out, false, backend, obs)?;
+    Ok((spec, rows, dir))
 }

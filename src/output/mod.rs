@@ -17,7 +17,7 @@ use serde::Serialize;
 use crate::analysis::{Analysis, moving_counts};
 use crate::ensemble::EnsembleResult;
 use crate::error::{Error, Result};
-use crate::figure::{MapSpec, Overlay, draw_map};
+use crate::figure::{FigureFormat, MapSpec, MaterialLabel, Overlay, draw_map};
 use crate::scenario::Scenario;
 
 /// Lattice facts for the summary.
@@ -200,6 +200,10 @@ pub(crate) struct RunFiles<'a> {
     pub summary: &'a Summary,
     /// Paths drawn over the maps (e.g. the noise-free solution).
     pub overlays: &'a [Overlay],
+    /// The materials, labelled on the maps.
+    pub materials: &'a [MaterialLabel],
+    /// The file format of the maps.
+    pub figure_format: FigureFormat,
     /// The accumulator's integers ([`crate::ensemble::Accumulator::to_bytes`]).
     pub state: &'a [u8],
 }
@@ -249,29 +253,27 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
     }
     text(&dir.join("top_profile.csv"), &csv)?;
     let interfaces = f.scenario.interface_segments();
-    let title_d = format!(
-        "Displacement D, {} (N = {})",
-        f.scenario.name, a.realizations
-    );
-    let title_s = format!("Shear strain, {} (N = {})", f.scenario.name, a.realizations);
-    for (file, title, field, bar, clip) in [
+    let title_d = format!("{} (N = {})", f.scenario.name, a.realizations);
+    let title_s = title_d.clone();
+    for (stem, title, field, bar, clip) in [
         (
-            "displacement.png",
+            "displacement",
             &title_d,
             &a.displacement,
-            "D (slider travel)",
+            &["D (slider travel)"][..],
             1.0,
         ),
         (
-            "strain.png",
+            "strain",
             &title_s,
             &a.strain,
-            "½|∇D| (1/cm), clipped at 99th pct",
+            &["γ = ½|∇D| (1/cm),", "clipped at the 99th percentile"][..],
             0.99,
         ),
     ] {
         draw_map(
-            &dir.join(file),
+            &f.figure_format.path(dir, stem),
+            f.figure_format,
             &MapSpec {
                 title,
                 colorbar: bar,
@@ -280,6 +282,7 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
                 height_cm: f.scenario.cell.height_cm,
                 interfaces: &interfaces,
                 overlays: f.overlays,
+                materials: f.materials,
                 clip_quantile: clip,
             },
         )?;

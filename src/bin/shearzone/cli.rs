@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use shearzone::app::{BackendChoice, EngineSpec, sweep::Gravity};
+use shearzone::figure::FigureFormat;
 
 /// Ensembles of optimal slip lines (shear zones) in layered granular media.
 #[derive(Debug, Parser)]
@@ -79,6 +80,9 @@ pub struct RunArgs {
     /// discarding the checkpoint of an interrupted run into it.
     #[arg(long)]
     pub force: bool,
+    /// Figure file format: png (300 dpi), svg or pdf.
+    #[arg(long, value_name = "FORMAT", default_value = "png", value_parser = figure_format())]
+    pub figure_format: FigureFormat,
     /// Checkpoint interval.
     #[command(flatten)]
     pub checkpoint: CheckpointArgs,
@@ -178,6 +182,10 @@ pub struct CheckpointArgs {
 pub struct ResumeArgs {
     /// The output folder of the interrupted run (its checkpoint is beside it).
     pub out: PathBuf,
+    /// Figure file format: png (300 dpi), svg or pdf (default: png for a
+    /// run, the format the sweep was started with for a sweep).
+    #[arg(long, value_name = "FORMAT", value_parser = figure_format())]
+    pub figure_format: Option<FigureFormat>,
     /// Checkpoint interval.
     #[command(flatten)]
     pub checkpoint: CheckpointArgs,
@@ -229,6 +237,9 @@ pub struct SweepArgs {
     /// Replace a non-empty output directory.
     #[arg(long)]
     pub force: bool,
+    /// Figure file format: png (300 dpi), svg or pdf.
+    #[arg(long, value_name = "FORMAT", default_value = "png", value_parser = figure_format())]
+    pub figure_format: FigureFormat,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,
@@ -269,6 +280,9 @@ pub struct FigureArgs {
     /// Replace a non-empty output directory.
     #[arg(long)]
     pub force: bool,
+    /// Figure file format: png (300 dpi), svg or pdf.
+    #[arg(long, value_name = "FORMAT", default_value = "png", value_parser = figure_format())]
+    pub figure_format: FigureFormat,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,
@@ -437,4 +451,11 @@ pub enum PresetAction {
         /// Preset name.
         name: String,
     },
+}
+
+/// Parses `--figure-format`, listing the values in `--help`.
+fn figure_format() -> impl clap::builder::TypedValueParser<Value = FigureFormat> {
+    use clap::builder::TypedValueParser as _;
+    clap::builder::PossibleValuesParser::new(["png", "svg", "pdf"])
+        .try_map(|s: String| FigureFormat::parse(&s))
 }

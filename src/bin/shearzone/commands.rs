@@ -112,6 +112,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         force: a.force,
         checkpoint_every: every(a.checkpoint.checkpoint_every)?,
         part,
+        figure_format: a.figure_format,
     };
     let (_, s) = app::run(&sc, &out, &opts, &term)?;
     report_run(&sc, &s, &out)
@@ -197,7 +198,8 @@ pub fn resume(a: ResumeArgs) -> Result<()> {
     let term = Terminal::new(a.engine.quiet);
     if app::sweep::has_checkpoint(&a.out) {
         let mut backend = open(&a.engine, &term)?;
-        let (spec, rows, out) = app::sweep::resume_sweep(&a.out, backend.as_mut(), &term)?;
+        let (spec, rows, out) =
+            app::sweep::resume_sweep(&a.out, a.figure_format, backend.as_mut(), &term)?;
         return report_sweep(&spec, &rows, &out);
     }
     let opts = RunOptions {
@@ -205,6 +207,7 @@ pub fn resume(a: ResumeArgs) -> Result<()> {
         force: true,
         checkpoint_every: every(a.checkpoint.checkpoint_every)?,
         part: None,
+        figure_format: a.figure_format.unwrap_or_default(),
     };
     let (sc, _, s) = app::resume(&a.out, &opts, &term)?;
     report_run(&sc, &s, &a.out)
@@ -284,6 +287,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         values: parse_values(&a.values)?,
         gravity: a.gravity.into(),
         auto_geometry: !a.fixed_geometry,
+        figure_format: a.figure_format,
     };
     let out = a
         .out
@@ -343,7 +347,14 @@ pub fn figure(a: FigureArgs) -> Result<()> {
     let FigureName::Fig5 = a.name;
     let out = a.out.unwrap_or_else(|| PathBuf::from("results/fig5"));
     let mut backend = open(&a.engine, &term)?;
-    let panels = app::fig5::fig5(&out, a.force, a.realizations, backend.as_mut(), &term)?;
+    let panels = app::fig5::fig5(
+        &out,
+        a.force,
+        a.realizations,
+        a.figure_format,
+        backend.as_mut(),
+        &term,
+    )?;
     for p in &panels {
         say!(
             "{:<11} top centre {:.4} ± {:.4} cm (noise-free {}, paper: simulated {:.2}, measured {:.2}), top width {:.4} cm",
