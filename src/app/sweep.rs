@@ -73,6 +73,16 @@ pub struct SweepRow {
 }
 
 impl SweepSpec {
+    /// The same points (parameter, values, pressure laws, geometry),
+    /// whatever the figure format.
+    pub fn same_points(&self, other: &SweepSpec) -> bool {
+        *self
+            == SweepSpec {
+                figure_format: self.figure_format,
+                ..other.clone()
+            }
+    }
+
     /// Points of the sweep: values × pressure laws.
     pub fn points(&self) -> usize {
         self.values.len() * if self.gravity == Gravity::Both { 2 } else { 1 }
@@ -553,7 +563,8 @@ pub fn merge_sweeps(
         parts.push((d.clone(), rec, rows));
     }
     for (d, rec, _) in &parts[1..] {
-        if rec.scenario_toml != parts[0].1.scenario_toml || rec.spec != parts[0].1.spec {
+        if rec.scenario_toml != parts[0].1.scenario_toml || !rec.spec.same_points(&parts[0].1.spec)
+        {
             return Err(refuse(
                 d,
                 format!(
@@ -687,10 +698,7 @@ pub fn sweep(
             if cp.format == SWEEP_CHECKPOINT_FORMAT
                 && cp.version == env!("CARGO_PKG_VERSION")
                 && cp.scenario_toml == toml
-                && SweepSpec {
-                    figure_format: spec.figure_format,
-                    ..cp.spec.clone()
-                } == *spec
+                && cp.spec.same_points(spec)
                 && cp.part == [part.start, part.end] =>
         {
             obs.notice(Notice::Info(format!(
@@ -781,4 +789,35 @@ pub fn resume_sweep(
     }
     let (rows, dir) = sweep(&base, &spec, Some(part), out, false, backend, obs)?;
     Ok((spec, rows, dir))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_figure_format_does_not_make_another_sweep() {
+        let a = SweepSpec {
+            param: "layout.regions.0.phi_deg".into(),
+            values: vec![40.0, 50.0],
+            gravity: Gravity::Both,
+            auto_geometry: true,
+            figure_format: FigureFormat::Png,
+        };
+        let b = SweepSpec {
+            figure_format: FigureFormat::Pdf,
+            ..a.clone()
+        };
+        assert!(a.same_points(&b) && b.same_points(&a));
+        let c = SweepSpec {
+            values: vec![40.0, 60.0],
+            ..b.clone()
+        };
+        assert!(!a.same_points(&c));
+        // Checkpoints written before the field existed read as PNG.
+        let mut v = serde_json::to_value(&a).unwrap();
+        v.as_object_mut().unwrap().remove("figure_format");
+        let old: SweepSpec = serde_json::from_value(v).unwrap();
+        assert_eq!(old, a);
+    }
 }
