@@ -216,3 +216,33 @@ fn a_run_writes_its_maps_in_the_format_asked_for() {
     }
     assert!(!out.join("strain.png").exists());
 }
+
+#[test]
+fn a_merge_draws_in_the_format_of_its_parts() {
+    use shearzone::app::{BackendChoice, EngineSpec, RunOptions, run};
+    let sc = shearzone::Scenario::preset("deflection", &["lattice.redraw_every=20".into()])
+        .unwrap()
+        .derive(|s| s.ensemble.realizations = 40)
+        .unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let mut dirs = Vec::new();
+    for (i, part) in [0..20, 20..40].into_iter().enumerate() {
+        let out = tmp.path().join(format!("p{i}"));
+        let opts = RunOptions {
+            engine: EngineSpec {
+                choice: BackendChoice::Cpu,
+                threads: 1,
+                ..EngineSpec::default()
+            },
+            figure_format: FigureFormat::Svg,
+            part: Some(part),
+            ..RunOptions::default()
+        };
+        run(&sc, &out, &opts, &shearzone::observer::Silent).unwrap();
+        dirs.push(out);
+    }
+    let merged = tmp.path().join("all");
+    shearzone::app::merge::merge(&dirs, &merged, false, &shearzone::observer::Silent).unwrap();
+    assert!(merged.join("strain.svg").is_file());
+    assert!(!merged.join("strain.png").exists());
+}

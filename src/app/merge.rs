@@ -281,7 +281,8 @@ pub fn merge(
         &m,
         &summary,
         &state,
-        crate::figure::FigureFormat::default(),
+        // The maps in the format the (first) part drew them in.
+        crate::figure::FigureFormat::detect(&dirs[0], "strain").unwrap_or_default(),
         obs,
     )?;
     Ok((target, m, summary))

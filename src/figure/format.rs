@@ -60,6 +60,14 @@ impl FigureFormat {
         }
     }
 
+    /// The format of an existing `dir/stem.EXT` (the first of png, svg, pdf
+    /// found), e.g. the maps of a run folder.
+    pub fn detect(dir: &Path, stem: &str) -> Option<Self> {
+        [Self::Png, Self::Svg, Self::Pdf]
+            .into_iter()
+            .find(|f| f.path(dir, stem).is_file())
+    }
+
     /// `dir/stem.EXT`.
     pub fn path(self, dir: &Path, stem: &str) -> PathBuf {
         dir.join(format!("{stem}.{}", self.extension()))
@@ -241,6 +249,13 @@ mod tests {
         assert_eq!(
             FigureFormat::Svg.path(Path::new("d"), "strain"),
             Path::new("d/strain.svg")
+        );
+        let tmp = tempfile::tempdir().unwrap();
+        assert_eq!(FigureFormat::detect(tmp.path(), "strain"), None);
+        std::fs::write(tmp.path().join("strain.pdf"), b"%PDF-").unwrap();
+        assert_eq!(
+            FigureFormat::detect(tmp.path(), "strain"),
+            Some(FigureFormat::Pdf)
         );
     }
 
