@@ -7,7 +7,7 @@
 //! - the source is the split node (y = split, z = 0), placed exactly;
 //! - the sinks are the nodes of the top row z = H, placed exactly, in
 //!   increasing y of the unmirrored construction (the exit tie rule picks the
-//!   lowest sink rank);
+//!   lowest sink rank); with `cell.exit_cm` only the top node nearest to it;
 //! - bonds between two top nodes are removed (p = 0 there under gravity, and
 //!   they never change which side of the path a point lies on);
 //! - every bottom node except the source loses all its bonds, so the slip line
@@ -122,6 +122,19 @@ fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
     for &t in &top {
         is_top[t as usize] = true;
     }
+    // A fixed exit keeps one sink: the top node nearest to it (the first in
+    // sink order on a tie), chosen in the unmirrored construction.
+    let sinks = match sc.cell.exit_cm {
+        None => top,
+        Some(e) => {
+            let dist = |t: u32| (pos[t as usize][0] - e).abs();
+            let nearest = top
+                .iter()
+                .copied()
+                .reduce(|best, t| if dist(t) < dist(best) { t } else { best });
+            nearest.into_iter().collect()
+        }
+    };
     if sc.cell.mirror {
         for p in &mut pos {
             p[0] = -p[0];
@@ -151,7 +164,7 @@ fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
         bonds,
         base_cost,
         source,
-        top,
+        sinks,
     );
     lattice.mirrored = sc.cell.mirror;
     lattice

@@ -38,6 +38,7 @@ pub mod checkpoint;
 pub mod continuum;
 pub mod ensemble;
 pub mod error;
+pub mod fermat;
 pub(crate) mod figure;
 pub mod lattice;
 pub mod medium;

@@ -92,7 +92,10 @@ pub fn friction_ratio(sc: &Scenario) -> Option<f64> {
 /// ```
 pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
     let cell = continuum_cell(sc)?;
-    let mut sol = continuum::solve(&cell).ok()?;
+    let mut sol = match sc.cell.exit_cm {
+        None => continuum::solve(&cell).ok()?,
+        Some(exit) => crate::fermat::solve_fixed_exit(&cell, exit).ok()?,
+    };
     let s = sc.mirror_sign();
     sol.top_cm *= s;
     if let Some(c) = sol.crossing_cm.as_mut() {
@@ -167,8 +170,13 @@ fn switch_angle(cell: &ContinuumCell) -> Option<f64> {
     None
 }
 
-/// The thresholds of a scenario with one half-plane interface.
+/// The thresholds of a scenario with one half-plane interface and a free
+/// exit (with `cell.exit_cm` the zone cannot choose between crossing and
+/// deflection, so there is no threshold to report).
 pub fn thresholds(sc: &Scenario) -> Option<Thresholds> {
+    if sc.cell.exit_cm.is_some() {
+        return None;
+    }
     let cell = continuum_cell(sc)?;
     cell.interface?;
     let (lo, hi) = (
@@ -263,6 +271,29 @@ fn snell_report(
     })
 }
 
+/// Depth (cm) below the free surface at which a fixed-exit gravity run is
+/// classified: below the zone's ride along the surface, above the crossing.
+const FIXED_EXIT_PROBE_CM: f64 = 0.3;
+
+/// How far (cm, signed distance to the interface, positive inside the far
+/// material) the ensemble's centre line lies FIXED_EXIT_PROBE_CM below the
+/// surface; `None` when no row is there.
+fn probe_depth(
+    res: &EnsembleResult,
+    s: f64,
+    h: f64,
+    g: &dyn Fn(f64, f64) -> f64,
+    far_sign: f64,
+) -> Option<f64> {
+    let d = fractions(&res.total_right_counts(), res.realizations, &res.grid);
+    let rows = centerline(&d, &res.grid);
+    let target = h - FIXED_EXIT_PROBE_CM;
+    rows.iter()
+        .filter(|r| r.y_center_cm.is_finite())
+        .min_by(|a, b| (a.z_cm - target).abs().total_cmp(&(b.z_cm - target).abs()))
+        .map(|r| far_sign * g(s * r.y_center_cm, r.z_cm))
+}
+
 /// Measures an ensemble against the scenario's interface; `None` without a
 /// single half-plane interface.
 pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
@@ -285,7 +316,17 @@ pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
     // a deflected zone exits where the interface meets the surface.
     let exit_depth = far_sign * g(s * res.exit.mean_cm, h);
     let threshold = (2.0 * sc.lattice.spacing_cm).max(0.5 * res.exit.std_cm);
-    let crossing = if exit_depth > threshold {
+    let crossed = match sc.cell.exit_cm {
+        None => exit_depth > threshold,
+        // A fixed exit in the far material forces a crossing without
+        // gravity (Fermat). With gravity the zone may reach the surface
+        // anywhere and ride it to the exit (module fermat), so the test is
+        // made below the ride: the centre line FIXED_EXIT_PROBE_CM under the
+        // surface must lie inside the far material.
+        Some(_) if !cell.hydrostatic => exit_depth > 0.0,
+        Some(_) => probe_depth(res, s, h, &g, far_sign).is_some_and(|d| d > threshold),
+    };
+    let crossing = if crossed {
         Crossing::Refracted
     } else {
         Crossing::Deflected

@@ -121,6 +121,12 @@ pub struct Cell {
     /// moving slider). A mirrored run gives the mirror image of D exactly.
     #[serde(default)]
     pub mirror: bool,
+    /// Fix the zone's exit at the free surface to y = `exit_cm` (the top node
+    /// nearest to it), as in the original refraction study with both ends
+    /// fixed; `None` (the default) leaves the exit free. The source stays at
+    /// the split. Mirrored with the rest of the scenario.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exit_cm: Option<f64>,
 }
 
 fn default_moving() -> Moving {
@@ -464,7 +470,7 @@ impl Serialize for Scenario {
 }
 
 /// The built-in presets: (name, one-line description, TOML text).
-pub const PRESETS: [(&str, &str, &str); 3] = [
+pub const PRESETS: [(&str, &str, &str); 4] = [
     (
         "refraction",
         "the paper's refraction cell: phi = 74 deg, corundum below, glass above, gravity",
@@ -479,6 +485,11 @@ pub const PRESETS: [(&str, &str, &str); 3] = [
         "homogeneous",
         "glass only, gravity: a vertical zone centred on the split",
         include_str!("../presets/homogeneous.toml"),
+    ),
+    (
+        "fermat",
+        "both ends fixed: the refraction cell without gravity, exit fixed at y = 1.6 cm",
+        include_str!("../presets/fermat.toml"),
     ),
 ];
 
@@ -605,6 +616,11 @@ impl Scenario {
     /// Split position after mirroring (cm).
     pub fn split_y(&self) -> f64 {
         self.mirror_sign() * self.cell.split_cm
+    }
+
+    /// The fixed exit after mirroring (cm), when `cell.exit_cm` is set.
+    pub fn exit_y(&self) -> Option<f64> {
+        self.cell.exit_cm.map(|e| self.mirror_sign() * e)
     }
 
     /// The slider that moves after mirroring.
@@ -932,6 +948,19 @@ fn validate_lattice(lat: &LatticeSpec, cell: &Cell) -> Result<()> {
             ),
         ));
     }
+    if let Some(e) = cell.exit_cm {
+        check_finite("cell.exit_cm", e)?;
+        if e.abs() > w / 2.0 - a {
+            return Err(Error::scenario(
+                "cell.exit_cm",
+                e,
+                format!(
+                    "an exit inside the cell, at least one lattice spacing from the walls: |exit| <= {:.4} cm",
+                    w / 2.0 - a
+                ),
+            ));
+        }
+    }
     Ok(())
 }
 
@@ -1234,6 +1263,23 @@ mod tests {
         assert!(
             matches!(s.layout.regions[0], Region::HalfPlane { phi_deg, .. } if phi_deg == 60.0)
         );
+    }
+
+    #[test]
+    fn a_fixed_exit_must_lie_inside_the_cell() {
+        let ok = Scenario::preset("fermat", &[]).unwrap();
+        assert_eq!(ok.cell.exit_cm, Some(1.6));
+        assert_eq!(ok.exit_y(), Some(1.6));
+        let m = Scenario::preset("fermat", &["cell.mirror=true".into()]).unwrap();
+        assert_eq!(m.exit_y(), Some(-1.6));
+        for bad in ["cell.exit_cm=2.1", "cell.exit_cm=-3", "cell.exit_cm=nan"] {
+            let e = Scenario::preset("fermat", &[bad.into()]).unwrap_err();
+            assert!(e.to_string().contains("cell.exit_cm"), "{bad}: {e}");
+        }
+        // The key round-trips through scenario.toml, and is absent when unset.
+        assert!(ok.to_toml().contains("exit_cm = 1.6"));
+        let free = Scenario::preset("refraction", &[]).unwrap();
+        assert!(!free.to_toml().contains("exit_cm"));
     }
 
     #[test]

@@ -441,3 +441,26 @@ fn device_generated_weights_match_the_cpu() {
         );
     }
 }
+
+#[test]
+fn a_fixed_exit_matches_the_cpu() {
+    // One sink (cell.exit_cm): every realization must end there, on both
+    // backends, with the same crossing counts.
+    let Some(mut gpu) = backend(MemoryVariant::Workgroup, Some(7)) else {
+        return;
+    };
+    let mut o = small("isotropic", "uniform");
+    o.push("cell.exit_cm=0.3".into());
+    let s = Setup::new(&o.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(s.lattice.sinks.len(), 1);
+    let n = s.sc.ensemble.realizations;
+    let cpu = cpu_result(&s, 0..n);
+    let got = gpu_result(&mut gpu, &s, 0..n);
+    assert_eq!(cpu.realizations, n);
+    let exits = cpu.exits.as_ref().unwrap();
+    assert!(
+        exits.iter().all(|&y| (f64::from(y) - 0.3).abs() < 0.026),
+        "{exits:?}"
+    );
+    assert_same(&cpu, &got, "fixed exit");
+}

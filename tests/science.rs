@@ -209,3 +209,67 @@ fn the_snell_estimator_and_margin_are_scenario_keys() {
     let e = shearzone::Scenario::preset("refraction", &["snell.margin_cm=3".into()]).unwrap_err();
     assert!(e.to_string().contains("snell.margin_cm"), "{e}");
 }
+
+/// Both ends fixed without gravity (the `fermat` preset): the zone must
+/// cross, and Snell's law holds with both angles free — the far-side angle
+/// follows the noise-free Fermat path, well away from the free exit's α = φ.
+#[test]
+fn a_fixed_exit_without_gravity_refracts_with_both_angles_free() {
+    let n = 33.2f64.to_radians().tan() / 21.9f64.to_radians().tan();
+    let sc = scenario("fermat", &["ensemble.realizations=2000", "ensemble.seed=3"]);
+    let oracle = shearzone::refraction::prediction(&sc).expect("noise-free solution");
+    let alpha0 = oracle.alpha_deg.unwrap();
+    assert!(
+        (alpha0 - 74.0).abs() > 8.0,
+        "the exit should pull α off φ: {alpha0}"
+    );
+    let res = run_cpu(&sc, 2);
+    // Every realization ends at the one sink, the top node nearest 1.6 cm.
+    assert!((res.exit.mean_cm - 1.6).abs() < 0.026 && res.exit.std_cm < 1e-6);
+    let rep = measure(&sc, &res).unwrap();
+    assert_eq!(rep.crossing, Crossing::Refracted);
+    let s = rep.snell.expect("measurable");
+    let se = s.ratio_stderr.unwrap();
+    assert!(se < 0.05, "{se}");
+    // Same tolerance as the free-exit test: three batch errors plus 2 % of
+    // lattice bias.
+    let tol = 3.0 * se + 0.02 * n;
+    assert!(
+        (s.ratio - n).abs() < tol,
+        "ratio {} ± {se}, expected {n}",
+        s.ratio
+    );
+    assert!(
+        (s.alpha_deg - alpha0).abs() < 3.0,
+        "alpha {} vs {alpha0}",
+        s.alpha_deg
+    );
+}
+
+/// With gravity a fixed exit does not bind: the zone leaves the surface as
+/// with a free exit and rides just below it to the exit, so the far side
+/// stays vertical (α ≈ φ) and a deflected zone stays deflected.
+#[test]
+fn a_fixed_exit_with_gravity_rides_the_surface() {
+    let sc = scenario(
+        "refraction",
+        &[
+            "cell.exit_cm=1.6",
+            "ensemble.realizations=1000",
+            "ensemble.seed=4",
+        ],
+    );
+    let free = shearzone::refraction::prediction(&scenario("refraction", &[])).unwrap();
+    let fixed = shearzone::refraction::prediction(&sc).unwrap();
+    assert_eq!(fixed.cost, free.cost);
+    let rep = measure(&sc, &run_cpu(&sc, 2)).unwrap();
+    assert_eq!(rep.crossing, Crossing::Refracted);
+    let s = rep.snell.expect("measurable");
+    assert!((s.alpha_deg - 74.0).abs() < 5.0, "alpha {}", s.alpha_deg);
+    let deflect = scenario(
+        "deflection",
+        &["cell.exit_cm=1.6", "ensemble.realizations=500"],
+    );
+    let rep = measure(&deflect, &run_cpu(&deflect, 2)).unwrap();
+    assert_eq!(rep.crossing, Crossing::Deflected, "{rep:?}");
+}
