@@ -194,6 +194,74 @@ pub fn analyse(sc: &Scenario, res: &EnsembleResult) -> Analysis {
     }
 }
 
+/// Error bars of the fields: the standard error of D in every cell and of
+/// the centre line's centre and width in every row, estimated like the
+/// top-surface errors ([`ErrorMethod`]): batch means when at least two
+/// batches hold realizations, else the i.i.d. formulas (binomial
+/// √(D(1 − D)/(N − 1)) per cell, width/√N and width/√(2(N − 1)) per row).
+/// NaN where no estimate exists (N < 2).
+#[derive(Clone, Debug)]
+pub struct FieldErrors {
+    /// Standard error of the displacement D, shape [nz, ny].
+    pub displacement_stderr: Array2<f64>,
+    /// Standard error of the centre line's y per row (cm).
+    pub center_stderr_cm: Vec<f64>,
+    /// Standard error of the zone width per row (cm).
+    pub width_stderr_cm: Vec<f64>,
+    /// How they were estimated.
+    pub error_method: ErrorMethod,
+}
+
+/// The error bars of [`analyse`]'s fields, from the per-batch counts.
+pub fn field_errors(sc: &Scenario, res: &EnsembleResult) -> FieldErrors {
+    let grid = res.grid;
+    let n = res.realizations;
+    let nf = n as f64;
+    let right = res.total_right_counts();
+    let all = centerline(&fractions(&right, n, &grid), &grid);
+    let d = moving_counts(&right, n, &grid, sc.moving()).mapv(|c| c as f64 / nf.max(1.0));
+    let used: Vec<usize> = (0..res.batch_exits.len())
+        .filter(|&b| res.batch_exits[b].n > 0)
+        .collect();
+    if used.len() < 2 {
+        let nan_if_few = |v: f64| if n < 2 { f64::NAN } else { v };
+        return FieldErrors {
+            displacement_stderr: d.mapv(|p| nan_if_few((p * (1.0 - p) / (nf - 1.0)).sqrt())),
+            center_stderr_cm: all
+                .iter()
+                .map(|r| nan_if_few(r.width_cm / nf.sqrt()))
+                .collect(),
+            width_stderr_cm: all
+                .iter()
+                .map(|r| nan_if_few(r.width_cm / (2.0 * (nf - 1.0)).sqrt()))
+                .collect(),
+            error_method: ErrorMethod::Iid,
+        };
+    }
+    let scale = 1.0 / ((used.len() - 1) as f64 * nf);
+    let mut var_d = Array2::<f64>::zeros((grid.nz, grid.ny));
+    let mut var_c = vec![0.0; grid.nz];
+    let mut var_w = vec![0.0; grid.nz];
+    for &b in &used {
+        let nb = res.batch_exits[b].n;
+        let w = nb as f64 * scale;
+        let db = moving_counts(&res.right_counts[b], nb, &grid, sc.moving())
+            .mapv(|c| c as f64 / nb as f64);
+        var_d.zip_mut_with(&(&db - &d), |v, x| *v += w * x * x);
+        let rows = centerline(&fractions(&res.right_counts[b], nb, &grid), &grid);
+        for (j, (rb, r)) in rows.iter().zip(&all).enumerate() {
+            var_c[j] += w * (rb.y_center_cm - r.y_center_cm).powi(2);
+            var_w[j] += w * (rb.width_cm - r.width_cm).powi(2);
+        }
+    }
+    FieldErrors {
+        displacement_stderr: var_d.mapv(f64::sqrt),
+        center_stderr_cm: var_c.into_iter().map(f64::sqrt).collect(),
+        width_stderr_cm: var_w.into_iter().map(f64::sqrt).collect(),
+        error_method: ErrorMethod::BatchMeans,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -12,6 +12,7 @@ pub mod run;
 pub mod slurm;
 pub mod sweep;
 
+pub use crate::output::netcdf::Provenance;
 pub use run::{RunOptions, resume, run, run_on};
 
 use std::time::Instant;
@@ -25,7 +26,9 @@ use crate::figure::Overlay;
 use crate::lattice::Lattice;
 use crate::medium::Medium;
 use crate::observer::{Notice, Observer};
-use crate::output::{BatchSummary, ContinuumSummary, GridSummary, LatticeSummary, Summary};
+use crate::output::{
+    BatchSummary, ContinuumSummary, GeometrySummary, GridSummary, LatticeSummary, Summary,
+};
 use crate::raster::{Crossings, Grid};
 use crate::refraction::{InterfaceReport, measure, prediction};
 use crate::scenario::Scenario;
@@ -234,7 +237,58 @@ fn open_adapter(spec: &EngineSpec, i: usize) -> Result<(String, Box<dyn Backend>
     Ok((format!("#{i}"), open_gpu(&one)?))
 }
 
-/// Writes a run folder's files through its claim (a run, a resume, a merge).
+/// The command line recorded in the results this process writes.
+static COMMAND_LINE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// Records the command line of the program that makes results, for their
+/// provenance (`result.nc` → `command_line`, `history`). The library cannot
+/// know it: the `shearzone` program calls this once at start with its
+/// arguments; a library caller may pass its own description, or leave it
+/// unset (then nothing is recorded). Later calls are ignored.
+pub fn set_command_line(command: String) {
+    let _ = COMMAND_LINE.set(command);
+}
+
+/// The command line set by [`set_command_line`], if any.
+pub fn command_line() -> Option<String> {
+    COMMAND_LINE.get().cloned()
+}
+
+/// The bytes of a run's `result.nc` (NetCDF-3, CF-1.8; see
+/// [`crate::output::netcdf`]), made in memory: exactly what a run folder
+/// holds for the same inputs. `summary` is the run's summary (from
+/// [`summarize`]); `provenance` the command line and date to record.
+///
+/// ```
+/// use shearzone::{Scenario, app::{Provenance, measure_run, netcdf_bytes, summarize}};
+/// use shearzone::{backend::CpuBackend, observer::Silent};
+///
+/// let sc = Scenario::preset("homogeneous", &[])?.derive(|s| s.ensemble.realizations = 20)?;
+/// let mut cpu = CpuBackend::new(1)?;
+/// let m = measure_run(&sc, &mut cpu, &Silent)?;
+/// let summary = summarize(&sc, &cpu, &m);
+/// let nc = netcdf_bytes(&sc, &m, &summary, &Provenance::now(Some("doc test".into())))?;
+/// assert_eq!(&nc[..4], b"CDF\x02"); // NetCDF-3, 64-bit offsets
+/// # Ok::<(), shearzone::Error>(())
+/// ```
+pub fn netcdf_bytes(
+    sc: &Scenario,
+    m: &Measured,
+    summary: &Summary,
+    provenance: &Provenance,
+) -> Result<Vec<u8>> {
+    crate::output::netcdf::encode(&crate::output::netcdf::NetcdfInput {
+        scenario: sc,
+        ensemble: &m.ensemble,
+        analysis: &m.analysis,
+        summary,
+        prediction: m.prediction.as_ref(),
+        provenance,
+    })
+}
+
+/// Writes a run folder's files through its claim (a run, a resume, a merge,
+/// an `analyse`).
 pub(crate) fn commit_run(
     claim: crate::output::Claim,
     sc: &Scenario,
@@ -244,6 +298,7 @@ pub(crate) fn commit_run(
     obs: &dyn Observer,
 ) -> Result<std::path::PathBuf> {
     let overlays = prediction_overlay(m.prediction.as_ref());
+    let provenance = Provenance::now(command_line());
     claim.commit(obs, |dir| {
         crate::output::write_run_files(
             dir,
@@ -254,6 +309,8 @@ pub(crate) fn commit_run(
                 summary,
                 overlays: &overlays,
                 state,
+                prediction: m.prediction.as_ref(),
+                provenance: &provenance,
             },
         )
     })
@@ -518,12 +575,16 @@ pub(crate) fn prediction_overlay(prediction: Option<&ContinuumSolution>) -> Vec<
         .collect()
 }
 
-/// `summary.json` of a measured run.
-pub(crate) fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary {
+/// `summary.json` of a measured run: the backend's name, description and
+/// details come from `backend`; `complete`, `completed_ranges` and
+/// `ensemble_crc32` are those of a whole run of `[0, N)` with the CRC left 0
+/// (a caller that wrote a part sets them).
+pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary {
     let (ensemble, analysis, stats) = (&m.ensemble, &m.analysis, &m.stats);
     let grid = ensemble.grid;
     let interface = m.interface.as_ref();
     Summary {
+        format_version: crate::output::FORMAT_VERSION,
         version: env!("CARGO_PKG_VERSION"),
         scenario: sc.clone(),
         seed: sc.ensemble.seed,
@@ -539,12 +600,8 @@ pub(crate) fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> S
             spacing_cm: sc.lattice.spacing_cm,
             lattices_drawn: stats.lattices_drawn,
         },
-        grid: GridSummary {
-            ny: grid.ny,
-            nz: grid.nz,
-            dy_cm: grid.dy,
-            dz_cm: grid.dz,
-        },
+        grid: GridSummary::from(&grid),
+        geometry: GeometrySummary::from(sc),
         moving: sc.moving(),
         top_center_cm: analysis.top_center_cm,
         top_center_stderr_cm: analysis.top_center_stderr_cm,

@@ -5,6 +5,7 @@
 //! replaced, and only with `force`.
 
 pub mod claim;
+pub mod netcdf;
 
 use std::fs;
 use std::io::Write;
@@ -46,9 +47,17 @@ pub struct BatchSummary {
     pub top_width_cm: f64,
 }
 
+/// Version of the result folder's layout (`summary.json` → `format_version`,
+/// `result.nc` → `format_version`). 2: `result.nc`, the grid's origin and
+/// cell-centre coordinates, the geometry and the noise-free path in
+/// `summary.json` (1, unnumbered: the folders of shearzone before them).
+pub const FORMAT_VERSION: u32 = 2;
+
 /// `summary.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
+    /// Layout version of the result folder ([`FORMAT_VERSION`]).
+    pub format_version: u32,
     /// shearzone version.
     pub version: &'static str,
     /// The validated scenario.
@@ -68,8 +77,10 @@ pub struct Summary {
     pub threads: usize,
     /// Lattice facts.
     pub lattice: LatticeSummary,
-    /// Evaluation grid: columns, rows, cell size (cm).
+    /// Evaluation grid: columns, rows, cell size, origin and cell centres (cm).
     pub grid: GridSummary,
+    /// The cell and its material interfaces, as polylines.
+    pub geometry: GeometrySummary,
     /// Which slider moved (after mirroring).
     pub moving: crate::scenario::Moving,
     /// Mean exit position at the free surface (cm).
@@ -88,7 +99,7 @@ pub struct Summary {
     /// Exit position of the noise-free (continuum) zone (cm), when the layout
     /// is a base material plus at most one half-plane interface.
     pub continuum_top_cm: Option<f64>,
-    /// The noise-free solution without its polyline: crossing, angles, cost.
+    /// The noise-free solution: crossing, angles, cost and its path.
     pub continuum: Option<ContinuumSummary>,
     /// The critical angle and the deflection thresholds of the interface.
     pub thresholds: Option<crate::refraction::Thresholds>,
@@ -134,6 +145,8 @@ pub struct ContinuumSummary {
     pub crossing_cm: Option<[f64; 2]>,
     /// ∫ μ p dl of the path.
     pub cost: f64,
+    /// The path from the split to the free surface, [y, z] (cm).
+    pub path: Vec<[f64; 2]>,
 }
 
 impl From<&crate::continuum::ContinuumSolution> for ContinuumSummary {
@@ -145,6 +158,7 @@ impl From<&crate::continuum::ContinuumSolution> for ContinuumSummary {
             beta_deg: s.beta_deg,
             crossing_cm: s.crossing_cm,
             cost: s.cost,
+            path: s.path.clone(),
         }
     }
 }
@@ -160,6 +174,57 @@ pub struct GridSummary {
     pub dy_cm: f64,
     /// Cell height (cm).
     pub dz_cm: f64,
+    /// y of the grid's left edge, the wall y = −W/2 (cm).
+    pub y0_cm: f64,
+    /// z of the grid's bottom edge, the cell bottom (cm).
+    pub z0_cm: f64,
+    /// y of the column centres, y0 + (c + ½)·dy (cm).
+    pub y_cm: Vec<f64>,
+    /// z of the row centres, z0 + (j + ½)·dz (cm).
+    pub z_cm: Vec<f64>,
+}
+
+impl From<&crate::raster::Grid> for GridSummary {
+    fn from(g: &crate::raster::Grid) -> Self {
+        GridSummary {
+            ny: g.ny,
+            nz: g.nz,
+            dy_cm: g.dy,
+            dz_cm: g.dz,
+            y0_cm: g.y0,
+            z0_cm: 0.0,
+            y_cm: (0..g.ny).map(|c| g.y_center(c)).collect(),
+            z_cm: (0..g.nz).map(|j| g.z_center(j)).collect(),
+        }
+    }
+}
+
+/// The cell's geometry for the summary (in the possibly mirrored frame).
+#[derive(Clone, Debug, Serialize)]
+pub struct GeometrySummary {
+    /// The cell's outline, [y, z] corners counter-clockwise from the
+    /// bottom-left (cm).
+    pub cell: Vec<[f64; 2]>,
+    /// The split at the bottom, y (cm).
+    pub split_cm: f64,
+    /// The material interfaces clipped to the cell, one polyline of [y, z]
+    /// points each (cm).
+    pub interfaces: Vec<Vec<[f64; 2]>>,
+}
+
+impl From<&Scenario> for GeometrySummary {
+    fn from(sc: &Scenario) -> Self {
+        let (w, h) = (sc.cell.width_cm / 2.0, sc.cell.height_cm);
+        GeometrySummary {
+            cell: vec![[-w, 0.0], [w, 0.0], [w, h], [-w, h]],
+            split_cm: sc.split_y(),
+            interfaces: sc
+                .interface_segments()
+                .iter()
+                .map(|s| s.iter().map(|p| [p.0, p.1]).collect())
+                .collect(),
+        }
+    }
 }
 
 /// Bytes a run's result folder takes, roughly: three float maps and the
@@ -202,6 +267,10 @@ pub(crate) struct RunFiles<'a> {
     pub overlays: &'a [Overlay],
     /// The accumulator's integers ([`crate::ensemble::Accumulator::to_bytes`]).
     pub state: &'a [u8],
+    /// The noise-free solution, when there is one (for `result.nc`).
+    pub prediction: Option<&'a crate::continuum::ContinuumSolution>,
+    /// Command line and date (for `result.nc`).
+    pub provenance: &'a netcdf::Provenance,
 }
 
 /// Writes every file of a run into `dir` (a fresh directory).
@@ -248,6 +317,16 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
         ));
     }
     text(&dir.join("top_profile.csv"), &csv)?;
+    let nc = netcdf::encode(&netcdf::NetcdfInput {
+        scenario: f.scenario,
+        ensemble: f.ensemble,
+        analysis: f.analysis,
+        summary: f.summary,
+        prediction: f.prediction,
+        provenance: f.provenance,
+    })?;
+    let path = dir.join(netcdf::FILE);
+    fs::write(&path, nc).map_err(|e| Error::io(&path, e))?;
     let interfaces = f.scenario.interface_segments();
     let title_d = format!(
         "Displacement D, {} (N = {})",

@@ -29,6 +29,12 @@ fn shell_word(p: &std::path::Path) -> String {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    shearzone::app::set_command_line(
+        std::env::args_os()
+            .map(|a| shell_word(std::path::Path::new(&a)))
+            .collect::<Vec<_>>()
+            .join(" "),
+    );
     signals::install();
     let outcome = match cli.command {
         Command::Run(a) => commands::run(a),
