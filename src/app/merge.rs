@@ -97,7 +97,7 @@ fn identity(sc: &Scenario) -> Result<String> {
 }
 
 /// The first top-level key whose TOML differs between two scenario texts.
-fn first_difference(a: &str, b: &str) -> String {
+pub(crate) fn first_difference(a: &str, b: &str) -> String {
     let (ta, tb): (toml::Table, toml::Table) = (
         toml::from_str(a).unwrap_or_default(),
         toml::from_str(b).unwrap_or_default(),

@@ -5,6 +5,7 @@
 //! Δ calibration and the paper's Fig. 5; and the scripts that run one
 //! ensemble as a Slurm job array ([`slurm`]).
 
+pub mod analyse;
 pub mod calibrate;
 pub mod fig5;
 pub mod merge;

@@ -41,6 +41,10 @@ pub enum Command {
     /// Merge result folders of parts of one ensemble (shards, extensions)
     /// into the result of the whole, byte-identical to a single run.
     Merge(MergeArgs),
+    /// Recompute the analysis, summary, figures and result.nc of a result
+    /// folder from its stored integers (e.g. another Snell method), without
+    /// solving a realization.
+    Analyse(AnalyseArgs),
     /// The noise-free (continuum) zone of a scenario: exit, angles, path.
     Continuum(ContinuumArgs),
     /// Run one scenario per parameter value and measure the Snell ratio.
@@ -159,6 +163,29 @@ pub struct MergeArgs {
     /// Replace an existing shearzone output folder.
     #[arg(long)]
     pub force: bool,
+    /// No notices.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Arguments of `shearzone analyse`.
+#[derive(Debug, clap::Args)]
+pub struct AnalyseArgs {
+    /// The result folder; rewritten in place (atomically) unless --out.
+    pub dir: PathBuf,
+    /// Change an analysis key: snell.method, snell.margin_cm or name
+    /// (repeatable); keys that change the integers are refused.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Write the new result here instead of rewriting DIR.
+    #[arg(long, value_name = "NEW")]
+    pub out: Option<PathBuf>,
+    /// Let --out replace an existing shearzone output folder.
+    #[arg(long, requires = "out")]
+    pub force: bool,
+    /// Print summary.json on stdout.
+    #[arg(long)]
+    pub json: bool,
     /// No notices.
     #[arg(long)]
     pub quiet: bool,

@@ -14,9 +14,9 @@ use shearzone::scenario::{LatticeKind, PRESETS, preset_text};
 use shearzone::{Error, Result, Scenario};
 
 use crate::cli::{
-    BenchArgs, BenchBackend, CalibrateArgs, ContinuumArgs, DevicesArgs, EngineArgs, FigureArgs,
-    FigureName, MergeArgs, PresetAction, PresetsArgs, ResumeArgs, RunArgs, ScenarioArgs, SlurmArgs,
-    SweepArgs,
+    AnalyseArgs, BenchArgs, BenchBackend, CalibrateArgs, ContinuumArgs, DevicesArgs, EngineArgs,
+    FigureArgs, FigureName, MergeArgs, PresetAction, PresetsArgs, ResumeArgs, RunArgs,
+    ScenarioArgs, SlurmArgs, SweepArgs,
 };
 use crate::terminal::Terminal;
 
@@ -178,6 +178,18 @@ pub fn merge(a: MergeArgs) -> Result<()> {
     }
     let (sc, _, s) = app::merge::merge(&a.dirs, &a.out, a.force, &term)?;
     report_run(&sc, &s, &a.out)
+}
+
+/// `shearzone analyse`: the analysis of a result folder, recomputed.
+pub fn analyse(a: AnalyseArgs) -> Result<()> {
+    let term = Terminal::new(a.quiet);
+    let (sc, _, s, out) = app::analyse::analyse(&a.dir, &a.set, a.out.as_deref(), a.force, &term)?;
+    if a.json {
+        let json = serde_json::to_string_pretty(&s).map_err(|e| Error::Runtime(e.to_string()))?;
+        say!("{json}");
+        return Ok(());
+    }
+    report_run(&sc, &s, &out)
 }
 
 /// `--checkpoint-every SECONDS`; 0 saves only when interrupted.

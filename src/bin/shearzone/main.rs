@@ -40,6 +40,7 @@ fn main() -> ExitCode {
         Command::Run(a) => commands::run(a),
         Command::Resume(a) => commands::resume(a),
         Command::Merge(a) => commands::merge(a),
+        Command::Analyse(a) => commands::analyse(a),
         Command::Continuum(a) => commands::continuum(a),
         Command::Sweep(a) => commands::sweep(a),
         Command::Calibrate(a) => commands::calibrate(a),
