@@ -62,6 +62,7 @@ fn run_writes_every_file_and_is_byte_identical_across_threads() {
         "top_profile.csv",
         "displacement.png",
         "strain.png",
+        "result.nc",
     ] {
         assert!(a.join(f).is_file(), "{f} missing");
     }

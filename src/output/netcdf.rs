@@ -11,8 +11,8 @@
 //! netCDF4 and numpy read as missing, with a `comment` saying so; there is no
 //! `_FillValue = NaN` attribute because the `netcdf3` writer finds its
 //! variables by `==`, which a variable holding a NaN attribute never
-//! satisfies. What the file holds is listed in
-//! `docs/README.md` ("result.nc"); in short:
+//! satisfies. The choices are explained in
+//! `docs/results.md` §2; in short, the file holds:
 //!
 //! - dimensions `z`, `y` (the grid), `batch`, `realization` (when the exits
 //!   are kept), `exit_bin`, and the polyline dimensions `interface`,
