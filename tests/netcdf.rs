@@ -415,3 +415,52 @@ fn analyse_on_the_command_line() {
         counts.iter().map(|&c| c as f64).collect::<Vec<_>>()
     );
 }
+
+/// A merged result gets its own result.nc, of the merged integers.
+#[test]
+fn a_merge_writes_result_nc_of_the_whole() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = |n: &str| tmp.path().join(n);
+    let sc = quick(80);
+    run_into(&sc, &d("p0"), Some(0..40));
+    run_into(&sc, &d("p1"), Some(40..80));
+    shearzone::app::merge::merge(&[d("p1"), d("p0")], &d("m"), false, &Silent).unwrap();
+    let mut r = FileReader::open(d("m").join("result.nc")).unwrap();
+    let counts: Array2<u64> = read_npy(d("m").join("counts.npy")).unwrap();
+    assert_eq!(
+        r.read_var_f64("counts").unwrap(),
+        counts.iter().map(|&c| c as f64).collect::<Vec<_>>()
+    );
+    assert!(
+        r.read_var_f32("exits")
+            .unwrap()
+            .iter()
+            .all(|v| v.is_finite())
+    );
+    let (ds, _) = r.close();
+    assert_eq!(ds.get_global_attr_f64("realizations").unwrap(), &[80.0]);
+    assert_eq!(ds.get_global_attr_as_string("backend").unwrap(), "merge");
+}
+
+/// In place, a scenario change is refused while a resume checkpoint depends
+/// on the folder's scenario.toml; with --out it goes ahead.
+#[test]
+fn analyse_in_place_keeps_a_checkpoint_resumable() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("a");
+    let sc = quick(60);
+    run_into(&sc, &dir, None);
+    let ckpt = shearzone::checkpoint::Checkpoint::at(shearzone::output::claim::sibling_of(
+        &dir, "partial",
+    ));
+    let acc = shearzone::ensemble::Accumulator::new(&sc, shearzone::raster::Grid::new(&sc));
+    ckpt.save(&sc, &acc, &(0..60), 0).unwrap();
+    let e = analyse(&dir, &["snell.method=straight"], None).unwrap_err();
+    assert!(e.to_string().contains("checkpoint"), "{e}");
+    // Unchanged, the in-place rewrite is harmless to the checkpoint.
+    analyse(&dir, &[], None).unwrap();
+    let out = tmp.path().join("b");
+    analyse(&dir, &["snell.method=straight"], Some(&out)).unwrap();
+    assert_eq!(json(&out)["snell"]["method"], "straight");
+    assert!(ckpt.exists());
+}
