@@ -217,12 +217,14 @@ pub struct SnellPoint {
 }
 
 /// sin α / sin β against the swept parameter, with error bars, both
-/// pressure laws, and the friction ratio as a dashed line (Fig. 4(b)).
+/// pressure laws, and the friction ratio of each point, `reference` as
+/// (x, μ ratio), dashed (Fig. 4(b)): one horizontal line when every point
+/// has the same ratio, else a line through the points' own ratios.
 pub fn draw_snell(
     path: &Path,
     param: &str,
     pts: &[SnellPoint],
-    friction_ratio: Option<f64>,
+    reference: &[(f64, f64)],
 ) -> Result<()> {
     register_font();
     let root = BitMapBackend::new(path, (760, 520)).into_drawing_area();
@@ -241,7 +243,7 @@ pub fn draw_snell(
         .iter()
         .flat_map(|p| [p.ratio - p.stderr, p.ratio + p.stderr])
         .collect();
-    ys.extend(friction_ratio);
+    ys.extend(reference.iter().map(|r| r.1));
     let (mut y0, mut y1) = ys
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &y| {
@@ -271,16 +273,23 @@ pub fn draw_snell(
         .axis_desc_style((FONT, 17))
         .draw()
         .map_err(draw_err)?;
-    if let Some(r) = friction_ratio {
+    let mut line: Vec<(f64, f64)> = reference.to_vec();
+    line.sort_by(|a, b| a.0.total_cmp(&b.0));
+    line.dedup_by(|a, b| a.0 == b.0);
+    let constant = line.windows(2).all(|w| w[0].1 == w[1].1);
+    let (line, label) = match (line.first(), constant) {
+        (None, _) => (Vec::new(), String::new()),
+        (Some(&(_, r)), true) => (
+            vec![(x0 - pad, r), (x1 + pad, r)],
+            format!("μ ratio {r:.3}"),
+        ),
+        (Some(_), false) => (line, "μ ratio of each point".to_string()),
+    };
+    if !line.is_empty() {
         chart
-            .draw_series(DashedLineSeries::new(
-                vec![(x0 - pad, r), (x1 + pad, r)],
-                10,
-                6,
-                BLACK.stroke_width(1),
-            ))
+            .draw_series(DashedLineSeries::new(line, 10, 6, BLACK.stroke_width(1)))
             .map_err(draw_err)?
-            .label(format!("μ ratio {r:.3}"))
+            .label(label)
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
     }
     for (gravity, color, name) in [

@@ -52,4 +52,9 @@ pub mod snell;
 pub mod solver;
 
 pub use error::{Error, Result};
+
+/// The git commit this library was built from (`git rev-parse --short=12
+/// HEAD`), or `unknown` when it was built
+/// outside a git checkout. Set by `build.rs`.
+pub const GIT_COMMIT: &str = env!("SHEARZONE_GIT_COMMIT");
 pub use scenario::Scenario;

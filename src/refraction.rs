@@ -104,6 +104,40 @@ pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
     Some(sol)
 }
 
+/// Why [`prediction`] (the noise-free solution) and [`measure`] (the
+/// crossing and the Snell fit) give nothing for this scenario, or `None`
+/// when they apply. Both need a base material and at most one half-plane
+/// region; the Snell fit also needs that region. A sentence for the user.
+pub fn unavailable(sc: &Scenario) -> Option<String> {
+    let regions = &sc.layout.regions;
+    let layers = regions
+        .iter()
+        .filter(|r| matches!(r, Region::Layer { .. }))
+        .count();
+    if regions.len() > 1 || layers > 0 {
+        return Some(format!(
+            "no noise-free solution and no Snell fit for scenario `{}`: they need a base \
+             material and at most one half-plane region, and its layout has {} region(s){}; \
+             summary.json has `null` for them",
+            sc.name,
+            regions.len(),
+            if layers > 0 {
+                format!(", {layers} of them horizontal layer(s)")
+            } else {
+                String::new()
+            }
+        ));
+    }
+    let cell = continuum_cell(sc)?;
+    if let Err(e) = continuum::solve(&cell) {
+        return Some(format!(
+            "no noise-free solution for scenario `{}`: {e}",
+            sc.name
+        ));
+    }
+    None
+}
+
 /// Thresholds of a scenario's interface, from the noise-free solver (so a
 /// referee does not bisect them by hand).
 #[derive(Clone, Debug, PartialEq, Serialize)]

@@ -756,6 +756,15 @@ fn apply_override(value: &mut toml::Value, assignment: &str) -> Result<()> {
         cur = match cur {
             toml::Value::Table(t) => {
                 if last {
+                    // A material is given by exactly one of friction and
+                    // repose_deg: setting one replaces the other.
+                    if let ["materials", _, field] = parts.as_slice() {
+                        match *field {
+                            "friction" => t.remove("repose_deg"),
+                            "repose_deg" => t.remove("friction"),
+                            _ => None,
+                        };
+                    }
                     t.insert((*part).to_owned(), parsed);
                     return Ok(());
                 }
@@ -790,6 +799,80 @@ fn apply_override(value: &mut toml::Value, assignment: &str) -> Result<()> {
     }
     Ok(())
 }
+
+/// Likely unit slips in a (valid) scenario: values that are allowed but
+/// far outside what a granular shear cell uses, each as a sentence that names
+/// the field, the value and the probable intent. Pure: the caller decides
+/// how to show them (the program prints them as warnings).
+///
+/// ```
+/// use shearzone::Scenario;
+///
+/// let sc = Scenario::preset("refraction", &["materials.glass.friction=26.5".into()])?;
+/// let w = shearzone::scenario::unit_warnings(&sc);
+/// assert!(w[0].contains("materials.glass.friction = 26.5"));
+/// assert!(shearzone::scenario::unit_warnings(&Scenario::preset("refraction", &[])?).is_empty());
+/// # Ok::<(), shearzone::Error>(())
+/// ```
+pub fn unit_warnings(spec: &ScenarioSpec) -> Vec<String> {
+    let mut out = Vec::new();
+    for (name, m) in &spec.materials {
+        if let Some(mu) = m.friction
+            && mu > UNIT_SLIP_FRICTION
+        {
+            out.push(format!(
+                "materials.{name}.friction = {mu}: a friction coefficient above {UNIT_SLIP_FRICTION} is unusual for a granular material (μ = tan θr is about 0.3 to 1); if {mu} is an angle of repose in degrees, write repose_deg = {mu}"
+            ));
+        }
+        if let Some(theta) = m.repose_deg
+            && theta < UNIT_SLIP_DEGREES
+        {
+            out.push(format!(
+                "materials.{name}.repose_deg = {theta}: an angle of repose below {UNIT_SLIP_DEGREES}° is unusual; if {theta} is a friction coefficient, write friction = {theta} (= {:.1}°)",
+                theta.atan().to_degrees()
+            ));
+        }
+    }
+    let h = spec.cell.height_cm;
+    for (i, r) in spec.layout.regions.iter().enumerate() {
+        match *r {
+            Region::HalfPlane { phi_deg, .. } if phi_deg < UNIT_SLIP_DEGREES => {
+                out.push(format!(
+                    "layout.regions[{i}].phi_deg = {phi_deg}: an interface inclined less than {UNIT_SLIP_DEGREES}° is almost horizontal; if {phi_deg} is in radians, write phi_deg = {:.2}",
+                    phi_deg.to_degrees()
+                ));
+            }
+            Region::Layer {
+                z_min_cm, z_max_cm, ..
+            } if z_max_cm > h || z_min_cm < 0.0 => {
+                out.push(format!(
+                    "layout.regions[{i}]: the layer [{z_min_cm}, {z_max_cm}] cm reaches past the cell [0, {h}] cm (cell.height_cm) and is cut at its edge; check its units"
+                ));
+            }
+            _ => {}
+        }
+    }
+    for (field, v) in [
+        ("cell.width_cm", spec.cell.width_cm),
+        ("cell.height_cm", spec.cell.height_cm),
+    ] {
+        if v > UNIT_SLIP_LENGTH_CM {
+            out.push(format!(
+                "{field} = {v}: a cell larger than {UNIT_SLIP_LENGTH_CM} cm; lengths are in centimetres (if {v} is in mm, write {})",
+                v / 10.0
+            ));
+        }
+    }
+    out
+}
+
+/// [`unit_warnings`]: a friction coefficient above this is likely an angle.
+pub const UNIT_SLIP_FRICTION: f64 = 2.0;
+/// [`unit_warnings`]: an angle (repose, inclination) below this many degrees
+/// is likely a friction coefficient or radians.
+pub const UNIT_SLIP_DEGREES: f64 = 2.0;
+/// [`unit_warnings`]: a cell side above this (cm) is likely in millimetres.
+pub const UNIT_SLIP_LENGTH_CM: f64 = 100.0;
 
 fn check_finite(field: &str, v: f64) -> Result<()> {
     if v.is_finite() {
@@ -1233,6 +1316,80 @@ mod tests {
         assert_eq!(s.lattice.kind, LatticeKind::Square8);
         assert!(
             matches!(s.layout.regions[0], Region::HalfPlane { phi_deg, .. } if phi_deg == 60.0)
+        );
+    }
+
+    #[test]
+    fn setting_friction_replaces_repose_and_the_other_way_round() {
+        let s = Scenario::preset("refraction", &["materials.glass.friction=0.55".into()]).unwrap();
+        let glass = &s.materials["glass"];
+        assert_eq!((glass.friction, glass.repose_deg), (Some(0.55), None));
+        let glass_id = s.resolved().iter().position(|m| m.name == "glass").unwrap();
+        assert_eq!(s.resolved()[glass_id].friction, 0.55);
+        let back = s
+            .with_overrides(&["materials.glass.repose_deg=30".into()])
+            .unwrap();
+        let glass = &back.materials["glass"];
+        assert_eq!((glass.friction, glass.repose_deg), (None, Some(30.0)));
+        assert!((back.resolved()[glass_id].friction - 30f64.to_radians().tan()).abs() < 1e-15);
+        // Other keys of a material are untouched, and a table written with
+        // both is still refused.
+        let text = preset_text("refraction")
+            .unwrap()
+            .replace("[materials.glass]", "[materials.glass]\nfriction = 0.4");
+        let e = Scenario::from_toml(&text, None, &[]).unwrap_err();
+        assert!(e.to_string().contains("exactly one of"), "{e}");
+    }
+
+    #[test]
+    fn unit_slips_are_warned_about_one_by_one() {
+        let base = Scenario::preset("refraction", &[]).unwrap();
+        assert!(unit_warnings(&base).is_empty());
+        let one = |set: &str, expect: &[&str]| {
+            let sc = base.with_overrides(&[set.into()]).unwrap();
+            let w = unit_warnings(&sc);
+            assert_eq!(w.len(), 1, "{set}: {w:?}");
+            for e in expect {
+                assert!(w[0].contains(e), "{set}: {:?} lacks {e:?}", w[0]);
+            }
+        };
+        one(
+            "materials.glass.friction=26.5",
+            &["materials.glass.friction = 26.5", "repose_deg = 26.5"],
+        );
+        one(
+            "materials.glass.repose_deg=0.38",
+            &["repose_deg = 0.38", "friction = 0.38", "20.8°"],
+        );
+        one(
+            "layout.regions.0.phi_deg=1.4",
+            &["phi_deg = 1.4", "radians", "80.21"],
+        );
+        one("cell.width_cm=420", &["cell.width_cm = 420", "42"]);
+        // At the thresholds nothing is said.
+        for ok in [
+            "materials.glass.friction=2",
+            "materials.glass.repose_deg=2",
+            "layout.regions.0.phi_deg=2",
+            "cell.width_cm=100",
+        ] {
+            let sc = base.with_overrides(&[ok.into()]).unwrap();
+            assert!(unit_warnings(&sc).is_empty(), "{ok}");
+        }
+        let layered = base
+            .derive(|s| {
+                s.layout.regions.push(Region::Layer {
+                    material: "glass".into(),
+                    z_min_cm: 1.0,
+                    z_max_cm: s.cell.height_cm + 5.0,
+                })
+            })
+            .unwrap();
+        let w = unit_warnings(&layered);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].contains("layout.regions[1]") && w[0].contains("reaches past"),
+            "{w:?}"
         );
     }
 

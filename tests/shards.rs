@@ -188,6 +188,7 @@ fn a_sweep_sharded_by_point_merges_to_the_single_sweep() {
         values: vec![50.0, 60.0, 70.0],
         gravity: Gravity::Both,
         auto_geometry: true,
+        keep_points: false,
     };
     let mut cpu = CpuBackend::new(1).unwrap();
     let full = tmp.path().join("full");

@@ -77,6 +77,9 @@ pub fn calibrate(
     if !(1..=30).contains(&iterations) {
         return Err(Error::scenario("--iterations", iterations, "1 to 30"));
     }
+    for n in crate::scenario::unit_warnings(sc) {
+        obs.notice(crate::observer::Notice::Warning(n));
+    }
     let total = sc.ensemble.realizations * (2 + u64::from(iterations));
     obs.begin(total);
     let mut evals = Vec::new();

@@ -494,16 +494,90 @@ pub fn measure_run(
     obs: &dyn Observer,
 ) -> Result<Measured> {
     let (ensemble, stats) = run_ensemble(sc, backend, obs)?;
+    Ok(measured(sc, ensemble, stats))
+}
+
+fn measured(sc: &Scenario, ensemble: EnsembleResult, stats: RunStats) -> Measured {
     let analysis = analyse(sc, &ensemble);
     let prediction = prediction(sc);
     let interface = measure(sc, &ensemble);
-    Ok(Measured {
+    Measured {
         ensemble,
         analysis,
         prediction,
         interface,
         stats,
-    })
+    }
+}
+
+/// [`measure_run`] that also returns the accumulator's integers
+/// ([`Accumulator::to_bytes`]), for writing the run's own result folder.
+pub(crate) fn measure_run_with_state(
+    sc: &Scenario,
+    backend: &mut dyn Backend,
+    obs: &dyn Observer,
+) -> Result<(Measured, Vec<u8>)> {
+    let acc = Accumulator::new(sc, Grid::new(sc));
+    let n = sc.ensemble.realizations;
+    let (stats, err) = drive(sc, backend, obs, &acc, 0..n, 0, &mut |_, _| Ok(()));
+    if let Some(e) = err {
+        return Err(e);
+    }
+    let state = acc.to_bytes();
+    Ok((measured(sc, acc.finish(), stats), state))
+}
+
+/// Writes a complete run folder of a measured ensemble into `dir` (which
+/// must not exist yet) with its marker, outside any claim: for the point
+/// folders of a sweep, which the sweep's own claim makes atomic.
+pub(crate) fn write_run_folder(
+    dir: &std::path::Path,
+    sc: &Scenario,
+    backend: &dyn Backend,
+    m: &Measured,
+    state: &[u8],
+) -> Result<()> {
+    let mut summary = summarize(sc, backend, m);
+    summary.ensemble_crc32 = crc32fast::hash(state);
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let overlays = prediction_overlay(m.prediction.as_ref());
+    crate::output::write_run_files(
+        dir,
+        &crate::output::RunFiles {
+            scenario: sc,
+            ensemble: &m.ensemble,
+            analysis: &m.analysis,
+            summary: &summary,
+            overlays: &overlays,
+            state,
+        },
+    )?;
+    let marker = dir.join(crate::output::MARKER);
+    let body = serde_json::json!({
+        "kind": crate::output::OutputKind::Run,
+        "version": env!("CARGO_PKG_VERSION"),
+    });
+    std::fs::write(&marker, body.to_string() + "\n").map_err(|e| Error::io(&marker, e))
+}
+
+/// What the user should know about a scenario before it runs: each likely
+/// unit slip ([`crate::scenario::unit_warnings`]) as a warning, and why the
+/// noise-free solution or the Snell fit will be missing
+/// ([`crate::refraction::unavailable`]) as information.
+pub fn scenario_notices(sc: &Scenario) -> Vec<Notice> {
+    let mut out: Vec<Notice> = crate::scenario::unit_warnings(sc)
+        .into_iter()
+        .map(Notice::Warning)
+        .collect();
+    out.extend(crate::refraction::unavailable(sc).map(Notice::Info));
+    out
+}
+
+/// Passes [`scenario_notices`] to `obs`.
+pub fn announce(sc: &Scenario, obs: &dyn Observer) {
+    for n in scenario_notices(sc) {
+        obs.notice(n);
+    }
 }
 
 /// The dashed noise-free path for the maps.

@@ -271,6 +271,7 @@ fn execute(
     every: Option<Duration>,
     obs: &dyn Observer,
 ) -> Result<(Measured, Summary)> {
+    super::announce(sc, obs);
     let ckpt = checkpoint_of(&claim);
     let (acc, start) = from.unwrap_or_else(|| (Accumulator::new(sc, Grid::new(sc)), part.start));
     obs.begin(part.end - part.start);

@@ -50,6 +50,11 @@ pub struct SweepRow {
     pub ratio: Option<f64>,
     /// Its batch standard error.
     pub ratio_stderr: Option<f64>,
+    /// The friction ratio μ_split / μ_far of this point's scenario
+    /// ([`crate::refraction::friction_ratio`]): the value `ratio` is
+    /// compared with. It differs between points when a friction is swept.
+    #[serde(default)]
+    pub friction_ratio: Option<f64>,
     /// Measured α (degrees).
     pub alpha_deg: Option<f64>,
     /// Measured β (degrees).
@@ -90,6 +95,25 @@ pub struct SweepSpec {
     pub gravity: Gravity,
     /// Choose the interface position and cell width per φ value.
     pub auto_geometry: bool,
+    /// Keep each point's full result folder under `OUT/points/<i>-<value>/`.
+    #[serde(default)]
+    pub keep_points: bool,
+}
+
+impl SweepSpec {
+    /// The spec without what only changes which files are kept: two sweeps
+    /// whose `measured` parts are equal compute the same points.
+    fn measured(&self) -> Self {
+        Self {
+            keep_points: false,
+            ..self.clone()
+        }
+    }
+}
+
+/// The name of point `index` (of the whole sweep) under `OUT/points/`.
+pub fn point_dir_name(index: usize, value: f64) -> String {
+    format!("{index}-{value}")
 }
 
 /// Parses `A:B:STEP` (inclusive) or a comma-separated list.
@@ -202,13 +226,19 @@ pub fn run_sweep(
     obs: &dyn Observer,
 ) -> Result<Vec<SweepRow>> {
     let all = 0..spec.points();
-    run_sweep_from(base, spec, backend, obs, all, Vec::new(), &mut |_| Ok(()))
+    run_sweep_from(base, spec, backend, obs, all, Vec::new(), None, &mut |_| {
+        Ok(())
+    })
 }
 
 /// [`run_sweep`] of the points `part` (indices into the sweep's points, in
 /// order: all values with gravity, then all without), continuing after the
 /// points in `done` (the first `done.len()` points of `part`); `after_point`
-/// sees all rows so far after each new point (to save a checkpoint).
+/// sees all rows so far after each new point (to save a checkpoint). With
+/// `points_dir`, each new point's full result folder is written under it as
+/// [`point_dir_name`] (a folder left there by an unfinished point is
+/// replaced).
+#[allow(clippy::too_many_arguments)]
 pub fn run_sweep_from(
     base: &Scenario,
     spec: &SweepSpec,
@@ -216,8 +246,10 @@ pub fn run_sweep_from(
     obs: &dyn Observer,
     part: std::ops::Range<usize>,
     done: Vec<SweepRow>,
+    points_dir: Option<&std::path::Path>,
     after_point: &mut dyn FnMut(&[SweepRow]) -> Result<()>,
 ) -> Result<Vec<SweepRow>> {
+    let first = part.start;
     let laws: &[bool] = match spec.gravity {
         Gravity::On => &[true],
         Gravity::Off => &[false],
@@ -260,15 +292,27 @@ pub fn run_sweep_from(
     );
     let skip = done.len();
     let mut rows = done;
-    for (value, gravity, sc, y_t) in points.into_iter().skip(skip) {
+    for (k, (value, gravity, sc, y_t)) in points.into_iter().enumerate().skip(skip) {
         obs.stage(&format!("{} = {value}", spec.param));
-        let m = measure_run(&sc, backend, obs)?;
+        let m = match points_dir {
+            Some(dir) => {
+                let (m, state) = super::measure_run_with_state(&sc, backend, obs)?;
+                let d = dir.join(point_dir_name(first + k, value));
+                if d.exists() {
+                    std::fs::remove_dir_all(&d).map_err(|e| Error::io(&d, e))?;
+                }
+                super::write_run_folder(&d, &sc, backend, &m, &state)?;
+                m
+            }
+            None => measure_run(&sc, backend, obs)?,
+        };
         let snell = m.interface.as_ref().and_then(|i| i.snell.as_ref());
         rows.push(SweepRow {
             value,
             gravity,
             ratio: snell.map(|s| s.ratio),
             ratio_stderr: snell.and_then(|s| s.ratio_stderr),
+            friction_ratio: crate::refraction::friction_ratio(&sc),
             alpha_deg: snell.map(|s| s.alpha_deg),
             beta_deg: snell.map(|s| s.beta_deg),
             top_center_cm: m.analysis.top_center_cm,
@@ -391,48 +435,84 @@ fn crossing_name(c: Option<Crossing>) -> String {
         .unwrap_or_default()
 }
 
+/// The columns of `sweep.csv`, in order.
+pub const CSV_COLUMNS: [&str; 15] = [
+    "value",
+    "gravity",
+    "ratio",
+    "stderr",
+    "friction_ratio",
+    "alpha_deg",
+    "beta_deg",
+    "top_center_cm",
+    "top_center_stderr_cm",
+    "top_width_cm",
+    "crossing",
+    "continuum_top_cm",
+    "continuum_crossing",
+    "surface_y_cm",
+    "width_cm",
+];
+
+/// `sweep.csv`: one row per point, [`CSV_COLUMNS`], empty cells for `null`.
+fn sweep_csv(rows: &[SweepRow]) -> Result<Vec<u8>> {
+    let bad = |e: csv::Error| Error::Runtime(format!("sweep.csv: {e}"));
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(CSV_COLUMNS).map_err(bad)?;
+    for r in rows {
+        w.write_record([
+            r.value.to_string(),
+            if r.gravity { "on" } else { "off" }.to_string(),
+            opt(r.ratio),
+            opt(r.ratio_stderr),
+            opt(r.friction_ratio),
+            opt(r.alpha_deg),
+            opt(r.beta_deg),
+            r.top_center_cm.to_string(),
+            r.top_center_stderr_cm.to_string(),
+            r.top_width_cm.to_string(),
+            crossing_name(r.crossing),
+            opt(r.continuum_top_cm),
+            crossing_name(r.continuum_crossing),
+            opt(r.surface_y_cm),
+            r.width_cm.to_string(),
+        ])
+        .map_err(bad)?;
+    }
+    w.into_inner()
+        .map_err(|e| Error::Runtime(format!("sweep.csv: {e}")))
+}
+
+/// The friction ratio every point shares, or `None` when the points differ
+/// (a friction sweep) or none has one.
+fn common_friction_ratio(rows: &[SweepRow]) -> Option<f64> {
+    let first = rows.first()?.friction_ratio?;
+    rows.iter()
+        .all(|r| r.friction_ratio == Some(first))
+        .then_some(first)
+}
+
 /// Writes `sweep.csv`, `sweep.json` and `snell.png` into the claimed folder
-/// (atomically); returns where they went.
+/// (atomically), with the point folders of `--keep-points` moved in from
+/// `points` (the checkpoint's); returns where they went.
 fn write_sweep(
     claim: Claim,
     obs: &dyn Observer,
     spec: &SweepSpec,
-    friction_ratio: Option<f64>,
     rows: &[SweepRow],
     record: &SweepPart,
+    points: Option<&std::path::Path>,
 ) -> Result<std::path::PathBuf> {
     claim.commit(obs, |tmp| {
         let p = tmp.join("sweep_part.json");
         let text = serde_json::to_string_pretty(record)
             .map_err(|e| Error::Runtime(format!("sweep_part.json: {e}")))?;
         std::fs::write(&p, text + "\n").map_err(|e| Error::io(&p, e))?;
-        let mut csv = String::from(
-            "value,gravity,ratio,stderr,alpha_deg,beta_deg,top_center_cm,top_center_stderr_cm,top_width_cm,crossing,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm\n",
-        );
-        for r in rows {
-            csv.push_str(&format!(
-                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
-                r.value,
-                if r.gravity { "on" } else { "off" },
-                opt(r.ratio),
-                opt(r.ratio_stderr),
-                opt(r.alpha_deg),
-                opt(r.beta_deg),
-                r.top_center_cm,
-                r.top_center_stderr_cm,
-                r.top_width_cm,
-                crossing_name(r.crossing),
-                opt(r.continuum_top_cm),
-                crossing_name(r.continuum_crossing),
-                opt(r.surface_y_cm),
-                r.width_cm,
-            ));
-        }
         let p = tmp.join("sweep.csv");
-        std::fs::write(&p, csv).map_err(|e| Error::io(&p, e))?;
+        std::fs::write(&p, sweep_csv(rows)?).map_err(|e| Error::io(&p, e))?;
         let mut json = serde_json::json!({
             "param": spec.param,
-            "friction_ratio": friction_ratio,
+            "friction_ratio": common_friction_ratio(rows),
             "rows": rows,
         });
         if spec.param == "noise.delta" {
@@ -443,7 +523,7 @@ fn write_sweep(
         let text = serde_json::to_string_pretty(&json)
             .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;
         std::fs::write(&p, text + "\n").map_err(|e| Error::io(&p, e))?;
-        let points: Vec<SnellPoint> = rows
+        let pts: Vec<SnellPoint> = rows
             .iter()
             .filter_map(|r| {
                 r.ratio.map(|ratio| SnellPoint {
@@ -454,7 +534,16 @@ fn write_sweep(
                 })
             })
             .collect();
-        draw_snell(&tmp.join("snell.png"), &spec.param, &points, friction_ratio)
+        let reference: Vec<(f64, f64)> = rows
+            .iter()
+            .filter_map(|r| Some((r.value, r.friction_ratio?)))
+            .collect();
+        draw_snell(&tmp.join("snell.png"), &spec.param, &pts, &reference)?;
+        if let Some(src) = points.filter(|p| p.is_dir()) {
+            let dst = tmp.join("points");
+            std::fs::rename(src, &dst).map_err(|e| Error::io(&dst, e))?;
+        }
+        Ok(())
     })
 }
 
@@ -538,7 +627,9 @@ pub fn merge_sweeps(
         parts.push((d.clone(), rec, rows));
     }
     for (d, rec, _) in &parts[1..] {
-        if rec.scenario_toml != parts[0].1.scenario_toml || rec.spec != parts[0].1.spec {
+        if rec.scenario_toml != parts[0].1.scenario_toml
+            || rec.spec.measured() != parts[0].1.spec.measured()
+        {
             return Err(refuse(
                 d,
                 format!(
@@ -577,7 +668,6 @@ pub fn merge_sweeps(
             first.points, first.points
         )));
     }
-    let base = Scenario::from_toml(&first.scenario_toml, Some("sweep_part.json"), &[])?;
     let spec = first.spec.clone();
     let claim = Claim::acquire(out, force, OutputKind::Sweep, 16 << 20, obs)?;
     let record = SweepPart {
@@ -588,8 +678,14 @@ pub fn merge_sweeps(
         part: [0, first.points],
         points: first.points,
     };
-    let ratio = crate::refraction::friction_ratio(&base);
-    let dir = write_sweep(claim, obs, &spec, ratio, &rows, &record)?;
+    if parts.iter().any(|p| p.0.join("points").is_dir()) {
+        obs.notice(Notice::Info(
+            "merge: the parts' points/ folders are not copied into the merged sweep (they stay \
+             in the parts)"
+                .into(),
+        ));
+    }
+    let dir = write_sweep(claim, obs, &spec, &rows, &record, None)?;
     Ok((spec, rows, dir))
 }
 
@@ -652,6 +748,7 @@ pub fn sweep(
 ) -> Result<(Vec<SweepRow>, std::path::PathBuf)> {
     let part = part.unwrap_or(0..spec.points());
     let claim = Claim::acquire(out, force, OutputKind::Sweep, 16 << 20, obs)?;
+    super::announce(base, obs);
     let path = checkpoint_file(&claim);
     let toml = base.to_toml();
     let stale = |why: &str| -> Result<Vec<SweepRow>> {
@@ -686,19 +783,31 @@ pub fn sweep(
         None => Vec::new(),
     };
     let points = part.end - part.start;
-    let rows = match run_sweep_from(base, spec, backend, obs, part.clone(), done, &mut |rows| {
-        save_checkpoint(
-            &path,
-            &SweepCheckpoint {
-                format: SWEEP_CHECKPOINT_FORMAT,
-                version: env!("CARGO_PKG_VERSION").into(),
-                scenario_toml: toml.clone(),
-                spec: spec.clone(),
-                part: [part.start, part.end],
-                rows: rows.to_vec(),
-            },
-        )
-    }) {
+    let points_dir = spec
+        .keep_points
+        .then(|| claim.sibling("partial").join("points"));
+    let rows = match run_sweep_from(
+        base,
+        spec,
+        backend,
+        obs,
+        part.clone(),
+        done,
+        points_dir.as_deref(),
+        &mut |rows| {
+            save_checkpoint(
+                &path,
+                &SweepCheckpoint {
+                    format: SWEEP_CHECKPOINT_FORMAT,
+                    version: env!("CARGO_PKG_VERSION").into(),
+                    scenario_toml: toml.clone(),
+                    spec: spec.clone(),
+                    part: [part.start, part.end],
+                    rows: rows.to_vec(),
+                },
+            )
+        },
+    ) {
         Ok(rows) => rows,
         Err(e) if e.is_input_error() => return Err(e),
         Err(e) => {
@@ -714,7 +823,6 @@ pub fn sweep(
             });
         }
     };
-    let ratio = crate::refraction::friction_ratio(base);
     let record = SweepPart {
         format: SWEEP_CHECKPOINT_FORMAT,
         version: env!("CARGO_PKG_VERSION").into(),
@@ -723,7 +831,7 @@ pub fn sweep(
         part: [part.start, part.end],
         points: spec.points(),
     };
-    let dir = write_sweep(claim, obs, spec, ratio, &rows, &record)?;
+    let dir = write_sweep(claim, obs, spec, &rows, &record, points_dir.as_deref())?;
     crate::checkpoint::Checkpoint::at(crate::output::claim::sibling_of(&dir, "partial"))
         .remove()?;
     Ok((rows, dir))

@@ -8,13 +8,34 @@ use std::path::PathBuf;
 use clap::{Parser, Subcommand, ValueEnum};
 use shearzone::app::{BackendChoice, EngineSpec, sweep::Gravity};
 
+/// `shearzone --version`: the package version and the git commit it was
+/// built from (`unknown` outside a git checkout).
+pub const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (commit ",
+    env!("SHEARZONE_GIT_COMMIT"),
+    ")"
+);
+
 /// Ensembles of optimal slip lines (shear zones) in layered granular media.
 #[derive(Debug, Parser)]
-#[command(name = "shearzone", version, about, long_about = None)]
+#[command(name = "shearzone", version = VERSION, about, long_about = None)]
 pub struct Cli {
+    /// More detail in the text reports (e.g. a run's crossing, Snell ratio
+    /// and noise-free exit).
+    #[arg(short, long, global = true)]
+    pub verbose: bool,
     /// What to do.
     #[command(subcommand)]
     pub command: Command,
+}
+
+/// `--json`: the result as JSON on stdout instead of text.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct JsonArg {
+    /// Print the result as JSON on stdout (notices stay on stderr).
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Scenario selection shared by several commands.
@@ -58,6 +79,27 @@ pub enum Command {
     /// Write a study folder that runs one ensemble as a Slurm job array of
     /// shards and merges them (submit it with STUDY/submit.sh).
     Slurm(SlurmArgs),
+    /// Print a shell completion script (see the README for where it goes).
+    Completions(CompletionsArgs),
+    /// Print the manual page (roff), or write one per command into --out.
+    Man(ManArgs),
+}
+
+/// Arguments of `shearzone completions`.
+#[derive(Debug, clap::Args)]
+pub struct CompletionsArgs {
+    /// The shell.
+    #[arg(value_enum)]
+    pub shell: clap_complete::Shell,
+}
+
+/// Arguments of `shearzone man`.
+#[derive(Debug, clap::Args)]
+pub struct ManArgs {
+    /// Write shearzone.1 and shearzone-COMMAND.1 for every command into DIR
+    /// instead of printing shearzone.1.
+    #[arg(short, long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 /// Arguments of `shearzone run`.
@@ -67,13 +109,13 @@ pub struct RunArgs {
     #[command(flatten)]
     pub scenario: ScenarioArgs,
     /// Number of realizations (overrides ensemble.realizations).
-    #[arg(long)]
+    #[arg(short = 'n', long)]
     pub realizations: Option<u64>,
     /// Master seed (overrides ensemble.seed).
     #[arg(long)]
     pub seed: Option<u64>,
     /// Output directory (default: results/NAME, NAME = the scenario name).
-    #[arg(long)]
+    #[arg(short, long)]
     pub out: Option<PathBuf>,
     /// Replace an existing shearzone output folder (never any other folder),
     /// discarding the checkpoint of an interrupted run into it.
@@ -90,6 +132,9 @@ pub struct RunArgs {
     /// extend with `merge`).
     #[arg(long, value_name = "A:B")]
     pub range: Option<String>,
+    /// JSON output: the run's summary.json (with `out`) on stdout.
+    #[command(flatten)]
+    pub json: JsonArg,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,
@@ -102,7 +147,7 @@ pub struct SlurmArgs {
     #[command(flatten)]
     pub scenario: ScenarioArgs,
     /// Number of realizations (overrides ensemble.realizations).
-    #[arg(long)]
+    #[arg(short = 'n', long)]
     pub realizations: Option<u64>,
     /// Master seed (overrides ensemble.seed).
     #[arg(long)]
@@ -112,7 +157,7 @@ pub struct SlurmArgs {
     pub shards: u64,
     /// The study folder to write (scripts, scenario; later logs, shards and
     /// the merged result).
-    #[arg(long, value_name = "STUDY")]
+    #[arg(short, long, value_name = "STUDY")]
     pub out: PathBuf,
     /// Slurm partition of every job.
     #[arg(long)]
@@ -144,6 +189,9 @@ pub struct SlurmArgs {
     /// GPU: generate the bond weights in the kernel.
     #[arg(long)]
     pub device_weights: bool,
+    /// JSON output: the study folder, its scripts and what they run.
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 /// Arguments of `shearzone merge`.
@@ -154,14 +202,17 @@ pub struct MergeArgs {
     #[arg(required = true, num_args = 1..)]
     pub dirs: Vec<PathBuf>,
     /// The merged result folder.
-    #[arg(long)]
+    #[arg(short, long)]
     pub out: PathBuf,
     /// Replace an existing shearzone output folder.
     #[arg(long)]
     pub force: bool,
     /// No notices.
-    #[arg(long)]
+    #[arg(short, long)]
     pub quiet: bool,
+    /// JSON output.
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 /// `--checkpoint-every`, shared by `run` and `resume`.
@@ -181,6 +232,9 @@ pub struct ResumeArgs {
     /// Checkpoint interval.
     #[command(flatten)]
     pub checkpoint: CheckpointArgs,
+    /// JSON output: the result's summary.json or sweep.json (with `out`).
+    #[command(flatten)]
+    pub json: JsonArg,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,
@@ -192,9 +246,9 @@ pub struct ContinuumArgs {
     /// Scenario selection.
     #[command(flatten)]
     pub scenario: ScenarioArgs,
-    /// Print JSON instead of a summary.
-    #[arg(long)]
-    pub json: bool,
+    /// JSON output.
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 /// Arguments of `shearzone sweep`.
@@ -217,18 +271,25 @@ pub struct SweepArgs {
     #[arg(long)]
     pub fixed_geometry: bool,
     /// Realizations per point (overrides ensemble.realizations).
-    #[arg(long)]
+    #[arg(short = 'n', long)]
     pub realizations: Option<u64>,
     /// Compute only shard I of K of the sweep's points (0-based); `merge`
     /// joins the shards.
     #[arg(long, value_name = "I/K")]
     pub shard: Option<String>,
     /// Output directory (default: results/sweep-NAME, NAME = the scenario name).
-    #[arg(long)]
+    #[arg(short, long)]
     pub out: Option<PathBuf>,
     /// Replace a non-empty output directory.
     #[arg(long)]
     pub force: bool,
+    /// Keep each point's full result folder (maps, summary.json, …) under
+    /// OUT/points/<i>-<value>/.
+    #[arg(long)]
+    pub keep_points: bool,
+    /// JSON output: sweep.json (with `out`) on stdout.
+    #[command(flatten)]
+    pub json: JsonArg,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,
@@ -246,8 +307,11 @@ pub struct CalibrateArgs {
     /// Bisection steps after the two ends.
     #[arg(long, default_value_t = 6)]
     pub iterations: u32,
+    /// JSON output: Δ, its uncertainty and every evaluation.
+    #[command(flatten)]
+    pub json: JsonArg,
     /// Realizations per evaluation (overrides ensemble.realizations).
-    #[arg(long)]
+    #[arg(short = 'n', long)]
     pub realizations: Option<u64>,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
@@ -261,14 +325,17 @@ pub struct FigureArgs {
     #[arg(value_enum)]
     pub name: FigureName,
     /// Output directory (default: results/FIGURE, e.g. results/fig5).
-    #[arg(long)]
+    #[arg(short, long)]
     pub out: Option<PathBuf>,
     /// Realizations per panel (default: the presets' 10 000).
-    #[arg(long)]
+    #[arg(short = 'n', long)]
     pub realizations: Option<u64>,
     /// Replace a non-empty output directory.
     #[arg(long)]
     pub force: bool,
+    /// JSON output: the panels' numbers (as fig5.json) with `out`.
+    #[command(flatten)]
+    pub json: JsonArg,
     /// Backend, adapter, threads, quiet.
     #[command(flatten)]
     pub engine: EngineArgs,
@@ -277,9 +344,9 @@ pub struct FigureArgs {
 /// Arguments of `shearzone devices`.
 #[derive(Debug, clap::Args)]
 pub struct DevicesArgs {
-    /// Print JSON instead of a table.
-    #[arg(long)]
-    pub json: bool,
+    /// JSON output: the adapters as an array.
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 /// Arguments of `shearzone presets`.
@@ -309,17 +376,18 @@ pub struct BenchArgs {
     #[arg(long)]
     pub adapter: Option<String>,
     /// Host threads; a comma-separated list runs each (e.g. 1,2).
-    #[arg(long, value_delimiter = ',', default_value = "0")]
+    #[arg(short = 'j', long, value_delimiter = ',', default_value = "0")]
     pub threads: Vec<usize>,
     /// GPU: generate the bond weights in the kernel instead of uploading.
     #[arg(long)]
     pub device_weights: bool,
     /// Realizations to time.
-    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(short = 'n', long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
     pub realizations: u64,
-    /// One JSON object per line instead of a table.
-    #[arg(long)]
-    pub json: bool,
+    /// JSON output: one JSON object per measured configuration and line
+    /// (JSON Lines), printed as each finishes.
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 /// Backend selection shared by the science commands.
@@ -340,14 +408,14 @@ pub struct EngineArgs {
     #[arg(long, value_name = "LIST")]
     pub device: Option<String>,
     /// Host threads (default: all cores).
-    #[arg(long, default_value_t = 0)]
+    #[arg(short = 'j', long, default_value_t = 0)]
     pub threads: usize,
     /// GPU: generate the bond weights in the kernel (same Philox, same bits)
     /// instead of uploading them from the host.
     #[arg(long)]
     pub device_weights: bool,
     /// No progress bar, no notices.
-    #[arg(long)]
+    #[arg(short, long)]
     pub quiet: bool,
 }
 

@@ -14,11 +14,24 @@ use shearzone::scenario::{LatticeKind, PRESETS, preset_text};
 use shearzone::{Error, Result, Scenario};
 
 use crate::cli::{
-    BenchArgs, BenchBackend, CalibrateArgs, ContinuumArgs, DevicesArgs, EngineArgs, FigureArgs,
-    FigureName, MergeArgs, PresetAction, PresetsArgs, ResumeArgs, RunArgs, ScenarioArgs, SlurmArgs,
-    SweepArgs,
+    BenchArgs, BenchBackend, CalibrateArgs, CompletionsArgs, ContinuumArgs, DevicesArgs,
+    EngineArgs, FigureArgs, FigureName, ManArgs, MergeArgs, PresetAction, PresetsArgs, ResumeArgs,
+    RunArgs, ScenarioArgs, SlurmArgs, SweepArgs,
 };
+use crate::format::{count, grouped, name, rate};
 use crate::terminal::Terminal;
+
+/// `--verbose` (a global flag), set once by `main`.
+static VERBOSE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Records `--verbose` for the text reports.
+pub fn set_verbose(on: bool) {
+    VERBOSE.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+fn verbose() -> bool {
+    VERBOSE.load(std::sync::atomic::Ordering::Relaxed)
+}
 
 /// `println!` that treats a closed stdout (`shearzone … | head`) as the end
 /// of the output instead of panicking.
@@ -61,6 +74,15 @@ fn with_realizations(sc: Scenario, n: Option<u64>) -> Result<Scenario> {
 
 fn json<T: serde::Serialize>(value: &T) -> Result<String> {
     serde_json::to_string_pretty(value).map_err(|e| Error::Runtime(e.to_string()))
+}
+
+/// `value` as a JSON object with `out` (the folder written) added.
+fn with_out<T: serde::Serialize>(value: &T, out: &std::path::Path) -> Result<serde_json::Value> {
+    let mut v = serde_json::to_value(value).map_err(|e| Error::Runtime(e.to_string()))?;
+    if let Some(obj) = v.as_object_mut() {
+        obj.insert("out".into(), out.display().to_string().into());
+    }
+    Ok(v)
 }
 
 fn open(engine: &EngineArgs, term: &Terminal) -> Result<Box<dyn Backend>> {
@@ -114,7 +136,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         part,
     };
     let (_, s) = app::run(&sc, &out, &opts, &term)?;
-    report_run(&sc, &s, &out)
+    report_run(&sc, &s, &out, a.json.json)
 }
 
 /// `shearzone slurm`: writes the study folder and says how to submit it.
@@ -138,11 +160,23 @@ pub fn slurm(a: SlurmArgs) -> Result<()> {
         binary,
     };
     let study = app::slurm::write_study(&sc, &a.out, &opts, a.force, &term)?;
+    if a.json.json {
+        let v = serde_json::json!({
+            "scenario": sc.name,
+            "realizations": sc.ensemble.realizations,
+            "shards": opts.shards,
+            "study": study.display().to_string(),
+            "submit": study.join("submit.sh").display().to_string(),
+            "result": study.join("result").display().to_string(),
+        });
+        say!("{}", json(&v)?);
+        return Ok(());
+    }
     say!(
-        "{}: {} realizations in {} Slurm array tasks -> {}",
+        "{}: {} in {} Slurm array tasks -> {}",
         sc.name,
-        sc.ensemble.realizations,
-        opts.shards,
+        count(sc.ensemble.realizations, "realization"),
+        grouped(opts.shards),
         study.display()
     );
     say!(
@@ -174,10 +208,10 @@ pub fn merge(a: MergeArgs) -> Result<()> {
         .is_some_and(|d| d.join("sweep_part.json").is_file())
     {
         let (spec, rows, out) = app::sweep::merge_sweeps(&a.dirs, &a.out, a.force, &term)?;
-        return report_sweep(&spec, &rows, &out);
+        return report_sweep(&spec, &rows, &out, a.json.json);
     }
     let (sc, _, s) = app::merge::merge(&a.dirs, &a.out, a.force, &term)?;
-    report_run(&sc, &s, &a.out)
+    report_run(&sc, &s, &a.out, a.json.json)
 }
 
 /// `--checkpoint-every SECONDS`; 0 saves only when interrupted.
@@ -198,7 +232,7 @@ pub fn resume(a: ResumeArgs) -> Result<()> {
     if app::sweep::has_checkpoint(&a.out) {
         let mut backend = open(&a.engine, &term)?;
         let (spec, rows, out) = app::sweep::resume_sweep(&a.out, backend.as_mut(), &term)?;
-        return report_sweep(&spec, &rows, &out);
+        return report_sweep(&spec, &rows, &out, a.json.json);
     }
     let opts = RunOptions {
         engine: a.engine.spec()?,
@@ -207,38 +241,83 @@ pub fn resume(a: ResumeArgs) -> Result<()> {
         part: None,
     };
     let (sc, _, s) = app::resume(&a.out, &opts, &term)?;
-    report_run(&sc, &s, &a.out)
+    report_run(&sc, &s, &a.out, a.json.json)
 }
 
-/// The one-line report of a finished run.
-fn report_run(sc: &Scenario, s: &Summary, out: &std::path::Path) -> Result<()> {
+/// The report of a finished run: one line (more with `--verbose`), or with
+/// `--json` its summary.json with `out`.
+fn report_run(sc: &Scenario, s: &Summary, out: &std::path::Path, as_json: bool) -> Result<()> {
+    if as_json {
+        say!("{}", json(&with_out(s, out)?)?);
+        return Ok(());
+    }
     say!(
-        "{}: {} realizations on {} in {:.2} s ({:.0}/s); top centre {:.4} ± {:.4} cm, top width {:.4} cm -> {}",
+        "{}: {} on {} in {:.2} s ({}); top centre {:.4} ± {:.4} cm, top width {:.4} cm -> {}",
         sc.name,
-        s.realizations,
+        count(s.realizations, "realization"),
         s.backend_detail,
         s.elapsed_s,
-        s.realizations_per_s,
+        rate(s.realizations_per_s),
         s.top_center_cm,
         s.top_center_stderr_cm,
         s.top_width_cm,
         out.display()
     );
+    if verbose() {
+        say!(
+            "  seed {}, lattice {} ({} nodes, {} bonds, {} drawn)",
+            s.seed,
+            s.lattice.kind,
+            grouped(s.lattice.nodes as u64),
+            grouped(s.lattice.bonds as u64),
+            count(s.lattice.lattices_drawn, "lattice")
+        );
+        match s.continuum_top_cm {
+            Some(t) => say!("  noise-free exit {t:.4} cm"),
+            None => say!("  noise-free exit: not available"),
+        }
+        if let Some(c) = &s.crossing {
+            say!("  crossing {}", name(c));
+        }
+        let mu = shearzone::refraction::friction_ratio(sc);
+        match (&s.snell, &s.snell_unavailable) {
+            (Some(r), _) => say!(
+                "  sin α / sin β {:.4}{} ({}), μ ratio {}",
+                r.ratio,
+                r.ratio_stderr
+                    .map(|e| format!(" ± {e:.4}"))
+                    .unwrap_or_default(),
+                name(&r.method),
+                mu.map(|m| format!("{m:.4}")).unwrap_or("-".into())
+            ),
+            (None, Some(why)) => say!("  Snell ratio: not measured ({why})"),
+            (None, None) => {}
+        }
+        if !s.flagged_realizations.is_empty() {
+            say!(
+                "  {} left out (see summary.json)",
+                count(s.flagged_realizations.len() as u64, "realization")
+            );
+        }
+    }
     Ok(())
 }
 
 /// `shearzone continuum`.
 pub fn continuum(a: ContinuumArgs) -> Result<()> {
     let sc = load(&a.scenario, &[])?;
+    let term = Terminal::new(false);
+    for w in shearzone::scenario::unit_warnings(&sc) {
+        shearzone::observer::Observer::notice(&term, shearzone::observer::Notice::Warning(w));
+    }
     let sol = shearzone::refraction::prediction(&sc).ok_or_else(|| {
-        Error::Usage(format!(
-            "scenario `{}` has no noise-free solution: it needs a base material and at \
-             most one half-plane region, and a path inside the cell",
-            sc.name
-        ))
+        Error::Usage(
+            shearzone::refraction::unavailable(&sc)
+                .unwrap_or_else(|| format!("scenario `{}` has no noise-free solution", sc.name)),
+        )
     })?;
     let th = shearzone::refraction::thresholds(&sc);
-    if a.json {
+    if a.json.json {
         let mut v = serde_json::to_value(&sol).map_err(|e| Error::Runtime(e.to_string()))?;
         if let (Some(obj), Some(t)) = (v.as_object_mut(), &th) {
             obj.insert("critical_angle_deg".into(), t.critical_angle_deg.into());
@@ -252,7 +331,7 @@ pub fn continuum(a: ContinuumArgs) -> Result<()> {
     }
     let deg = |v: Option<f64>| v.map(|x| format!("{x:.3}°")).unwrap_or("-".into());
     say!("scenario   {}", sc.name);
-    say!("crossing   {:?}", sol.crossing);
+    say!("crossing   {}", name(&sol.crossing));
     say!("top        {:.4} cm", sol.top_cm);
     say!("alpha      {}", deg(sol.alpha_deg));
     say!("beta       {}", deg(sol.beta_deg));
@@ -284,6 +363,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         values: parse_values(&a.values)?,
         gravity: a.gravity.into(),
         auto_geometry: !a.fixed_geometry,
+        keep_points: a.keep_points,
     };
     let out = a
         .out
@@ -297,14 +377,27 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         None => None,
     };
     let (rows, out) = app::sweep::sweep(&sc, &spec, part, &out, a.force, backend.as_mut(), &term)?;
-    report_sweep(&spec, &rows, &out)
+    report_sweep(&spec, &rows, &out, a.json.json)
 }
 
-/// The table of a finished sweep.
-fn report_sweep(spec: &SweepSpec, rows: &[SweepRow], out: &std::path::Path) -> Result<()> {
+/// The table of a finished sweep, or with `--json` its sweep.json with `out`.
+fn report_sweep(
+    spec: &SweepSpec,
+    rows: &[SweepRow],
+    out: &std::path::Path,
+    as_json: bool,
+) -> Result<()> {
+    if as_json {
+        let p = out.join("sweep.json");
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&p).map_err(|e| Error::io(&p, e))?)
+                .map_err(|e| Error::Runtime(format!("{}: {e}", p.display())))?;
+        say!("{}", json(&with_out(&v, out)?)?);
+        return Ok(());
+    }
     for r in rows {
         say!(
-            "{} = {:>8.3}  gravity {:<3}  ratio {}  top {:.4} cm  {}",
+            "{} = {:>8.3}  gravity {:<3}  ratio {}  μ ratio {}  top {:.4} cm  {}",
             spec.param,
             r.value,
             if r.gravity { "on" } else { "off" },
@@ -313,8 +406,11 @@ fn report_sweep(spec: &SweepSpec, rows: &[SweepRow], out: &std::path::Path) -> R
                 (Some(x), None) => format!("{x:.4} (one batch: no error bar)"),
                 (None, _) => "-".into(),
             },
+            r.friction_ratio
+                .map(|m| format!("{m:.4}"))
+                .unwrap_or("-".into()),
             r.top_center_cm,
-            r.crossing.map(|c| format!("{c:?}")).unwrap_or_default()
+            r.crossing.map(|c| name(&c)).unwrap_or_default()
         );
     }
     say!("-> {}", out.display());
@@ -333,7 +429,25 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         backend.as_mut(),
         &term,
     )?;
-    say!("{}", json(&cal)?);
+    if a.json.json {
+        say!("{}", json(&cal)?);
+        return Ok(());
+    }
+    say!(
+        "Δ = {:.4} ± {:.4} gives a top width of {} cm ({} per evaluation)",
+        cal.delta,
+        cal.delta_uncertainty,
+        cal.target_top_width_cm,
+        count(cal.realizations, "realization")
+    );
+    for e in &cal.evaluations {
+        say!(
+            "  Δ = {:.4}  top width {:.4} ± {:.4} cm",
+            e.delta,
+            e.top_width_cm,
+            e.top_width_stderr_cm
+        );
+    }
     Ok(())
 }
 
@@ -344,6 +458,15 @@ pub fn figure(a: FigureArgs) -> Result<()> {
     let out = a.out.unwrap_or_else(|| PathBuf::from("results/fig5"));
     let mut backend = open(&a.engine, &term)?;
     let panels = app::fig5::fig5(&out, a.force, a.realizations, backend.as_mut(), &term)?;
+    if a.json.json {
+        let v = serde_json::json!({
+            "figure": "fig5",
+            "out": out.display().to_string(),
+            "panels": panels,
+        });
+        say!("{}", json(&v)?);
+        return Ok(());
+    }
     for p in &panels {
         say!(
             "{:<11} top centre {:.4} ± {:.4} cm (noise-free {}, paper: simulated {:.2}, measured {:.2}), top width {:.4} cm",
@@ -374,7 +497,7 @@ pub fn devices(_: DevicesArgs) -> Result<()> {
 #[cfg(feature = "gpu")]
 pub fn devices(a: DevicesArgs) -> Result<()> {
     let list = shearzone::backend::gpu::list_adapters();
-    if a.json {
+    if a.json.json {
         say!("{}", json(&list)?);
     } else if list.is_empty() {
         say!("no GPU adapters found (is a Vulkan driver installed?)");
@@ -463,7 +586,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
         BenchBackend::Gpu => &[BackendChoice::Gpu],
         BenchBackend::All => &[BackendChoice::Cpu, BackendChoice::Gpu],
     };
-    if !a.json {
+    if !a.json.json {
         say!(
             "{:<22} {:<34} {:>8} {:>8} {:>7} {:>10} {:>12}",
             "config",
@@ -471,7 +594,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
             "nodes",
             "bonds",
             "threads",
-            "real./s",
+            "rate",
             "us/real."
         );
     }
@@ -488,20 +611,20 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                 };
                 let mut be = app::open_backend(&spec, &quiet)?;
                 let r = shearzone::bench::bench(label, sc, be.as_mut(), a.realizations)?;
-                if a.json {
+                if a.json.json {
                     say!(
                         "{}",
                         serde_json::to_string(&r).map_err(|e| Error::Runtime(e.to_string()))?
                     );
                 } else {
                     say!(
-                        "{:<22} {:<34} {:>8} {:>8} {:>7} {:>10.0} {:>12.1}",
+                        "{:<22} {:<34} {:>8} {:>8} {:>7} {:>10} {:>12.1}",
                         r.config,
                         r.backend_detail,
-                        r.nodes,
-                        r.bonds,
+                        grouped(r.nodes as u64),
+                        grouped(r.bonds as u64),
                         r.threads,
-                        r.realizations_per_s,
+                        rate(r.realizations_per_s),
                         r.us_per_realization
                     );
                 }
@@ -526,4 +649,43 @@ fn parse_size(s: &str) -> Result<(usize, usize)> {
         return Err(bad());
     }
     Ok((a, b))
+}
+
+/// `shearzone completions SHELL`: the completion script on stdout.
+pub fn completions(a: CompletionsArgs) -> Result<()> {
+    use clap::CommandFactory as _;
+    let mut cmd = crate::cli::Cli::command();
+    let mut buf = Vec::new();
+    clap_complete::generate(a.shell, &mut cmd, "shearzone", &mut buf);
+    write_stdout(&buf)
+}
+
+/// `shearzone man`: shearzone.1 on stdout, or one page per command in --out.
+pub fn man(a: ManArgs) -> Result<()> {
+    use clap::CommandFactory as _;
+    let cmd = crate::cli::Cli::command();
+    match a.out {
+        Some(dir) => {
+            std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+            clap_mangen::generate_to(cmd, &dir).map_err(|e| Error::io(&dir, e))?;
+            say!("manual pages -> {}", dir.display());
+            Ok(())
+        }
+        None => {
+            let mut buf = Vec::new();
+            clap_mangen::Man::new(cmd)
+                .render(&mut buf)
+                .map_err(|e| Error::io("<man page>", e))?;
+            write_stdout(&buf)
+        }
+    }
+}
+
+/// Bytes on stdout; a closed pipe ends the output quietly.
+fn write_stdout(bytes: &[u8]) -> Result<()> {
+    use std::io::Write as _;
+    match std::io::stdout().lock().write_all(bytes) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(Error::io("<stdout>", e)),
+        _ => Ok(()),
+    }
 }

@@ -27,9 +27,42 @@ fn shell_word(p: &std::path::Path) -> String {
     }
 }
 
+/// Keeps Mesa's Vulkan device-select layer (`VkLayer_MESA_device_select`,
+/// an implicit layer every Mesa install enables) from printing "error:
+/// XDG_RUNTIME_DIR is invalid or not set in the environment." in a headless
+/// shell: the layer connects to Wayland to learn which GPU drives the
+/// display, and libwayland prints that line when there is no session
+/// directory. Without a session there is no display GPU to prefer, so the
+/// layer is switched off (`NODEVICE_SELECT=1`) for this process, unless the
+/// user configured it (`MESA_VK_DEVICE_SELECT`, `NODEVICE_SELECT`) or a
+/// session directory exists. Adapter enumeration is otherwise unchanged,
+/// and real errors (no driver, a failed device) are still reported.
+#[cfg(feature = "gpu")]
+#[allow(unsafe_code)]
+fn quiet_headless_vulkan() {
+    use std::env::var_os;
+    let session = var_os("XDG_RUNTIME_DIR").is_some_and(|d| {
+        let p = std::path::Path::new(&d);
+        p.is_absolute() && p.is_dir()
+    });
+    let configured =
+        var_os("MESA_VK_DEVICE_SELECT").is_some() || var_os("NODEVICE_SELECT").is_some();
+    if !session && !configured {
+        // SAFETY: called first thing in `main`, before any other thread
+        // exists (signal watcher, rayon, wgpu), so nothing reads the
+        // environment concurrently.
+        unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
+    }
+}
+
+#[cfg(not(feature = "gpu"))]
+fn quiet_headless_vulkan() {}
+
 fn main() -> ExitCode {
+    quiet_headless_vulkan();
     let cli = Cli::parse();
     signals::install();
+    commands::set_verbose(cli.verbose);
     let outcome = match cli.command {
         Command::Run(a) => commands::run(a),
         Command::Resume(a) => commands::resume(a),
@@ -42,6 +75,8 @@ fn main() -> ExitCode {
         Command::Presets(a) => commands::presets(a),
         Command::Bench(a) => commands::bench(a),
         Command::Slurm(a) => commands::slurm(a),
+        Command::Completions(a) => commands::completions(a),
+        Command::Man(a) => commands::man(a),
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
