@@ -1365,7 +1365,7 @@ mod tests {
             "layout.regions.0.phi_deg=1.4",
             &["phi_deg = 1.4", "radians", "80.21"],
         );
-        one("cell.width_cm=420", &["cell.width_cm = 420", "42"]);
+        one("cell.width_cm=150", &["cell.width_cm = 150", "write 15)"]);
         // At the thresholds nothing is said.
         for ok in [
             "materials.glass.friction=2",

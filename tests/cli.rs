@@ -393,7 +393,7 @@ fn sweep_writes_csv_json_and_figure() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next().unwrap(),
-        "value,gravity,ratio,stderr,alpha_deg,beta_deg,top_center_cm,top_center_stderr_cm,top_width_cm,crossing,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm"
+        "value,gravity,ratio,stderr,friction_ratio,alpha_deg,beta_deg,top_center_cm,top_center_stderr_cm,top_width_cm,crossing,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm"
     );
     let rows: Vec<&str> = lines.collect();
     assert_eq!(rows.len(), 2);
@@ -417,6 +417,7 @@ fn sweep_writes_csv_json_and_figure() {
 fn calibrate_brackets_the_target_width() {
     let o = shearzone(&[
         "calibrate",
+        "--json",
         "--preset",
         "homogeneous",
         "--target-top-width",

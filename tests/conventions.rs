@@ -1,0 +1,550 @@
+//! The program's conventions end to end: every command that reports results
+//! accepts `--json` and prints valid JSON on stdout (notices stay on
+//! stderr); short flags; `--version` with the commit; completions and man
+//! pages; `--set materials.X.friction` replacing `repose_deg` and a friction
+//! sweep with each point's own friction ratio; warnings for likely unit
+//! slips; no "error:" line from a successful run in a headless shell.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn shearzone(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_shearzone"))
+        .args(args)
+        .env_remove("XDG_RUNTIME_DIR")
+        .output()
+        .expect("binary runs")
+}
+
+fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "exit {:?}\nstdout: {}\nstderr: {}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8(o.stdout.clone()).unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Parses stdout as one JSON document (nothing else may be printed there).
+fn json_of(o: &Output) -> serde_json::Value {
+    let text = ok(o);
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("not JSON ({e}):\n{text}"))
+}
+
+/// A small, fast version of the refraction cell.
+const SMALL: [&str; 6] = [
+    "--set",
+    "ensemble.batches=4",
+    "--set",
+    "cell.height_cm=3.0",
+    "--set",
+    "lattice.redraw_every=50",
+];
+
+fn small(mut args: Vec<&str>) -> Vec<&str> {
+    args.extend_from_slice(&SMALL);
+    args
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+#[test]
+fn run_merge_and_resume_print_their_summary_as_json() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b, m) = (
+        tmp.path().join("a"),
+        tmp.path().join("b"),
+        tmp.path().join("m"),
+    );
+    let run = |out: &Path, range: &str| {
+        shearzone(&small(vec![
+            "run",
+            "-n",
+            "200",
+            "-j",
+            "1",
+            "-q",
+            "--backend",
+            "cpu",
+            "--range",
+            range,
+            "--json",
+            "-o",
+            p(out),
+        ]))
+    };
+    let va = json_of(&run(&a, "0:100"));
+    assert_eq!(va["realizations"], 100);
+    assert_eq!(va["out"], p(&a));
+    assert_eq!(va["complete"], true);
+    let on_disk: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(va["top_center_cm"], on_disk["top_center_cm"]);
+    json_of(&run(&b, "100:200"));
+    let vm = json_of(&shearzone(&[
+        "merge",
+        p(&a),
+        p(&b),
+        "-o",
+        p(&m),
+        "-q",
+        "--json",
+    ]));
+    assert_eq!(vm["realizations"], 200);
+    assert_eq!(vm["out"], p(&m));
+    // `resume` of a finished run has nothing to continue: a clean error,
+    // and stdout stays empty.
+    let o = shearzone(&["resume", p(&m), "-q", "--json", "--backend", "cpu"]);
+    assert!(!o.status.success());
+    assert!(
+        o.stdout.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+}
+
+#[test]
+fn the_other_reporting_commands_print_json() {
+    let tmp = tempfile::tempdir().unwrap();
+    // continuum
+    let v = json_of(&shearzone(&[
+        "continuum",
+        "--preset",
+        "refraction",
+        "--json",
+    ]));
+    assert_eq!(v["crossing"], "refracted");
+    // calibrate: text by default, JSON with --json.
+    let cal = |json: bool| {
+        let mut args = small(vec![
+            "calibrate",
+            "--preset",
+            "homogeneous",
+            "--target-top-width",
+            "0.2",
+            "--set",
+            "cell.width_cm=3.0",
+            "-n",
+            "100",
+            "--iterations",
+            "1",
+            "-q",
+            "--backend",
+            "cpu",
+        ]);
+        if json {
+            args.push("--json");
+        }
+        shearzone(&args)
+    };
+    let v = json_of(&cal(true));
+    assert_eq!(v["evaluations"].as_array().unwrap().len(), 3);
+    let text = ok(&cal(false));
+    assert!(text.starts_with("Δ = "), "{text}");
+    assert!(serde_json::from_str::<serde_json::Value>(&text).is_err());
+    // sweep
+    let sw = tmp.path().join("sw");
+    let v = json_of(&shearzone(&small(vec![
+        "sweep",
+        "--preset",
+        "refraction",
+        "--values",
+        "60,70",
+        "--gravity",
+        "off",
+        "-n",
+        "100",
+        "-q",
+        "--backend",
+        "cpu",
+        "-o",
+        p(&sw),
+        "--json",
+    ])));
+    assert_eq!(v["rows"].as_array().unwrap().len(), 2);
+    assert_eq!(v["out"], p(&sw));
+    assert_eq!(v["param"], "layout.regions.0.phi_deg");
+    // figure
+    let f5 = tmp.path().join("f5");
+    let v = json_of(&shearzone(&[
+        "figure",
+        "fig5",
+        "-n",
+        "20",
+        "-q",
+        "--backend",
+        "cpu",
+        "-o",
+        p(&f5),
+        "--json",
+    ]));
+    assert_eq!(v["panels"].as_array().unwrap().len(), 2);
+    assert_eq!(v["panels"][0]["realizations"], 20);
+    // slurm
+    let st = tmp.path().join("study");
+    let v = json_of(&shearzone(&[
+        "slurm",
+        "--preset",
+        "refraction",
+        "-n",
+        "400",
+        "--shards",
+        "2",
+        "-o",
+        p(&st),
+        "--json",
+    ]));
+    assert_eq!(v["shards"], 2);
+    assert!(Path::new(v["submit"].as_str().unwrap()).is_file());
+    // devices: an array (empty without a Vulkan driver).
+    assert!(json_of(&shearzone(&["devices", "--json"])).is_array());
+    // bench: JSON Lines, one object per configuration.
+    let text = ok(&shearzone(&[
+        "bench",
+        "--lattice",
+        "square8",
+        "--size",
+        "24x24",
+        "-j",
+        "1,2",
+        "-n",
+        "20",
+        "--json",
+    ]));
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+}
+
+#[test]
+fn text_output_spells_enums_as_json_does_and_groups_numbers() {
+    let text = ok(&shearzone(&["continuum", "--preset", "refraction"]));
+    assert!(text.contains("crossing   refracted"), "{text}");
+    let text = ok(&shearzone(&[
+        "bench",
+        "--lattice",
+        "square8",
+        "--size",
+        "24x24",
+        "-j",
+        "1",
+        "-n",
+        "20",
+    ]));
+    let row = text.lines().nth(1).unwrap();
+    assert!(row.contains("1 thread)"), "{row}");
+    assert!(row.contains(" /s"), "{row}");
+    // No rate with four decimals (the old "262.4865/s").
+    assert!(
+        !row.split_whitespace()
+            .any(|w| w.len() > 6 && w.contains('.') && w.ends_with("/s"))
+    );
+}
+
+#[test]
+fn short_flags_and_verbose_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("r");
+    let o = shearzone(&small(vec![
+        "run",
+        "-n",
+        "100",
+        "-j",
+        "1",
+        "-q",
+        "-v",
+        "--backend",
+        "cpu",
+        "-o",
+        p(&out),
+    ]));
+    let text = ok(&o);
+    assert!(stderr(&o).is_empty(), "-q: {}", stderr(&o));
+    assert!(
+        text.contains("100 realizations on cpu (Dijkstra/Dial, 1 thread)"),
+        "{text}"
+    );
+    assert!(
+        text.contains("noise-free exit") && text.contains("crossing "),
+        "{text}"
+    );
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["realizations"], 100);
+    assert_eq!(s["threads"], 1);
+}
+
+#[test]
+fn version_names_the_git_commit() {
+    let text = ok(&shearzone(&["--version"]));
+    assert_eq!(
+        text.trim(),
+        format!(
+            "shearzone {} (commit {})",
+            env!("CARGO_PKG_VERSION"),
+            shearzone::GIT_COMMIT
+        )
+    );
+    let c = shearzone::GIT_COMMIT;
+    assert!(
+        c == "unknown" || (c.len() >= 7 && c.chars().all(|x| x.is_ascii_hexdigit())),
+        "{c}"
+    );
+    // Built from a checkout, it is that checkout's HEAD.
+    if let Ok(o) = Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        && o.status.success()
+    {
+        let head = String::from_utf8(o.stdout).unwrap();
+        assert!(head.starts_with(c), "built from {c}, HEAD is {head}");
+    }
+}
+
+#[test]
+fn completions_and_man_pages() {
+    for shell in ["bash", "zsh", "fish", "elvish", "powershell"] {
+        let text = ok(&shearzone(&["completions", shell]));
+        assert!(text.contains("shearzone"), "{shell}");
+        assert!(
+            text.contains("keep-points"),
+            "{shell} lacks sweep's --keep-points"
+        );
+    }
+    let o = shearzone(&["completions", "tcsh"]);
+    assert_eq!(o.status.code(), Some(2));
+    let page = ok(&shearzone(&["man"]));
+    assert!(page.contains(".TH shearzone 1"), "{page}");
+    assert!(page.contains("completions"));
+    let tmp = tempfile::tempdir().unwrap();
+    ok(&shearzone(&["man", "-o", p(tmp.path())]));
+    for f in ["shearzone.1", "shearzone-run.1", "shearzone-sweep.1"] {
+        let t = std::fs::read_to_string(tmp.path().join(f)).unwrap();
+        assert!(t.contains(".TH"), "{f}");
+    }
+    let sweep = std::fs::read_to_string(tmp.path().join("shearzone-sweep.1")).unwrap();
+    assert!(sweep.contains("keep\\-points"), "{sweep}");
+}
+
+/// μ of the refraction preset's corundum (the split side): tan 33.2°.
+fn mu_corundum() -> f64 {
+    33.2f64.to_radians().tan()
+}
+
+#[test]
+fn friction_can_be_set_on_a_preset_and_replaces_repose() {
+    let v = json_of(&shearzone(&[
+        "continuum",
+        "--preset",
+        "refraction",
+        "--set",
+        "materials.glass.friction=0.45",
+        "--json",
+    ]));
+    let (a, b) = (
+        v["alpha_deg"].as_f64().unwrap().to_radians(),
+        v["beta_deg"].as_f64().unwrap().to_radians(),
+    );
+    // The noise-free path obeys Snell with the new ratio.
+    assert!((a.sin() / b.sin() - mu_corundum() / 0.45).abs() < 1e-6);
+}
+
+#[test]
+fn a_friction_sweep_records_each_points_own_ratio_and_keeps_points() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("fs");
+    // Glass frictions that make μ_corundum / μ_glass = 1.80 and 1.40.
+    let targets = [1.80, 1.40];
+    let mus: Vec<f64> = targets.iter().map(|r| mu_corundum() / r).collect();
+    let values = format!("{},{}", mus[0], mus[1]);
+    let o = shearzone(&[
+        "sweep",
+        "--preset",
+        "refraction",
+        "--param",
+        "materials.glass.friction",
+        "--values",
+        &values,
+        "--gravity",
+        "off",
+        "-n",
+        "400",
+        "--set",
+        "ensemble.batches=4",
+        "-q",
+        "--backend",
+        "cpu",
+        "--keep-points",
+        "-o",
+        p(&out),
+    ]);
+    let text = ok(&o);
+    assert!(
+        text.contains("μ ratio 1.8000") && text.contains("μ ratio 1.4000"),
+        "{text}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("sweep.json")).unwrap()).unwrap();
+    // The points differ: no single reference.
+    assert!(json["friction_ratio"].is_null());
+    let rows = json["rows"].as_array().unwrap();
+    let mut rdr = csv::Reader::from_path(out.join("sweep.csv")).unwrap();
+    let head = rdr.headers().unwrap().clone();
+    let col = |name: &str| head.iter().position(|h| h == name).unwrap();
+    let recs: Vec<csv::StringRecord> = rdr.records().map(Result::unwrap).collect();
+    assert_eq!(recs.len(), 2);
+    for (i, target) in targets.iter().enumerate() {
+        let fr = rows[i]["friction_ratio"].as_f64().unwrap();
+        assert!((fr - target).abs() < 1e-12, "point {i}: {fr} vs {target}");
+        let fr_csv: f64 = recs[i][col("friction_ratio")].parse().unwrap();
+        assert_eq!(fr_csv, fr);
+        // The measured ratio follows its own point's reference, not the
+        // preset's 1.628.
+        let measured = rows[i]["ratio"].as_f64().unwrap();
+        assert!(
+            (measured - target).abs() < (measured - 1.628).abs(),
+            "point {i}: measured {measured}, own reference {target}"
+        );
+        // --keep-points: the point's own result folder.
+        let dir = out.join("points").join(format!("{i}-{}", mus[i]));
+        let s: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(s["realizations"], 400);
+        assert_eq!(s["scenario"]["materials"]["glass"]["friction"], mus[i]);
+        assert!(s["scenario"]["materials"]["glass"]["repose_deg"].is_null());
+        assert_eq!(s["top_center_cm"], rows[i]["top_center_cm"]);
+        for f in [
+            "strain.png",
+            "counts.npy",
+            "ensemble.bin",
+            ".shearzone-output",
+        ] {
+            assert!(dir.join(f).is_file(), "{f}");
+        }
+    }
+    assert!(out.join("snell.png").is_file());
+    // Without --keep-points there is no points/ folder.
+    let plain = tmp.path().join("plain");
+    ok(&shearzone(&small(vec![
+        "sweep",
+        "--preset",
+        "refraction",
+        "--values",
+        "70",
+        "--gravity",
+        "off",
+        "-n",
+        "50",
+        "-q",
+        "--backend",
+        "cpu",
+        "-o",
+        p(&plain),
+    ])));
+    assert!(!plain.join("points").exists());
+}
+
+#[test]
+fn likely_unit_slips_are_warned_about_on_stderr() {
+    for (set, expect) in [
+        (
+            "materials.glass.friction=26.5",
+            "warning: materials.glass.friction = 26.5",
+        ),
+        (
+            "materials.glass.repose_deg=0.38",
+            "warning: materials.glass.repose_deg = 0.38",
+        ),
+        (
+            "layout.regions.0.phi_deg=1.4",
+            "warning: layout.regions[0].phi_deg = 1.4",
+        ),
+        ("cell.width_cm=150", "warning: cell.width_cm = 150"),
+    ] {
+        let o = shearzone(&[
+            "continuum",
+            "--preset",
+            "refraction",
+            "--set",
+            set,
+            "--json",
+        ]);
+        // A warning, not an error: the command succeeds and stdout stays JSON.
+        json_of(&o);
+        let err = stderr(&o);
+        assert!(err.contains(expect), "{set}: {err}");
+        assert_eq!(err.lines().count(), 1, "{set}: {err}");
+    }
+    let o = shearzone(&["continuum", "--preset", "refraction", "--json"]);
+    assert!(stderr(&o).is_empty(), "{}", stderr(&o));
+}
+
+#[test]
+fn a_layer_past_h_warns_and_a_multi_region_layout_says_why_there_is_no_snell_fit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = shearzone::scenario::preset_text("refraction")
+        .unwrap()
+        .to_owned()
+        + "\n[[layout.regions]]\nkind = \"layer\"\nmaterial = \"glass\"\nz_min_cm = 4.0\nz_max_cm = 6.0\n";
+    let file = tmp.path().join("layered.toml");
+    std::fs::write(&file, text).unwrap();
+    let out = tmp.path().join("r");
+    let o = shearzone(&[
+        "run",
+        p(&file),
+        "-n",
+        "40",
+        "--set",
+        "ensemble.batches=2",
+        "--backend",
+        "cpu",
+        "-o",
+        p(&out),
+        "--json",
+    ]);
+    let v = json_of(&o);
+    assert!(v["continuum_top_cm"].is_null() && v["snell"].is_null());
+    let err = stderr(&o);
+    assert!(
+        err.contains("warning: layout.regions[1]") && err.contains("reaches past"),
+        "{err}"
+    );
+    assert!(
+        err.contains("no noise-free solution and no Snell fit") && err.contains("2 region(s)"),
+        "{err}"
+    );
+    // `continuum` gives the same reason as its error.
+    let o = shearzone(&["continuum", p(&file)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("2 region(s)"), "{}", stderr(&o));
+}
+
+#[test]
+fn a_successful_run_in_a_headless_shell_prints_no_error_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    // `auto` probes the GPU adapters (Vulkan and GL), where Mesa's layers
+    // look for a display session that a headless shell does not have.
+    let out = tmp.path().join("h");
+    let run = small(vec!["run", "-n", "50", "--backend", "auto", "-o", p(&out)]);
+    for args in [run, vec!["devices"], vec!["devices", "--json"]] {
+        let o = shearzone(&args);
+        ok(&o);
+        for line in stderr(&o)
+            .lines()
+            .chain(String::from_utf8_lossy(&o.stdout).lines())
+        {
+            assert!(!line.starts_with("error:"), "{args:?}: {line}");
+        }
+    }
+}
