@@ -51,6 +51,9 @@ fn main() {
                 let f = base.join(r);
                 if f.exists() {
                     println!("cargo:rerun-if-changed={}", f.display());
+                } else if let Some(d) = f.parent().filter(|d| d.is_dir()) {
+                    // A packed ref becomes a loose file at the next commit.
+                    println!("cargo:rerun-if-changed={}", d.display());
                 }
                 let packed = base.join("packed-refs");
                 if packed.exists() {

@@ -238,7 +238,14 @@ pub fn draw_snell(
     if !x0.is_finite() {
         (x0, x1) = (0.0, 90.0);
     }
-    let pad = ((x1 - x0) * 0.08).max(2.0);
+    // At least 2° around an inclination; relative to the values otherwise
+    // (a friction sweep spans tenths).
+    let floor = if param.ends_with("phi_deg") {
+        2.0
+    } else {
+        (0.05 * x0.abs().max(x1.abs())).max(1e-3)
+    };
+    let pad = ((x1 - x0) * 0.08).max(floor);
     let mut ys: Vec<f64> = pts
         .iter()
         .flat_map(|p| [p.ratio - p.stderr, p.ratio + p.stderr])

@@ -509,6 +509,7 @@ fn an_interrupted_sweep_resumes_point_by_point() {
             "1500",
             "--threads",
             "1",
+            "--keep-points",
             "--out",
             out.to_str().unwrap(),
         ]
@@ -541,6 +542,18 @@ fn an_interrupted_sweep_resumes_point_by_point() {
             std::fs::read(out.join(f)).unwrap(),
             "{f}"
         );
+    }
+    // --keep-points: the points finished before the interrupt were kept in
+    // the checkpoint and equal the uninterrupted sweep's, bit for bit.
+    for (i, v) in ["50", "60", "70"].iter().enumerate() {
+        let name = format!("points/{i}-{v}");
+        for f in ["counts.npy", "ensemble.bin", "scenario.toml"] {
+            assert_eq!(
+                std::fs::read(reference.join(&name).join(f)).unwrap(),
+                std::fs::read(out.join(&name).join(f)).unwrap(),
+                "{name}/{f}"
+            );
+        }
     }
     assert!(!tmp.path().join(".s.partial").exists());
 }

@@ -722,6 +722,14 @@ fn save_checkpoint(path: &std::path::Path, cp: &SweepCheckpoint) -> Result<()> {
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
+/// Whether `dir` exists and holds nothing but a `points` folder.
+fn only_points(dir: &std::path::Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|entries| {
+        let names: Vec<_> = entries.flatten().map(|e| e.file_name()).collect();
+        names.len() == 1 && names[0] == "points"
+    })
+}
+
 /// Whether the output folder `out` has a sweep checkpoint beside it.
 pub fn has_checkpoint(out: &std::path::Path) -> bool {
     crate::output::claim::sibling_of(out, "partial")
@@ -779,6 +787,12 @@ pub fn sweep(
             cp.rows
         }
         Some(_) => stale("an interrupted, different sweep")?,
+        // Only point folders of `--keep-points` and no checkpoint: a sweep
+        // stopped inside its first point; nothing of it was recorded.
+        None if only_points(&claim.sibling("partial")) => {
+            crate::checkpoint::Checkpoint::at(claim.sibling("partial")).remove()?;
+            Vec::new()
+        }
         None if claim.sibling("partial").exists() => stale("an interrupted run")?,
         None => Vec::new(),
     };
