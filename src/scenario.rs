@@ -811,7 +811,8 @@ fn apply_override(value: &mut toml::Value, assignment: &str) -> Result<()> {
 /// let sc = Scenario::preset("refraction", &["materials.glass.friction=26.5".into()])?;
 /// let w = shearzone::scenario::unit_warnings(&sc);
 /// assert!(w[0].contains("materials.glass.friction = 26.5"));
-/// assert!(shearzone::scenario::unit_warnings(&Scenario::preset("refraction", &[])?).is_empty());
+/// let paper = Scenario::preset("refraction", &[])?;
+/// assert!(shearzone::scenario::unit_warnings(&paper).is_empty());
 /// # Ok::<(), shearzone::Error>(())
 /// ```
 pub fn unit_warnings(spec: &ScenarioSpec) -> Vec<String> {
@@ -852,19 +853,33 @@ pub fn unit_warnings(spec: &ScenarioSpec) -> Vec<String> {
             _ => {}
         }
     }
-    for (field, v) in [
-        ("cell.width_cm", spec.cell.width_cm),
-        ("cell.height_cm", spec.cell.height_cm),
+    let (w, h) = (spec.cell.width_cm, spec.cell.height_cm);
+    for (field, v, other_field, other) in [
+        ("cell.width_cm", w, "cell.height_cm", h),
+        ("cell.height_cm", h, "cell.width_cm", w),
     ] {
         if v > UNIT_SLIP_LENGTH_CM {
             out.push(format!(
-                "{field} = {v}: a cell larger than {UNIT_SLIP_LENGTH_CM} cm; lengths are in centimetres (if {v} is in mm, write {})",
+                "{field} = {v}: a cell larger than {UNIT_SLIP_LENGTH_CM} cm; lengths are in \
+                 centimetres (if {v} is in mm, write {})",
+                v / 10.0
+            ));
+        } else if v > UNIT_SLIP_ASPECT * other {
+            // One side in mm and the other in cm (W = 42 beside H = 4.5).
+            out.push(format!(
+                "{field} = {v} is {:.1} times {other_field} = {other}; lengths are in \
+                 centimetres (if {v} is in mm, write {})",
+                v / other,
                 v / 10.0
             ));
         }
     }
     out
 }
+
+/// [`unit_warnings`]: a cell side more than this many times the other is
+/// likely in other units.
+pub const UNIT_SLIP_ASPECT: f64 = 5.0;
 
 /// [`unit_warnings`]: a friction coefficient above this is likely an angle.
 pub const UNIT_SLIP_FRICTION: f64 = 2.0;
@@ -1366,12 +1381,19 @@ mod tests {
             &["phi_deg = 1.4", "radians", "80.21"],
         );
         one("cell.width_cm=150", &["cell.width_cm = 150", "write 15)"]);
+        one(
+            "cell.width_cm=42",
+            &[
+                "cell.width_cm = 42 is 9.3 times cell.height_cm = 4.5",
+                "write 4.2)",
+            ],
+        );
         // At the thresholds nothing is said.
         for ok in [
             "materials.glass.friction=2",
             "materials.glass.repose_deg=2",
             "layout.regions.0.phi_deg=2",
-            "cell.width_cm=100",
+            "cell.width_cm=22.5",
         ] {
             let sc = base.with_overrides(&[ok.into()]).unwrap();
             assert!(unit_warnings(&sc).is_empty(), "{ok}");

@@ -471,6 +471,10 @@ fn likely_unit_slips_are_warned_about_on_stderr() {
             "warning: layout.regions[0].phi_deg = 1.4",
         ),
         ("cell.width_cm=150", "warning: cell.width_cm = 150"),
+        (
+            "cell.width_cm=42",
+            "warning: cell.width_cm = 42 is 9.3 times",
+        ),
     ] {
         let o = shearzone(&[
             "continuum",
