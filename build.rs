@@ -1,30 +1,65 @@
-//! Captures the git commit the program is built from, for the provenance that
-//! every result records (`result.nc` → `git_commit`). Builds without git (a
-//! crates.io package, a tarball) record `unknown`.
+//! Build script: records the git commit the program was built from as
+//! `SHEARZONE_GIT_COMMIT` (`shearzone::GIT_COMMIT`, `shearzone --version`).
+//! Outside a git checkout (a crates.io tarball, no `git` installed) the commit
+//! is `unknown`; the build never fails for it.
 
+use std::path::Path;
 use std::process::Command;
 
-fn git(args: &[&str]) -> Option<String> {
-    let out = Command::new("git").args(args).output().ok()?;
-    if !out.status.success() {
-        return None;
-    }
-    let s = String::from_utf8(out.stdout).ok()?.trim().to_string();
-    (!s.is_empty()).then_some(s)
-}
-
 fn main() {
-    let commit = git(&["rev-parse", "HEAD"]).unwrap_or_else(|| "unknown".into());
+    let commit = Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| String::from_utf8(o.stdout).ok())
+        .map(|s| s.trim().to_owned())
+        .filter(|s| !s.is_empty() && s.chars().all(|c| c.is_ascii_hexdigit()))
+        .unwrap_or_else(|| "unknown".into());
     println!("cargo:rustc-env=SHEARZONE_GIT_COMMIT={commit}");
-    // Rebuild when HEAD moves (a commit, a checkout); the paths are those of
-    // this worktree's git directory, which may be outside the source tree.
-    if let Some(dir) = git(&["rev-parse", "--absolute-git-dir"]) {
-        for f in ["HEAD", "logs/HEAD"] {
-            let p = std::path::Path::new(&dir).join(f);
-            if p.exists() {
-                println!("cargo:rerun-if-changed={}", p.display());
+    // Rerun when HEAD moves: HEAD itself (a checkout) and the ref it names (a
+    // commit on the branch). In a worktree `.git` is a file naming the real
+    // git directory; `git rev-parse --git-dir` finds it either way.
+    let git_dir = Command::new("git")
+        .args(["rev-parse", "--git-dir"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| String::from_utf8(o.stdout).ok())
+        .map(|s| s.trim().to_owned());
+    println!("cargo:rerun-if-changed=build.rs");
+    if let Some(dir) = git_dir {
+        let dir = Path::new(&dir);
+        let head = dir.join("HEAD");
+        println!("cargo:rerun-if-changed={}", head.display());
+        if let Ok(text) = std::fs::read_to_string(&head)
+            && let Some(r) = text.strip_prefix("ref: ")
+        {
+            let r = r.trim();
+            // A worktree's refs live in the common git directory.
+            let common = Command::new("git")
+                .args(["rev-parse", "--git-common-dir"])
+                .output()
+                .ok()
+                .filter(|o| o.status.success())
+                .and_then(|o| String::from_utf8(o.stdout).ok())
+                .map(|s| s.trim().to_owned());
+            for base in [Some(dir.to_path_buf()), common.map(Into::into)]
+                .into_iter()
+                .flatten()
+            {
+                let f = base.join(r);
+                if f.exists() {
+                    println!("cargo:rerun-if-changed={}", f.display());
+                } else if let Some(d) = f.parent().filter(|d| d.is_dir()) {
+                    // A packed ref becomes a loose file at the next commit.
+                    println!("cargo:rerun-if-changed={}", d.display());
+                }
+                let packed = base.join("packed-refs");
+                if packed.exists() {
+                    println!("cargo:rerun-if-changed={}", packed.display());
+                }
             }
         }
     }
-    println!("cargo:rerun-if-changed=build.rs");
 }

@@ -49,7 +49,7 @@ use super::Summary;
 pub const FILE: &str = "result.nc";
 
 /// The git commit shearzone was built from (`unknown` without git).
-pub const GIT_COMMIT: &str = env!("SHEARZONE_GIT_COMMIT");
+pub use crate::GIT_COMMIT;
 
 /// The largest count a NetCDF-3 `double` holds exactly: 2⁵³.
 pub const MAX_EXACT_COUNT: u64 = 1 << 53;
