@@ -79,9 +79,48 @@ pub fn check(sc: &Scenario) -> Result<()> {
     check_against(sc, memory_limit_bytes().unwrap_or(16 << 30))
 }
 
+/// Lattice draws a run may hold ahead (built or being built, besides the
+/// ones being solved): what fits in the budget left after the scenario's
+/// estimate (which counts two lattices), at least `floor`, at most `cap`.
+/// `limit` and the estimate in bytes, `lattice_bytes` one draw's.
+pub fn lattices_ahead(
+    limit: u64,
+    estimate: f64,
+    lattice_bytes: u64,
+    floor: usize,
+    cap: usize,
+) -> usize {
+    let left = (limit as f64 * SHARE - estimate).max(0.0);
+    let fit = (left / lattice_bytes.max(1) as f64) as usize + 1;
+    fit.clamp(floor.max(1), cap.max(floor.max(1)))
+}
+
+/// [`lattices_ahead`] against this machine's limit (16 GiB when it cannot be
+/// read).
+pub fn lattices_ahead_here(sc: &Scenario, lattice_bytes: u64, floor: usize, cap: usize) -> usize {
+    lattices_ahead(
+        memory_limit_bytes().unwrap_or(16 << 30),
+        sc.memory_estimate_bytes(),
+        lattice_bytes,
+        floor,
+        cap,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lattices_ahead_fill_what_the_budget_leaves() {
+        // 1 GiB limit: half is the budget, 100 MiB of it estimated; 10 MiB per draw.
+        let (limit, est, one) = (1u64 << 30, 100.0 * 1048576.0, 10u64 << 20);
+        assert_eq!(lattices_ahead(limit, est, one, 2, 1000), 41 + 1);
+        assert_eq!(lattices_ahead(limit, est, one, 2, 16), 16);
+        // Nothing left: the floor (the estimate already counts two).
+        assert_eq!(lattices_ahead(limit, 1e12, one, 2, 16), 2);
+        assert_eq!(lattices_ahead(limit, est, 0, 0, 8), 8);
+    }
 
     #[test]
     fn parses_meminfo_and_cgroup_files() {

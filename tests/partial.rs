@@ -141,19 +141,37 @@ fn a_cancelled_run_writes_the_lattices_it_finished() {
         after: 40,
     };
     let mut cpu = CpuBackend::new(1).unwrap();
-    match run_on(&sc, &out, &RunOptions::default(), &mut cpu, &obs).unwrap_err() {
+    // Pieces span lattice draws: the run stops after the piece in progress,
+    // somewhere past the 40 realizations that asked it to.
+    let done = match run_on(&sc, &out, &RunOptions::default(), &mut cpu, &obs).unwrap_err() {
         Error::Partial {
             realizations,
             source,
             ..
         } => {
-            assert_eq!(realizations, 40);
+            assert!((40..120).contains(&realizations), "{realizations}");
             assert!(matches!(*source, Error::Cancelled), "{source:?}");
+            realizations
         }
         other => panic!("expected Error::Partial, got {other:?}"),
-    }
+    };
     let s: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["complete"], false);
-    assert_eq!(s["realizations"], 40);
+    assert_eq!(s["realizations"], done);
+    // Exactly those realizations: the counts of a complete run of `done`.
+    let full = scenario(
+        "refraction",
+        &[
+            &format!("ensemble.realizations={done}"),
+            "lattice.redraw_every=40",
+            "ensemble.batches=3",
+        ],
+    );
+    let out2 = tmp.path().join("full");
+    run_on(&full, &out2, &RunOptions::default(), &mut cpu, &Silent).unwrap();
+    assert_eq!(
+        std::fs::read(out.join("counts.npy")).unwrap(),
+        std::fs::read(out2.join("counts.npy")).unwrap()
+    );
 }

@@ -1,10 +1,12 @@
 //! App: the one place that wires the stages together. A run builds lattices
-//! (the next one in the background while the current one is solved), lets the
-//! backend fill the accumulator, analyses the ensemble and writes the result
+//! ahead on all host threads ([`ahead`]) while the current ones are solved,
+//! hands the backend work lists that span as many lattice draws as a piece
+//! of work needs, lets it fill the accumulator, analyses the ensemble and writes the result
 //! directory. The science jobs built from runs live beside it: φ sweeps,
 //! Δ calibration and the paper's Fig. 5; and the scripts that run one
 //! ensemble as a Slurm job array ([`slurm`]).
 
+pub mod ahead;
 pub mod calibrate;
 pub mod fig5;
 pub mod merge;
@@ -17,7 +19,7 @@ pub use run::{RunOptions, resume, run, run_on};
 use std::time::Instant;
 
 use crate::analysis::{Analysis, analyse};
-use crate::backend::{Backend, CpuBackend, Job};
+use crate::backend::{Backend, CpuBackend, Job, Work};
 use crate::continuum::ContinuumSolution;
 use crate::ensemble::{Accumulator, EnsembleResult};
 use crate::error::{Error, Result};
@@ -325,6 +327,24 @@ pub struct Prepared {
     pub crossings: Crossings,
 }
 
+impl Prepared {
+    /// Heap bytes of the graph and its crossing table (for the memory bound
+    /// of the lattices built ahead).
+    pub fn heap_bytes(&self) -> u64 {
+        let l = &self.lattice;
+        let c = &self.crossings;
+        (l.pos.len() * 16
+            + l.bonds.len() * 8
+            + l.base_cost.len() * 4
+            + l.offsets.len() * 4
+            + l.adj.len() * size_of::<crate::lattice::Adj>()
+            + l.sinks.len() * 4
+            + l.sink_rank.len() * 4
+            + c.offsets.len() * 4
+            + c.cells.len() * 4) as u64
+    }
+}
+
 /// Builds lattice number `index` with its crossing table.
 pub fn prepare(sc: &Scenario, grid: &Grid, index: u64) -> Prepared {
     let lattice = Lattice::build(sc, index);
@@ -390,13 +410,20 @@ pub(crate) fn per_lattice(sc: &Scenario) -> u64 {
     }
 }
 
+/// Most lattice draws held ahead, whatever the memory allows.
+const MAX_AHEAD: usize = 256;
+
 /// Solves realizations `[start, part.end)` of the scenario into `acc`, in order,
-/// in pieces of about [`PIECE_SECONDS`] of work. After each piece it calls
-/// `after_piece(acc, done)` (realizations `[0, done)` are then merged; a
-/// checkpoint may be written) and asks `obs` whether to stop. Nothing is
-/// sized by N: pieces, chunk lists and lattices are made as they are needed.
-/// Before any work the scenario's memory estimate is checked against this
-/// machine's limit ([`crate::budget`]).
+/// in pieces of about [`PIECE_SECONDS`] of work. A piece is one work list
+/// ([`Backend::run_many`]): as many lattice draws as its realizations span,
+/// built ahead on all host threads ([`ahead::Ahead`]), at least as many as
+/// the backend wants for one full dispatch ([`Backend::preferred_work`]) and
+/// at most as many as the memory allows ([`crate::budget::lattices_ahead`]).
+/// After each piece it calls `after_piece(acc, done)` (realizations
+/// `[0, done)` are then merged; a checkpoint may be written) and asks `obs`
+/// whether to stop. Nothing is sized by N: pieces, chunk lists and lattices
+/// are made as they are needed. Before any work the scenario's memory
+/// estimate is checked against this machine's limit ([`crate::budget`]).
 pub(crate) fn drive(
     sc: &Scenario,
     backend: &mut dyn Backend,
@@ -407,12 +434,6 @@ pub(crate) fn drive(
     after_piece: &mut dyn FnMut(&Accumulator, u64) -> Result<()>,
 ) -> (RunStats, Option<Error>) {
     let clock = Instant::now();
-    let grid = *acc.grid();
-    let medium = Medium::new(sc);
-    let n = part.end.min(sc.ensemble.realizations);
-    let per = per_lattice(sc);
-    let lattices = n.div_ceil(per);
-    let tick = |k: u64| obs.advance(k);
     let mut stats = RunStats {
         nodes: 0,
         bonds: 0,
@@ -420,56 +441,114 @@ pub(crate) fn drive(
         done: start,
         elapsed_s: 0.0,
     };
-    let first_lattice = start / per;
-    let outcome = std::thread::scope(|s| -> Result<()> {
-        crate::budget::check(sc)?;
-        if start >= n {
-            return Ok(());
-        }
-        let mut current = prepare(sc, &grid, first_lattice);
-        // The summary reports lattice 0, also when a resumed run starts later.
-        let zero = if first_lattice == 0 {
-            (current.lattice.nodes(), current.lattice.bonds.len())
-        } else {
-            let l = Lattice::build(sc, 0);
-            (l.nodes(), l.bonds.len())
-        };
-        (stats.nodes, stats.bonds) = zero;
-        let mut piece = (backend.threads() as u64 * 2).max(1);
-        for l in first_lattice..lattices {
-            let next = (l + 1 < lattices).then(|| s.spawn(move || prepare(sc, &grid, l + 1)));
-            let job = Job {
-                lattice: &current.lattice,
-                crossings: &current.crossings,
-                medium: &medium,
-            };
-            stats.lattices_drawn = l + 1;
-            let end = ((l + 1) * per).min(n);
-            while stats.done < end {
-                if obs.cancelled() {
-                    return Err(Error::Cancelled);
-                }
-                let range = stats.done..(stats.done + piece).min(end);
-                let t = Instant::now();
-                backend.run(job, range.clone(), acc, &tick)?;
-                stats.done = range.end;
-                after_piece(acc, stats.done)?;
-                // Size the next piece to take about PIECE_SECONDS, growing
-                // at most fourfold per step.
-                let secs = t.elapsed().as_secs_f64().max(1e-6);
-                let rate = (range.end - range.start) as f64 / secs;
-                piece = ((rate * PIECE_SECONDS) as u64).clamp(1, piece.saturating_mul(4));
-            }
-            if let Some(h) = next {
-                current = h
-                    .join()
-                    .map_err(|_| Error::Runtime("lattice builder thread panicked".into()))?;
-            }
-        }
-        Ok(())
-    });
+    let outcome = drive_pieces(sc, backend, obs, acc, part, &mut stats, after_piece);
     stats.elapsed_s = clock.elapsed().as_secs_f64();
     (stats, outcome.err())
+}
+
+fn drive_pieces(
+    sc: &Scenario,
+    backend: &mut dyn Backend,
+    obs: &dyn Observer,
+    acc: &Accumulator,
+    part: std::ops::Range<u64>,
+    stats: &mut RunStats,
+    after_piece: &mut dyn FnMut(&Accumulator, u64) -> Result<()>,
+) -> Result<()> {
+    crate::budget::check(sc)?;
+    let grid = *acc.grid();
+    let medium = Medium::new(sc);
+    let n = part.end.min(sc.ensemble.realizations);
+    if stats.done >= n {
+        return Ok(());
+    }
+    let per = per_lattice(sc);
+    let lattices = n.div_ceil(per);
+    let tick = |k: u64| obs.advance(k);
+    let first_lattice = stats.done / per;
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    // The first draw is built here: its size bounds how many fit ahead.
+    let first = prepare(sc, &grid, first_lattice);
+    // The summary reports lattice 0, also when a resumed run starts later.
+    (stats.nodes, stats.bonds) = if first_lattice == 0 {
+        (first.lattice.nodes(), first.lattice.bonds.len())
+    } else {
+        let l = Lattice::build(sc, 0);
+        (l.nodes(), l.bonds.len())
+    };
+    let max_window =
+        crate::budget::lattices_ahead_here(sc, first.heap_bytes(), 2, MAX_AHEAD).max(2);
+    // Draws held ahead: enough to keep every core building, and for a full
+    // dispatch of the backend; grown with the piece below.
+    let window_for = |piece: u64, backend: &dyn Backend| -> usize {
+        let draws = piece.max(backend.preferred_work()).div_ceil(per) as usize + 1;
+        draws.max(cores).clamp(1, max_window)
+    };
+    let mut piece = (backend.threads() as u64 * 2).max(1);
+    let mut ahead = ahead::Ahead::new(
+        sc,
+        grid,
+        first_lattice + 1..lattices,
+        cores,
+        window_for(piece, backend),
+    )?;
+    // The draws the current piece spans, in order: (index, lattice).
+    let mut held: std::collections::VecDeque<(u64, Prepared)> = [(first_lattice, first)].into();
+    while stats.done < n {
+        if obs.cancelled() {
+            return Err(Error::Cancelled);
+        }
+        // A piece spans at most the draws the memory lets us hold.
+        let span = (max_window as u64).saturating_mul(per);
+        let limit = (stats.done / per).saturating_mul(per).saturating_add(span);
+        let range = stats.done..(stats.done.saturating_add(piece)).min(n).min(limit);
+        let last = (range.end - 1) / per;
+        while held.front().is_some_and(|(i, _)| *i < range.start / per) {
+            held.pop_front();
+        }
+        while held.back().is_none_or(|(i, _)| *i < last) {
+            match ahead.take()? {
+                Some(p) => held.push_back(p),
+                None => return Err(Error::Runtime("lattice draws ran out (a bug)".into())),
+            }
+        }
+        let work: Vec<Work<'_>> = held
+            .iter()
+            .filter_map(|(i, p)| {
+                let r = range.start.max(i * per)..range.end.min((i + 1) * per);
+                (r.start < r.end).then_some(Work {
+                    job: Job {
+                        lattice: &p.lattice,
+                        crossings: &p.crossings,
+                        medium: &medium,
+                    },
+                    range: r,
+                })
+            })
+            .collect();
+        stats.lattices_drawn = stats.lattices_drawn.max(last + 1);
+        let t = Instant::now();
+        let before = acc.solved();
+        let outcome = backend.run_many(&work, acc, &tick);
+        drop(work);
+        if let Err(e) = outcome {
+            // What merged before the failure is a prefix of the piece (for
+            // backends that merge in order): the run holds [0, done).
+            if backend.merges_in_order() {
+                stats.done = range.start + (acc.solved() - before);
+            }
+            return Err(e);
+        }
+        stats.done = range.end;
+        after_piece(acc, stats.done)?;
+        // Size the next piece to take about PIECE_SECONDS, growing at most
+        // fourfold per step.
+        let secs = t.elapsed().as_secs_f64().max(1e-6);
+        let rate = (range.end - range.start) as f64 / secs;
+        piece = ((rate * PIECE_SECONDS) as u64).clamp(1, piece.saturating_mul(4));
+        ahead.set_window(window_for(piece, backend));
+    }
+    Ok(())
 }
 
 /// An ensemble with everything measured on it.

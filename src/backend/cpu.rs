@@ -7,7 +7,7 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::{Backend, Job};
+use super::{Backend, Job, Work};
 use crate::ensemble::{Accumulator, Tally};
 use crate::error::{Error, Result};
 use crate::path::{Path, trace};
@@ -86,8 +86,22 @@ impl Backend for CpuBackend {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
+        self.run_many(&[Work { job, range }], acc, progress)
+    }
+
+    /// All items' work items in one parallel loop, so that the threads stay
+    /// busy across lattice boundaries.
+    fn run_many(
+        &mut self,
+        work: &[Work<'_>],
+        acc: &Accumulator,
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
         // A piece of a run is short: collecting its chunk list is cheap.
-        let chunks: Vec<_> = acc.chunks(range, CHUNK).collect();
+        let chunks: Vec<(&Job<'_>, Range<u64>)> = work
+            .iter()
+            .flat_map(|w| acc.chunks(w.range.clone(), CHUNK).map(move |r| (&w.job, r)))
+            .collect();
         self.pool.install(|| {
             chunks.par_iter().for_each_init(
                 || Worker {
@@ -96,10 +110,10 @@ impl Backend for CpuBackend {
                     path: Path::default(),
                     tally: Tally::default(),
                 },
-                |w, r| {
+                |w, (job, r)| {
                     w.tally.reset(acc.batch_of(r.start));
                     for k in r.clone() {
-                        solve_one(&job, k, w);
+                        solve_one(job, k, w);
                     }
                     acc.merge(&w.tally);
                     progress(r.end - r.start);

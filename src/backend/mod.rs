@@ -1,7 +1,8 @@
-//! Backend: solves many realizations of one lattice and adds them to the
-//! ensemble. The CPU backend runs Dijkstra per realization on a thread pool;
-//! the GPU backend runs Bellman–Ford per workgroup. Both see the same
-//! [`Job`] and must add identical integers to the [`Accumulator`].
+//! Backend: solves many realizations and adds them to the ensemble. The CPU
+//! backend runs Dijkstra per realization on a thread pool; the GPU backend
+//! runs Bellman–Ford per workgroup. Both see the same [`Job`]s — one call
+//! may carry a work list of several lattices ([`Work`]) — and must add
+//! identical integers to the [`Accumulator`].
 
 pub mod cpu;
 #[cfg(feature = "gpu")]
@@ -30,6 +31,15 @@ pub struct Job<'a> {
     pub crossings: &'a Crossings,
     /// Generator of the bond factors.
     pub medium: &'a Medium,
+}
+
+/// One item of a work list: realizations `range` of one lattice's [`Job`].
+#[derive(Clone, Debug)]
+pub struct Work<'a> {
+    /// The lattice, its crossings and the medium.
+    pub job: Job<'a>,
+    /// Realizations of this lattice to solve.
+    pub range: Range<u64>,
 }
 
 /// An ensemble solver. `Send`, so that several devices can work side by
@@ -62,4 +72,37 @@ pub trait Backend: Send {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()>;
+
+    /// Solves every item of a work list (several lattices, ranges in
+    /// increasing order and disjoint) and merges them into `acc`: the same
+    /// integers as one [`Backend::run`] per item. A backend may solve items
+    /// together (the GPU packs several lattices into one dispatch). On an
+    /// error the realizations merged before it stay in `acc`; when
+    /// [`Backend::merges_in_order`] they are a prefix of the list's
+    /// realizations. The default runs the items one after the other.
+    fn run_many(
+        &mut self,
+        work: &[Work<'_>],
+        acc: &Accumulator,
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
+        for w in work {
+            self.run(w.job, w.range.clone(), acc, progress)?;
+        }
+        Ok(())
+    }
+
+    /// True when, after a failed call, what this backend merged is a prefix
+    /// of the call's realizations (so a run can say exactly which
+    /// realizations it holds). Backends that deal work out of order say no.
+    fn merges_in_order(&self) -> bool {
+        true
+    }
+
+    /// Realizations this backend would like in one call to fill itself (the
+    /// GPU: one full dispatch once its plan is known); the driver builds
+    /// enough lattices ahead to offer them. 1 when it has no preference.
+    fn preferred_work(&self) -> u64 {
+        1
+    }
 }

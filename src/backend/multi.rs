@@ -87,6 +87,12 @@ impl Backend for MultiBackend {
         })
     }
 
+    /// Units are dealt dynamically: after a failure the merged ones need
+    /// not be a prefix.
+    fn merges_in_order(&self) -> bool {
+        false
+    }
+
     fn reset_timings(&mut self) {
         for w in &mut self.workers {
             w.backend.reset_timings();
