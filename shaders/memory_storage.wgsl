@@ -2,8 +2,8 @@
 //
 // The realization's distances and both active bitmaps live in its own slice
 // of a storage buffer: slot r owns words [r * stride, (r + 1) * stride) with
-// stride = Params.nodes + 2 * Params.words (distances first, then the two
-// bitmaps). Used when the lattice is too large for workgroup memory; on a
+// stride = Params.stride >= nodes + 2 * words of every lattice in the chunk
+// (distances first, then the two bitmaps). Used when the lattice is too large for workgroup memory; on a
 // real GPU the slices of the resident workgroups stay in L2.
 //
 // Rust side: `backend::gpu::MemoryVariant::Storage`; the buffer is sized by
@@ -15,8 +15,8 @@ var<private> dist_base: u32;
 var<private> act_base: u32;
 
 fn mem_bind(slot: u32) {
-    dist_base = slot * (params.nodes + 2u * params.words);
-    act_base = dist_base + params.nodes;
+    dist_base = slot * params.stride;
+    act_base = dist_base + lat.nodes;
 }
 
 fn dist_load(v: u32) -> u32 { return atomicLoad(&scratch[dist_base + v]); }

@@ -1,15 +1,21 @@
-// Solve kernel: one workgroup per realization of one lattice.
+// Solve kernel: one workgroup per realization; a chunk may mix lattices.
 //
-// Input:  the lattice packed into `graph` (CSR offsets, CSR entries
-//         (node, bond), lower endpoint per bond, sinks in tie order, sink rank
-//         per node, crossing table per bond; section offsets in `params`),
-//         the bond weights of `params.count` realizations (`weights`,
-//         `params.bonds` f32 per realization, generated on the host).
+// Input:  the chunk's lattices packed into `graph` (a GraphHeader table,
+//         then per lattice: CSR offsets, CSR entries (node, bond), lower
+//         endpoint per bond, sinks in tie order, sink rank per node, crossing
+//         table per bond, base costs), the job table `jobs` (per workgroup:
+//         realization index, lattice, accumulator region, weights offset),
+//         and the bond weights of `params.count` realizations (`weights`,
+//         `lat.bonds` f32 each at the entry's `wbase`, generated on the host
+//         or by weights_device.wgsl).
 // Output: per realization its exit node and a flag (`results`), and the
-//         crossing differences of every traced path added into `diff`
-//         (wrapping u32 = two's-complement i32, one word per grid cell).
+//         crossing differences of every traced path added into its
+//         accumulator region of `diff` (wrapping u32 = two's-complement i32,
+//         one word per grid cell, `params.cells` words per region).
 //
 // Rust mirrors: `Params` <-> `backend::gpu::layout::Params`,
+//               `GraphHeader` <-> `backend::gpu::layout::GraphHeader`,
+//               `WorkItem` <-> `backend::gpu::layout::WorkItem`,
 //               `RealizationResult` <-> `backend::gpu::layout::RealizationResult`.
 //
 // The host prepends a memory variant (memory_workgroup.wgsl or
@@ -25,6 +31,25 @@
 // the ones of src/path.rs, evaluated on the converged distances only.
 
 struct Params {
+    // Realizations in this chunk (workgroups beyond it return at once).
+    count: u32,
+    // Cells of the evaluation grid (words of one accumulator region of `diff`).
+    cells: u32,
+    // Storage variant: scratch words per realization.
+    stride: u32,
+    // Lattices packed in `graph`.
+    graphs: u32,
+    // Device weights only: Philox key, noise amplitude (f32 bits), and a
+    // zero the compiler cannot see (blocks FMA contraction).
+    key0: u32,
+    key1: u32,
+    delta_bits: u32,
+    zero: u32,
+}
+
+// One packed lattice: sizes, and the absolute offsets of its sections in
+// `graph` (u32 words). The chunk's headers open `graph`, 16 words each.
+struct GraphHeader {
     nodes: u32,
     bonds: u32,
     sinks: u32,
@@ -32,11 +57,7 @@ struct Params {
     // Bitmap words per active set: ceil(nodes / 32) rounded up to a power
     // of two, 1 << word_shift.
     words: u32,
-    // Realizations in this chunk (workgroups beyond it return at once).
-    count: u32,
-    // Cells of the evaluation grid (length of `diff`).
-    cells: u32,
-    // Section offsets into `graph`, in u32 words.
+    word_shift: u32,
     off_offsets: u32,
     off_adj: u32,
     off_lower: u32,
@@ -44,19 +65,24 @@ struct Params {
     off_sink_rank: u32,
     off_cross_offsets: u32,
     off_cross_cells: u32,
-    word_shift: u32,
-    // Device weights only: base costs (f32 bits) in `graph`, Philox key,
-    // first realization of the chunk (64-bit), noise amplitude (f32 bits),
-    // and a zero the compiler cannot see (blocks FMA contraction).
+    // Base costs (f32 bits), read by device weights only.
     off_base_cost: u32,
-    key0: u32,
-    key1: u32,
-    first_lo: u32,
-    first_hi: u32,
-    delta_bits: u32,
-    zero: u32,
+    _pad0: u32,
     _pad1: u32,
-    _pad2: u32,
+}
+
+// The job table: what workgroup r of the chunk solves.
+struct WorkItem {
+    // Realization index k (64-bit): the medium key of its weights.
+    k_lo: u32,
+    k_hi: u32,
+    // Which packed lattice.
+    graph: u32,
+    // Accumulator region of `diff` (a batch, numbered within the chunk).
+    acc: u32,
+    // Word offset of its weights in `weights`.
+    wbase: u32,
+    _pad: u32,
 }
 
 struct RealizationResult {
@@ -90,6 +116,21 @@ override DELTA: f32 = 1.0;
 @group(0) @binding(1) var<storage, read> graph: array<u32>;
 @group(0) @binding(3) var<storage, read_write> results: array<RealizationResult>;
 @group(0) @binding(4) var<storage, read_write> diff: array<atomic<u32>>;
+@group(0) @binding(6) var<storage, read> jobs: array<WorkItem>;
+
+// This workgroup's job table entry and lattice header (set first in main).
+var<private> item: WorkItem;
+var<private> lat: GraphHeader;
+
+fn load_header(g: u32) -> GraphHeader {
+    let b = 16u * g;
+    return GraphHeader(
+        graph[b], graph[b + 1u], graph[b + 2u], graph[b + 3u],
+        graph[b + 4u], graph[b + 5u], graph[b + 6u], graph[b + 7u],
+        graph[b + 8u], graph[b + 9u], graph[b + 10u], graph[b + 11u],
+        graph[b + 12u], graph[b + 13u], graph[b + 14u], graph[b + 15u],
+    );
+}
 
 // Active bitmaps interleave nodes: node v is bit v >> word_shift of word
 // v & (words - 1). Consecutive node indices (a row of a square lattice,
@@ -114,10 +155,12 @@ var<workgroup> walk_state: vec4<u32>;
 var<workgroup> pick: atomic<u32>;
 
 fn add_crossings(b: u32, sign: u32) {
-    let s = graph[params.off_cross_offsets + b];
-    let e = graph[params.off_cross_offsets + b + 1u];
+    // The realization's accumulator region.
+    let region = item.acc * params.cells;
+    let s = graph[lat.off_cross_offsets + b];
+    let e = graph[lat.off_cross_offsets + b + 1u];
     for (var i = s; i < e; i++) {
-        atomicAdd(&diff[graph[params.off_cross_cells + i]], sign);
+        atomicAdd(&diff[region + graph[lat.off_cross_cells + i]], sign);
     }
 }
 
@@ -135,7 +178,7 @@ fn add_crossings(b: u32, sign: u32) {
 fn walk(lid: u32, exit: u32, wbase: u32, up: u32, down: u32, max_steps: u32) -> vec2<u32> {
     if lid == 0u {
         var flag = 0u;
-        if exit == params.source {
+        if exit == lat.source {
             flag = FLAG_OK;
         } else if max_steps == 0u {
             flag = FLAG_STEP_CAP;
@@ -150,11 +193,11 @@ fn walk(lid: u32, exit: u32, wbase: u32, up: u32, down: u32, max_steps: u32) -> 
         }
         let v = st.x;
         let dv = dist_load(v);
-        let s = graph[params.off_offsets + v];
-        let e = graph[params.off_offsets + v + 1u];
+        let s = graph[lat.off_offsets + v];
+        let e = graph[lat.off_offsets + v + 1u];
         for (var i = s + lid; i < e; i += WG_SIZE) {
-            let u = graph[params.off_adj + 2u * i];
-            let b = graph[params.off_adj + 2u * i + 1u];
+            let u = graph[lat.off_adj + 2u * i];
+            let b = graph[lat.off_adj + 2u * i + 1u];
             let du = dist_load(u);
             if du < dv && bitcast<u32>(bitcast<f32>(du) + weights[wbase + b]) == dv {
                 atomicMin(&pick, i);
@@ -166,13 +209,13 @@ fn walk(lid: u32, exit: u32, wbase: u32, up: u32, down: u32, max_steps: u32) -> 
             if i == NONE {
                 walk_state.z = FLAG_NO_PREDECESSOR;
             } else {
-                let u = graph[params.off_adj + 2u * i];
-                let b = graph[params.off_adj + 2u * i + 1u];
-                let upward = graph[params.off_lower + b] == u;
+                let u = graph[lat.off_adj + 2u * i];
+                let b = graph[lat.off_adj + 2u * i + 1u];
+                let upward = graph[lat.off_lower + b] == u;
                 add_crossings(b, select(down, up, upward));
                 let steps = st.y + 1u;
                 var flag = 0u;
-                if u == params.source {
+                if u == lat.source {
                     flag = FLAG_OK;
                 } else if steps >= max_steps {
                     flag = FLAG_STEP_CAP;
@@ -196,12 +239,14 @@ fn main(
     if r >= params.count {
         return;
     }
+    item = jobs[r];
+    lat = load_header(item.graph);
     mem_bind(r);
-    let n = params.nodes;
-    let words = params.words;
-    let shift = params.word_shift;
-    let wbase = r * params.bonds;
-    let src = params.source;
+    let n = lat.nodes;
+    let words = lat.words;
+    let shift = lat.word_shift;
+    let wbase = item.wbase;
+    let src = lat.source;
 
     // Explicit initialisation (the pipeline skips zero-filling workgroup memory).
     for (var i = lid; i < n; i += WG_SIZE) {
@@ -273,11 +318,11 @@ fn main(
                     l_min = min(l_min, dvb);
                     continue;
                 }
-                let s = graph[params.off_offsets + v];
-                let e = graph[params.off_offsets + v + 1u];
+                let s = graph[lat.off_offsets + v];
+                let e = graph[lat.off_offsets + v + 1u];
                 for (var i = s; i < e; i++) {
-                    let u = graph[params.off_adj + 2u * i];
-                    let bond = graph[params.off_adj + 2u * i + 1u];
+                    let u = graph[lat.off_adj + 2u * i];
+                    let bond = graph[lat.off_adj + 2u * i + 1u];
                     // The single f32 addition of the determinism contract.
                     let cb = bitcast<u32>(dv + weights[wbase + bond]);
                     if cb > best {
@@ -292,7 +337,7 @@ fn main(
                         } else {
                             l_min = min(l_min, cb);
                         }
-                        if graph[params.off_sink_rank + u] != NONE {
+                        if graph[lat.off_sink_rank + u] != NONE {
                             atomicMin(&best_sink, cb);
                         }
                     }
@@ -320,8 +365,8 @@ fn main(
     // Exit: the sink with the smallest distance, lowest rank on ties.
     let best = atomicLoad(&best_sink);
     if best != BIG {
-        for (var i = lid; i < params.sinks; i += WG_SIZE) {
-            if dist_load(graph[params.off_sinks + i]) == best {
+        for (var i = lid; i < lat.sinks; i += WG_SIZE) {
+            if dist_load(graph[lat.off_sinks + i]) == best {
                 atomicMin(&exit_rank, i);
             }
         }
@@ -342,7 +387,7 @@ fn main(
         res.flag = FLAG_NO_EXIT;
         res.steps = 0u;
     } else {
-        let exit = graph[params.off_sinks + urank];
+        let exit = graph[lat.off_sinks + urank];
         let w = walk(lid, exit, wbase, 1u, NONE, n);
         if w.y != FLAG_OK && w.x > 0u {
             // Flagged realizations add nothing (as on the CPU): undo.

@@ -1,8 +1,8 @@
 // Weights source "host" of the solve kernel (prepended to solve.wgsl).
 //
 // The host generated every bond weight with `Medium::fill_weights` and
-// uploaded them: `params.bonds` f32 per realization, realization r of the
-// chunk at r * params.bonds. Nothing to prepare on the device.
+// uploaded them: `lat.bonds` f32 per realization, realization r of the
+// chunk at its job table entry's `wbase`. Nothing to prepare on the device.
 //
 // Rust side: `backend::gpu::GpuBackend` with device weights off (default).
 

@@ -170,6 +170,11 @@ impl Accumulator {
         &self.grid
     }
 
+    /// Batches of the run (accumulator regions).
+    pub fn batches(&self) -> u32 {
+        self.batches
+    }
+
     /// Batch of realization k: whole blocks of `lattice.redraw_every`
     /// realizations (one lattice draw each) dealt round-robin,
     /// batch(k) = ⌊k / L⌋ mod B. It does not depend on N, so a run of N is a

@@ -441,3 +441,114 @@ fn device_generated_weights_match_the_cpu() {
         );
     }
 }
+
+/// Isotropic draws redrawn every 7 realizations, N = 45 (not a multiple of
+/// 7), 3 batches: many lattice draws and batches per chunk.
+fn mixed() -> shearzone::Scenario {
+    let mut o = small("isotropic", "hydrostatic");
+    o.extend([
+        "ensemble.realizations=45".into(),
+        "ensemble.batches=3".into(),
+        "lattice.redraw_every=7".into(),
+    ]);
+    shearzone::Scenario::preset("refraction", &o).unwrap()
+}
+
+/// The work list of realizations `range` of `sc`: one item per draw.
+fn work_list<'a>(
+    sc: &shearzone::Scenario,
+    preps: &'a [shearzone::app::Prepared],
+    medium: &'a shearzone::medium::Medium,
+    range: Range<u64>,
+) -> Vec<shearzone::backend::Work<'a>> {
+    let per = sc.redraw_every();
+    preps
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            let i = i as u64;
+            let r = range.start.max(i * per)..range.end.min((i + 1) * per);
+            (r.start < r.end).then_some(shearzone::backend::Work {
+                job: shearzone::backend::Job {
+                    lattice: &p.lattice,
+                    crossings: &p.crossings,
+                    medium,
+                },
+                range: r,
+            })
+        })
+        .collect()
+}
+
+/// One GPU call with a work list of many draws: chunks mix lattices and
+/// batches, in both memory variants, with host and device weights, and a
+/// split of the range into two calls; every integer equals the CPU's.
+#[test]
+fn mixed_lattice_chunks_match_the_cpu() {
+    let sc = mixed();
+    let grid = shearzone::raster::Grid::new(&sc);
+    let medium = shearzone::medium::Medium::new(&sc);
+    let n = sc.ensemble.realizations;
+    let preps: Vec<_> = (0..n.div_ceil(7))
+        .map(|i| shearzone::app::prepare(&sc, &grid, i))
+        .collect();
+    assert_ne!(preps[0].lattice.pos, preps[1].lattice.pos);
+    let cpu = {
+        let acc = shearzone::ensemble::Accumulator::new(&sc, grid);
+        CpuBackend::new(2)
+            .unwrap()
+            .run_many(&work_list(&sc, &preps, &medium, 0..n), &acc, &|_| {})
+            .unwrap();
+        acc.finish()
+    };
+    assert_nontrivial(&cpu, n);
+    for memory in [MemoryVariant::Workgroup, MemoryVariant::Storage] {
+        for device_weights in [false, true] {
+            // 16 per chunk: a chunk spans three or four draws.
+            let Some(mut gpu) = backend_with(&GpuOptions {
+                device_weights,
+                ..options(memory, Some(16))
+            }) else {
+                return;
+            };
+            let what = format!("mixed/{memory:?}/device weights {device_weights}");
+            let whole = 0..n;
+            let splits: [&[Range<u64>]; 2] = [std::slice::from_ref(&whole), &[0..20, 20..n]];
+            for split in splits {
+                let acc = shearzone::ensemble::Accumulator::new(&sc, grid);
+                let done = std::sync::atomic::AtomicU64::new(0);
+                for r in split {
+                    gpu.run_many(&work_list(&sc, &preps, &medium, r.clone()), &acc, &|k| {
+                        done.fetch_add(k, std::sync::atomic::Ordering::Relaxed);
+                    })
+                    .unwrap_or_else(|e| panic!("{what}: {e}"));
+                }
+                assert_eq!(done.into_inner(), n, "{what}: progress");
+                assert_same(&cpu, &acc.finish(), &format!("{what}/{split:?}"));
+            }
+            let t = gpu.timings();
+            assert!(t.max_chunk_graphs >= 3, "{what}: {t:?}");
+            assert_eq!(t.max_chunk_realizations, 16, "{what}: {t:?}");
+            assert!(t.graphs_packed > t.chunks, "{what}: {t:?}");
+        }
+    }
+}
+
+/// Through the run driver: pieces span draws built ahead, the GPU packs
+/// them, and the whole ensemble equals the CPU's.
+#[test]
+fn a_run_of_many_draws_matches_the_cpu() {
+    let sc = mixed().derive(|s| s.ensemble.realizations = 61).unwrap();
+    let Some(mut gpu) = backend(MemoryVariant::Auto, None) else {
+        return;
+    };
+    let obs = shearzone::observer::Silent;
+    let (g, gs) = shearzone::app::run_ensemble(&sc, &mut gpu, &obs).unwrap();
+    let mut cpu = CpuBackend::new(2).unwrap();
+    let (c, cs) = shearzone::app::run_ensemble(&sc, &mut cpu, &obs).unwrap();
+    assert_same(&c, &g, "run_ensemble");
+    assert_eq!((gs.lattices_drawn, cs.lattices_drawn), (9, 9));
+    let t = gpu.timings();
+    assert_eq!(t.realizations, 61);
+    assert!(t.max_chunk_graphs >= 2, "pieces span draws: {t:?}");
+}

@@ -10,8 +10,8 @@ use naga::back::PipelineConstants;
 use naga::back::pipeline_constants::process_overrides;
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 use shearzone::backend::gpu::layout::{
-    FLAG_NO_EXIT, FLAG_NO_PREDECESSOR, FLAG_OK, FLAG_STEP_CAP, FLAG_UNSET, Params,
-    RealizationResult,
+    FLAG_NO_EXIT, FLAG_NO_PREDECESSOR, FLAG_OK, FLAG_STEP_CAP, FLAG_UNSET, GraphHeader, Params,
+    RealizationResult, WorkItem,
 };
 use shearzone::backend::gpu::{
     MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL, SOLVE_WGSL, WEIGHTS_DEVICE_WGSL, WEIGHTS_HOST_WGSL,
@@ -139,42 +139,39 @@ fn wgsl_layout(module: &naga::Module, name: &str) -> (Vec<(String, u32)>, u32) {
     panic!("struct {name} not found");
 }
 
+/// The Rust mirror's (member name, offset) list.
+macro_rules! members {
+    ($ty:ty: $($f:ident),* $(,)?) => {
+        vec![$((stringify!($f).to_string(), offset_of!($ty, $f) as u32)),*]
+    };
+}
+
 #[test]
 fn params_mirror_has_the_wgsl_layout() {
     let (module, _) = validate(&shader_source(true, false));
     let (members, span) = wgsl_layout(&module, "Params");
     assert_eq!(span as usize, size_of::<Params>());
-    let rust = [
-        ("nodes", offset_of!(Params, nodes)),
-        ("bonds", offset_of!(Params, bonds)),
-        ("sinks", offset_of!(Params, sinks)),
-        ("source", offset_of!(Params, source)),
-        ("words", offset_of!(Params, words)),
-        ("count", offset_of!(Params, count)),
-        ("cells", offset_of!(Params, cells)),
-        ("off_offsets", offset_of!(Params, off_offsets)),
-        ("off_adj", offset_of!(Params, off_adj)),
-        ("off_lower", offset_of!(Params, off_lower)),
-        ("off_sinks", offset_of!(Params, off_sinks)),
-        ("off_sink_rank", offset_of!(Params, off_sink_rank)),
-        ("off_cross_offsets", offset_of!(Params, off_cross_offsets)),
-        ("off_cross_cells", offset_of!(Params, off_cross_cells)),
-        ("word_shift", offset_of!(Params, word_shift)),
-        ("off_base_cost", offset_of!(Params, off_base_cost)),
-        ("key0", offset_of!(Params, key0)),
-        ("key1", offset_of!(Params, key1)),
-        ("first_lo", offset_of!(Params, first_lo)),
-        ("first_hi", offset_of!(Params, first_hi)),
-        ("delta_bits", offset_of!(Params, delta_bits)),
-        ("zero", offset_of!(Params, zero)),
-        ("_pad1", offset_of!(Params, _pad1)),
-        ("_pad2", offset_of!(Params, _pad2)),
-    ];
-    let rust: Vec<(String, u32)> = rust
-        .iter()
-        .map(|(n, o)| (n.to_string(), *o as u32))
-        .collect();
+    let rust = members!(Params: count, cells, stride, graphs, key0, key1, delta_bits, zero);
     assert_eq!(members, rust);
+}
+
+/// The header table and the job table: what the host writes is what the
+/// kernel reads, field by field.
+#[test]
+fn graph_header_and_work_item_mirrors_have_the_wgsl_layout() {
+    let (module, _) = validate(&shader_source(false, true));
+    let (members, span) = wgsl_layout(&module, "GraphHeader");
+    assert_eq!(span as usize, size_of::<GraphHeader>());
+    let rust = members!(GraphHeader: nodes, bonds, sinks, source, words, word_shift,
+        off_offsets, off_adj, off_lower, off_sinks, off_sink_rank, off_cross_offsets,
+        off_cross_cells, off_base_cost, _pad0, _pad1);
+    assert_eq!(members, rust);
+    let (members, span) = wgsl_layout(&module, "WorkItem");
+    assert_eq!(span as usize, size_of::<WorkItem>());
+    assert_eq!(
+        members,
+        members!(WorkItem: k_lo, k_hi, graph, acc, wbase, _pad)
+    );
 }
 
 #[test]

@@ -13,11 +13,37 @@ use super::error::GpuError;
 use crate::lattice::Lattice;
 use crate::raster::Crossings;
 
-/// Mirror of WGSL `Params` (uniform): sizes of one lattice and where each
-/// of its sections starts in the `graph` buffer, plus the chunk's count.
+/// Mirror of WGSL `Params` (uniform): what every workgroup of a chunk
+/// shares. Per-lattice sizes are in the [`GraphHeader`]s, per-realization
+/// addresses in the [`WorkItem`] table.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct Params {
+    /// Realizations in the current chunk (entries of the work table).
+    pub count: u32,
+    /// Cells of the evaluation grid (words of one accumulator region of `diff`).
+    pub cells: u32,
+    /// Storage variant: scratch words per realization (distances and two
+    /// bitmaps of the largest lattice the plan admits).
+    pub stride: u32,
+    /// Lattices packed in the chunk's `graph` buffer.
+    pub graphs: u32,
+    /// Philox key, low word (device weights).
+    pub key0: u32,
+    /// Philox key, high word.
+    pub key1: u32,
+    /// Noise amplitude Δ as f32 bits (device weights).
+    pub delta_bits: u32,
+    /// Always 0; the shader XORs with it to block FMA contraction.
+    pub zero: u32,
+}
+
+/// Mirror of WGSL `GraphHeader`: one packed lattice's sizes and the
+/// absolute word offsets of its sections in the `graph` buffer. The
+/// headers of a chunk's lattices open the buffer, 16 words each.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct GraphHeader {
     /// Nodes of the lattice.
     pub nodes: u32,
     /// Bonds of the lattice (weights per realization).
@@ -28,10 +54,8 @@ pub struct Params {
     pub source: u32,
     /// Words per active bitmap: ceil(nodes / 32) rounded up to a power of two.
     pub words: u32,
-    /// Realizations in the current chunk.
-    pub count: u32,
-    /// Cells of the evaluation grid.
-    pub cells: u32,
+    /// log2(words): node v is bit v >> word_shift of word v & (words − 1).
+    pub word_shift: u32,
     /// Offset of the CSR row offsets (nodes + 1 words).
     pub off_offsets: u32,
     /// Offset of the CSR entries (node, bond) pairs.
@@ -46,26 +70,34 @@ pub struct Params {
     pub off_cross_offsets: u32,
     /// Offset of the crossing table's cell indices.
     pub off_cross_cells: u32,
-    /// log2(words): node v is bit v >> word_shift of word v & (words − 1).
-    pub word_shift: u32,
     /// Offset of the base cost of each bond (f32 bits; device weights).
     pub off_base_cost: u32,
-    /// Philox key, low word (device weights).
-    pub key0: u32,
-    /// Philox key, high word.
-    pub key1: u32,
-    /// First realization of the chunk, low word (device weights).
-    pub first_lo: u32,
-    /// First realization of the chunk, high word.
-    pub first_hi: u32,
-    /// Noise amplitude Δ as f32 bits (device weights).
-    pub delta_bits: u32,
-    /// Always 0; the shader XORs with it to block FMA contraction.
-    pub zero: u32,
-    /// Padding to a 16-byte multiple (uniform layout).
-    pub _pad1: u32,
+    /// Padding to 16 words.
+    pub _pad0: u32,
     /// Padding.
-    pub _pad2: u32,
+    pub _pad1: u32,
+}
+
+/// Words of one [`GraphHeader`] in the `graph` buffer.
+pub(crate) const HEADER_WORDS: u32 = (size_of::<GraphHeader>() / 4) as u32;
+
+/// Mirror of WGSL `WorkItem`: the job table entry of one workgroup.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct WorkItem {
+    /// Realization index k, low word (the medium key of its weights).
+    pub k_lo: u32,
+    /// Realization index k, high word.
+    pub k_hi: u32,
+    /// Which packed lattice (index of its [`GraphHeader`]).
+    pub graph: u32,
+    /// Accumulator region of `diff` its crossings go to (a batch of the run,
+    /// numbered within the chunk).
+    pub acc: u32,
+    /// Word offset of its bond weights in `weights`.
+    pub wbase: u32,
+    /// Padding.
+    pub _pad: u32,
 }
 
 /// Mirror of WGSL `RealizationResult`: what one workgroup reports.
@@ -108,37 +140,36 @@ pub(crate) fn bitmap_words(nodes: u32) -> u32 {
 /// One lattice packed for the kernel.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub(crate) struct GraphImage {
-    /// The words of the `graph` storage buffer.
+    /// The lattice's words of the `graph` storage buffer.
     pub words: Vec<u32>,
-    /// Sizes and section offsets (`count` is set per chunk).
-    pub params: Params,
+    /// Sizes and section offsets, relative to the start of `words`.
+    pub header: GraphHeader,
+}
+
+/// Words [`GraphImage::new`] packs for `lattice` and its crossings (no packing).
+pub(crate) fn image_words(lattice: &Lattice, crossings: &Crossings) -> u64 {
+    (lattice.offsets.len()
+        + lattice.base_cost.len()
+        + 2 * lattice.adj.len()
+        + lattice.bonds.len()
+        + lattice.sinks.len()
+        + lattice.sink_rank.len()
+        + crossings.offsets.len()
+        + crossings.cells.len()) as u64
 }
 
 impl GraphImage {
-    /// Packs `lattice` and its crossing table (`cells` grid cells).
+    /// Packs `lattice` and its crossing table.
     /// Errors: [`GpuError::TooLarge`] when a count or the graph exceeds the
     /// kernel's u32 indexing.
-    pub fn new(lattice: &Lattice, crossings: &Crossings, cells: usize) -> Result<Self, GpuError> {
-        let too_big = |what: &str, n: usize| GpuError::TooLarge {
-            what: format!("{what} = {n} in the kernel's u32 indices (4 bytes each)"),
-            bytes: 4 * n as u64,
-            limit: 4 * u64::from(u32::MAX),
-        };
-        let u = |what: &str, n: usize| u32::try_from(n).map_err(|_| too_big(what, n));
+    pub fn new(lattice: &Lattice, crossings: &Crossings) -> Result<Self, GpuError> {
+        let u = |what: &str, n: usize| u32_index(what, n as u64);
         let nodes = u("nodes", lattice.nodes())?;
         let bonds = u("bonds", lattice.bonds.len())?;
         let sinks = u("sinks", lattice.sinks.len())?;
-        let cells = u("cells", cells)?;
-        let total = lattice.offsets.len()
-            + lattice.base_cost.len()
-            + 2 * lattice.adj.len()
-            + lattice.bonds.len()
-            + lattice.sinks.len()
-            + lattice.sink_rank.len()
-            + crossings.offsets.len()
-            + crossings.cells.len();
-        u("graph words", total)?;
-        let mut words = Vec::with_capacity(total);
+        let total = image_words(lattice, crossings);
+        u32_index("graph words", total)?;
+        let mut words = Vec::with_capacity(total as usize);
         let section = |words: &mut Vec<u32>, data: &mut dyn Iterator<Item = u32>| {
             let at = words.len() as u32;
             words.extend(data);
@@ -160,23 +191,13 @@ impl GraphImage {
         );
         Ok(GraphImage {
             words,
-            params: Params {
+            header: GraphHeader {
                 nodes,
                 bonds,
                 sinks,
                 source: lattice.source,
                 words: bitmap_words(nodes),
                 word_shift: bitmap_words(nodes).trailing_zeros(),
-                off_base_cost,
-                key0: 0,
-                key1: 0,
-                first_lo: 0,
-                first_hi: 0,
-                delta_bits: 0,
-                zero: 0,
-                _pad2: 0,
-                count: 0,
-                cells,
                 off_offsets,
                 off_adj,
                 off_lower,
@@ -184,10 +205,62 @@ impl GraphImage {
                 off_sink_rank,
                 off_cross_offsets,
                 off_cross_cells,
+                off_base_cost,
+                _pad0: 0,
                 _pad1: 0,
             },
         })
     }
+}
+
+/// A count as a u32 kernel index, or [`GpuError::TooLarge`].
+fn u32_index(what: &str, n: u64) -> Result<u32, GpuError> {
+    u32::try_from(n).map_err(|_| GpuError::TooLarge {
+        what: format!("{what} = {n} in the kernel's u32 indices (4 bytes each)"),
+        bytes: 4 * n,
+        limit: 4 * u64::from(u32::MAX),
+    })
+}
+
+/// Words a pack of lattices with `image_words` words each takes: the
+/// header table, then the lattices.
+pub(crate) fn pack_words(image_words: impl IntoIterator<Item = u64>) -> u64 {
+    image_words
+        .into_iter()
+        .map(|w| w + u64::from(HEADER_WORDS))
+        .sum()
+}
+
+/// Packs several lattices into one `graph` buffer: the [`GraphHeader`]
+/// table (16 words per lattice, offsets made absolute), then each
+/// lattice's words in order.
+pub(crate) fn pack(images: &[GraphImage], out: &mut Vec<u32>) -> Result<(), GpuError> {
+    out.clear();
+    let total = pack_words(images.iter().map(|i| i.words.len() as u64));
+    u32_index("packed graph words", total)?;
+    out.reserve(total as usize);
+    let mut base = HEADER_WORDS * images.len() as u32;
+    for img in images {
+        let mut h = img.header;
+        for off in [
+            &mut h.off_offsets,
+            &mut h.off_adj,
+            &mut h.off_lower,
+            &mut h.off_sinks,
+            &mut h.off_sink_rank,
+            &mut h.off_cross_offsets,
+            &mut h.off_cross_cells,
+            &mut h.off_base_cost,
+        ] {
+            *off += base;
+        }
+        out.extend_from_slice(bytemuck::cast_slice(std::slice::from_ref(&h)));
+        base += img.words.len() as u32;
+    }
+    for img in images {
+        out.extend_from_slice(&img.words);
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -196,16 +269,61 @@ mod tests {
     use std::mem::{offset_of, size_of};
 
     #[test]
-    fn params_layout_matches_the_wgsl_struct() {
-        assert_eq!(size_of::<Params>(), 96);
-        assert_eq!(offset_of!(Params, nodes), 0);
-        assert_eq!(offset_of!(Params, count), 20);
-        assert_eq!(offset_of!(Params, off_offsets), 28);
-        assert_eq!(offset_of!(Params, off_cross_cells), 52);
-        assert_eq!(offset_of!(Params, word_shift), 56);
-        assert_eq!(offset_of!(Params, off_base_cost), 60);
-        assert_eq!(offset_of!(Params, zero), 84);
-        assert_eq!(offset_of!(Params, _pad2), 92);
+    fn params_header_and_work_item_layouts_match_the_wgsl_structs() {
+        assert_eq!(size_of::<Params>(), 32);
+        assert_eq!(offset_of!(Params, count), 0);
+        assert_eq!(offset_of!(Params, stride), 8);
+        assert_eq!(offset_of!(Params, zero), 28);
+        assert_eq!(size_of::<GraphHeader>(), 64);
+        assert_eq!(HEADER_WORDS, 16);
+        assert_eq!(offset_of!(GraphHeader, word_shift), 20);
+        assert_eq!(offset_of!(GraphHeader, off_base_cost), 52);
+        assert_eq!(size_of::<WorkItem>(), 24);
+        assert_eq!(offset_of!(WorkItem, wbase), 16);
+    }
+
+    /// Two lattices in one buffer: headers first, every section offset
+    /// made absolute, so a header read from the pack finds the same words
+    /// as the lattice's own image.
+    #[test]
+    fn a_pack_holds_each_lattice_behind_its_header() {
+        use crate::raster::Grid;
+        let sc = crate::Scenario::preset(
+            "refraction",
+            &["cell.width_cm=1.2".into(), "cell.height_cm=1.0".into()],
+        )
+        .unwrap();
+        let grid = Grid::new(&sc);
+        let images: Vec<GraphImage> = [0, 1]
+            .map(|i| {
+                let l = Lattice::build(&sc, i);
+                let c = Crossings::new(&l, &grid);
+                let img = GraphImage::new(&l, &c).unwrap();
+                assert_eq!(img.words.len() as u64, image_words(&l, &c));
+                img
+            })
+            .into();
+        assert_ne!(images[0], images[1]);
+        let mut out = Vec::new();
+        pack(&images, &mut out).unwrap();
+        let sizes = images.iter().map(|i| i.words.len() as u64);
+        assert_eq!(out.len() as u64, pack_words(sizes));
+        for (g, img) in images.iter().enumerate() {
+            let at = g * HEADER_WORDS as usize;
+            let h: GraphHeader =
+                bytemuck::pod_read_unaligned(bytemuck::cast_slice(&out[at..at + 16]));
+            assert_eq!((h.nodes, h.bonds), (img.header.nodes, img.header.bonds));
+            let n = h.nodes as usize;
+            let rel = img.header;
+            for (abs, rel, len) in [
+                (h.off_offsets, rel.off_offsets, n + 1),
+                (h.off_sink_rank, rel.off_sink_rank, n),
+                (h.off_base_cost, rel.off_base_cost, h.bonds as usize),
+            ] {
+                let (abs, rel) = (abs as usize, rel as usize);
+                assert_eq!(out[abs..abs + len], img.words[rel..rel + len]);
+            }
+        }
     }
 
     #[test]

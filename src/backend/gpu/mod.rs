@@ -1,33 +1,32 @@
 //! GPU backend: near–far Bellman–Ford, one workgroup per realization, the
 //! path traced and rasterized on the device (wgpu 30, WGSL).
 //!
-//! Input: a [`Job`] (lattice, crossing table, medium), a realization range
-//! and [`GpuOptions`]. Output: the same integers in the [`Accumulator`] as
+//! Input: a work list ([`Work`]: lattices, their crossing tables and
+//! media, each with a realization range) and [`GpuOptions`]. Output: the same integers in the [`Accumulator`] as
 //! the CPU backend adds — crossing differences per batch, exits and flagged
 //! realizations — bit for bit, or a typed [`GpuError`]. Why the two
 //! backends agree exactly is argued in docs/gpu.md, next to the near–far
 //! kernel and the memory variants.
 //!
-//! This module is the façade: [`GpuBackend`] opens the device and, per
-//! lattice, packs the graph ([`layout`]), lets the plan size it (a
-//! [`GpuPlan`]: memory variant, Δ, chunk size) and allocates what the plan
-//! says. The rooms behind it:
+//! This module is the façade: [`GpuBackend`] opens the device, lets the
+//! plan size the lattices of a work list (a [`GpuPlan`]: memory variant, Δ,
+//! chunk size, room for packed lattices and accumulator regions; one plan
+//! serves many random draws) and allocates what the plan says; `chunk` then
+//! packs several lattices per dispatch behind a job table ([`layout`]).
+//! The rooms behind it:
 //! - `adapter`: which adapter to open ([`adapter::preferred`]);
 //! - `options`: every knob, in [`GpuOptions`];
 //! - `plan`: the sizing rules, pure functions of limits, sizes and options;
 //! - `shader`: WGSL sources, bind group layouts, the pipeline cache;
 //! - `slot`: the device buffers of one chunk;
-//! - `chunk`: upload → submit → read back → merge, two chunks in flight;
+//! - `chunk`: cut the work list → upload → submit → read back → merge, two
+//!   chunks in flight;
 //! - `error`: wgpu's failures as [`GpuError`] values;
 //! - [`layout`]: the Rust mirrors of the WGSL structs.
 //!
 //! With [`GpuOptions::device_weights`] the kernel runs the same Philox
 //! generator itself (`shaders/weights_device.wgsl`), so nothing is uploaded
 //! per chunk; a test checks the weights bit for bit.
-//!
-//! Known limit: a run covers one lattice, so with random lattices redrawn
-//! every K realizations a chunk holds at most K realizations (chunk buffers
-//! are reused across lattices; the graph is re-uploaded).
 
 pub mod adapter;
 mod chunk;
@@ -44,10 +43,9 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use super::{Backend, Job};
+use super::{Backend, Job, Work};
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
-use layout::GraphImage;
 use shader::{PipelineKey, Pipelines};
 use slot::{SLOTS, Slot, SlotSizes};
 
@@ -89,15 +87,20 @@ pub struct GpuTimings {
     pub chunks: u64,
     /// Relaxation rounds summed over realizations (the kernel's barrier steps).
     pub rounds: u64,
+    /// Lattices packed, summed over chunks (÷ `chunks`: draws per dispatch).
+    pub graphs_packed: u64,
+    /// Realizations of the largest dispatch.
+    pub max_chunk_realizations: u64,
+    /// Lattices of the dispatch that packed the most.
+    pub max_chunk_graphs: u64,
 }
 
-/// State built once per lattice.
+/// State built once per plan (shared by every lattice it covers).
 struct Prepared {
-    image: GraphImage,
-    graph: wgpu::Buffer,
     plan: GpuPlan,
     key: PipelineKey,
     slots: Vec<Slot>,
+    cells: u32,
 }
 
 /// The GPU ensemble solver.
@@ -116,6 +119,11 @@ pub struct GpuBackend {
     pipelines: Pipelines,
     prepared: Option<Prepared>,
     host: Vec<f32>,
+    /// The packed lattices of the chunk being uploaded (reused buffer).
+    packed: Vec<u32>,
+    /// Counts `run_many` calls: a slot's packed lattices are named by
+    /// (call, lattice addresses), which are stable within one call only.
+    epoch: u64,
     timings: GpuTimings,
     /// Host bytes generated per `write_buffer` (HOST_PIECE_BYTES; smaller in tests).
     piece_bytes: u64,
@@ -199,6 +207,8 @@ impl GpuBackend {
             pipelines,
             prepared: None,
             host: Vec::new(),
+            packed: Vec::new(),
+            epoch: 0,
             timings: GpuTimings {
                 solve_timestamps: timestamps,
                 ..Default::default()
@@ -266,7 +276,7 @@ impl GpuBackend {
         };
     }
 
-    /// The plan for the current lattice (after the first `run`).
+    /// The plan in use (after the first `run`).
     pub fn plan(&self) -> Option<GpuPlan> {
         self.prepared.as_ref().map(|p| p.plan.clone())
     }
@@ -274,7 +284,7 @@ impl GpuBackend {
     /// Device memory held in buffers (bytes), for the benchmark report.
     pub fn memory_bytes(&self) -> u64 {
         let Some(p) = &self.prepared else { return 0 };
-        p.graph.size() + p.slots.iter().map(Slot::bytes).sum::<u64>()
+        p.slots.iter().map(Slot::bytes).sum::<u64>()
     }
 
     fn take_error(&self) -> Option<GpuError> {
@@ -295,72 +305,54 @@ impl GpuBackend {
         }
     }
 
-    /// Packs the lattice, plans it ([`plan`](GpuPlan)), builds the pipeline
-    /// and allocates (or reuses) the graph and chunk buffers the plan asks
-    /// for. A no-op when the lattice is the one prepared last.
-    fn prepare(&mut self, job: &Job<'_>, cells: usize) -> Result<(), GpuError> {
-        let t0 = Instant::now();
-        let image = GraphImage::new(job.lattice, job.crossings, cells)?;
-        if self.prepared.as_ref().is_some_and(|p| p.image == image) {
+    /// Plans for lattices of `sizes` on a grid of `cells` cells
+    /// ([`plan`](GpuPlan)), builds the pipeline and allocates (or reuses)
+    /// the chunk slots the plan asks for. A no-op when the current plan
+    /// covers the sizes ([`GpuPlan::covers`]): random draws of a scenario
+    /// share one plan, pipeline and set of buffers.
+    fn prepare(&mut self, sizes: &plan::Sizes, cells: u32) -> Result<(), GpuError> {
+        if self
+            .prepared
+            .as_ref()
+            .is_some_and(|p| p.cells == cells && p.plan.covers(sizes, cells))
+        {
             return Ok(());
         }
-        let sizes = plan::Sizes::of(&image, &job.lattice.base_cost);
-        let plan = plan::plan(&self.report.limits, &sizes, &self.opts)?;
+        let t0 = Instant::now();
+        let plan = plan::plan(&self.report.limits, sizes, &self.opts)?;
         let key = PipelineKey::of(&plan);
         self.pipelines.compile(&self.device, key)?;
-
-        // Chunk buffers are reused across lattices when they are large
-        // enough (random lattices are redrawn every few hundred
-        // realizations and differ by a few nodes); otherwise the old ones
-        // are dropped before the new ones are allocated.
+        // Slots are reused when they have the sizes the new plan needs;
+        // otherwise the old ones are dropped before the new ones are allocated.
         let reuse = self
             .prepared
             .take()
-            .filter(|old| old.slots.iter().all(|s| s.serves(&plan, sizes.cells)));
-        let graph_words = &image.words;
-        let graph_bytes = 4 * (graph_words.len() as u64).max(4);
-        let slot_bytes = SlotSizes::of(&plan, sizes.cells).total();
-        let bytes = graph_bytes
-            + if reuse.is_some() {
-                0
-            } else {
-                SLOTS as u64 * slot_bytes
-            };
+            .filter(|old| old.slots.iter().all(|s| s.serves(&plan, cells)));
+        let slot_bytes = SlotSizes::of(&plan, cells).total();
+        let bytes = if reuse.is_some() {
+            0
+        } else {
+            SLOTS as u64 * slot_bytes
+        };
         let (device, layout) = (&self.device, self.pipelines.layout(&plan));
         let timestamps = self.query_set.is_some();
-        let (graph, slots) = error::scoped(device, "allocating GPU buffers", Some(bytes), || {
-            use wgpu::util::DeviceExt;
-            let graph = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("shearzone graph"),
-                contents: bytemuck::cast_slice(if graph_words.is_empty() {
-                    &[0u32; 4][..]
-                } else {
-                    graph_words
-                }),
-                usage: wgpu::BufferUsages::STORAGE,
-            });
-            let slots: Vec<Slot> = match reuse {
-                Some(old) => old
-                    .slots
-                    .into_iter()
-                    .map(|mut s| {
-                        s.rebind(device, layout, &graph);
-                        s
-                    })
-                    .collect(),
+        let slots = error::scoped(
+            device,
+            "allocating GPU buffers",
+            Some(bytes),
+            || match reuse {
+                Some(old) => old.slots,
                 None => (0..SLOTS)
-                    .map(|_| Slot::new(device, layout, &graph, &plan, sizes.cells, timestamps))
+                    .map(|_| Slot::new(device, layout, &plan, cells, timestamps))
                     .collect(),
-            };
-            (graph, slots)
-        })?;
+            },
+        )?;
         self.timings.setup_s += t0.elapsed().as_secs_f64();
         self.prepared = Some(Prepared {
-            image,
-            graph,
             plan,
             key,
             slots,
+            cells,
         });
         Ok(())
     }
@@ -405,6 +397,10 @@ impl Backend for GpuBackend {
         self.pool.current_num_threads()
     }
 
+    fn preferred_work(&self) -> u64 {
+        self.plan().map_or(1, |p| u64::from(p.batch))
+    }
+
     fn run(
         &mut self,
         job: Job<'_>,
@@ -412,12 +408,25 @@ impl Backend for GpuBackend {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
+        self.run_many(&[Work { job, range }], acc, progress)
+    }
+
+    /// Packs the list's lattices into shared dispatches (docs/gpu.md §7).
+    fn run_many(
+        &mut self,
+        work: &[Work<'_>],
+        acc: &Accumulator,
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
         let t0 = Instant::now();
         self.check_device()?;
-        let total = range.end.saturating_sub(range.start);
+        let total = work
+            .iter()
+            .map(|w| w.range.end.saturating_sub(w.range.start))
+            .sum();
         let mut merged = 0u64;
         let mut submitted = false;
-        let out = self.run_chunks(&job, range, acc, progress, &mut merged, &mut submitted);
+        let out = self.run_chunks(work, acc, progress, &mut merged, &mut submitted);
         self.timings.total_s += t0.elapsed().as_secs_f64();
         out.map_err(|cause| {
             if submitted {

@@ -1,12 +1,17 @@
-//! The plan for one lattice: every sizing decision of the GPU backend, as a
-//! pure function of the adapter's limits, the lattice's sizes and the
-//! options.
+//! The plan for a family of lattices: every sizing decision of the GPU
+//! backend, as a pure function of the adapter's limits, the lattices' sizes
+//! and the options.
 //!
-//! Input: [`AdapterLimits`], [`Sizes`] (nodes, bonds, grid cells, graph
-//! words, mean bond cost) and [`GpuOptions`]. Output: a [`GpuPlan`] — the
-//! memory variant, the workgroup arrays and their bytes, the near bucket
-//! width Δ, the realizations per chunk and the bytes each realization
-//! takes on the device — or the limit the lattice exceeds. Nothing here
+//! Input: [`AdapterLimits`], [`Sizes`] (the largest nodes, bonds and graph
+//! words of the lattices to run, grid cells, accumulator regions wanted,
+//! mean bond cost) and [`GpuOptions`]. Output: a [`GpuPlan`] — the memory
+//! variant, the workgroup arrays and their bytes, the near bucket width Δ,
+//! the realizations per chunk, the bytes each realization takes on the
+//! device, and the per-chunk capacities for packed lattices (graph words)
+//! and accumulator regions — or the limit the lattice exceeds. Node and
+//! bond counts are rounded up to buckets, so one plan serves many random
+//! draws of the same scenario ([`GpuPlan::covers`]); a chunk then holds
+//! realizations of as many draws as its capacities allow. Nothing here
 //! touches a device, so the rules are unit-tested without an adapter; the
 //! backend then allocates exactly what the plan says.
 
@@ -14,7 +19,7 @@ use serde::Serialize;
 
 use super::adapter::AdapterLimits;
 use super::error::GpuError;
-use super::layout::{GraphImage, bitmap_words, scratch_words};
+use super::layout::{bitmap_words, pack_words, scratch_words};
 use super::options::{GpuOptions, MemoryVariant};
 
 /// Δ ≈ this many mean bond costs: one to two is the sweet spot between
@@ -37,13 +42,21 @@ const NODE_BUCKET: u32 = 256;
 /// Workgroup bytes of the kernel besides the distances and bitmaps
 /// (five atomic counters and a vec4), rounded up.
 const WG_FIXED_BYTES: u64 = 64;
-/// Bytes of one realization's result (`RealizationResult`), counted into
-/// the automatic chunk size.
-const RESULT_BYTES: u64 = 16;
+/// Bytes of one realization's result (`RealizationResult`) and job table
+/// entry (`WorkItem`), counted into the automatic chunk size.
+const RESULT_BYTES: u64 = 16 + 24;
+/// Weights are sized for bond counts rounded up to this many bonds, so that
+/// random draws with a few more bonds still fit.
+const BOND_BUCKET: u32 = 1024;
+/// Device bytes per slot for the packed lattices of one chunk (at least one
+/// lattice, whatever its size).
+const GRAPH_BUDGET_BYTES: u64 = 64 << 20;
+/// Device bytes per slot for the accumulator regions of one chunk.
+const DIFF_BUDGET_BYTES: u64 = 64 << 20;
 
 /// What the backend chose for the current lattice.
 ///
-/// Only the first six fields go into reports (`summary.json`'s
+/// Only the first eight fields go into reports (`summary.json`'s
 /// `backend_info.plan`); the rest are the sizes the backend allocates by.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct GpuPlan {
@@ -59,6 +72,22 @@ pub struct GpuPlan {
     pub nodes: u32,
     /// Bonds of the lattice.
     pub bonds: u32,
+    /// Words of packed lattices one chunk may hold (headers included): as
+    /// many draws as fit, at least the largest one.
+    pub graph_words: u64,
+    /// Accumulator regions (batches of the run) one chunk may touch.
+    pub acc_slots: u32,
+    /// Bonds one realization's weights have room for (bucketed).
+    #[serde(skip)]
+    pub bonds_cap: u32,
+    /// Storage variant: scratch words per realization (bucketed nodes); 0
+    /// in workgroup memory.
+    #[serde(skip)]
+    pub stride: u32,
+    /// The accumulator regions asked for (`acc_slots` is this, or fewer
+    /// when they do not fit).
+    #[serde(skip)]
+    pub acc_slots_wanted: u32,
     /// Nodes the workgroup distance array holds (the kernel's `NODES_CAP`):
     /// `nodes` rounded up to a bucket when that still fits.
     #[serde(skip)]
@@ -77,32 +106,54 @@ pub struct GpuPlan {
     pub scratch_bytes: u64,
 }
 
-/// The sizes of one lattice that the plan depends on.
+/// The sizes of the lattices that the plan depends on (the largest of
+/// several draws).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct Sizes {
-    /// Nodes.
+    /// Nodes (the largest lattice's).
     pub nodes: u32,
-    /// Bonds.
+    /// Bonds (the largest).
     pub bonds: u32,
     /// Cells of the evaluation grid.
     pub cells: u32,
-    /// Words of the packed graph buffer.
+    /// Words of the largest lattice's packed image ([`super::layout::image_words`]).
     pub graph_words: u64,
-    /// Mean noise-free bond cost.
+    /// Accumulator regions a chunk may want: the run's batch count.
+    pub acc_slots: u32,
+    /// Mean noise-free bond cost (sets Δ).
     pub mean_bond_cost: f64,
 }
 
 impl Sizes {
-    /// The sizes of a packed lattice with noise-free costs `base_cost`.
-    pub fn of(image: &GraphImage, base_cost: &[f32]) -> Self {
-        let p = &image.params;
+    /// The larger of two lattices' sizes (Δ's mean cost from `self`).
+    pub fn max(self, o: &Sizes) -> Sizes {
         Sizes {
-            nodes: p.nodes,
-            bonds: p.bonds,
-            cells: p.cells,
-            graph_words: image.words.len() as u64,
-            mean_bond_cost: mean_cost(base_cost),
+            nodes: self.nodes.max(o.nodes),
+            bonds: self.bonds.max(o.bonds),
+            cells: self.cells.max(o.cells),
+            graph_words: self.graph_words.max(o.graph_words),
+            acc_slots: self.acc_slots.max(o.acc_slots),
+            mean_bond_cost: self.mean_bond_cost,
         }
+    }
+}
+
+impl GpuPlan {
+    /// True when chunks of this plan can hold a lattice of `sizes` (and the
+    /// grid and accumulators are the planned ones): no new plan, pipeline
+    /// or buffers are needed for it.
+    pub(crate) fn covers(&self, sizes: &Sizes, cells: u32) -> bool {
+        let nodes_fit = if self.in_workgroup {
+            sizes.nodes <= self.nodes_cap && 2 * bitmap_words(sizes.nodes) <= self.act_cap
+        } else {
+            scratch_words(sizes.nodes) <= u64::from(self.stride)
+        };
+        nodes_fit
+            && sizes.bonds <= self.bonds_cap
+            && pack_words([sizes.graph_words]) <= self.graph_words
+            && sizes.acc_slots.max(1) == self.acc_slots_wanted
+            && sizes.cells == cells
+            && u64::from(self.batch) * u64::from(sizes.nodes.max(1)) <= i32::MAX as u64
     }
 }
 
@@ -167,17 +218,21 @@ pub(crate) fn plan(
     let binding = limits
         .max_storage_buffer_binding_size
         .min(limits.max_buffer_size);
-    let weights_bytes = 4 * u64::from(sizes.bonds);
-    let scratch_bytes = if in_workgroup {
+    let bonds_cap = sizes.bonds.max(1).next_multiple_of(BOND_BUCKET);
+    let weights_bytes = 4 * u64::from(bonds_cap);
+    let stride = if in_workgroup {
         0
     } else {
-        4 * scratch_words(nodes)
+        scratch_words(bucketed).min(u64::from(u32::MAX))
     };
+    let scratch_bytes = 4 * stride;
+    let one_graph = pack_words([sizes.graph_words]);
+    let region = 4 * u64::from(sizes.cells);
     for (what, bytes) in [
         ("one realization's bond weights", weights_bytes),
         ("one realization's distance scratch", scratch_bytes),
-        ("the graph", 4 * sizes.graph_words),
-        ("the grid differences", 4 * u64::from(sizes.cells)),
+        ("the graph", 4 * one_graph),
+        ("the grid differences", region),
     ] {
         if bytes > binding {
             return Err(GpuError::TooLarge {
@@ -187,6 +242,16 @@ pub(crate) fn plan(
             });
         }
     }
+    // Packed lattices: a budget's worth (with room for a few more words per
+    // draw), at least the largest lattice, within one binding.
+    let graph_words = (GRAPH_BUDGET_BYTES / 4)
+        .min(binding / 4)
+        .max(pack_words([sizes.graph_words + sizes.graph_words / 16]).min(binding / 4))
+        .max(one_graph);
+    // Accumulator regions: every batch of the run if the budget allows.
+    let acc_slots = u64::from(sizes.acc_slots.max(1))
+        .min((DIFF_BUDGET_BYTES.min(binding) / region.max(1)).max(1))
+        .min(u64::from(u32::MAX)) as u32;
     let dim = u64::from(limits.max_compute_workgroups_per_dimension.max(1));
     let mut cap = (binding / weights_bytes.max(1)).min(dim * dim);
     if let Some(c) = binding.checked_div(scratch_bytes) {
@@ -195,6 +260,7 @@ pub(crate) fn plan(
     // Each path step adds ±1 to a cell at most once, so a chunk's
     // per-cell sum stays within i32 if batch · nodes does.
     cap = cap.min(i32::MAX as u64 / u64::from(nodes.max(1)));
+    cap = cap.min(binding / RESULT_BYTES);
     cap = cap.min(u64::from(u32::MAX));
     let batch = match opts.batch {
         Some(b) if u64::from(b) > cap => {
@@ -218,6 +284,11 @@ pub(crate) fn plan(
         device_weights: opts.device_weights,
         nodes,
         bonds: sizes.bonds,
+        graph_words,
+        acc_slots,
+        bonds_cap,
+        stride: stride as u32,
+        acc_slots_wanted: sizes.acc_slots.max(1),
         nodes_cap,
         act_cap: 2 * bitmap_words(nodes_cap),
         workgroup_bytes: if in_workgroup {
@@ -254,6 +325,7 @@ mod tests {
             bonds: 45_000,
             cells: 60 * 50,
             graph_words: 250_000,
+            acc_slots: 10,
             mean_bond_cost: 0.04,
         }
     }
@@ -279,7 +351,12 @@ mod tests {
         assert_eq!(p.workgroup_bytes, 4 * (7680 + 512) + WG_FIXED_BYTES);
         assert!(p.workgroup_bytes <= 48 << 10);
         assert_eq!(p.scratch_bytes, 0);
-        assert_eq!(p.weights_bytes, 4 * 45_000);
+        assert_eq!(
+            p.weights_bytes,
+            4 * 45_056,
+            "45 000 bonds rounded up to 1024s"
+        );
+        assert_eq!(p.bonds_cap, 45_056);
         assert_eq!(p.delta, 0.0625, "2 · 0.04 rounds to 2^-4");
         assert!(!p.device_weights);
         // 256 MiB / 180 kB is ~1490, below the 2048 minimum that a 2 GiB slot allows.
@@ -298,7 +375,9 @@ mod tests {
         l.max_compute_workgroup_storage_size -= 1;
         let p = plan(&l, &paper(), &GpuOptions::default()).unwrap();
         assert!(!p.in_workgroup);
-        assert_eq!(p.scratch_bytes, 4 * scratch_words(7560));
+        // Scratch slices are sized for the bucket, so larger draws fit too.
+        assert_eq!(p.scratch_bytes, 4 * scratch_words(7680));
+        assert_eq!(u64::from(p.stride), scratch_words(7680));
         assert_eq!(p.workgroup_bytes, WG_FIXED_BYTES);
     }
 
@@ -336,7 +415,7 @@ mod tests {
         match plan(&l, &paper(), &GpuOptions::default()) {
             Err(GpuError::TooLarge { what, bytes, limit }) => {
                 assert!(what.contains("bond weights"), "{what}");
-                assert_eq!((bytes, limit), (180_000, 100_000));
+                assert_eq!((bytes, limit), (180_224, 100_000));
             }
             other => panic!("{other:?}"),
         }
@@ -345,7 +424,7 @@ mod tests {
     #[test]
     fn batches_are_capped_by_bindings_dispatch_and_i32_sums() {
         let l = limits();
-        let cap = (1u64 << 30) / 180_000;
+        let cap = (1u64 << 30) / 180_224;
         let opts = |batch| GpuOptions {
             batch: Some(batch),
             ..Default::default()
@@ -368,21 +447,38 @@ mod tests {
             other => panic!("{other:?}"),
         }
         // Tiny lattices: the dispatch grid (65535²) is not the bound, the
-        // i32 per-cell sums are (batch · nodes ≤ i32::MAX).
+        // weights binding is (one bond bucket per realization) ...
         let tiny = Sizes {
             nodes: 16,
             bonds: 1,
             cells: 1,
             graph_words: 16,
+            acc_slots: 1,
             mean_bond_cost: 1.0,
         };
         match plan(&l, &tiny, &opts(u32::MAX)) {
-            Err(GpuError::BatchTooLarge { max, .. }) => assert_eq!(max, i32::MAX as u64 / 16),
+            Err(GpuError::BatchTooLarge { max, .. }) => {
+                assert_eq!(max, (1 << 30) / (4 * u64::from(BOND_BUCKET)))
+            }
             other => panic!("{other:?}"),
         }
+        // ... and for many nodes in a large workgroup memory, the i32
+        // per-cell sums are (batch · nodes ≤ i32::MAX).
+        let mut big_wg = l.clone();
+        big_wg.max_compute_workgroup_storage_size = u32::MAX;
+        let wide = Sizes {
+            nodes: 1 << 20,
+            ..tiny
+        };
+        match plan(&big_wg, &wide, &opts(u32::MAX)) {
+            Err(GpuError::BatchTooLarge { max, .. }) => assert_eq!(max, i32::MAX as u64 >> 20),
+            other => panic!("{other:?}"),
+        }
+        // The automatic size: 256 MiB of one bond bucket's weights and the
+        // result and job entry per realization, just under 2^16.
         assert_eq!(
             plan(&l, &tiny, &GpuOptions::default()).unwrap().batch,
-            MAX_AUTO_BATCH as u32
+            (256 << 20) / (4096 + 40)
         );
         assert!(matches!(
             plan(&l, &tiny, &opts(0)),
@@ -419,13 +515,109 @@ mod tests {
         assert_eq!(
             keys,
             [
+                "acc_slots",
                 "batch",
                 "bonds",
                 "delta",
                 "device_weights",
+                "graph_words",
                 "in_workgroup",
                 "nodes"
             ]
         );
+    }
+
+    /// A chunk's graph buffer holds many paper-scale draws (the budget), at
+    /// least one lattice of any size, and never more than a binding.
+    #[test]
+    fn graph_words_hold_several_lattices_within_the_budget() {
+        let p = plan(&limits(), &paper(), &GpuOptions::default()).unwrap();
+        assert_eq!(p.graph_words, GRAPH_BUDGET_BYTES / 4);
+        let per_draw = pack_words([paper().graph_words]);
+        assert_eq!(per_draw, 250_016, "a lattice and its 16-word header");
+        assert_eq!(p.graph_words / per_draw, 67, "draws per chunk");
+        // A lattice larger than the budget: room for it (and its growth).
+        let huge = Sizes {
+            graph_words: 40 << 20,
+            ..paper()
+        };
+        let mut l = limits();
+        l.max_storage_buffer_binding_size = 1 << 32;
+        l.max_buffer_size = 1 << 32;
+        let h = plan(&l, &huge, &GpuOptions::default()).unwrap();
+        assert_eq!(h.graph_words, pack_words([(40 << 20) + (40 << 20) / 16]));
+        // ... but never beyond one binding.
+        let mut tight = limits();
+        tight.max_storage_buffer_binding_size = 4 * pack_words([250_000]) + 8;
+        let t = plan(&tight, &paper(), &GpuOptions::default()).unwrap();
+        assert_eq!(t.graph_words, tight.max_storage_buffer_binding_size / 4);
+    }
+
+    /// Every batch of the run gets a region of the chunk's differences
+    /// while they fit the budget; fewer when the grid is huge.
+    #[test]
+    fn accumulator_regions_follow_the_batches_and_the_budget() {
+        let p = plan(&limits(), &paper(), &GpuOptions::default()).unwrap();
+        assert_eq!(p.acc_slots, 10);
+        let fine = Sizes {
+            cells: 4 << 20,
+            acc_slots: 100,
+            ..paper()
+        };
+        let f = plan(&limits(), &fine, &GpuOptions::default()).unwrap();
+        assert_eq!(f.acc_slots, 4, "64 MiB / 16 MiB per region");
+        assert_eq!(f.acc_slots_wanted, 100);
+    }
+
+    /// One plan serves the random draws of a scenario: a few more nodes or
+    /// bonds stay within the buckets; another grid, batch count or a draw
+    /// beyond a bucket needs a new plan.
+    #[test]
+    fn a_plan_covers_draws_within_its_buckets() {
+        let p = plan(&limits(), &paper(), &GpuOptions::default()).unwrap();
+        let cells = paper().cells;
+        assert!(p.covers(&paper(), cells));
+        let near = Sizes {
+            nodes: 7_600,
+            bonds: 45_050,
+            graph_words: 255_000,
+            ..paper()
+        };
+        assert!(p.covers(&near, cells));
+        for beyond in [
+            Sizes {
+                nodes: 7_681,
+                ..paper()
+            },
+            Sizes {
+                bonds: 45_057,
+                ..paper()
+            },
+            Sizes {
+                acc_slots: 3,
+                ..paper()
+            },
+        ] {
+            assert!(!p.covers(&beyond, cells), "{beyond:?}");
+        }
+        assert!(!p.covers(&paper(), cells + 1));
+        // In storage the scratch stride is the bound.
+        let st = plan(
+            &limits(),
+            &paper(),
+            &GpuOptions {
+                memory: MemoryVariant::Storage,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(st.covers(&near, cells));
+        assert!(!st.covers(
+            &Sizes {
+                nodes: 7_681,
+                ..paper()
+            },
+            cells
+        ));
     }
 }

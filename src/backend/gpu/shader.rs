@@ -83,9 +83,9 @@ fn layout_index(in_workgroup: bool, device_weights: bool) -> usize {
     2 * usize::from(!in_workgroup) + usize::from(device_weights)
 }
 
-/// Bindings: 0 params (uniform), 1 graph, 2 weights (written by the kernel
-/// with device weights), 3 results, 4 differences, 5 scratch (storage
-/// variant only).
+/// Bindings: 0 params (uniform), 1 packed graphs, 2 weights (written by
+/// the kernel with device weights), 3 results, 4 differences, 5 scratch
+/// (storage variant only), 6 the job table.
 fn bind_group_layout(
     device: &wgpu::Device,
     with_scratch: bool,
@@ -110,6 +110,7 @@ fn bind_group_layout(
     if with_scratch {
         entries.push(storage_entry(5, false));
     }
+    entries.push(storage_entry(6, true));
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("shearzone solve"),
         entries: &entries,

@@ -2,14 +2,14 @@
 //! the bind group that hands them to the kernel.
 //!
 //! Input: a [`GpuPlan`] (realizations per chunk, bytes per realization,
-//! variant), the grid's cell count and the lattice's graph buffer. Output:
-//! [`SLOTS`] [`Slot`]s, each with its params, weights, results, differences,
-//! scratch (storage variant), timestamp and readback buffers. Two slots let
-//! the host fill one while the device solves the other. Slots outlive a
-//! lattice when they are large enough for the next one (random lattices
-//! differ by a few nodes): only the bind group is rebuilt over the new graph.
+//! packed-lattice words, accumulator regions, variant) and the grid's cell
+//! count. Output: [`SLOTS`] [`Slot`]s, each with its params, packed graphs,
+//! job table, weights, results, differences, scratch (storage variant),
+//! timestamp and readback buffers. Two slots let the host fill one while
+//! the device solves the other. A slot serves every chunk of its plan,
+//! whichever lattices the chunk packs.
 
-use super::layout::{Params, RealizationResult};
+use super::layout::{Params, RealizationResult, WorkItem};
 use super::plan::GpuPlan;
 
 /// Chunks in flight: one being solved while the next is generated.
@@ -38,6 +38,8 @@ fn padded(size: u64) -> u64 {
 /// Bytes of each buffer of a slot for a plan (before padding).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct SlotSizes {
+    pub graph: u64,
+    pub jobs: u64,
     pub weights: u64,
     pub results: u64,
     pub diff: u64,
@@ -53,10 +55,12 @@ impl SlotSizes {
     pub fn of(plan: &GpuPlan, cells: u32) -> Self {
         let n = u64::from(plan.batch);
         let results = n * size_of::<RealizationResult>() as u64;
-        let diff = 4 * u64::from(cells);
+        let diff = 4 * u64::from(cells) * u64::from(plan.acc_slots);
         let diff_at = results.next_multiple_of(16);
         let stamps_at = diff_at + diff.next_multiple_of(16);
         SlotSizes {
+            graph: 4 * plan.graph_words,
+            jobs: n * size_of::<WorkItem>() as u64,
             weights: n * plan.weights_bytes,
             results,
             diff,
@@ -72,6 +76,8 @@ impl SlotSizes {
         let scratch = self.scratch.map_or(0, padded);
         let fixed = [
             size_of::<Params>() as u64,
+            self.graph,
+            self.jobs,
             self.weights,
             self.results,
             self.diff,
@@ -85,6 +91,8 @@ impl SlotSizes {
 /// Device buffers of one chunk slot.
 pub(crate) struct Slot {
     pub params: wgpu::Buffer,
+    pub graph: wgpu::Buffer,
+    pub jobs: wgpu::Buffer,
     pub weights: wgpu::Buffer,
     pub results: wgpu::Buffer,
     pub diff: wgpu::Buffer,
@@ -95,17 +103,19 @@ pub(crate) struct Slot {
     /// Byte offsets of the differences and timestamps in `readback`.
     pub diff_at: u64,
     pub stamps_at: u64,
-    /// What the slot was sized for: variant, weights source, batch, cells.
-    built_for: (bool, bool, u32, u32),
+    /// The lattices packed in `graph` now (identities within one call of
+    /// the backend), so that a chunk of the same lattices skips the upload.
+    pub packed: Option<(u64, Vec<usize>)>,
+    /// What the slot was sized for: variant, weights source, sizes.
+    built_for: (bool, bool, SlotSizes),
 }
 
 impl Slot {
-    /// Allocates a slot for `plan` (grid of `cells` cells) bound to `graph`;
+    /// Allocates a slot for `plan` (grid of `cells` cells);
     /// `timestamps`: with a buffer to resolve the pass timestamps into.
     pub fn new(
         device: &wgpu::Device,
         layout: &wgpu::BindGroupLayout,
-        graph: &wgpu::Buffer,
         plan: &GpuPlan,
         cells: u32,
         timestamps: bool,
@@ -118,6 +128,13 @@ impl Slot {
             size_of::<Params>() as u64,
             U::UNIFORM | U::COPY_DST,
         );
+        let graph = buffer(
+            device,
+            "shearzone graph",
+            sz.graph,
+            U::STORAGE | U::COPY_DST,
+        );
+        let jobs = buffer(device, "shearzone jobs", sz.jobs, U::STORAGE | U::COPY_DST);
         let weights = buffer(
             device,
             "shearzone weights",
@@ -157,12 +174,14 @@ impl Slot {
         let bind_group = bind_group(
             device,
             layout,
-            graph,
-            [&params, &weights, &results, &diff],
+            [&params, &graph, &weights, &results, &diff],
             scratch.as_ref(),
+            &jobs,
         );
         Slot {
             params,
+            graph,
+            jobs,
             weights,
             results,
             diff,
@@ -172,39 +191,26 @@ impl Slot {
             bind_group,
             diff_at: sz.diff_at,
             stamps_at: sz.stamps_at,
-            built_for: (plan.in_workgroup, plan.device_weights, plan.batch, cells),
+            packed: None,
+            built_for: (plan.in_workgroup, plan.device_weights, sz),
         }
     }
 
     /// True when this slot can hold chunks of `plan` on a grid of `cells`
-    /// cells: same variant, weights source, batch and grid, and buffers at
-    /// least as large as the plan needs.
+    /// cells: same variant, weights source and buffer sizes.
     pub fn serves(&self, plan: &GpuPlan, cells: u32) -> bool {
-        let sz = SlotSizes::of(plan, cells);
-        self.built_for == (plan.in_workgroup, plan.device_weights, plan.batch, cells)
-            && self.weights.size() >= sz.weights
-            && self.scratch.as_ref().map_or(0, |b| b.size()) >= sz.scratch.unwrap_or(0)
-    }
-
-    /// Binds this slot's buffers over a new lattice's `graph`.
-    pub fn rebind(
-        &mut self,
-        device: &wgpu::Device,
-        layout: &wgpu::BindGroupLayout,
-        graph: &wgpu::Buffer,
-    ) {
-        self.bind_group = bind_group(
-            device,
-            layout,
-            graph,
-            [&self.params, &self.weights, &self.results, &self.diff],
-            self.scratch.as_ref(),
-        );
+        self.built_for
+            == (
+                plan.in_workgroup,
+                plan.device_weights,
+                SlotSizes::of(plan, cells),
+            )
     }
 
     /// Device bytes held by this slot's buffers.
     pub fn bytes(&self) -> u64 {
         let mut total = self.params.size() + self.weights.size() + self.results.size();
+        total += self.graph.size() + self.jobs.size();
         total += self.diff.size() + self.readback.size();
         total += self.scratch.as_ref().map_or(0, |b| b.size());
         total += self.resolve.as_ref().map_or(0, |b| b.size());
@@ -212,16 +218,16 @@ impl Slot {
     }
 }
 
-/// The solve bind group over `graph` and a slot's buffers
-/// (params, weights, results, diff; scratch for the storage variant).
+/// The solve bind group over a slot's buffers (params, graph, weights,
+/// results, diff; scratch for the storage variant; the job table).
 fn bind_group(
     device: &wgpu::Device,
     layout: &wgpu::BindGroupLayout,
-    graph: &wgpu::Buffer,
-    [params, weights, results, diff]: [&wgpu::Buffer; 4],
+    buffers: [&wgpu::Buffer; 5],
     scratch: Option<&wgpu::Buffer>,
+    jobs: &wgpu::Buffer,
 ) -> wgpu::BindGroup {
-    let mut entries: Vec<wgpu::BindGroupEntry<'_>> = [params, graph, weights, results, diff]
+    let mut entries: Vec<wgpu::BindGroupEntry<'_>> = buffers
         .into_iter()
         .enumerate()
         .map(|(i, b)| wgpu::BindGroupEntry {
@@ -235,6 +241,10 @@ fn bind_group(
             resource: s.as_entire_binding(),
         });
     }
+    entries.push(wgpu::BindGroupEntry {
+        binding: 6,
+        resource: jobs.as_entire_binding(),
+    });
     device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some("shearzone solve"),
         layout,
@@ -254,6 +264,11 @@ mod tests {
             device_weights: false,
             nodes: 100,
             bonds: 300,
+            graph_words: 5000,
+            acc_slots: 3,
+            bonds_cap: 300,
+            stride: if in_workgroup { 0 } else { 108 },
+            acc_slots_wanted: 3,
             nodes_cap: 256,
             act_cap: 16,
             workgroup_bytes: 0,
@@ -267,10 +282,16 @@ mod tests {
         let s = SlotSizes::of(&plan(true, 7), 30);
         assert_eq!(s.weights, 7 * 1200);
         assert_eq!(s.results, 7 * 16);
-        assert_eq!(s.diff, 120);
+        assert_eq!(
+            s.diff,
+            3 * 120,
+            "one region of 30 cells per accumulator slot"
+        );
+        assert_eq!(s.graph, 4 * 5000);
+        assert_eq!(s.jobs, 7 * 24);
         assert_eq!(s.scratch, None);
         assert_eq!(s.diff_at, 112);
-        assert_eq!(s.stamps_at, 112 + 128);
+        assert_eq!(s.stamps_at, 112 + 368);
         assert_eq!(s.readback, s.stamps_at + 16);
         let st = SlotSizes::of(&plan(false, 7), 30);
         assert_eq!(st.scratch, Some(7 * 432));
