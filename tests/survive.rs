@@ -338,6 +338,63 @@ fn sigterm_stops_a_gpu_run_and_the_cpu_finishes_it() {
     assert_same_result(&cpu_ref, &out);
 }
 
+/// Random lattices redrawn every 7 realizations: a GPU piece spans many
+/// draws built ahead, chunks mix them; stopped with SIGTERM and resumed on
+/// the GPU, the result equals the CPU's byte for byte.
+#[test]
+fn a_gpu_run_of_many_draws_resumes_exactly() {
+    let _serial = serial();
+    let adapters = run(&["devices", "--json"]);
+    let list: serde_json::Value = serde_json::from_slice(&adapters.stdout).unwrap_or_default();
+    if list.as_array().is_none_or(|a| a.is_empty()) {
+        assert!(
+            std::env::var_os("SHEARZONE_REQUIRE_GPU").is_none_or(|v| v != "1"),
+            "SHEARZONE_REQUIRE_GPU=1 but no GPU adapter was found"
+        );
+        eprintln!("skipping: no GPU adapter (install a Vulkan driver, e.g. mesa-vulkan-drivers)");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let adapter = std::env::var("SHEARZONE_ADAPTER").unwrap_or_default();
+    let scenario = [
+        "--preset",
+        "homogeneous",
+        "--set",
+        "lattice.kind=\"isotropic\"",
+        "--set",
+        "lattice.spacing_cm=0.1",
+        "--set",
+        "lattice.redraw_every=7",
+        "--set",
+        "ensemble.realizations=2000",
+        "--set",
+        "ensemble.batches=4",
+    ];
+    let cpu_ref = tmp.path().join("cpu");
+    let mut args = vec!["run", "--quiet", "--backend", "cpu", "--out"];
+    args.push(cpu_ref.to_str().unwrap());
+    args.extend_from_slice(&scenario);
+    assert!(run(&args).status.success());
+    let out = tmp.path().join("gpu");
+    let gpu_args = ["--backend", "gpu", "--adapter", &adapter];
+    let mut args = vec!["run", "--quiet"];
+    args.extend_from_slice(&gpu_args);
+    args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    args.extend_from_slice(&scenario);
+    interrupt(&args, &out, "-TERM", 143);
+    let s = summary(&out);
+    let timings = &s["backend_info"]["timings"];
+    assert!(
+        timings["max_chunk_graphs"].as_u64() > Some(1),
+        "a dispatch held several draws: {timings}"
+    );
+    let mut args = vec!["resume", out.to_str().unwrap(), "--quiet"];
+    args.extend_from_slice(&gpu_args);
+    let r = run(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_same_result(&cpu_ref, &out);
+}
+
 #[test]
 fn a_second_interrupt_aborts_at_once_and_leaves_no_temporary() {
     let _serial = serial();

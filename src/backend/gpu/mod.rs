@@ -692,6 +692,70 @@ mod tests {
         assert!(again.is_err_and(|e| e.to_string().contains("unusable")));
     }
 
+    /// A failure in a work list of many draws keeps a prefix: the merged
+    /// chunks are realizations 0..10 of the list (two chunks of 5 spanning
+    /// draws of 3), exactly the CPU's integers for them.
+    #[test]
+    fn a_failure_in_a_mixed_work_list_keeps_a_prefix() {
+        let Some(mut gpu) = test_backend(5) else {
+            return;
+        };
+        let o: Vec<String> = [
+            "cell.width_cm=1.2",
+            "cell.height_cm=1.0",
+            "ensemble.realizations=20",
+            "ensemble.batches=2",
+            "lattice.redraw_every=3",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let sc = Scenario::preset("refraction", &o).unwrap();
+        let grid = Grid::new(&sc);
+        let medium = Medium::new(&sc);
+        let preps: Vec<_> = (0..7).map(|i| crate::app::prepare(&sc, &grid, i)).collect();
+        let work = |end: u64| -> Vec<Work<'_>> {
+            preps
+                .iter()
+                .enumerate()
+                .map(|(i, p)| Work {
+                    job: Job {
+                        lattice: &p.lattice,
+                        crossings: &p.crossings,
+                        medium: &medium,
+                    },
+                    range: (3 * i as u64).min(end)..(3 * i as u64 + 3).min(end),
+                })
+                .collect()
+        };
+        gpu.fail_after_chunks = Some(2);
+        let acc = Accumulator::new(&sc, grid);
+        let err = gpu.run_many(&work(20), &acc, &|_| {}).unwrap_err();
+        assert!(
+            matches!(
+                &err,
+                Error::Gpu(GpuError::Interrupted {
+                    merged: 10,
+                    total: 20,
+                    ..
+                })
+            ),
+            "{err}"
+        );
+        assert_eq!(acc.solved(), 10);
+        let cpu = Accumulator::new(&sc, grid);
+        CpuBackend::new(1)
+            .unwrap()
+            .run_many(&work(10), &cpu, &|_| {})
+            .unwrap();
+        assert_eq!(
+            cpu.to_bytes(),
+            acc.to_bytes(),
+            "the same integers, byte for byte"
+        );
+        assert!(gpu.timings().max_chunk_graphs >= 2);
+    }
+
     /// Re-tuning keeps the device, refuses another adapter or a bad Δ
     /// (keeping the old options), and the next run follows the new options.
     #[test]
