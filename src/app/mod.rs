@@ -1,8 +1,8 @@
 //! App: the one place that wires the stages together. A run builds lattices
 //! ahead on all host threads ([`ahead`]) while the current ones are solved,
 //! hands the backend work lists that span as many lattice draws as a piece
-//! of work needs, lets it fill the accumulator, analyses the ensemble and writes the result
-//! directory. The science jobs built from runs live beside it: φ sweeps,
+//! of work needs, lets it fill the accumulator, analyses the ensemble and
+//! writes the result directory. The science jobs built from runs live beside it: φ sweeps,
 //! Δ calibration and the paper's Fig. 5; and the scripts that run one
 //! ensemble as a Slurm job array ([`slurm`]).
 

@@ -2,11 +2,11 @@
 //! path traced and rasterized on the device (wgpu 30, WGSL).
 //!
 //! Input: a work list ([`Work`]: lattices, their crossing tables and
-//! media, each with a realization range) and [`GpuOptions`]. Output: the same integers in the [`Accumulator`] as
-//! the CPU backend adds — crossing differences per batch, exits and flagged
-//! realizations — bit for bit, or a typed [`GpuError`]. Why the two
-//! backends agree exactly is argued in docs/gpu.md, next to the near–far
-//! kernel and the memory variants.
+//! media, each with a realization range) and [`GpuOptions`]. Output: the
+//! same integers in the [`Accumulator`] as the CPU backend adds — crossing
+//! differences per batch, exits and flagged realizations — bit for bit, or
+//! a typed [`GpuError`]. Why the two backends agree exactly is argued in
+//! docs/gpu.md, next to the near–far kernel and the memory variants.
 //!
 //! This module is the façade: [`GpuBackend`] opens the device, lets the
 //! plan size the lattices of a work list (a [`GpuPlan`]: memory variant, Δ,
