@@ -1,7 +1,10 @@
 //! Multi: every device of a workstation as one backend. The realizations of
-//! each call are cut into work units (whole blocks of `lattice.redraw_every`
-//! realizations, never straddling a batch) and dealt out dynamically, one
-//! thread per device: a fast GPU takes more units than a slow one or the CPU.
+//! each call (a work list of one or many lattice draws) are cut into work
+//! units (whole blocks of `lattice.redraw_every` realizations, never
+//! straddling a batch) and dealt out dynamically, one thread per device: a
+//! fast GPU takes more units than a slow one or the CPU. A device takes as
+//! many consecutive units at once as it wants for one call
+//! ([`Backend::preferred_work`]), so a GPU packs several draws per dispatch.
 //!
 //! A unit is atomic: it is solved into a private accumulator and added to
 //! the run's only when it completed, so when a device fails (a lost GPU) its
@@ -13,9 +16,9 @@
 
 use std::collections::VecDeque;
 use std::ops::Range;
-use std::sync::Mutex;
+use std::sync::{Condvar, Mutex};
 
-use super::{Backend, Job};
+use super::{Backend, Job, Work};
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
 
@@ -99,6 +102,15 @@ impl Backend for MultiBackend {
         }
     }
 
+    fn preferred_work(&self) -> u64 {
+        self.workers
+            .iter()
+            .filter(|w| w.lost.is_none())
+            .map(|w| w.backend.preferred_work())
+            .sum::<u64>()
+            .max(1)
+    }
+
     fn run(
         &mut self,
         job: Job<'_>,
@@ -106,27 +118,77 @@ impl Backend for MultiBackend {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
-        let units: VecDeque<Range<u64>> = acc.chunks(range, u64::MAX).collect();
-        let queue = Mutex::new(units);
+        self.run_many(&[Work { job, range }], acc, progress)
+    }
+
+    fn run_many(
+        &mut self,
+        work: &[Work<'_>],
+        acc: &Accumulator,
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
+        let units: VecDeque<(usize, Range<u64>)> = work
+            .iter()
+            .enumerate()
+            .flat_map(|(i, w)| acc.chunks(w.range.clone(), u64::MAX).map(move |r| (i, r)))
+            .collect();
+        // The queue and the number of devices holding units: a device stops
+        // only when the queue is empty and nobody can give units back.
+        let queue = Mutex::new((units, 0usize));
+        let changed = Condvar::new();
         let last_error: Mutex<Option<Error>> = Mutex::new(None);
         std::thread::scope(|s| {
             for w in self.workers.iter_mut().filter(|w| w.lost.is_none()) {
-                let (queue, last_error) = (&queue, &last_error);
+                let (queue, changed, last_error) = (&queue, &changed, &last_error);
                 s.spawn(move || {
                     loop {
-                        let Some(unit) = queue.lock().expect("queue").pop_front() else {
-                            break;
-                        };
+                        // As many consecutive units as this device wants.
+                        let want = w.backend.preferred_work().max(1);
+                        let mut taken: Vec<(usize, Range<u64>)> = Vec::new();
+                        {
+                            let mut q = queue.lock().expect("queue");
+                            while q.0.is_empty() && q.1 > 0 {
+                                q = changed.wait(q).expect("queue");
+                            }
+                            let mut n = 0;
+                            while n < want
+                                && let Some(u) = q.0.pop_front()
+                            {
+                                n += u.1.end - u.1.start;
+                                taken.push(u);
+                            }
+                            if taken.is_empty() {
+                                break;
+                            }
+                            q.1 += 1;
+                        }
+                        let list: Vec<Work<'_>> = taken
+                            .iter()
+                            .map(|(i, r)| Work {
+                                job: work[*i].job,
+                                range: r.clone(),
+                            })
+                            .collect();
+                        let n: u64 = taken.iter().map(|(_, r)| r.end - r.start).sum();
                         let own = acc.empty_like();
-                        match w.backend.run(job, unit.clone(), &own, &|_| {}) {
+                        let outcome = w.backend.run_many(&list, &own, &|_| {});
+                        let mut q = queue.lock().expect("queue");
+                        q.1 -= 1;
+                        match outcome {
                             Ok(()) => {
+                                drop(q);
+                                changed.notify_all();
                                 acc.absorb(&own).expect("same shape by construction");
-                                w.realizations += unit.end - unit.start;
-                                progress(unit.end - unit.start);
+                                w.realizations += n;
+                                progress(n);
                             }
                             Err(e) => {
-                                // Give the unit back; this device takes no more.
-                                queue.lock().expect("queue").push_front(unit);
+                                // Give the units back; this device takes no more.
+                                for u in taken.into_iter().rev() {
+                                    q.0.push_front(u);
+                                }
+                                drop(q);
+                                changed.notify_all();
                                 w.lost = Some(e.to_string());
                                 *last_error.lock().expect("error") = Some(e);
                                 break;
@@ -136,7 +198,7 @@ impl Backend for MultiBackend {
                 });
             }
         });
-        let left = queue.into_inner().expect("queue");
+        let (left, _) = queue.into_inner().expect("queue");
         if left.is_empty() {
             return Ok(());
         }
@@ -249,5 +311,69 @@ mod tests {
         )])
         .unwrap();
         assert!(run_with(&sc, &mut dead).is_err());
+    }
+
+    /// A work list of many draws is dealt over the devices as one queue
+    /// (no device waits at a draw boundary), units handed back by a failing
+    /// device included, and the result equals one CPU's.
+    #[test]
+    fn a_work_list_of_many_draws_is_dealt_as_one_queue() {
+        let sc = Scenario::preset(
+            "refraction",
+            &[
+                "cell.width_cm=1.2".into(),
+                "cell.height_cm=1.0".into(),
+                "ensemble.realizations=50".into(),
+                "lattice.redraw_every=5".into(),
+                "ensemble.batches=3".into(),
+            ],
+        )
+        .unwrap();
+        let grid = Grid::new(&sc);
+        let medium = Medium::new(&sc);
+        let preps: Vec<_> = (0..10)
+            .map(|i| crate::app::prepare(&sc, &grid, i))
+            .collect();
+        let work: Vec<Work<'_>> = preps
+            .iter()
+            .enumerate()
+            .map(|(i, p)| Work {
+                job: Job {
+                    lattice: &p.lattice,
+                    crossings: &p.crossings,
+                    medium: &medium,
+                },
+                range: 5 * i as u64..5 * i as u64 + 5,
+            })
+            .collect();
+        let reference = Accumulator::new(&sc, grid);
+        CpuBackend::new(1)
+            .unwrap()
+            .run_many(&work, &reference, &|_| {})
+            .unwrap();
+        let mut multi = MultiBackend::new(vec![
+            (
+                "flaky".into(),
+                Box::new(Flaky {
+                    cpu: CpuBackend::new(1).unwrap(),
+                    calls: 0,
+                    fail_after: 3,
+                }) as Box<dyn Backend>,
+            ),
+            ("cpu".into(), Box::new(CpuBackend::new(1).unwrap())),
+        ])
+        .unwrap();
+        let got = Accumulator::new(&sc, grid);
+        let done = std::sync::atomic::AtomicU64::new(0);
+        multi
+            .run_many(&work, &got, &|n| {
+                done.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
+            })
+            .unwrap();
+        assert_eq!(done.into_inner(), 50);
+        assert_eq!(got.to_bytes(), reference.to_bytes());
+        let per = multi.realizations_per_device();
+        assert!(per[0].1 <= 15, "at most three units before the failure");
+        assert_eq!(per[0].1 + per[1].1, 50);
     }
 }
