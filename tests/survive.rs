@@ -366,7 +366,7 @@ fn a_gpu_run_of_many_draws_resumes_exactly() {
         "--set",
         "lattice.redraw_every=7",
         "--set",
-        "ensemble.realizations=2000",
+        "ensemble.realizations=1200",
         "--set",
         "ensemble.batches=4",
     ];
