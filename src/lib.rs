@@ -50,6 +50,7 @@ pub mod refraction;
 pub mod scenario;
 pub mod snell;
 pub mod solver;
+pub mod twin;
 
 pub use error::{Error, Result};
 pub use scenario::Scenario;

@@ -320,6 +320,24 @@ pub struct BenchArgs {
     /// One JSON object per line instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Model instead of measure: the CPU twin of the kernel counts its work
+    /// per realization (mean over the first min(N, 8) realizations) and
+    /// estimates the throughput on each --device (docs/gpu.md §10).
+    #[arg(long, conflicts_with_all = ["backend", "threads", "adapter", "device_weights"])]
+    pub model: bool,
+    /// With --model: devices of the model's table, comma-separated
+    /// (h100, h200, rtx4090, m2max, lavapipe).
+    #[arg(
+        long = "device",
+        value_delimiter = ',',
+        default_value = "h100",
+        requires = "model"
+    )]
+    pub devices: Vec<String>,
+    /// With --model: also the alternatives (weights in CSR order, arcs
+    /// dealt over lanes, other Δ factors and workgroup sizes).
+    #[arg(long, requires = "model")]
+    pub alternatives: bool,
 }
 
 /// Backend selection shared by the science commands.

@@ -458,6 +458,9 @@ fn bench_configs(a: &BenchArgs) -> Result<Vec<(String, Scenario)>> {
 /// `shearzone bench`.
 pub fn bench(a: BenchArgs) -> Result<()> {
     let configs = bench_configs(&a)?;
+    if a.model {
+        return bench_model(&a, &configs);
+    }
     let backends: &[BackendChoice] = match a.backend {
         BenchBackend::Cpu => &[BackendChoice::Cpu],
         BenchBackend::Gpu => &[BackendChoice::Gpu],
@@ -505,6 +508,113 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                         r.us_per_realization
                     );
                 }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `shearzone bench --model`: the twin's counters and the device estimates.
+fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
+    use shearzone::twin::model;
+    let devices = a
+        .devices
+        .iter()
+        .map(|d| {
+            model::device(d).ok_or_else(|| {
+                Error::scenario("--device", d, format!("one of {}", model::device_names()))
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let n = a.realizations.min(8);
+    for (label, sc) in configs {
+        let r = model::model_report(label, sc, n, &devices, a.alternatives);
+        if a.json {
+            say!(
+                "{}",
+                serde_json::to_string(&r).map_err(|e| Error::Runtime(e.to_string()))?
+            );
+            continue;
+        }
+        let p0 = &r.variants[0].profile;
+        say!(
+            "{label}: {} nodes, {} bonds, twin of shaders/solve.wgsl, mean of {} realizations",
+            p0.nodes,
+            p0.bonds,
+            p0.realizations
+        );
+        say!(
+            "{:<16} {:>6} {:>7} {:>9} {:>8} {:>8} {:>8} {:>9} {:>8} {:>9} {:>9}",
+            "variant",
+            "delta",
+            "rounds",
+            "relax",
+            "won",
+            "atomics",
+            "busiest",
+            "warp-slot",
+            "scatter",
+            "graph kB",
+            "wt kB"
+        );
+        for v in &r.variants {
+            let p = &v.profile;
+            let m = |f: fn(&shearzone::twin::Counters) -> u64| p.mean(f);
+            say!(
+                "{:<16} {:>6.4} {:>7.0} {:>9.0} {:>8.0} {:>8.0} {:>8.0} {:>9.0} {:>8.0} {:>9.1} {:>9.1}",
+                p.label,
+                p.options.delta,
+                m(|c| c.rounds),
+                m(|c| c.relaxations),
+                m(|c| c.relaxations_won),
+                m(|c| c.atomics()),
+                m(|c| c.busiest_lane),
+                m(|c| c.warp_relaxations),
+                m(|c| c.weight_reads_scattered),
+                m(|c| c.graph_bytes) / 1e3,
+                m(|c| c.weight_bytes) / 1e3
+            );
+        }
+        say!(
+            "estimates (first order, docs/gpu.md §10; host weights generated at {:.0} M/s per thread here):",
+            p0.host_weights_per_s / 1e6
+        );
+        say!(
+            "{:<16} {:<9} {:<8} {:<9} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:<16}",
+            "variant",
+            "device",
+            "weights",
+            "memory",
+            "wg/SM",
+            "lat. us",
+            "issue us",
+            "dram us",
+            "link us",
+            "host us",
+            "real./s",
+            "bound"
+        );
+        for v in &r.variants {
+            for e in &v.estimates {
+                say!(
+                    "{:<16} {:<9} {:<8} {:<9} {:>4} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.0} {:<16}",
+                    v.profile.label,
+                    e.device,
+                    if e.device_weights { "device" } else { "host" },
+                    if e.in_workgroup {
+                        "workgroup"
+                    } else {
+                        "storage"
+                    },
+                    e.resident_per_sm,
+                    e.latency_us,
+                    e.issue_us,
+                    e.dram_us,
+                    e.link_us,
+                    e.host_us,
+                    e.realizations_per_s,
+                    e.bound
+                );
             }
         }
     }
