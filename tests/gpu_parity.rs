@@ -441,3 +441,51 @@ fn device_generated_weights_match_the_cpu() {
         );
     }
 }
+
+/// The validation hook really sees the layer: under `WGPU_VALIDATION=1`
+/// (CI's validation pass) a deliberately invalid raw Vulkan call — a buffer
+/// of size 0, VUID-VkBufferCreateInfo-size-00912 — must be reported as an
+/// error. Without the layer requested there is nothing to prove: skipped.
+#[test]
+// The one unsafe block of the project: an invalid raw Vulkan call is the
+// only way past wgpu's own validation to the layer's.
+#[allow(unsafe_code)]
+fn validation_errors_are_caught() {
+    use common::gpu::validation;
+    if !validation::requested() {
+        eprintln!("skipping: WGPU_VALIDATION not set");
+        return;
+    }
+    validation::install();
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        force_fallback_adapter: false,
+        ..Default::default()
+    }))
+    .expect("an adapter (lavapipe in CI)");
+    let (device, _queue) =
+        pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor::default()))
+            .expect("a device");
+    let errors = validation::expecting_errors(|| {
+        // SAFETY: a raw Vulkan call on the live device; the buffer (if the
+        // driver creates one despite the invalid size) is destroyed at once.
+        unsafe {
+            let hal = device
+                .as_hal::<wgpu::hal::api::Vulkan>()
+                .expect("the Vulkan backend");
+            let raw = hal.raw_device();
+            let info = ash::vk::BufferCreateInfo::default()
+                .size(0)
+                .usage(ash::vk::BufferUsageFlags::STORAGE_BUFFER);
+            if let Ok(b) = raw.create_buffer(&info, None) {
+                raw.destroy_buffer(b, None);
+            }
+        }
+    });
+    assert!(
+        errors >= 1,
+        "the validation layer reported no error for a zero-sized buffer: \
+         is it installed (vulkan-validationlayers) and loaded?"
+    );
+}
