@@ -8,19 +8,35 @@
 //!   lattice (identical counts, exits and flags required; exit code 1 if not);
 //! - `{"kind":"bench", ...}`: realizations_per_s, us_per_realization and the
 //!   time split (generate / upload / solve / wait / readback) per
-//!   configuration: the paper-scale lattice and L×L square8 lattices, GPU in
-//!   each memory variant that fits (host-generated weights) and with
-//!   device-generated weights, plus the CPU path for comparison.
+//!   configuration of the grid — graph (the paper-scale lattice, L×L square8
+//!   lattices) × workgroup size × Δ factor × memory variant × host/device
+//!   weights — each with its index, and the device model's estimate for the
+//!   same configuration (`model`, from the CPU twin's counters; null when the
+//!   adapter is not in the model's table), plus the CPU path per graph;
+//! - `{"kind":"skip"|"timeout", ...}`: a configuration that does not fit,
+//!   or that ran past `--config-timeout` (the process then exits with 4 and
+//!   the script continues with `--from INDEX+1`).
+//!
+//! `--report FILE.jsonl` instead reads such lines and prints a markdown
+//! table per graph, ranked by measured throughput, with the model's
+//! estimate beside each measurement.
 //!
 //! Options: `--adapter NAME` (substring; default: best hardware adapter),
 //! `--parity N` (realizations, default 256), `--seconds S` (target time per
 //! GPU measurement, default 4), `--cpu-seconds S` (default 2), `--sizes
 //! 64,128,256`, `--max N` (cap per measurement, default 1000000), `--batch N`,
-//! `--delta F` (Δ in mean bond costs), `--no-paper`, `--no-cpu`.
+//! `--delta F` (Δ in mean bond costs; the same as `--deltas F`), `--no-paper`,
+//! `--no-paper-grid` (the paper lattice for parity only),
+//! `--no-cpu`; the grid: `--wg 64,128,256`, `--deltas 0.5,1,2,4`,
+//! `--memories workgroup,storage`, `--weights host,device`,
+//! `--config-timeout S` (default 20), `--from INDEX` (skip the first
+//! configurations; parity only runs from 0).
 //! Sizes are chosen from a warm-up run, so a slow adapter (lavapipe) finishes
 //! quickly with small counts: `--parity 4 --seconds 1 --sizes 16`.
 
+use std::collections::HashMap;
 use std::process::ExitCode;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use serde_json::{Value, json};
@@ -32,6 +48,7 @@ use shearzone::ensemble::{Accumulator, EnsembleResult};
 use shearzone::lattice::Lattice;
 use shearzone::medium::Medium;
 use shearzone::raster::{Crossings, Grid};
+use shearzone::twin::{TwinOptions, model};
 use shearzone::{Error, Result, Scenario};
 
 struct Args {
@@ -44,7 +61,22 @@ struct Args {
     batch: Option<u32>,
     delta: Option<f64>,
     paper: bool,
+    paper_grid: bool,
     cpu: bool,
+    wg: Vec<u32>,
+    deltas: Vec<f64>,
+    memories: Vec<MemoryVariant>,
+    weights: Vec<bool>,
+    config_timeout: f64,
+    from: usize,
+    report: Option<String>,
+}
+
+fn list<T>(v: &str, f: impl Fn(&str) -> Option<T>) -> std::result::Result<Vec<T>, String> {
+    v.split(',')
+        .filter(|s| !s.trim().is_empty())
+        .map(|s| f(s.trim()).ok_or(format!("bad list element {s:?} in {v:?}")))
+        .collect()
 }
 
 fn parse_args() -> std::result::Result<Args, String> {
@@ -58,7 +90,15 @@ fn parse_args() -> std::result::Result<Args, String> {
         batch: None,
         delta: None,
         paper: true,
+        paper_grid: true,
         cpu: true,
+        wg: vec![64, 128, 256],
+        deltas: vec![0.5, 1.0, 2.0, 4.0],
+        memories: vec![MemoryVariant::Workgroup, MemoryVariant::Storage],
+        weights: vec![false, true],
+        config_timeout: 20.0,
+        from: 0,
+        report: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -72,6 +112,28 @@ fn parse_args() -> std::result::Result<Args, String> {
             "--max" => a.max = value()?.parse().map_err(|_| bad("max"))?,
             "--batch" => a.batch = Some(value()?.parse().map_err(|_| bad("batch"))?),
             "--delta" => a.delta = Some(value()?.parse().map_err(|_| bad("delta"))?),
+            "--wg" => a.wg = list(&value()?, |s| s.parse().ok())?,
+            "--deltas" => a.deltas = list(&value()?, |s| s.parse().ok())?,
+            "--memories" => {
+                a.memories = list(&value()?, |s| match s {
+                    "workgroup" => Some(MemoryVariant::Workgroup),
+                    "storage" => Some(MemoryVariant::Storage),
+                    "auto" => Some(MemoryVariant::Auto),
+                    _ => None,
+                })?
+            }
+            "--weights" => {
+                a.weights = list(&value()?, |s| match s {
+                    "host" => Some(false),
+                    "device" => Some(true),
+                    _ => None,
+                })?
+            }
+            "--config-timeout" => {
+                a.config_timeout = value()?.parse().map_err(|_| bad("config-timeout"))?
+            }
+            "--from" => a.from = value()?.parse().map_err(|_| bad("from"))?,
+            "--report" => a.report = Some(value()?),
             "--sizes" => {
                 let v = value()?;
                 a.sizes = if v.is_empty() {
@@ -83,12 +145,16 @@ fn parse_args() -> std::result::Result<Args, String> {
                 };
             }
             "--no-paper" => a.paper = false,
+            "--no-paper-grid" => a.paper_grid = false,
             "--no-cpu" => a.cpu = false,
             "-h" | "--help" => {
                 return Err("see the module docs of examples/device_check.rs".into());
             }
             other => return Err(format!("unknown option {other}")),
         }
+    }
+    if let Some(d) = a.delta {
+        a.deltas = vec![d];
     }
     Ok(a)
 }
@@ -187,7 +253,93 @@ fn same(a: &EnsembleResult, b: &EnsembleResult) -> Option<String> {
     }
 }
 
-fn gpu_bench(gpu: &mut GpuBackend, c: &Config, args: &Args, variant: &str) -> Result<()> {
+/// One configuration of the grid.
+#[derive(Clone, Copy)]
+struct Point {
+    wg: u32,
+    delta: f64,
+    memory: MemoryVariant,
+    device_weights: bool,
+}
+
+fn memory_name(m: MemoryVariant) -> &'static str {
+    match m {
+        MemoryVariant::Auto => "auto",
+        MemoryVariant::Workgroup => "workgroup",
+        MemoryVariant::Storage => "storage",
+    }
+}
+
+/// The device model's estimate of `pt` on `c` (null without a model of the
+/// adapter). Profiles are cached per (graph, workgroup size, Δ).
+fn model_estimate(
+    cache: &mut HashMap<(String, u32, u64), model::Profile>,
+    spec: Option<&'static model::DeviceSpec>,
+    c: &Config,
+    pt: Point,
+    in_workgroup: bool,
+) -> Value {
+    let Some(spec) = spec else {
+        return Value::Null;
+    };
+    let key = (c.name.clone(), pt.wg, pt.delta.to_bits());
+    let p = cache.entry(key).or_insert_with(|| {
+        let rate = model::host_weight_rate(&c.sc, 0.1);
+        model::profile(
+            &c.sc,
+            4,
+            "kernel",
+            |l| TwinOptions {
+                workgroup_size: pt.wg,
+                ..TwinOptions::kernel(l, pt.delta)
+            },
+            rate,
+        )
+    });
+    let e = model::estimate(p, spec, pt.device_weights, in_workgroup);
+    json!({
+        "device": e.device,
+        "realizations_per_s": e.realizations_per_s,
+        "us_per_realization": e.us_per_realization,
+        "bound": e.bound,
+        "resident_per_sm": e.resident_per_sm,
+        "busiest_lane": p.mean(|c| c.busiest_lane),
+        "rounds": p.mean(|c| c.rounds),
+    })
+}
+
+/// Watchdog state: the configuration in progress and when it started.
+type Current = Arc<Mutex<Option<(usize, String, Instant)>>>;
+
+/// Exits the process (code 4) when a configuration runs past `limit`
+/// seconds, after printing a `timeout` line naming it.
+fn watchdog(current: Current, limit: f64) {
+    std::thread::spawn(move || {
+        loop {
+            std::thread::sleep(std::time::Duration::from_millis(100));
+            let cur = current.lock().expect("watchdog lock").clone();
+            if let Some((index, label, t0)) = cur
+                && t0.elapsed().as_secs_f64() > limit
+            {
+                emit(
+                    json!({ "kind": "timeout", "index": index, "config": label, "limit_s": limit }),
+                );
+                std::process::exit(4);
+            }
+        }
+    });
+}
+
+#[allow(clippy::too_many_arguments)]
+fn gpu_bench(
+    gpu: &mut GpuBackend,
+    c: &Config,
+    args: &Args,
+    index: usize,
+    pt: Point,
+    spec: Option<&'static model::DeviceSpec>,
+    cache: &mut HashMap<(String, u32, u64), model::Profile>,
+) -> Result<()> {
     let warm = u64::from(gpu.plan().map_or(64, |p| p.batch)).clamp(2, 4096);
     let (_, t) = solve(gpu, c, warm)?;
     let plan = gpu.plan();
@@ -198,14 +350,18 @@ fn gpu_bench(gpu: &mut GpuBackend, c: &Config, args: &Args, variant: &str) -> Re
     gpu.reset_timings();
     let (_, t) = solve(gpu, c, n)?;
     let tm = gpu.timings();
+    let in_workgroup = plan.as_ref().is_some_and(|p| p.in_workgroup);
     emit(json!({
         "kind": "bench",
+        "index": index,
         "config": c.name,
         "backend": "gpu",
         "adapter": gpu.adapter().name,
-        "memory": variant,
-        "in_workgroup": plan.as_ref().map(|p| p.in_workgroup),
-        "device_weights": plan.as_ref().map(|p| p.device_weights),
+        "memory": memory_name(pt.memory),
+        "workgroup_size": pt.wg,
+        "delta_factor": pt.delta,
+        "in_workgroup": in_workgroup,
+        "device_weights": pt.device_weights,
         "batch": batch,
         "delta": plan.as_ref().map(|p| p.delta),
         "nodes": c.lattice.nodes(),
@@ -218,6 +374,7 @@ fn gpu_bench(gpu: &mut GpuBackend, c: &Config, args: &Args, variant: &str) -> Re
         "gpu_memory_bytes": gpu.memory_bytes(),
         "host_threads": gpu.threads(),
         "timings": tm,
+        "model": model_estimate(cache, spec, c, pt, in_workgroup),
     }));
     Ok(())
 }
@@ -241,19 +398,29 @@ fn cpu_bench(cpu: &mut CpuBackend, c: &Config, args: &Args) -> Result<()> {
 
 fn run(args: &Args) -> Result<bool> {
     emit(json!({ "kind": "adapters", "adapters": list_adapters() }));
-    let opts = |memory, device_weights| GpuOptions {
+    let opts = |pt: Point| GpuOptions {
         adapter: args.adapter.clone(),
-        memory,
+        memory: pt.memory,
         batch: args.batch,
-        delta_factor: args.delta.unwrap_or(DEFAULT_DELTA_FACTOR),
-        device_weights,
+        delta_factor: pt.delta,
+        device_weights: pt.device_weights,
+        workgroup_size: pt.wg,
         ..GpuOptions::default()
     };
-    let mut gpu = GpuBackend::new(&opts(MemoryVariant::Auto, false))?;
-    let mut storage = GpuBackend::new(&opts(MemoryVariant::Storage, false))?;
-    // Stretch mode: Philox in the kernel, no weight upload.
-    let mut devw = GpuBackend::new(&opts(MemoryVariant::Auto, true))?;
-    emit(json!({ "kind": "adapter", "adapter": gpu.adapter() }));
+    let default = Point {
+        wg: GpuOptions::default().workgroup_size,
+        delta: args.delta.unwrap_or(DEFAULT_DELTA_FACTOR),
+        memory: MemoryVariant::Auto,
+        device_weights: false,
+    };
+    let mut gpu = GpuBackend::new(&opts(default))?;
+    let adapter = gpu.adapter();
+    let spec = model::device_for_adapter(&adapter.name);
+    emit(json!({
+        "kind": "adapter",
+        "adapter": adapter,
+        "model": spec.map(|s| s.name),
+    }));
     let mut cpu = CpuBackend::new(0)?;
 
     let mut ok = true;
@@ -262,34 +429,57 @@ fn run(args: &Args) -> Result<bool> {
         configs.push(Config::new("paper-isotropic", &[])?);
     }
     for &l in &args.sizes {
-        configs.push(Config::new(
-            &format!("square8-{l}x{l}"),
-            &shearzone::bench::lattice_overrides(
-                shearzone::scenario::LatticeKind::Square8,
-                l,
-                l,
-                0.05,
-            ),
-        )?);
+        let mut ov = shearzone::bench::lattice_overrides(
+            shearzone::scenario::LatticeKind::Square8,
+            l,
+            l,
+            0.05,
+        );
+        // Small cells (the smoke grid's 16²) are shorter than the default
+        // Snell fit margin; the benchmark never fits.
+        ov.push("snell.margin_cm=0.0".into());
+        configs.push(Config::new(&format!("square8-{l}x{l}"), &ov)?);
     }
 
-    if args.paper && args.parity > 0 {
+    if args.paper && args.parity > 0 && args.from == 0 {
         let c = &configs[0];
         let n = args.parity;
         let (want, tc) = solve(&mut cpu, c, n)?;
-        for (name, b) in [
-            ("auto", &mut gpu),
-            ("storage", &mut storage),
-            ("auto+device-weights", &mut devw),
+        for (name, pt) in [
+            ("auto", default),
+            (
+                "storage",
+                Point {
+                    memory: MemoryVariant::Storage,
+                    ..default
+                },
+            ),
+            (
+                "auto+device-weights",
+                Point {
+                    device_weights: true,
+                    ..default
+                },
+            ),
+            (
+                "storage+device-weights+wg64",
+                Point {
+                    memory: MemoryVariant::Storage,
+                    device_weights: true,
+                    wg: 64,
+                    ..default
+                },
+            ),
         ] {
-            let (got, tg) = solve(b, c, n)?;
+            gpu.reconfigure(&opts(pt))?;
+            let (got, tg) = solve(&mut gpu, c, n)?;
             let diff = same(&want, &got);
             ok &= diff.is_none();
             emit(json!({
                 "kind": "parity",
                 "config": c.name,
                 "memory": name,
-                "in_workgroup": b.plan().map(|p| p.in_workgroup),
+                "in_workgroup": gpu.plan().map(|p| p.in_workgroup),
                 "realizations": n,
                 "flagged": got.flagged.len(),
                 "identical": diff.is_none(),
@@ -300,18 +490,175 @@ fn run(args: &Args) -> Result<bool> {
         }
     }
 
-    for c in &configs {
-        gpu_bench(&mut gpu, c, args, "auto")?;
-        // The storage variant too where auto chose workgroup memory.
-        if gpu.plan().is_some_and(|p| p.in_workgroup) {
-            gpu_bench(&mut storage, c, args, "storage")?;
+    let current: Current = Arc::new(Mutex::new(None));
+    watchdog(current.clone(), args.config_timeout);
+    let mut cache = HashMap::new();
+    let mut index = 0usize;
+    let skip = usize::from(args.paper && !args.paper_grid);
+    for c in &configs[skip..] {
+        for &wg in &args.wg {
+            for &delta in &args.deltas {
+                for &memory in &args.memories {
+                    for &device_weights in &args.weights {
+                        let pt = Point {
+                            wg,
+                            delta,
+                            memory,
+                            device_weights,
+                        };
+                        index += 1;
+                        if index <= args.from {
+                            continue;
+                        }
+                        let label = format!(
+                            "{} wg{wg} delta{delta} {} {}",
+                            c.name,
+                            memory_name(memory),
+                            if device_weights { "device" } else { "host" }
+                        );
+                        *current.lock().expect("watchdog lock") =
+                            Some((index, label.clone(), Instant::now()));
+                        let res = gpu.reconfigure(&opts(pt)).and_then(|()| {
+                            gpu_bench(&mut gpu, c, args, index, pt, spec, &mut cache)
+                        });
+                        match res {
+                            Ok(()) => {}
+                            Err(Error::Gpu(
+                                e @ (GpuError::TooLarge { .. } | GpuError::InvalidOption { .. }),
+                            )) => {
+                                emit(
+                                    json!({ "kind": "skip", "index": index, "config": label, "reason": e.to_string() }),
+                                );
+                            }
+                            Err(e) => return Err(e),
+                        }
+                        *current.lock().expect("watchdog lock") = None;
+                    }
+                }
+            }
         }
-        gpu_bench(&mut devw, c, args, "auto+device-weights")?;
-        if args.cpu {
+        if args.cpu && index > args.from {
+            *current.lock().expect("watchdog lock") =
+                Some((index, format!("{} cpu", c.name), Instant::now()));
             cpu_bench(&mut cpu, c, args)?;
+            *current.lock().expect("watchdog lock") = None;
         }
     }
     Ok(ok)
+}
+
+/// `--report FILE`: a markdown table per graph of the `bench` lines, ranked
+/// by measured throughput, the model's estimate beside each.
+fn report(path: &str) -> std::result::Result<(), String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?;
+    let lines: Vec<Value> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .collect();
+    let kind = |v: &Value, k: &str| v["kind"].as_str() == Some(k);
+    if let Some(a) = lines.iter().find(|v| kind(v, "adapter")) {
+        println!(
+            "# Device check: {}\n\nmodel: {}\n",
+            a["adapter"]["name"].as_str().unwrap_or("?"),
+            a["model"]
+                .as_str()
+                .unwrap_or("none (adapter not in the model's table)")
+        );
+    }
+    for p in lines.iter().filter(|v| kind(v, "parity")) {
+        println!(
+            "- parity {} {}: {}",
+            p["config"].as_str().unwrap_or("?"),
+            p["memory"].as_str().unwrap_or("?"),
+            if p["identical"].as_bool() == Some(true) {
+                "identical"
+            } else {
+                "DIFFERENT"
+            }
+        );
+    }
+    for t in lines
+        .iter()
+        .filter(|v| kind(v, "timeout") || kind(v, "skip"))
+    {
+        println!(
+            "- {} #{}: {} {}",
+            t["kind"].as_str().unwrap_or("?"),
+            t["index"],
+            t["config"].as_str().unwrap_or("?"),
+            t["reason"].as_str().unwrap_or("")
+        );
+    }
+    let mut graphs: Vec<&str> = Vec::new();
+    for v in lines.iter().filter(|v| kind(v, "bench")) {
+        let g = v["config"].as_str().unwrap_or("?");
+        if !graphs.contains(&g) {
+            graphs.push(g);
+        }
+    }
+    let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    for g in graphs {
+        let mut rows: Vec<&Value> = lines
+            .iter()
+            .filter(|v| kind(v, "bench") && v["config"].as_str() == Some(g))
+            .collect();
+        rows.sort_by(|a, b| f(b, "realizations_per_s").total_cmp(&f(a, "realizations_per_s")));
+        println!("\n## {g}\n");
+        println!(
+            "| rank | backend | wg | Δ factor | memory | weights | measured real./s | model real./s | model bound | measured / model |"
+        );
+        println!("|---:|---|---:|---:|---|---|---:|---:|---|---:|");
+        for (i, v) in rows.iter().enumerate() {
+            let gpu = v["backend"].as_str() == Some("gpu");
+            let m = &v["model"];
+            let est = m["realizations_per_s"].as_f64();
+            println!(
+                "| {} | {} | {} | {} | {} | {} | {:.0} | {} | {} | {} |",
+                i + 1,
+                if gpu {
+                    "gpu".to_string()
+                } else {
+                    format!("cpu ({} threads)", v["threads"])
+                },
+                if gpu {
+                    v["workgroup_size"].to_string()
+                } else {
+                    String::new()
+                },
+                if gpu {
+                    v["delta_factor"].to_string()
+                } else {
+                    String::new()
+                },
+                if gpu {
+                    if v["in_workgroup"].as_bool() == Some(true) {
+                        "workgroup"
+                    } else {
+                        "storage"
+                    }
+                } else {
+                    ""
+                },
+                if gpu {
+                    if v["device_weights"].as_bool() == Some(true) {
+                        "device"
+                    } else {
+                        "host"
+                    }
+                } else {
+                    ""
+                },
+                f(v, "realizations_per_s"),
+                est.map_or(String::new(), |e| format!("{e:.0}")),
+                m["bound"].as_str().unwrap_or(""),
+                est.map_or(String::new(), |e| format!(
+                    "{:.2}",
+                    f(v, "realizations_per_s") / e
+                )),
+            );
+        }
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {
@@ -322,6 +669,15 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if let Some(path) = &args.report {
+        return match report(path) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("device_check: {e}");
+                ExitCode::from(1)
+            }
+        };
+    }
     match run(&args) {
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => {

@@ -3,15 +3,30 @@
 #
 # Builds the release example `device_check` (unless DEVICE_CHECK_BIN points
 # at a prebuilt one), prints the adapters and their limits, runs GPU-vs-CPU
-# parity on the paper-scale isotropic lattice (256 realizations, both memory
-# variants) and benchmarks the paper-scale lattice plus 64², 128² and 256²
-# square8 lattices (GPU in each variant that fits, and the CPU path), as
-# JSON lines on stdout; a copy goes to $OUT/device-check.jsonl when OUT is
-# set. The measurements are sized to finish in well under 5 minutes.
+# parity on the paper-scale isotropic lattice (256 realizations, every mode)
+# and benchmarks a grid — the paper-scale lattice and 128², 256² square8
+# lattices × workgroup size 64/128/256 × Δ factor 0.5/1/2/4 × workgroup /
+# storage memory × host / device weights, each configuration under its own
+# timeout (a configuration that hangs is reported and the run continues with
+# the next), plus the CPU path — as JSON lines on stdout. With OUT set it
+# writes $OUT/device-check.jsonl and $OUT/device-check.md (per graph, the
+# configurations ranked by measured throughput, the device model's estimate
+# beside each, docs/gpu.md §10). The full grid is sized for ~4 minutes on a
+# large GPU, under a hard limit of 290 s.
+#
+# --smoke: a tiny grid that runs end to end on lavapipe in well under a
+# minute (CI runs it): parity on 4 paper-lattice realizations in every
+# mode, then square8 16² × workgroup 64/256 × Δ factor 1/4 × both memory
+# variants × both weight sources, 0.2 s per measurement.
 #
 # Exit status: 0 all good, 1 parity failed or the GPU failed, 3 no adapter.
-# Extra arguments go to the example (e.g. --delta 1 --batch 2048 --sizes 64).
+# Extra arguments go to the example (e.g. --deltas 1 --batch 2048 --sizes 64).
 set -euo pipefail
+smoke=0
+if [ "${1:-}" = "--smoke" ]; then
+    smoke=1
+    shift
+fi
 cd "$(dirname "$0")/.."
 
 # Vulkan loader: some device machines ship without one; the device notes
@@ -44,12 +59,51 @@ fi
 date -u +"device check started %Y-%m-%dT%H:%M:%SZ" >&2
 
 out="${OUT:-}"
-log=/dev/null
+log="$(mktemp)"
 if [ -n "$out" ]; then
     mkdir -p "$out"
     log="$out/device-check.jsonl"
 fi
+: >"$log"
+if [ "$smoke" = 1 ]; then
+    grid=(--parity 4 --seconds 0.2 --cpu-seconds 0.2 --sizes 16 --no-paper-grid --batch 64 --max 4000
+          --wg 64,256 --deltas 1,4 --config-timeout 20)
+    # lavapipe is a software adapter: name it unless the caller chose one.
+    case " $* " in *" --adapter "*) ;; *) grid+=(--adapter llvmpipe) ;; esac
+    limit=120
+else
+    grid=(--parity 256 --seconds 1 --cpu-seconds 2 --sizes 128,256 --config-timeout 20)
+    limit=290
+fi
+start=$SECONDS
 status=0
-timeout 290 "$bin" --parity 256 --seconds 4 --cpu-seconds 2 --sizes 64,128,256 "$@" | tee "$log" || status=$?
+from=0
+# Each configuration has its own timeout inside the example; on one (exit
+# 4) the run continues after it, within the overall limit.
+while :; do
+    left=$((limit - (SECONDS - start)))
+    if [ "$left" -le 5 ]; then
+        echo "device check: overall limit of ${limit} s reached" >&2
+        status=1
+        break
+    fi
+    st=0
+    timeout "$left" "$bin" "${grid[@]}" --from "$from" "$@" | tee -a "$log" || st=$?
+    if [ "$st" = 4 ]; then
+        last=$(grep '"kind":"timeout"' "$log" | tail -n 1 | grep -o '"index":[0-9]*' | grep -o '[0-9]*$')
+        from=$((last))
+        status=1
+        continue
+    fi
+    status=$((status > st ? status : st))
+    break
+done
+if [ -n "$out" ]; then
+    "$bin" --report "$log" >"$out/device-check.md" || status=1
+    cat "$out/device-check.md" >&2
+else
+    "$bin" --report "$log" >&2 || status=1
+    rm -f "$log"
+fi
 date -u +"device check finished %Y-%m-%dT%H:%M:%SZ (status $status)" >&2
 exit "$status"

@@ -442,6 +442,35 @@ fn device_generated_weights_match_the_cpu() {
     }
 }
 
+/// The workgroup size (a tuning knob of the device check) changes only how
+/// the work is spread over invocations, never the integers.
+#[test]
+fn workgroup_sizes_do_not_change_results() {
+    let s = Setup::new(
+        &small("isotropic", "hydrostatic")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    let cpu = cpu_result(&s, 0..24);
+    assert_nontrivial(&cpu, 24);
+    for (wg, memory) in [
+        (32, MemoryVariant::Workgroup),
+        (64, MemoryVariant::Storage),
+        (128, MemoryVariant::Workgroup),
+    ] {
+        let Some(mut gpu) = backend_with(&GpuOptions {
+            workgroup_size: wg,
+            ..options(memory, Some(9))
+        }) else {
+            return;
+        };
+        let got = gpu_result(&mut gpu, &s, 0..24);
+        assert_eq!(gpu.plan().unwrap().workgroup_size, wg);
+        assert_same(&cpu, &got, &format!("workgroup size {wg}, {memory:?}"));
+    }
+}
+
 /// The validation hook really sees the layer: under `WGPU_VALIDATION=1`
 /// (CI's validation pass) a deliberately invalid raw Vulkan call — a buffer
 /// of size 0, VUID-VkBufferCreateInfo-size-00912 — must be reported as an

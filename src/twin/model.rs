@@ -168,7 +168,8 @@ pub const DEVICES: &[DeviceSpec] = &[
     DeviceSpec {
         name: "lavapipe",
         description: "Mesa lavapipe on this machine's CPU cores (one workgroup per core at a time, 8-wide AVX2, \
-                      ~3 GHz, 32 KiB workgroup memory): a software rasterizer, modelled only to compare rankings",
+                      ~3 GHz, 32 KiB workgroup memory): a software rasterizer, modelled only to compare rankings; \
+                      its per-relaxation cost is fitted to the smoke run (docs/gpu.md §10)",
         sms: 0,
         lanes_per_sm: 8,
         clock_ghz: 3.0,
@@ -184,9 +185,9 @@ pub const DEVICES: &[DeviceSpec] = &[
             l2: 14.0,
             dram: 80.0,
             shared_atomic: 4.0,
-            barrier: 400.0,
-            instr_relax: 40.0,
-            instr_round: 200.0,
+            barrier: 4000.0,
+            instr_relax: 1200.0,
+            instr_round: 6000.0,
         },
     },
 ];
@@ -194,6 +195,26 @@ pub const DEVICES: &[DeviceSpec] = &[
 /// The device called `name` (case-insensitive).
 pub fn device(name: &str) -> Option<&'static DeviceSpec> {
     DEVICES.iter().find(|d| d.name.eq_ignore_ascii_case(name))
+}
+
+/// The model of a wgpu adapter, recognised by its name (`NVIDIA H100 …`,
+/// `llvmpipe (LLVM …)`), if the table has one.
+pub fn device_for_adapter(adapter: &str) -> Option<&'static DeviceSpec> {
+    let a = adapter.to_ascii_lowercase();
+    let name = if a.contains("h100") {
+        "h100"
+    } else if a.contains("h200") {
+        "h200"
+    } else if a.contains("4090") {
+        "rtx4090"
+    } else if a.contains("m2 max") {
+        "m2max"
+    } else if a.contains("llvmpipe") || a.contains("lavapipe") {
+        "lavapipe"
+    } else {
+        return None;
+    };
+    device(name)
 }
 
 /// The names of [`DEVICES`], for error messages.

@@ -12,6 +12,7 @@ use serde::Serialize;
 
 use super::error::GpuError;
 use super::plan::DEFAULT_DELTA_FACTOR;
+use super::shader::WORKGROUP_SIZE;
 
 /// Where a realization's distances and active bitmaps live on the device.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -49,6 +50,9 @@ pub struct GpuOptions {
     /// generator, bit-identical results, nothing uploaded per chunk)
     /// instead of on the host.
     pub device_weights: bool,
+    /// Invocations per workgroup (the kernel's `WG_SIZE`): a power of two
+    /// from 32 to 1024, at most the adapter's limit. A tuning knob like Δ.
+    pub workgroup_size: u32,
 }
 
 impl Default for GpuOptions {
@@ -61,6 +65,7 @@ impl Default for GpuOptions {
             batch: None,
             delta_factor: DEFAULT_DELTA_FACTOR,
             device_weights: false,
+            workgroup_size: WORKGROUP_SIZE,
         }
     }
 }
@@ -81,6 +86,13 @@ impl GpuOptions {
                 option: "delta_factor",
                 value: self.delta_factor.to_string(),
                 allowed: "a finite number of mean bond costs above 0".into(),
+            });
+        }
+        if !(self.workgroup_size.is_power_of_two() && (32..=1024).contains(&self.workgroup_size)) {
+            return Err(GpuError::InvalidOption {
+                option: "workgroup_size",
+                value: self.workgroup_size.to_string(),
+                allowed: "a power of two from 32 to 1024".into(),
             });
         }
         Ok(())
@@ -116,6 +128,20 @@ mod tests {
                     ..Default::default()
                 },
                 "delta_factor",
+            ),
+            (
+                GpuOptions {
+                    workgroup_size: 96,
+                    ..Default::default()
+                },
+                "workgroup_size",
+            ),
+            (
+                GpuOptions {
+                    workgroup_size: 16,
+                    ..Default::default()
+                },
+                "workgroup_size",
             ),
         ] {
             match opts.validate() {

@@ -59,6 +59,9 @@ pub struct GpuPlan {
     pub nodes: u32,
     /// Bonds of the lattice.
     pub bonds: u32,
+    /// Invocations per workgroup (`WG_SIZE`).
+    #[serde(skip)]
+    pub workgroup_size: u32,
     /// Nodes the workgroup distance array holds (the kernel's `NODES_CAP`):
     /// `nodes` rounded up to a bucket when that still fits.
     #[serde(skip)]
@@ -135,6 +138,16 @@ pub(crate) fn plan(
     opts: &GpuOptions,
 ) -> Result<GpuPlan, GpuError> {
     opts.validate()?;
+    if opts.workgroup_size > limits.max_compute_invocations_per_workgroup {
+        return Err(GpuError::InvalidOption {
+            option: "workgroup_size",
+            value: opts.workgroup_size.to_string(),
+            allowed: format!(
+                "at most {} (the adapter's max_compute_invocations_per_workgroup)",
+                limits.max_compute_invocations_per_workgroup
+            ),
+        });
+    }
     let nodes = sizes.nodes;
 
     // Memory variant: the workgroup arrays in buckets of nodes if that fits.
@@ -218,6 +231,7 @@ pub(crate) fn plan(
         device_weights: opts.device_weights,
         nodes,
         bonds: sizes.bonds,
+        workgroup_size: opts.workgroup_size,
         nodes_cap,
         act_cap: 2 * bitmap_words(nodes_cap),
         workgroup_bytes: if in_workgroup {

@@ -51,6 +51,7 @@ pub(crate) struct PipelineKey {
     nodes_cap: u32,
     act_cap: u32,
     delta_bits: u32,
+    workgroup_size: u32,
 }
 
 impl PipelineKey {
@@ -62,6 +63,7 @@ impl PipelineKey {
             nodes_cap: plan.nodes_cap,
             act_cap: plan.act_cap,
             delta_bits: plan.delta.to_bits(),
+            workgroup_size: plan.workgroup_size,
         }
     }
 }
@@ -162,7 +164,7 @@ impl Pipelines {
         }
         let source = shader_source(key.in_workgroup, key.device_weights);
         let mut constants: Vec<(&str, f64)> = vec![
-            ("WG_SIZE", f64::from(WORKGROUP_SIZE)),
+            ("WG_SIZE", f64::from(key.workgroup_size)),
             ("DELTA", f64::from(f32::from_bits(key.delta_bits))),
         ];
         if key.in_workgroup {

@@ -254,6 +254,7 @@ mod tests {
             device_weights: false,
             nodes: 100,
             bonds: 300,
+            workgroup_size: 256,
             nodes_cap: 256,
             act_cap: 16,
             workgroup_bytes: 0,
