@@ -343,6 +343,67 @@ fn bench_prints_one_json_object_per_configuration() {
 }
 
 #[test]
+fn bench_model_prints_the_twins_counts_and_an_estimate_per_device() {
+    let o = shearzone(&[
+        "bench",
+        "--model",
+        "--lattice",
+        "square8",
+        "--size",
+        "32x24",
+        "--device",
+        "h100,lavapipe",
+        "--alternatives",
+        "--realizations",
+        "3",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).expect("one JSON object");
+    let variants = r["variants"].as_array().unwrap();
+    assert_eq!(variants[0]["profile"]["label"], "kernel");
+    assert!(variants.len() >= 6, "kernel and the alternatives");
+    for v in variants {
+        let p = &v["profile"];
+        assert_eq!(p["nodes"], 32 * 24);
+        assert_eq!(p["realizations"], 3);
+        assert!(p["total"]["rounds"].as_u64().unwrap() > 0);
+        assert!(p["total"]["busiest_lane"].as_u64().unwrap() > 0);
+        let devices: Vec<&str> = v["estimates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["device"].as_str().unwrap())
+            .collect();
+        assert!(devices.contains(&"h100") && devices.contains(&"lavapipe"));
+        for e in v["estimates"].as_array().unwrap() {
+            assert!(e["realizations_per_s"].as_f64().unwrap() > 0.0);
+        }
+    }
+    // The text table names the bound of each estimate.
+    let o = shearzone(&[
+        "bench",
+        "--model",
+        "--lattice",
+        "square8",
+        "--size",
+        "32x24",
+    ]);
+    assert!(o.status.success());
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("kernel") && text.contains("h100") && text.contains("latency"));
+    // An unknown device is a usage error naming the flag and the choices.
+    let o = shearzone(&["bench", "--model", "--device", "gtx480"]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--device") && err.contains("gtx480") && err.contains("rtx4090"),
+        "{err}"
+    );
+}
+
+#[test]
 fn continuum_prints_the_documented_json_keys() {
     let o = shearzone(&["continuum", "--preset", "refraction", "--json"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
