@@ -64,10 +64,10 @@ pub enum LaneWork {
     /// the kernel does today).
     #[default]
     Node,
-    /// The near nodes found in the scan are compacted (a workgroup prefix
-    /// sum per round) and their arcs dealt round-robin over all lanes, so
-    /// that one hot node's neighbours are spread: the busiest lane does
-    /// ⌈arcs / W⌉ relaxations per round.
+    /// The near nodes found in the scan are compacted into a workgroup
+    /// queue with the distance read at the scan, and their arcs dealt
+    /// round-robin over all lanes, so that one hot node's neighbours are
+    /// spread: the busiest lane does ⌈arcs / W⌉ relaxations per round.
     Arc,
 }
 
