@@ -471,6 +471,50 @@ fn workgroup_sizes_do_not_change_results() {
     }
 }
 
+/// The CPU twin mirrors the kernel's round structure, not only its result:
+/// its mean rounds per realization (one legal interleaving of the atomics)
+/// agree with the rounds the device reports (another interleaving) to
+/// within a few percent, for both workgroup sizes and both lattice kinds.
+#[test]
+fn the_twin_counts_the_kernels_rounds() {
+    use shearzone::twin::{self, TwinOptions};
+    for (kind, wg) in [("isotropic", 256), ("square8", 64)] {
+        let s = Setup::new(
+            &small(kind, "hydrostatic")
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
+        let Some(mut gpu) = backend_with(&GpuOptions {
+            workgroup_size: wg,
+            ..options(MemoryVariant::Auto, Some(8))
+        }) else {
+            return;
+        };
+        gpu.reset_timings();
+        let _ = gpu_result(&mut gpu, &s, 0..24);
+        let t = gpu.timings();
+        let device = t.rounds as f64 / t.realizations as f64;
+        let opts = TwinOptions {
+            workgroup_size: wg,
+            ..TwinOptions::kernel(&s.lattice, shearzone::backend::gpu::DEFAULT_DELTA_FACTOR)
+        };
+        assert_eq!(opts.delta, gpu.plan().unwrap().delta, "same Δ as the plan");
+        let mut w = vec![0f32; s.lattice.bonds.len()];
+        let mut rounds = 0;
+        for k in 0..24 {
+            s.medium.fill_weights(k, &s.lattice.base_cost, &mut w);
+            rounds += twin::solve(&s.lattice, &w, &opts).counters.rounds;
+        }
+        let cpu = rounds as f64 / 24.0;
+        eprintln!("{kind} wg {wg}: device {device:.2} rounds, twin {cpu:.2}");
+        assert!(
+            (cpu - device).abs() <= 0.1 * device + 1.0,
+            "{kind} wg {wg}: twin {cpu:.2} rounds per realization, device {device:.2}"
+        );
+    }
+}
+
 /// The validation hook really sees the layer: under `WGPU_VALIDATION=1`
 /// (CI's validation pass) a deliberately invalid raw Vulkan call — a buffer
 /// of size 0, VUID-VkBufferCreateInfo-size-00912 — must be reported as an

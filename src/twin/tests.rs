@@ -60,7 +60,7 @@ fn options() -> impl Strategy<Value = (u32, f64, WeightOrder, LaneWork)> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(160))]
+    #![proptest_config(ProptestConfig::with_cases(400))]
 
     /// The twin reaches Dijkstra's distances bit for bit on every node not
     /// beyond the exit, and therefore the same exit and the same path (the
