@@ -51,6 +51,7 @@ pub mod refraction;
 pub mod scenario;
 pub mod snell;
 pub mod solver;
+pub mod twin;
 
 pub use error::{Error, Result};
 

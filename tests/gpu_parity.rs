@@ -575,3 +575,124 @@ fn a_run_of_many_draws_matches_the_cpu() {
     assert_eq!(t.realizations, 61);
     assert!(t.max_chunk_graphs >= 2, "pieces span draws: {t:?}");
 }
+
+/// The workgroup size (a tuning knob of the device check) changes only how
+/// the work is spread over invocations, never the integers.
+#[test]
+fn workgroup_sizes_do_not_change_results() {
+    let s = Setup::new(
+        &small("isotropic", "hydrostatic")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    let cpu = cpu_result(&s, 0..24);
+    assert_nontrivial(&cpu, 24);
+    for (wg, memory) in [
+        (32, MemoryVariant::Workgroup),
+        (64, MemoryVariant::Storage),
+        (128, MemoryVariant::Workgroup),
+    ] {
+        let Some(mut gpu) = backend_with(&GpuOptions {
+            workgroup_size: wg,
+            ..options(memory, Some(9))
+        }) else {
+            return;
+        };
+        let got = gpu_result(&mut gpu, &s, 0..24);
+        assert_eq!(gpu.plan().unwrap().workgroup_size, wg);
+        assert_same(&cpu, &got, &format!("workgroup size {wg}, {memory:?}"));
+    }
+}
+
+/// The CPU twin mirrors the kernel's round structure, not only its result:
+/// its mean rounds per realization (one legal interleaving of the atomics)
+/// agree with the rounds the device reports (another interleaving) to
+/// within a few percent, for both workgroup sizes and both lattice kinds.
+#[test]
+fn the_twin_counts_the_kernels_rounds() {
+    use shearzone::twin::{self, TwinOptions};
+    for (kind, wg) in [("isotropic", 256), ("square8", 64)] {
+        let s = Setup::new(
+            &small(kind, "hydrostatic")
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
+        let Some(mut gpu) = backend_with(&GpuOptions {
+            workgroup_size: wg,
+            ..options(MemoryVariant::Auto, Some(8))
+        }) else {
+            return;
+        };
+        gpu.reset_timings();
+        let _ = gpu_result(&mut gpu, &s, 0..24);
+        let t = gpu.timings();
+        let device = t.rounds as f64 / t.realizations as f64;
+        let opts = TwinOptions {
+            workgroup_size: wg,
+            ..TwinOptions::kernel(&s.lattice, shearzone::backend::gpu::DEFAULT_DELTA_FACTOR)
+        };
+        assert_eq!(opts.delta, gpu.plan().unwrap().delta, "same Δ as the plan");
+        let mut w = vec![0f32; s.lattice.bonds.len()];
+        let mut rounds = 0;
+        for k in 0..24 {
+            s.medium.fill_weights(k, &s.lattice.base_cost, &mut w);
+            rounds += twin::solve(&s.lattice, &w, &opts).counters.rounds;
+        }
+        let cpu = rounds as f64 / 24.0;
+        eprintln!("{kind} wg {wg}: device {device:.2} rounds, twin {cpu:.2}");
+        assert!(
+            (cpu - device).abs() <= 0.1 * device + 1.0,
+            "{kind} wg {wg}: twin {cpu:.2} rounds per realization, device {device:.2}"
+        );
+    }
+}
+
+/// The validation hook really sees the layer: under `WGPU_VALIDATION=1`
+/// (CI's validation pass) a deliberately invalid raw Vulkan call — a buffer
+/// of size 0, VUID-VkBufferCreateInfo-size-00912 — must be reported as an
+/// error. Without the layer requested there is nothing to prove: skipped.
+#[test]
+// The one unsafe block of the project: an invalid raw Vulkan call is the
+// only way past wgpu's own validation to the layer's.
+#[allow(unsafe_code)]
+fn validation_errors_are_caught() {
+    use common::gpu::validation;
+    if !validation::requested() {
+        eprintln!("skipping: WGPU_VALIDATION not set");
+        return;
+    }
+    validation::install();
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        force_fallback_adapter: false,
+        ..Default::default()
+    }))
+    .expect("an adapter (lavapipe in CI)");
+    let (device, _queue) =
+        pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor::default()))
+            .expect("a device");
+    let errors = validation::expecting_errors(|| {
+        // SAFETY: a raw Vulkan call on the live device; the buffer (if the
+        // driver creates one despite the invalid size) is destroyed at once.
+        unsafe {
+            let hal = device
+                .as_hal::<wgpu::hal::api::Vulkan>()
+                .expect("the Vulkan backend");
+            let raw = hal.raw_device();
+            let info = ash::vk::BufferCreateInfo::default()
+                .size(0)
+                .usage(ash::vk::BufferUsageFlags::STORAGE_BUFFER);
+            if let Ok(b) = raw.create_buffer(&info, None) {
+                raw.destroy_buffer(b, None);
+            }
+        }
+    });
+    assert!(
+        errors >= 1,
+        "the validation layer reported no error for a zero-sized buffer: \
+         is it installed (vulkan-validationlayers) and loaded?"
+    );
+}

@@ -585,6 +585,7 @@ mod tests {
             bonds_cap: 1024,
             stride: 0,
             acc_slots_wanted: acc_slots,
+            workgroup_size: 256,
             nodes_cap: 256,
             act_cap: 16,
             workgroup_bytes: 0,

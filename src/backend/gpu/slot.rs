@@ -269,6 +269,7 @@ mod tests {
             bonds_cap: 300,
             stride: if in_workgroup { 0 } else { 108 },
             acc_slots_wanted: 3,
+            workgroup_size: 256,
             nodes_cap: 256,
             act_cap: 16,
             workgroup_bytes: 0,
