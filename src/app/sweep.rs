@@ -379,6 +379,35 @@ fn extrapolate(rows: &[SweepRow]) -> Vec<DeltaExtrapolation> {
         .collect()
 }
 
+/// What `sweep.json` holds for the sweep `spec` of `base` with these rows:
+/// `param`, `friction_ratio`, `rows` and, for a `noise.delta` sweep,
+/// `extrapolation_to_zero_delta` (what the Python package returns for a
+/// sweep run in memory).
+pub fn sweep_json(
+    base: &Scenario,
+    spec: &SweepSpec,
+    rows: &[SweepRow],
+) -> Result<serde_json::Value> {
+    json_of(spec, crate::refraction::friction_ratio(base), rows)
+}
+
+fn json_of(
+    spec: &SweepSpec,
+    friction_ratio: Option<f64>,
+    rows: &[SweepRow],
+) -> Result<serde_json::Value> {
+    let mut json = serde_json::json!({
+        "param": spec.param,
+        "friction_ratio": friction_ratio,
+        "rows": rows,
+    });
+    if spec.param == "noise.delta" {
+        json["extrapolation_to_zero_delta"] = serde_json::to_value(extrapolate(rows))
+            .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;
+    }
+    Ok(json)
+}
+
 fn opt(v: Option<f64>) -> String {
     v.map(|x| x.to_string()).unwrap_or_default()
 }
@@ -430,15 +459,7 @@ fn write_sweep(
         }
         let p = tmp.join("sweep.csv");
         std::fs::write(&p, csv).map_err(|e| Error::io(&p, e))?;
-        let mut json = serde_json::json!({
-            "param": spec.param,
-            "friction_ratio": friction_ratio,
-            "rows": rows,
-        });
-        if spec.param == "noise.delta" {
-            json["extrapolation_to_zero_delta"] = serde_json::to_value(extrapolate(rows))
-                .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;
-        }
+        let json = json_of(spec, friction_ratio, rows)?;
         let p = tmp.join("sweep.json");
         let text = serde_json::to_string_pretty(&json)
             .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;

@@ -1,0 +1,127 @@
+"""Progress reporters: what ``progress=True`` shows while a run computes.
+
+``shearzone._core`` calls, from the calling thread (with the GIL held),
+``update(done, total, stage)``, ``notice(level, message)`` and finally
+``close()``. With tqdm installed the bar is tqdm's (its notebook widget in
+Jupyter); without it, plain lines on stderr at most every few seconds.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+
+__all__ = ["make_reporter", "LineReporter", "QuietReporter"]
+
+
+class QuietReporter:
+    """Shows nothing; warnings still go through :mod:`warnings`."""
+
+    def update(self, done: int, total: int, stage: str | None) -> None:
+        pass
+
+    def notice(self, level: str, message: str) -> None:
+        if level == "warning":
+            warnings.warn(message, RuntimeWarning, stacklevel=3)
+
+    def close(self) -> None:
+        pass
+
+
+class LineReporter(QuietReporter):
+    """``progress: done/total realizations (%), rate/s, elapsed`` lines on
+    stderr, at most every ``every`` seconds and once at the end."""
+
+    def __init__(self, every: float = 2.0, stream=None) -> None:
+        self.every = every
+        self.stream = stream if stream is not None else sys.stderr
+        self.start = time.monotonic()
+        self.last = 0.0
+        self.state: tuple[int, int, str | None] | None = None
+
+    def _line(self) -> None:
+        if self.state is None:
+            return
+        done, total, stage = self.state
+        secs = max(time.monotonic() - self.start, 1e-9)
+        pct = 100.0 * done / total if total else 0.0
+        where = f"{stage}: " if stage else ""
+        print(
+            f"progress: {where}{done}/{total} realizations ({pct:.0f} %), "
+            f"{done / secs:.0f}/s, {secs:.1f} s",
+            file=self.stream,
+            flush=True,
+        )
+
+    def update(self, done: int, total: int, stage: str | None) -> None:
+        self.state = (done, total, stage)
+        now = time.monotonic()
+        if now - self.last >= self.every:
+            self.last = now
+            self._line()
+
+    def notice(self, level: str, message: str) -> None:
+        if level == "warning":
+            super().notice(level, message)
+        else:
+            print(message, file=self.stream, flush=True)
+
+    def close(self) -> None:
+        self._line()
+
+
+class TqdmReporter(QuietReporter):
+    """A tqdm bar (``tqdm.auto``: a widget in notebooks)."""
+
+    def __init__(self) -> None:
+        from tqdm.auto import tqdm
+
+        self.tqdm = tqdm
+        self.bar = None
+        self.stage: str | None = None
+
+    def update(self, done: int, total: int, stage: str | None) -> None:
+        if self.bar is None:
+            self.bar = self.tqdm(total=total, unit="real", unit_scale=True, dynamic_ncols=True)
+        if self.bar.total != total:
+            self.bar.total = total
+        if stage != self.stage:
+            self.stage = stage
+            self.bar.set_description(stage or "")
+        self.bar.update(done - self.bar.n)
+
+    def notice(self, level: str, message: str) -> None:
+        if level == "warning":
+            super().notice(level, message)
+        else:
+            self.tqdm.write(message, file=sys.stderr)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def make_reporter(progress):
+    """The reporter for ``progress``: True (tqdm if installed, else lines on
+    stderr), False (quiet), or an object with ``update``, ``notice`` and
+    ``close`` methods."""
+    if progress is True:
+        try:
+            return TqdmReporter()
+        except ImportError:
+            return LineReporter()
+    if progress is False or progress is None:
+        return QuietReporter()
+    for method in ("update", "notice", "close"):
+        if not callable(getattr(progress, method, None)):
+            from ._errors import ScenarioError
+
+            raise ScenarioError(
+                f"invalid argument: `progress` = {progress!r}: True, False, or an object "
+                "with update(done, total, stage), notice(level, message) and close() methods",
+                field="progress",
+                value=repr(progress),
+                allowed="True, False, or a reporter object",
+            )
+    return progress
