@@ -37,12 +37,14 @@ class LineReporter(QuietReporter):
         self.every = every
         self.stream = stream if stream is not None else sys.stderr
         self.start = time.monotonic()
-        self.last = 0.0
+        self.last = self.start
         self.state: tuple[int, int, str | None] | None = None
+        self.printed: tuple[int, int, str | None] | None = None
 
     def _line(self) -> None:
-        if self.state is None:
+        if self.state is None or self.state == self.printed:
             return
+        self.printed = self.state
         done, total, stage = self.state
         secs = max(time.monotonic() - self.start, 1e-9)
         pct = 100.0 * done / total if total else 0.0

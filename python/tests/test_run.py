@@ -88,7 +88,7 @@ def test_gpu_backend_gives_the_same_counts(in_memory, require_gpu):
 
 
 def test_scenario_as_text_path_and_dict_give_the_same_run(tmp_path):
-    import tomllib
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
 
     text = shearzone.preset_text("homogeneous")
     path = tmp_path / "h.toml"
@@ -154,3 +154,16 @@ def test_the_gil_is_released_while_computing():
     assert took > 0.5, "the run is too short to show anything"
     gaps = np.diff(ticks)
     assert len(ticks) > 10 * took and gaps.max() < 0.25, (took, len(ticks), gaps.max())
+
+
+def test_default_progress_without_tqdm_is_a_line_on_stderr(capsys):
+    try:
+        import tqdm  # noqa: F401
+
+        pytest.skip("tqdm is installed: progress=True draws its bar")
+    except ImportError:
+        pass
+    shearzone.run(preset="homogeneous", realizations=50, backend="auto")
+    err = capsys.readouterr().err
+    assert "backend auto: using" in err
+    assert err.count("progress: 50/50 realizations (100 %)") == 1
