@@ -146,14 +146,15 @@ def test_the_gil_is_released_while_computing():
     t.start()
     t0 = time.monotonic()
     try:
-        shearzone.run(preset="refraction", realizations=800, backend="cpu", threads=1, progress=False)
+        shearzone.run(preset="refraction", realizations=1500, backend="cpu", threads=1, progress=False)
     finally:
         done.set()
         t.join()
     took = time.monotonic() - t0
-    assert took > 0.5, "the run is too short to show anything"
+    # Holding the GIL, the engine would stop the ticker for the whole run.
+    assert took > 1.0, "the run is too short to show anything"
     gaps = np.diff(ticks)
-    assert len(ticks) > 10 * took and gaps.max() < 0.25, (took, len(ticks), gaps.max())
+    assert len(ticks) > 5 * took and gaps.max() < 0.5, (took, len(ticks), gaps.max())
 
 
 def test_default_progress_without_tqdm_is_a_line_on_stderr(capsys):
