@@ -423,6 +423,24 @@ fn extrapolate(rows: &[SweepRow]) -> Vec<DeltaExtrapolation> {
         .collect()
 }
 
+/// What `sweep.json` holds for the sweep `spec` with these rows: `param`,
+/// `friction_ratio` (the points' common μ ratio, `null` when they differ;
+/// each row carries its own), `rows` and, for a `noise.delta` sweep,
+/// `extrapolation_to_zero_delta` (what the Python package returns for a
+/// sweep run in memory).
+pub fn sweep_json(spec: &SweepSpec, rows: &[SweepRow]) -> Result<serde_json::Value> {
+    let mut json = serde_json::json!({
+        "param": spec.param,
+        "friction_ratio": common_friction_ratio(rows),
+        "rows": rows,
+    });
+    if spec.param == "noise.delta" {
+        json["extrapolation_to_zero_delta"] = serde_json::to_value(extrapolate(rows))
+            .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;
+    }
+    Ok(json)
+}
+
 fn opt(v: Option<f64>) -> String {
     v.map(|x| x.to_string()).unwrap_or_default()
 }
@@ -510,15 +528,7 @@ fn write_sweep(
         std::fs::write(&p, text + "\n").map_err(|e| Error::io(&p, e))?;
         let p = tmp.join("sweep.csv");
         std::fs::write(&p, sweep_csv(rows)?).map_err(|e| Error::io(&p, e))?;
-        let mut json = serde_json::json!({
-            "param": spec.param,
-            "friction_ratio": common_friction_ratio(rows),
-            "rows": rows,
-        });
-        if spec.param == "noise.delta" {
-            json["extrapolation_to_zero_delta"] = serde_json::to_value(extrapolate(rows))
-                .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;
-        }
+        let json = sweep_json(spec, rows)?;
         let p = tmp.join("sweep.json");
         let text = serde_json::to_string_pretty(&json)
             .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;
