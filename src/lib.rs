@@ -38,6 +38,7 @@ pub mod checkpoint;
 pub mod continuum;
 pub mod ensemble;
 pub mod error;
+pub mod fermat;
 pub mod figure;
 pub mod lattice;
 pub mod medium;
@@ -50,6 +51,12 @@ pub mod refraction;
 pub mod scenario;
 pub mod snell;
 pub mod solver;
+pub mod twin;
 
 pub use error::{Error, Result};
+
+/// The git commit this library was built from (`git rev-parse --short=12
+/// HEAD`), or `unknown` when it was built
+/// outside a git checkout. Set by `build.rs`.
+pub const GIT_COMMIT: &str = env!("SHEARZONE_GIT_COMMIT");
 pub use scenario::Scenario;

@@ -121,6 +121,12 @@ pub struct Cell {
     /// moving slider). A mirrored run gives the mirror image of D exactly.
     #[serde(default)]
     pub mirror: bool,
+    /// Fix the zone's exit at the free surface to y = `exit_cm` (the top node
+    /// nearest to it), as in the original refraction study with both ends
+    /// fixed; `None` (the default) leaves the exit free. The source stays at
+    /// the split. Mirrored with the rest of the scenario.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exit_cm: Option<f64>,
 }
 
 fn default_moving() -> Moving {
@@ -464,7 +470,7 @@ impl Serialize for Scenario {
 }
 
 /// The built-in presets: (name, one-line description, TOML text).
-pub const PRESETS: [(&str, &str, &str); 3] = [
+pub const PRESETS: [(&str, &str, &str); 4] = [
     (
         "refraction",
         "the paper's refraction cell: phi = 74 deg, corundum below, glass above, gravity",
@@ -479,6 +485,11 @@ pub const PRESETS: [(&str, &str, &str); 3] = [
         "homogeneous",
         "glass only, gravity: a vertical zone centred on the split",
         include_str!("../presets/homogeneous.toml"),
+    ),
+    (
+        "fermat",
+        "both ends fixed: the refraction cell without gravity, exit fixed at y = 1.6 cm",
+        include_str!("../presets/fermat.toml"),
     ),
 ];
 
@@ -605,6 +616,11 @@ impl Scenario {
     /// Split position after mirroring (cm).
     pub fn split_y(&self) -> f64 {
         self.mirror_sign() * self.cell.split_cm
+    }
+
+    /// The fixed exit after mirroring (cm), when `cell.exit_cm` is set.
+    pub fn exit_y(&self) -> Option<f64> {
+        self.cell.exit_cm.map(|e| self.mirror_sign() * e)
     }
 
     /// The slider that moves after mirroring.
@@ -756,6 +772,15 @@ fn apply_override(value: &mut toml::Value, assignment: &str) -> Result<()> {
         cur = match cur {
             toml::Value::Table(t) => {
                 if last {
+                    // A material is given by exactly one of friction and
+                    // repose_deg: setting one replaces the other.
+                    if let ["materials", _, field] = parts.as_slice() {
+                        match *field {
+                            "friction" => t.remove("repose_deg"),
+                            "repose_deg" => t.remove("friction"),
+                            _ => None,
+                        };
+                    }
                     t.insert((*part).to_owned(), parsed);
                     return Ok(());
                 }
@@ -790,6 +815,95 @@ fn apply_override(value: &mut toml::Value, assignment: &str) -> Result<()> {
     }
     Ok(())
 }
+
+/// Likely unit slips in a (valid) scenario: values that are allowed but
+/// far outside what a granular shear cell uses, each as a sentence that names
+/// the field, the value and the probable intent. Pure: the caller decides
+/// how to show them (the program prints them as warnings).
+///
+/// ```
+/// use shearzone::Scenario;
+///
+/// let sc = Scenario::preset("refraction", &["materials.glass.friction=26.5".into()])?;
+/// let w = shearzone::scenario::unit_warnings(&sc);
+/// assert!(w[0].contains("materials.glass.friction = 26.5"));
+/// let paper = Scenario::preset("refraction", &[])?;
+/// assert!(shearzone::scenario::unit_warnings(&paper).is_empty());
+/// # Ok::<(), shearzone::Error>(())
+/// ```
+pub fn unit_warnings(spec: &ScenarioSpec) -> Vec<String> {
+    let mut out = Vec::new();
+    for (name, m) in &spec.materials {
+        if let Some(mu) = m.friction
+            && mu > UNIT_SLIP_FRICTION
+        {
+            out.push(format!(
+                "materials.{name}.friction = {mu}: a friction coefficient above {UNIT_SLIP_FRICTION} is unusual for a granular material (μ = tan θr is about 0.3 to 1); if {mu} is an angle of repose in degrees, write repose_deg = {mu}"
+            ));
+        }
+        if let Some(theta) = m.repose_deg
+            && theta < UNIT_SLIP_DEGREES
+        {
+            out.push(format!(
+                "materials.{name}.repose_deg = {theta}: an angle of repose below {UNIT_SLIP_DEGREES}° is unusual; if {theta} is a friction coefficient, write friction = {theta} (= {:.1}°)",
+                theta.atan().to_degrees()
+            ));
+        }
+    }
+    let h = spec.cell.height_cm;
+    for (i, r) in spec.layout.regions.iter().enumerate() {
+        match *r {
+            Region::HalfPlane { phi_deg, .. } if phi_deg < UNIT_SLIP_DEGREES => {
+                out.push(format!(
+                    "layout.regions[{i}].phi_deg = {phi_deg}: an interface inclined less than {UNIT_SLIP_DEGREES}° is almost horizontal; if {phi_deg} is in radians, write phi_deg = {:.2}",
+                    phi_deg.to_degrees()
+                ));
+            }
+            Region::Layer {
+                z_min_cm, z_max_cm, ..
+            } if z_max_cm > h || z_min_cm < 0.0 => {
+                out.push(format!(
+                    "layout.regions[{i}]: the layer [{z_min_cm}, {z_max_cm}] cm reaches past the cell [0, {h}] cm (cell.height_cm) and is cut at its edge; check its units"
+                ));
+            }
+            _ => {}
+        }
+    }
+    let (w, h) = (spec.cell.width_cm, spec.cell.height_cm);
+    for (field, v, other_field, other) in [
+        ("cell.width_cm", w, "cell.height_cm", h),
+        ("cell.height_cm", h, "cell.width_cm", w),
+    ] {
+        if v > UNIT_SLIP_LENGTH_CM {
+            out.push(format!(
+                "{field} = {v}: a cell larger than {UNIT_SLIP_LENGTH_CM} cm; lengths are in \
+                 centimetres (if {v} is in mm, write {})",
+                v / 10.0
+            ));
+        } else if v > UNIT_SLIP_ASPECT * other {
+            // One side in mm and the other in cm (W = 42 beside H = 4.5).
+            out.push(format!(
+                "{field} = {v} is {:.1} times {other_field} = {other}; lengths are in \
+                 centimetres (if {v} is in mm, write {})",
+                v / other,
+                v / 10.0
+            ));
+        }
+    }
+    out
+}
+
+/// [`unit_warnings`]: a cell side more than this many times the other is
+/// likely in other units.
+pub const UNIT_SLIP_ASPECT: f64 = 5.0;
+
+/// [`unit_warnings`]: a friction coefficient above this is likely an angle.
+pub const UNIT_SLIP_FRICTION: f64 = 2.0;
+/// [`unit_warnings`]: an angle (repose, inclination) below this many degrees
+/// is likely a friction coefficient or radians.
+pub const UNIT_SLIP_DEGREES: f64 = 2.0;
+/// [`unit_warnings`]: a cell side above this (cm) is likely in millimetres.
+pub const UNIT_SLIP_LENGTH_CM: f64 = 100.0;
 
 fn check_finite(field: &str, v: f64) -> Result<()> {
     if v.is_finite() {
@@ -931,6 +1045,19 @@ fn validate_lattice(lat: &LatticeSpec, cell: &Cell) -> Result<()> {
                 w / 2.0 - a
             ),
         ));
+    }
+    if let Some(e) = cell.exit_cm {
+        check_finite("cell.exit_cm", e)?;
+        if e.abs() > w / 2.0 - a {
+            return Err(Error::scenario(
+                "cell.exit_cm",
+                e,
+                format!(
+                    "an exit inside the cell, at least one lattice spacing from the walls: |exit| <= {:.4} cm",
+                    w / 2.0 - a
+                ),
+            ));
+        }
     }
     Ok(())
 }
@@ -1233,6 +1360,104 @@ mod tests {
         assert_eq!(s.lattice.kind, LatticeKind::Square8);
         assert!(
             matches!(s.layout.regions[0], Region::HalfPlane { phi_deg, .. } if phi_deg == 60.0)
+        );
+    }
+
+    #[test]
+    fn a_fixed_exit_must_lie_inside_the_cell() {
+        let ok = Scenario::preset("fermat", &[]).unwrap();
+        assert_eq!(ok.cell.exit_cm, Some(1.6));
+        assert_eq!(ok.exit_y(), Some(1.6));
+        let m = Scenario::preset("fermat", &["cell.mirror=true".into()]).unwrap();
+        assert_eq!(m.exit_y(), Some(-1.6));
+        for bad in ["cell.exit_cm=2.1", "cell.exit_cm=-3", "cell.exit_cm=nan"] {
+            let e = Scenario::preset("fermat", &[bad.into()]).unwrap_err();
+            assert!(e.to_string().contains("cell.exit_cm"), "{bad}: {e}");
+        }
+        // The key round-trips through scenario.toml, and is absent when unset.
+        assert!(ok.to_toml().contains("exit_cm = 1.6"));
+        let free = Scenario::preset("refraction", &[]).unwrap();
+        assert!(!free.to_toml().contains("exit_cm"));
+    }
+
+    #[test]
+    fn setting_friction_replaces_repose_and_the_other_way_round() {
+        let s = Scenario::preset("refraction", &["materials.glass.friction=0.55".into()]).unwrap();
+        let glass = &s.materials["glass"];
+        assert_eq!((glass.friction, glass.repose_deg), (Some(0.55), None));
+        let glass_id = s.resolved().iter().position(|m| m.name == "glass").unwrap();
+        assert_eq!(s.resolved()[glass_id].friction, 0.55);
+        let back = s
+            .with_overrides(&["materials.glass.repose_deg=30".into()])
+            .unwrap();
+        let glass = &back.materials["glass"];
+        assert_eq!((glass.friction, glass.repose_deg), (None, Some(30.0)));
+        assert!((back.resolved()[glass_id].friction - 30f64.to_radians().tan()).abs() < 1e-15);
+        // Other keys of a material are untouched, and a table written with
+        // both is still refused.
+        let text = preset_text("refraction")
+            .unwrap()
+            .replace("[materials.glass]", "[materials.glass]\nfriction = 0.4");
+        let e = Scenario::from_toml(&text, None, &[]).unwrap_err();
+        assert!(e.to_string().contains("exactly one of"), "{e}");
+    }
+
+    #[test]
+    fn unit_slips_are_warned_about_one_by_one() {
+        let base = Scenario::preset("refraction", &[]).unwrap();
+        assert!(unit_warnings(&base).is_empty());
+        let one = |set: &str, expect: &[&str]| {
+            let sc = base.with_overrides(&[set.into()]).unwrap();
+            let w = unit_warnings(&sc);
+            assert_eq!(w.len(), 1, "{set}: {w:?}");
+            for e in expect {
+                assert!(w[0].contains(e), "{set}: {:?} lacks {e:?}", w[0]);
+            }
+        };
+        one(
+            "materials.glass.friction=26.5",
+            &["materials.glass.friction = 26.5", "repose_deg = 26.5"],
+        );
+        one(
+            "materials.glass.repose_deg=0.38",
+            &["repose_deg = 0.38", "friction = 0.38", "20.8°"],
+        );
+        one(
+            "layout.regions.0.phi_deg=1.4",
+            &["phi_deg = 1.4", "radians", "80.21"],
+        );
+        one("cell.width_cm=150", &["cell.width_cm = 150", "write 15)"]);
+        one(
+            "cell.width_cm=42",
+            &[
+                "cell.width_cm = 42 is 9.3 times cell.height_cm = 4.5",
+                "write 4.2)",
+            ],
+        );
+        // At the thresholds nothing is said.
+        for ok in [
+            "materials.glass.friction=2",
+            "materials.glass.repose_deg=2",
+            "layout.regions.0.phi_deg=2",
+            "cell.width_cm=22.5",
+        ] {
+            let sc = base.with_overrides(&[ok.into()]).unwrap();
+            assert!(unit_warnings(&sc).is_empty(), "{ok}");
+        }
+        let layered = base
+            .derive(|s| {
+                s.layout.regions.push(Region::Layer {
+                    material: "glass".into(),
+                    z_min_cm: 1.0,
+                    z_max_cm: s.cell.height_cm + 5.0,
+                })
+            })
+            .unwrap();
+        let w = unit_warnings(&layered);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].contains("layout.regions[1]") && w[0].contains("reaches past"),
+            "{w:?}"
         );
     }
 

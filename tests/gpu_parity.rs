@@ -441,3 +441,258 @@ fn device_generated_weights_match_the_cpu() {
         );
     }
 }
+
+#[test]
+fn a_fixed_exit_matches_the_cpu() {
+    // One sink (cell.exit_cm): every realization must end there, on both
+    // backends, with the same crossing counts.
+    let Some(mut gpu) = backend(MemoryVariant::Workgroup, Some(7)) else {
+        return;
+    };
+    let mut o = small("isotropic", "uniform");
+    o.push("cell.exit_cm=0.3".into());
+    let s = Setup::new(&o.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(s.lattice.sinks.len(), 1);
+    let n = s.sc.ensemble.realizations;
+    let cpu = cpu_result(&s, 0..n);
+    let got = gpu_result(&mut gpu, &s, 0..n);
+    assert_eq!(cpu.realizations, n);
+    let exits = cpu.exits.as_ref().unwrap();
+    assert!(
+        exits.iter().all(|&y| (f64::from(y) - 0.3).abs() < 0.026),
+        "{exits:?}"
+    );
+    assert_same(&cpu, &got, "fixed exit");
+}
+
+/// Isotropic draws redrawn every 7 realizations, N = 45 (not a multiple of
+/// 7), 3 batches: many lattice draws and batches per chunk.
+fn mixed() -> shearzone::Scenario {
+    let mut o = small("isotropic", "hydrostatic");
+    o.extend([
+        "ensemble.realizations=45".into(),
+        "ensemble.batches=3".into(),
+        "lattice.redraw_every=7".into(),
+    ]);
+    shearzone::Scenario::preset("refraction", &o).unwrap()
+}
+
+/// The work list of realizations `range` of `sc`: one item per draw.
+fn work_list<'a>(
+    sc: &shearzone::Scenario,
+    preps: &'a [shearzone::app::Prepared],
+    medium: &'a shearzone::medium::Medium,
+    range: Range<u64>,
+) -> Vec<shearzone::backend::Work<'a>> {
+    let per = sc.redraw_every();
+    preps
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            let i = i as u64;
+            let r = range.start.max(i * per)..range.end.min((i + 1) * per);
+            (r.start < r.end).then_some(shearzone::backend::Work {
+                job: shearzone::backend::Job {
+                    lattice: &p.lattice,
+                    crossings: &p.crossings,
+                    medium,
+                },
+                range: r,
+            })
+        })
+        .collect()
+}
+
+/// One GPU call with a work list of many draws: chunks mix lattices and
+/// batches, in both memory variants, with host and device weights, and a
+/// split of the range into two calls; every integer equals the CPU's.
+#[test]
+fn mixed_lattice_chunks_match_the_cpu() {
+    let sc = mixed();
+    let grid = shearzone::raster::Grid::new(&sc);
+    let medium = shearzone::medium::Medium::new(&sc);
+    let n = sc.ensemble.realizations;
+    let preps: Vec<_> = (0..n.div_ceil(7))
+        .map(|i| shearzone::app::prepare(&sc, &grid, i))
+        .collect();
+    assert_ne!(preps[0].lattice.pos, preps[1].lattice.pos);
+    let cpu = {
+        let acc = shearzone::ensemble::Accumulator::new(&sc, grid);
+        CpuBackend::new(2)
+            .unwrap()
+            .run_many(&work_list(&sc, &preps, &medium, 0..n), &acc, &|_| {})
+            .unwrap();
+        acc.finish()
+    };
+    assert_nontrivial(&cpu, n);
+    for memory in [MemoryVariant::Workgroup, MemoryVariant::Storage] {
+        for device_weights in [false, true] {
+            // 16 per chunk: a chunk spans three or four draws.
+            let Some(mut gpu) = backend_with(&GpuOptions {
+                device_weights,
+                ..options(memory, Some(16))
+            }) else {
+                return;
+            };
+            let what = format!("mixed/{memory:?}/device weights {device_weights}");
+            let whole = 0..n;
+            let splits: [&[Range<u64>]; 2] = [std::slice::from_ref(&whole), &[0..20, 20..n]];
+            for split in splits {
+                let acc = shearzone::ensemble::Accumulator::new(&sc, grid);
+                let done = std::sync::atomic::AtomicU64::new(0);
+                for r in split {
+                    gpu.run_many(&work_list(&sc, &preps, &medium, r.clone()), &acc, &|k| {
+                        done.fetch_add(k, std::sync::atomic::Ordering::Relaxed);
+                    })
+                    .unwrap_or_else(|e| panic!("{what}: {e}"));
+                }
+                assert_eq!(done.into_inner(), n, "{what}: progress");
+                assert_same(&cpu, &acc.finish(), &format!("{what}/{split:?}"));
+            }
+            let t = gpu.timings();
+            assert!(t.max_chunk_graphs >= 3, "{what}: {t:?}");
+            assert_eq!(t.max_chunk_realizations, 16, "{what}: {t:?}");
+            assert!(t.graphs_packed > t.chunks, "{what}: {t:?}");
+        }
+    }
+}
+
+/// Through the run driver: pieces span draws built ahead, the GPU packs
+/// them, and the whole ensemble equals the CPU's.
+#[test]
+fn a_run_of_many_draws_matches_the_cpu() {
+    let sc = mixed().derive(|s| s.ensemble.realizations = 61).unwrap();
+    let Some(mut gpu) = backend(MemoryVariant::Auto, None) else {
+        return;
+    };
+    let obs = shearzone::observer::Silent;
+    let (g, gs) = shearzone::app::run_ensemble(&sc, &mut gpu, &obs).unwrap();
+    let mut cpu = CpuBackend::new(2).unwrap();
+    let (c, cs) = shearzone::app::run_ensemble(&sc, &mut cpu, &obs).unwrap();
+    assert_same(&c, &g, "run_ensemble");
+    assert_eq!((gs.lattices_drawn, cs.lattices_drawn), (9, 9));
+    let t = gpu.timings();
+    assert_eq!(t.realizations, 61);
+    assert!(t.max_chunk_graphs >= 2, "pieces span draws: {t:?}");
+}
+
+/// The workgroup size (a tuning knob of the device check) changes only how
+/// the work is spread over invocations, never the integers.
+#[test]
+fn workgroup_sizes_do_not_change_results() {
+    let s = Setup::new(
+        &small("isotropic", "hydrostatic")
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    let cpu = cpu_result(&s, 0..24);
+    assert_nontrivial(&cpu, 24);
+    for (wg, memory) in [
+        (32, MemoryVariant::Workgroup),
+        (64, MemoryVariant::Storage),
+        (128, MemoryVariant::Workgroup),
+    ] {
+        let Some(mut gpu) = backend_with(&GpuOptions {
+            workgroup_size: wg,
+            ..options(memory, Some(9))
+        }) else {
+            return;
+        };
+        let got = gpu_result(&mut gpu, &s, 0..24);
+        assert_eq!(gpu.plan().unwrap().workgroup_size, wg);
+        assert_same(&cpu, &got, &format!("workgroup size {wg}, {memory:?}"));
+    }
+}
+
+/// The CPU twin mirrors the kernel's round structure, not only its result:
+/// its mean rounds per realization (one legal interleaving of the atomics)
+/// agree with the rounds the device reports (another interleaving) to
+/// within a few percent, for both workgroup sizes and both lattice kinds.
+#[test]
+fn the_twin_counts_the_kernels_rounds() {
+    use shearzone::twin::{self, TwinOptions};
+    for (kind, wg) in [("isotropic", 256), ("square8", 64)] {
+        let s = Setup::new(
+            &small(kind, "hydrostatic")
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
+        let Some(mut gpu) = backend_with(&GpuOptions {
+            workgroup_size: wg,
+            ..options(MemoryVariant::Auto, Some(8))
+        }) else {
+            return;
+        };
+        gpu.reset_timings();
+        let _ = gpu_result(&mut gpu, &s, 0..24);
+        let t = gpu.timings();
+        let device = t.rounds as f64 / t.realizations as f64;
+        let opts = TwinOptions {
+            workgroup_size: wg,
+            ..TwinOptions::kernel(&s.lattice, shearzone::backend::gpu::DEFAULT_DELTA_FACTOR)
+        };
+        assert_eq!(opts.delta, gpu.plan().unwrap().delta, "same Δ as the plan");
+        let mut w = vec![0f32; s.lattice.bonds.len()];
+        let mut rounds = 0;
+        for k in 0..24 {
+            s.medium.fill_weights(k, &s.lattice.base_cost, &mut w);
+            rounds += twin::solve(&s.lattice, &w, &opts).counters.rounds;
+        }
+        let cpu = rounds as f64 / 24.0;
+        eprintln!("{kind} wg {wg}: device {device:.2} rounds, twin {cpu:.2}");
+        assert!(
+            (cpu - device).abs() <= 0.1 * device + 1.0,
+            "{kind} wg {wg}: twin {cpu:.2} rounds per realization, device {device:.2}"
+        );
+    }
+}
+
+/// The validation hook really sees the layer: under `WGPU_VALIDATION=1`
+/// (CI's validation pass) a deliberately invalid raw Vulkan call — a buffer
+/// of size 0, VUID-VkBufferCreateInfo-size-00912 — must be reported as an
+/// error. Without the layer requested there is nothing to prove: skipped.
+#[test]
+// The one unsafe block of the project: an invalid raw Vulkan call is the
+// only way past wgpu's own validation to the layer's.
+#[allow(unsafe_code)]
+fn validation_errors_are_caught() {
+    use common::gpu::validation;
+    if !validation::requested() {
+        eprintln!("skipping: WGPU_VALIDATION not set");
+        return;
+    }
+    validation::install();
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        force_fallback_adapter: false,
+        ..Default::default()
+    }))
+    .expect("an adapter (lavapipe in CI)");
+    let (device, _queue) =
+        pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor::default()))
+            .expect("a device");
+    let errors = validation::expecting_errors(|| {
+        // SAFETY: a raw Vulkan call on the live device; the buffer (if the
+        // driver creates one despite the invalid size) is destroyed at once.
+        unsafe {
+            let hal = device
+                .as_hal::<wgpu::hal::api::Vulkan>()
+                .expect("the Vulkan backend");
+            let raw = hal.raw_device();
+            let info = ash::vk::BufferCreateInfo::default()
+                .size(0)
+                .usage(ash::vk::BufferUsageFlags::STORAGE_BUFFER);
+            if let Ok(b) = raw.create_buffer(&info, None) {
+                raw.destroy_buffer(b, None);
+            }
+        }
+    });
+    assert!(
+        errors >= 1,
+        "the validation layer reported no error for a zero-sized buffer: \
+         is it installed (vulkan-validationlayers) and loaded?"
+    );
+}

@@ -189,6 +189,7 @@ fn a_sweep_sharded_by_point_merges_to_the_single_sweep() {
         gravity: Gravity::Both,
         auto_geometry: true,
         figure_format: Default::default(),
+        keep_points: false,
     };
     let mut cpu = CpuBackend::new(1).unwrap();
     let full = tmp.path().join("full");

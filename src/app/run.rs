@@ -267,6 +267,7 @@ fn execute(
     opts: &RunOptions,
     obs: &dyn Observer,
 ) -> Result<(Measured, Summary)> {
+    super::announce(sc, obs);
     let every = opts.checkpoint_every;
     let ckpt = checkpoint_of(&claim);
     let (acc, start) = from.unwrap_or_else(|| (Accumulator::new(sc, Grid::new(sc)), part.start));

@@ -51,6 +51,7 @@ pub(crate) struct PipelineKey {
     nodes_cap: u32,
     act_cap: u32,
     delta_bits: u32,
+    workgroup_size: u32,
 }
 
 impl PipelineKey {
@@ -62,6 +63,7 @@ impl PipelineKey {
             nodes_cap: plan.nodes_cap,
             act_cap: plan.act_cap,
             delta_bits: plan.delta.to_bits(),
+            workgroup_size: plan.workgroup_size,
         }
     }
 }
@@ -83,9 +85,9 @@ fn layout_index(in_workgroup: bool, device_weights: bool) -> usize {
     2 * usize::from(!in_workgroup) + usize::from(device_weights)
 }
 
-/// Bindings: 0 params (uniform), 1 graph, 2 weights (written by the kernel
-/// with device weights), 3 results, 4 differences, 5 scratch (storage
-/// variant only).
+/// Bindings: 0 params (uniform), 1 packed graphs, 2 weights (written by
+/// the kernel with device weights), 3 results, 4 differences, 5 scratch
+/// (storage variant only), 6 the job table.
 fn bind_group_layout(
     device: &wgpu::Device,
     with_scratch: bool,
@@ -110,6 +112,7 @@ fn bind_group_layout(
     if with_scratch {
         entries.push(storage_entry(5, false));
     }
+    entries.push(storage_entry(6, true));
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("shearzone solve"),
         entries: &entries,
@@ -162,7 +165,7 @@ impl Pipelines {
         }
         let source = shader_source(key.in_workgroup, key.device_weights);
         let mut constants: Vec<(&str, f64)> = vec![
-            ("WG_SIZE", f64::from(WORKGROUP_SIZE)),
+            ("WG_SIZE", f64::from(key.workgroup_size)),
             ("DELTA", f64::from(f32::from_bits(key.delta_bits))),
         ];
         if key.in_workgroup {
