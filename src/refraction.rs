@@ -113,22 +113,33 @@ pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
 /// region; the Snell fit also needs that region. A sentence for the user.
 pub fn unavailable(sc: &Scenario) -> Option<String> {
     let regions = &sc.layout.regions;
-    let layers = regions
-        .iter()
-        .filter(|r| matches!(r, Region::Layer { .. }))
-        .count();
-    if regions.len() > 1 || layers > 0 {
+    let count = |pred: fn(&Region) -> bool| regions.iter().filter(|r| pred(r)).count();
+    let layers = count(|r| matches!(r, Region::Layer { .. }));
+    let polygons = count(|r| matches!(r, Region::Polygon { .. }));
+    if regions.len() > 1 || layers + polygons > 0 {
+        let kinds: Vec<String> = [(layers, "horizontal layer(s)"), (polygons, "polygon(s)")]
+            .iter()
+            .filter(|(n, _)| *n > 0)
+            .map(|(n, what)| format!("{n} of them {what}"))
+            .collect();
+        let polygon_note = if polygons > 0 {
+            " (a polygon's interface is curved or broken: the solver knows straight \
+             half-plane interfaces only)"
+        } else {
+            ""
+        };
         return Some(format!(
             "no noise-free solution and no Snell fit for scenario `{}`: they need a base \
-             material and at most one half-plane region, and its layout has {} region(s){}; \
+             material and at most one half-plane region, and its layout has {} region(s){}{}; \
              summary.json has `null` for them",
             sc.name,
             regions.len(),
-            if layers > 0 {
-                format!(", {layers} of them horizontal layer(s)")
-            } else {
+            if kinds.is_empty() {
                 String::new()
-            }
+            } else {
+                format!(", {}", kinds.join(", "))
+            },
+            polygon_note
         ));
     }
     let cell = continuum_cell(sc)?;

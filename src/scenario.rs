@@ -196,7 +196,21 @@ pub enum Region {
         /// Top of the layer (cm).
         z_max_cm: f64,
     },
+    /// A simple polygon, vertices (y, z) in cm in order (either orientation,
+    /// closed implicitly), clipped to the cell: vertices may lie outside it,
+    /// but some of its area must lie inside. A point on an edge follows the
+    /// half-open rule of [`crate::polygon`] (inside iff the polygon lies on
+    /// its +y side, on a horizontal edge its +z side).
+    Polygon {
+        /// Material name.
+        material: String,
+        /// Vertices [y, z] (cm), at least 3, at most [`MAX_POLYGON_VERTICES`].
+        vertices_cm: Vec<[f64; 2]>,
+    },
 }
+
+/// Most vertices a polygon region may have (the simplicity check is O(n²)).
+pub const MAX_POLYGON_VERTICES: usize = 4096;
 
 fn default_side() -> Side {
     Side::Above
@@ -205,7 +219,9 @@ fn default_side() -> Side {
 impl Region {
     fn material(&self) -> &str {
         match self {
-            Region::HalfPlane { material, .. } | Region::Layer { material, .. } => material,
+            Region::HalfPlane { material, .. }
+            | Region::Layer { material, .. }
+            | Region::Polygon { material, .. } => material,
         }
     }
 }
@@ -470,7 +486,7 @@ impl Serialize for Scenario {
 }
 
 /// The built-in presets: (name, one-line description, TOML text).
-pub const PRESETS: [(&str, &str, &str); 4] = [
+pub const PRESETS: [(&str, &str, &str); 5] = [
     (
         "refraction",
         "the paper's refraction cell: phi = 74 deg, corundum below, glass above, gravity",
@@ -490,6 +506,11 @@ pub const PRESETS: [(&str, &str, &str); 4] = [
         "fermat",
         "both ends fixed: the refraction cell without gravity, exit fixed at y = 1.6 cm",
         include_str!("../presets/fermat.toml"),
+    ),
+    (
+        "lens",
+        "a granular lens: corundum ellipse around the split, glass above, no gravity; exits over 4 cm cost the same",
+        include_str!("../presets/lens.toml"),
     ),
 ];
 
@@ -638,8 +659,8 @@ impl Scenario {
         let h = self.cell.height_cm;
         let mut id = self.base_id;
         for (region, &rid) in self.layout.regions.iter().zip(&self.region_ids) {
-            let inside = match *region {
-                Region::HalfPlane {
+            let inside = match region {
+                &Region::HalfPlane {
                     phi_deg,
                     surface_y_cm,
                     side,
@@ -651,9 +672,12 @@ impl Scenario {
                         Side::Below => g < 0.0,
                     }
                 }
-                Region::Layer {
+                &Region::Layer {
                     z_min_cm, z_max_cm, ..
                 } => z >= z_min_cm && z < z_max_cm,
+                Region::Polygon { vertices_cm, .. } => {
+                    crate::polygon::contains(vertices_cm, [y, z])
+                }
             };
             if inside {
                 id = rid;
@@ -683,8 +707,8 @@ impl Scenario {
         let s = self.mirror_sign();
         let mut out = Vec::new();
         for region in &self.layout.regions {
-            match *region {
-                Region::HalfPlane {
+            match region {
+                &Region::HalfPlane {
                     phi_deg,
                     surface_y_cm,
                     ..
@@ -693,13 +717,35 @@ impl Scenario {
                         out.push([(s * a.0, a.1), (s * b.0, b.1)]);
                     }
                 }
-                Region::Layer {
+                &Region::Layer {
                     z_min_cm, z_max_cm, ..
                 } => {
                     for z in [z_min_cm, z_max_cm] {
                         if z > 0.0 && z < h {
                             out.push([(-w / 2.0, z), (w / 2.0, z)]);
                         }
+                    }
+                }
+                Region::Polygon { vertices_cm, .. } => {
+                    // Each edge's part inside the cell, less any part lying
+                    // along the cell's boundary (no interface there).
+                    let n = vertices_cm.len();
+                    for i in 0..n {
+                        let (a, b) = (vertices_cm[i], vertices_cm[(i + 1) % n]);
+                        let Some([p, q]) =
+                            crate::polygon::clip_segment(a, b, -w / 2.0, w / 2.0, 0.0, h)
+                        else {
+                            continue;
+                        };
+                        let on_wall = |k: usize, v: f64| p[k] == v && q[k] == v;
+                        if on_wall(0, -w / 2.0)
+                            || on_wall(0, w / 2.0)
+                            || on_wall(1, 0.0)
+                            || on_wall(1, h)
+                        {
+                            continue;
+                        }
+                        out.push([(s * p[0], p[1]), (s * q[0], q[1])]);
                     }
                 }
             }
@@ -1148,8 +1194,8 @@ fn validate_layout(
     for (i, region) in layout.regions.iter().enumerate() {
         let field = |f: &str| format!("layout.regions[{i}].{f}");
         region_ids.push(lookup(field("material"), region.material())?);
-        match *region {
-            Region::HalfPlane {
+        match region {
+            &Region::HalfPlane {
                 phi_deg,
                 surface_y_cm,
                 ..
@@ -1179,7 +1225,7 @@ fn validate_layout(
                     ));
                 }
             }
-            Region::Layer {
+            &Region::Layer {
                 z_min_cm, z_max_cm, ..
             } => {
                 check_finite(&field("z_min_cm"), z_min_cm)?;
@@ -1192,9 +1238,50 @@ fn validate_layout(
                     ));
                 }
             }
+            Region::Polygon { vertices_cm, .. } => validate_polygon(vertices_cm, &field, w, h)?,
         }
     }
     Ok((base_id, region_ids))
+}
+
+/// A polygon region: 3 to [`MAX_POLYGON_VERTICES`] finite vertices forming a
+/// simple polygon (no edges touching or crossing except neighbours at their
+/// shared vertex), with some area inside the cell.
+fn validate_polygon(v: &[[f64; 2]], field: &dyn Fn(&str) -> String, w: f64, h: f64) -> Result<()> {
+    let n = v.len();
+    if !(3..=MAX_POLYGON_VERTICES).contains(&n) {
+        return Err(Error::scenario(
+            field("vertices_cm"),
+            format!("{n} vertices"),
+            format!("3 to {MAX_POLYGON_VERTICES} vertices [y, z] (cm)"),
+        ));
+    }
+    for (k, p) in v.iter().enumerate() {
+        for (c, x) in p.iter().enumerate() {
+            check_finite(&field(&format!("vertices_cm[{k}][{c}]")), *x)?;
+        }
+    }
+    if let Some(why) = crate::polygon::simplicity_error(v) {
+        return Err(Error::scenario(
+            field("vertices_cm"),
+            why,
+            "a simple polygon: edges meet only their neighbours, at the shared vertex",
+        ));
+    }
+    let inside = crate::polygon::clip_to_rect(v, -w / 2.0, w / 2.0, 0.0, h);
+    let area = crate::polygon::signed_area2(&inside).abs() / 2.0;
+    if !(area > 1e-12 * w * h) {
+        return Err(Error::scenario(
+            field("vertices_cm"),
+            format!("a polygon with {:.3e} cm² inside the cell", area),
+            format!(
+                "a polygon that overlaps the cell [{}, {}] x [0, {h}] cm (it is clipped to the cell)",
+                -w / 2.0,
+                w / 2.0
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// `[pressure]`: a positive overall factor within twelve decades of 1.
