@@ -1270,7 +1270,7 @@ fn validate_polygon(v: &[[f64; 2]], field: &dyn Fn(&str) -> String, w: f64, h: f
     }
     let inside = crate::polygon::clip_to_rect(v, -w / 2.0, w / 2.0, 0.0, h);
     let area = crate::polygon::signed_area2(&inside).abs() / 2.0;
-    if !(area > 1e-12 * w * h) {
+    if area <= 1e-12 * w * h {
         return Err(Error::scenario(
             field("vertices_cm"),
             format!("a polygon with {:.3e} cm² inside the cell", area),

@@ -297,7 +297,7 @@ fn every_bad_scenario_exits_2_and_names_the_field() {
 fn presets_list_and_print_valid_toml() {
     let o = shearzone(&["presets"]);
     let list = String::from_utf8_lossy(&o.stdout);
-    for p in ["refraction", "deflection", "homogeneous"] {
+    for p in ["refraction", "deflection", "homogeneous", "fermat", "lens"] {
         assert!(list.contains(p));
         let o = shearzone(&["presets", "show", p]);
         assert!(o.status.success());

@@ -12,7 +12,7 @@ import shearzone
 
 def test_presets_are_the_programs():
     p = shearzone.presets()
-    assert list(p) == ["refraction", "deflection", "homogeneous", "fermat"]
+    assert list(p) == ["refraction", "deflection", "homogeneous", "fermat", "lens"]
     assert all(isinstance(v, str) and v for v in p.values())
     for name in p:
         # The text is the preset: run from it, the scenario is the preset's.
