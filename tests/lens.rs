@@ -230,6 +230,47 @@ fn every_lens_vertex_on_the_upper_arc_gives_the_same_path_cost() {
     }
 }
 
+#[test]
+fn the_lens_interface_is_its_arc_inside_the_cell_and_the_solver_says_why_not() {
+    let sc = scenario("lens", &[]);
+    let lens = preset_lens(&sc);
+    let segs = sc.interface_segments();
+    // Every edge with some part above the bottom (vertex 32, at θ = 90°,
+    // sits 1e-16 above it), and nothing below it.
+    let Region::Polygon { vertices_cm: v, .. } = &sc.layout.regions[0] else {
+        unreachable!()
+    };
+    let n = v.len();
+    let above = (0..n)
+        .filter(|&i| v[i][1].max(v[(i + 1) % n][1]) > 1e-12)
+        .count();
+    assert_eq!(segs.len(), above);
+    let ell = lens.semi_latus_cm();
+    let mut bottom = Vec::new();
+    for [(y0, z0), (y1, z1)] in segs {
+        for (y, z) in [(y0, z0), (y1, z1)] {
+            assert!(z >= 0.0 && z <= lens.top_cm() + 1e-12 && y.abs() <= 2.0 + 1e-12);
+            if z < 1e-12 {
+                bottom.push(y);
+            }
+        }
+    }
+    // The arc is cut by the bottom near y = ±ℓ (within a chord's sagitta).
+    bottom.sort_by(f64::total_cmp);
+    assert_eq!(bottom.len(), 2, "{bottom:?}");
+    assert!(
+        (bottom[0] + ell).abs() < 0.01 && (bottom[1] - ell).abs() < 0.01,
+        "{bottom:?}"
+    );
+    // No noise-free solution for a polygon, and the notice says why.
+    assert!(shearzone::refraction::prediction(&sc).is_none());
+    let why = shearzone::refraction::unavailable(&sc).expect("a notice");
+    assert!(
+        why.contains("1 of them polygon(s)") && why.contains("straight"),
+        "{why}"
+    );
+}
+
 /// Lens against homogeneous at the same Δ, N, lattice and cell: the
 /// lens's top width must exceed twice the homogeneous one by five combined
 /// batch standard errors.
