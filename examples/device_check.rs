@@ -4,8 +4,13 @@
 //! line:
 //! - `{"kind":"adapters", ...}`: every adapter wgpu sees, with key limits;
 //! - `{"kind":"adapter", ...}`: the one chosen;
-//! - `{"kind":"parity", ...}`: GPU against CPU on the paper-scale isotropic
-//!   lattice (identical counts, exits and flags required; exit code 1 if not);
+//! - `{"kind":"parity", ...}`: GPU against CPU in every mode — host and
+//!   device weights × workgroup and storage memory (and workgroup size 64)
+//!   on the paper-scale isotropic lattice, then the same four modes on a
+//!   work list of isotropic draws redrawn every 7 realizations (`--mixed N`
+//!   realizations in 3 batches, chunks of `--mixed-batch` that mix draws
+//!   and batches, and once the automatic chunk size): identical counts,
+//!   exits, exit statistics and flags required, exit code 1 if not;
 //! - `{"kind":"bench", ...}`: realizations_per_s, us_per_realization and the
 //!   time split (generate / upload / solve / wait / readback) per
 //!   configuration of the grid — graph (the paper-scale lattice, L×L square8
@@ -30,7 +35,10 @@
 //! `--no-cpu`; the grid: `--wg 64,128,256`, `--deltas 0.5,1,2,4`,
 //! `--memories workgroup,storage`, `--weights host,device`,
 //! `--config-timeout S` (default 20), `--from INDEX` (skip the first
-//! configurations; parity only runs from 0).
+//! configurations; parity only runs from 0), `--mixed N` (default 253; 0
+//! skips), `--mixed-batch B` (default 64), `--mixed-set KEY=VALUE` (an
+//! override of the mixed scenario, repeatable), `--tamper` (adds one to a
+//! GPU count before comparing: a self-test that the check fails).
 //! Sizes are chosen from a warm-up run, so a slow adapter (lavapipe) finishes
 //! quickly with small counts: `--parity 4 --seconds 1 --sizes 16`.
 
@@ -43,7 +51,7 @@ use serde_json::{Value, json};
 use shearzone::backend::gpu::{
     DEFAULT_DELTA_FACTOR, GpuBackend, GpuError, GpuOptions, MemoryVariant, list_adapters,
 };
-use shearzone::backend::{Backend, CpuBackend, Job};
+use shearzone::backend::{Backend, CpuBackend, Job, Work};
 use shearzone::ensemble::{Accumulator, EnsembleResult};
 use shearzone::lattice::Lattice;
 use shearzone::medium::Medium;
@@ -70,6 +78,10 @@ struct Args {
     config_timeout: f64,
     from: usize,
     report: Option<String>,
+    mixed: u64,
+    mixed_batch: u32,
+    mixed_overrides: Vec<String>,
+    tamper: bool,
 }
 
 fn list<T>(v: &str, f: impl Fn(&str) -> Option<T>) -> std::result::Result<Vec<T>, String> {
@@ -99,6 +111,10 @@ fn parse_args() -> std::result::Result<Args, String> {
         config_timeout: 20.0,
         from: 0,
         report: None,
+        mixed: 253,
+        mixed_batch: 64,
+        mixed_overrides: Vec::new(),
+        tamper: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -133,6 +149,10 @@ fn parse_args() -> std::result::Result<Args, String> {
                 a.config_timeout = value()?.parse().map_err(|_| bad("config-timeout"))?
             }
             "--from" => a.from = value()?.parse().map_err(|_| bad("from"))?,
+            "--mixed" => a.mixed = value()?.parse().map_err(|_| bad("mixed"))?,
+            "--mixed-batch" => a.mixed_batch = value()?.parse().map_err(|_| bad("mixed-batch"))?,
+            "--mixed-set" => a.mixed_overrides.push(value()?),
+            "--tamper" => a.tamper = true,
             "--report" => a.report = Some(value()?),
             "--sizes" => {
                 let v = value()?;
@@ -233,24 +253,219 @@ fn measure(
     Ok((n, t))
 }
 
+/// The first field in which two ensembles differ (exits and exit
+/// statistics compared as bits: a flagged realization's exit is NaN), or
+/// `None` when they are identical.
 fn same(a: &EnsembleResult, b: &EnsembleResult) -> Option<String> {
     let bits = |r: &EnsembleResult| {
         r.exits
             .as_ref()
             .map(|e| e.iter().map(|x| x.to_bits()).collect::<Vec<_>>())
     };
-    if a.right_counts != b.right_counts {
-        Some("counts differ".into())
-    } else if bits(a) != bits(b) {
-        Some("exits differ".into())
+    let stats = |r: &EnsembleResult| {
+        r.batch_exits
+            .iter()
+            .chain([&r.exit])
+            .map(|b| (b.n, b.mean_cm.to_bits(), b.std_cm.to_bits()))
+            .collect::<Vec<_>>()
+    };
+    if a.realizations != b.realizations {
+        Some(format!(
+            "realizations differ: cpu {}, gpu {}",
+            a.realizations, b.realizations
+        ))
     } else if a.flagged != b.flagged {
         Some(format!(
             "flagged differ: cpu {:?}, gpu {:?}",
             a.flagged, b.flagged
         ))
+    } else if a.right_counts != b.right_counts {
+        Some("counts differ".into())
+    } else if bits(a) != bits(b) {
+        Some("exits differ".into())
+    } else if a.exit_histogram != b.exit_histogram {
+        Some("exit histograms differ".into())
+    } else if stats(a) != stats(b) {
+        Some("exit statistics differ".into())
     } else {
         None
     }
+}
+
+/// The mixed-chunk parity scenario: isotropic draws redrawn every 7
+/// realizations, `n` realizations (not a multiple of 7) in 3 batches, so
+/// that chunks mix lattice draws and accumulator regions.
+const MIXED_REDRAW: u64 = 7;
+
+/// Parity with the CPU in every mode: host and device weights × workgroup
+/// and storage memory, on lattice 0 of the paper-scale scenario (one draw
+/// per call, plus workgroup size 64) and on a work list of many draws in
+/// chunks that mix draws and batches (a fixed chunk size that splits draws,
+/// and the automatic one). Emits one `parity` line per mode; false when any
+/// differs. A mode the adapter cannot hold (workgroup memory too small) is
+/// a `skip` line, not a failure.
+fn parity(
+    gpu: &mut GpuBackend,
+    cpu: &mut CpuBackend,
+    args: &Args,
+    opts: &dyn Fn(Point) -> GpuOptions,
+    default: Point,
+    paper: Option<&Config>,
+) -> Result<bool> {
+    let mut ok = true;
+    let modes = [
+        (MemoryVariant::Workgroup, false),
+        (MemoryVariant::Storage, false),
+        (MemoryVariant::Workgroup, true),
+        (MemoryVariant::Storage, true),
+    ];
+    let mut check = |gpu: &mut GpuBackend,
+                     what: &str,
+                     pt: Point,
+                     batch: Option<u32>,
+                     want: &EnsembleResult,
+                     tc: f64,
+                     run: &mut dyn FnMut(&mut GpuBackend) -> Result<EnsembleResult>|
+     -> Result<()> {
+        let label = format!(
+            "{what} {} {} wg{}{}",
+            memory_name(pt.memory),
+            if pt.device_weights { "device" } else { "host" },
+            pt.wg,
+            batch.map_or(String::from(" auto-batch"), |b| format!(" batch{b}")),
+        );
+        let t0 = Instant::now();
+        let got = gpu
+            .reconfigure(&GpuOptions { batch, ..opts(pt) })
+            .and_then(|()| run(gpu));
+        let got = match got {
+            Ok(g) => g,
+            Err(Error::Gpu(e @ GpuError::TooLarge { .. })) => {
+                emit(
+                    json!({ "kind": "skip", "index": 0, "config": format!("parity {label}"), "reason": e.to_string() }),
+                );
+                return Ok(());
+            }
+            Err(e) => return Err(e),
+        };
+        let tg = t0.elapsed().as_secs_f64();
+        let mut got = got;
+        if args.tamper {
+            // Self-test of the check: one count off must be caught.
+            if let Some(c) = got.right_counts.iter_mut().flatten().next() {
+                *c += 1;
+            }
+        }
+        let diff = same(want, &got);
+        ok &= diff.is_none();
+        let t = gpu.timings();
+        emit(json!({
+            "kind": "parity",
+            "config": what,
+            "mode": label,
+            "memory": memory_name(pt.memory),
+            "device_weights": pt.device_weights,
+            "workgroup_size": pt.wg,
+            "in_workgroup": gpu.plan().map(|p| p.in_workgroup),
+            "batch": gpu.plan().map(|p| p.batch),
+            "realizations": want.realizations + want.flagged.len() as u64,
+            "max_chunk_graphs": t.max_chunk_graphs,
+            "flagged": got.flagged.len(),
+            "identical": diff.is_none(),
+            "difference": diff,
+            "cpu_s": tc,
+            "gpu_s": tg,
+        }));
+        Ok(())
+    };
+
+    // One draw per call: lattice 0 of the paper-scale scenario.
+    if let Some(c) = paper {
+        let n = args.parity;
+        let (want, tc) = solve(cpu, c, n)?;
+        let mut pts: Vec<Point> = modes
+            .iter()
+            .map(|&(memory, device_weights)| Point {
+                memory,
+                device_weights,
+                ..default
+            })
+            .collect();
+        pts.push(Point {
+            memory: MemoryVariant::Storage,
+            device_weights: true,
+            wg: 64,
+            ..default
+        });
+        for pt in pts {
+            check(gpu, &c.name, pt, args.batch, &want, tc, &mut |g| {
+                solve(g, c, n).map(|r| r.0)
+            })?;
+        }
+    }
+
+    // Many draws per call: chunks that mix lattice draws and batches.
+    let n = args.mixed;
+    if n > 0 {
+        let mut ov = args.mixed_overrides.clone();
+        ov.extend([
+            format!("ensemble.realizations={n}"),
+            format!("ensemble.batches={}", 3.min(n)),
+            format!("lattice.redraw_every={MIXED_REDRAW}"),
+        ]);
+        let sc = Scenario::preset("refraction", &ov)?;
+        let grid = Grid::new(&sc);
+        let medium = Medium::new(&sc);
+        let draws = n.div_ceil(MIXED_REDRAW);
+        let preps: Vec<shearzone::app::Prepared> = {
+            use rayon::prelude::*;
+            (0..draws)
+                .into_par_iter()
+                .map(|i| shearzone::app::prepare(&sc, &grid, i))
+                .collect()
+        };
+        let work: Vec<Work<'_>> = preps
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let i = i as u64;
+                Work {
+                    job: Job {
+                        lattice: &p.lattice,
+                        crossings: &p.crossings,
+                        medium: &medium,
+                    },
+                    range: i * MIXED_REDRAW..((i + 1) * MIXED_REDRAW).min(n),
+                }
+            })
+            .collect();
+        let run_many = |b: &mut dyn Backend| -> Result<EnsembleResult> {
+            let acc = Accumulator::new(&sc, grid);
+            b.run_many(&work, &acc, &|_| {})?;
+            Ok(acc.finish())
+        };
+        let t0 = Instant::now();
+        let want = run_many(cpu)?;
+        let tc = t0.elapsed().as_secs_f64();
+        let what = format!("mixed-{draws}-draws");
+        // A chunk of `batch` realizations spans about batch / 7 draws and
+        // ends inside a draw.
+        let batch = args
+            .mixed_batch
+            .min(u32::try_from(n).unwrap_or(u32::MAX))
+            .max(1);
+        for &(memory, device_weights) in &modes {
+            let pt = Point {
+                memory,
+                device_weights,
+                ..default
+            };
+            check(gpu, &what, pt, Some(batch), &want, tc, &mut |g| run_many(g))?;
+        }
+        // The automatic chunk size (and the default memory variant).
+        check(gpu, &what, default, None, &want, tc, &mut |g| run_many(g))?;
+    }
+    Ok(ok)
 }
 
 /// One configuration of the grid.
@@ -441,53 +656,9 @@ fn run(args: &Args) -> Result<bool> {
         configs.push(Config::new(&format!("square8-{l}x{l}"), &ov)?);
     }
 
-    if args.paper && args.parity > 0 && args.from == 0 {
-        let c = &configs[0];
-        let n = args.parity;
-        let (want, tc) = solve(&mut cpu, c, n)?;
-        for (name, pt) in [
-            ("auto", default),
-            (
-                "storage",
-                Point {
-                    memory: MemoryVariant::Storage,
-                    ..default
-                },
-            ),
-            (
-                "auto+device-weights",
-                Point {
-                    device_weights: true,
-                    ..default
-                },
-            ),
-            (
-                "storage+device-weights+wg64",
-                Point {
-                    memory: MemoryVariant::Storage,
-                    device_weights: true,
-                    wg: 64,
-                    ..default
-                },
-            ),
-        ] {
-            gpu.reconfigure(&opts(pt))?;
-            let (got, tg) = solve(&mut gpu, c, n)?;
-            let diff = same(&want, &got);
-            ok &= diff.is_none();
-            emit(json!({
-                "kind": "parity",
-                "config": c.name,
-                "memory": name,
-                "in_workgroup": gpu.plan().map(|p| p.in_workgroup),
-                "realizations": n,
-                "flagged": got.flagged.len(),
-                "identical": diff.is_none(),
-                "difference": diff,
-                "cpu_s": tc,
-                "gpu_s": tg,
-            }));
-        }
+    if args.parity > 0 && args.from == 0 {
+        let paper = args.paper.then(|| &configs[0]);
+        ok &= parity(&mut gpu, &mut cpu, args, &opts, default, paper)?;
     }
 
     let current: Current = Arc::new(Mutex::new(None));
@@ -567,9 +738,8 @@ fn report(path: &str) -> std::result::Result<(), String> {
     }
     for p in lines.iter().filter(|v| kind(v, "parity")) {
         println!(
-            "- parity {} {}: {}",
-            p["config"].as_str().unwrap_or("?"),
-            p["memory"].as_str().unwrap_or("?"),
+            "- parity {}: {}",
+            p["mode"].as_str().unwrap_or("?"),
             if p["identical"].as_bool() == Some(true) {
                 "identical"
             } else {

@@ -1,31 +1,53 @@
 #!/usr/bin/env bash
 # Device check of the GPU backend, for a machine with an NVIDIA GPU.
 #
-# Builds the release example `device_check` (unless DEVICE_CHECK_BIN points
-# at a prebuilt one), prints the adapters and their limits, runs GPU-vs-CPU
-# parity on the paper-scale isotropic lattice (256 realizations, every mode)
-# and benchmarks a grid — the paper-scale lattice and 128², 256² square8
+# Runs a prebuilt, stripped `device_check` binary (`--bin PATH`, or
+# DEVICE_CHECK_BIN=PATH) — the device machine has no Rust toolchain — or,
+# without one, builds the release example with cargo. Build it for carrying
+# with (README, "Running on a GPU workstation"):
+#   cargo build --release --example device_check
+#   mkdir -p dist && strip -o dist/device_check target/release/examples/device_check
+# (7 MB stripped; 90 MB with line tables). It prints the adapters and their limits, runs GPU-vs-CPU
+# parity in every mode (host/device weights × workgroup/storage memory on
+# 256 paper-lattice realizations, and the same on 253 realizations of
+# isotropic draws redrawn every 7, in chunks that mix draws and batches) and
+# benchmarks a grid — the paper-scale lattice and 128², 256² square8
 # lattices × workgroup size 64/128/256 × Δ factor 0.5/1/2/4 × workgroup /
 # storage memory × host / device weights, each configuration under its own
 # timeout (a configuration that hangs is reported and the run continues with
 # the next), plus the CPU path — as JSON lines on stdout. With OUT set it
 # writes $OUT/device-check.jsonl and $OUT/device-check.md (per graph, the
 # configurations ranked by measured throughput, the device model's estimate
-# beside each, docs/gpu.md §10). The full grid is sized for ~4 minutes on a
-# large GPU, under a hard limit of 290 s.
+# beside each, docs/gpu.md §10). The full grid is sized for ~3.5 minutes on
+# a large GPU (144 configurations × ~1.2 s: 0.6 s measured after a warm-up
+# of one chunk, plus a pipeline compile; ~15 s of parity; 3 CPU
+# measurements of 1.5 s), under a hard limit of 290 s.
 #
 # --smoke: a tiny grid that runs end to end on lavapipe in well under a
-# minute (CI runs it): parity on 4 paper-lattice realizations in every
-# mode, then square8 16² × workgroup 64/256 × Δ factor 1/4 × both memory
+# minute (CI runs it): parity on 4 paper-lattice realizations and on 45
+# realizations of small isotropic draws (chunks of 16 over 7 draws) in every
+# mode, a self-test that a tampered count fails the check (exit 1), then square8 16² × workgroup 64/256 × Δ factor 1/4 × both memory
 # variants × both weight sources, 0.2 s per measurement.
 #
 # Exit status: 0 all good, 1 parity failed or the GPU failed, 3 no adapter.
 # Extra arguments go to the example (e.g. --deltas 1 --batch 2048 --sizes 64).
 set -euo pipefail
 smoke=0
-if [ "${1:-}" = "--smoke" ]; then
-    smoke=1
-    shift
+bin="${DEVICE_CHECK_BIN:-}"
+while [ $# -gt 0 ]; do
+    case "$1" in
+        --smoke) smoke=1; shift ;;
+        --bin) bin="${2:?--bin needs a path}"; shift 2 ;;
+        *) break ;;
+    esac
+done
+if [ -n "$bin" ]; then
+    # Relative to the caller's directory, before the cd below.
+    bin="$(cd "$(dirname "$bin")" && pwd)/$(basename "$bin")"
+    if [ ! -x "$bin" ]; then
+        echo "device check: $bin is not an executable file" >&2
+        exit 2
+    fi
 fi
 cd "$(dirname "$0")/.."
 
@@ -48,8 +70,11 @@ if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
     export XDG_RUNTIME_DIR
 fi
 
-bin="${DEVICE_CHECK_BIN:-}"
 if [ -z "$bin" ]; then
+    if ! command -v cargo >/dev/null; then
+        echo "device check: no --bin given and no cargo here; build and carry dist/device_check (README)" >&2
+        exit 2
+    fi
     echo "building release example device_check ..." >&2
     cargo build --release --example device_check >&2
     bin=target/release/examples/device_check
@@ -65,18 +90,33 @@ if [ -n "$out" ]; then
     log="$out/device-check.jsonl"
 fi
 : >"$log"
+adapter_args=()
 if [ "$smoke" = 1 ]; then
-    grid=(--parity 4 --seconds 0.2 --cpu-seconds 0.2 --sizes 16 --no-paper-grid --batch 64 --max 4000
+    grid=(--parity 4 --mixed 45 --mixed-batch 16
+          --mixed-set cell.width_cm=1.2 --mixed-set cell.height_cm=1.0 --mixed-set lattice.spacing_cm=0.05
+          --seconds 0.2 --cpu-seconds 0.2 --sizes 16 --no-paper-grid --batch 64 --max 4000
           --wg 64,256 --deltas 1,4 --config-timeout 20)
     # lavapipe is a software adapter: name it unless the caller chose one.
-    case " $* " in *" --adapter "*) ;; *) grid+=(--adapter llvmpipe) ;; esac
+    case " $* " in *" --adapter "*) ;; *) adapter_args=(--adapter llvmpipe) ;; esac
+    grid+=("${adapter_args[@]}")
     limit=120
 else
-    grid=(--parity 256 --seconds 1 --cpu-seconds 2 --sizes 128,256 --config-timeout 20)
+    grid=(--parity 256 --mixed 253 --mixed-batch 64 --seconds 0.6 --cpu-seconds 1.5 --sizes 128,256
+          --config-timeout 20)
     limit=290
 fi
 start=$SECONDS
 status=0
+if [ "$smoke" = 1 ]; then
+    # Self-test: a GPU count changed by one must fail the parity check.
+    st=0
+    "$bin" "${adapter_args[@]}" "$@" --parity 2 --mixed 0 --no-paper-grid --sizes "" --no-cpu \
+        --tamper >/dev/null 2>&1 || st=$?
+    if [ "$st" != 1 ]; then
+        echo "device check: a tampered parity run exited with $st, not 1" >&2
+        status=1
+    fi
+fi
 from=0
 # Each configuration has its own timeout inside the example; on one (exit
 # 4) the run continues after it, within the overall limit.
