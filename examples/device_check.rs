@@ -48,9 +48,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use serde_json::{Value, json};
-use shearzone::backend::gpu::{
-    DEFAULT_DELTA_FACTOR, GpuBackend, GpuError, GpuOptions, MemoryVariant, list_adapters,
-};
+use shearzone::backend::gpu::{GpuBackend, GpuError, GpuOptions, MemoryVariant, list_adapters};
 use shearzone::backend::{Backend, CpuBackend, Job, Work};
 use shearzone::ensemble::{Accumulator, EnsembleResult};
 use shearzone::lattice::Lattice;
@@ -617,23 +615,30 @@ fn run(args: &Args) -> Result<bool> {
         adapter: args.adapter.clone(),
         memory: pt.memory,
         batch: args.batch,
-        delta_factor: pt.delta,
+        delta_factor: Some(pt.delta),
         device_weights: pt.device_weights,
-        workgroup_size: pt.wg,
+        workgroup_size: Some(pt.wg),
         ..GpuOptions::default()
     };
+    // The adapter's plan rule sets the defaults the grid varies around.
+    let mut gpu = GpuBackend::new(&GpuOptions {
+        adapter: args.adapter.clone(),
+        ..GpuOptions::default()
+    })?;
+    let rule = gpu.rule();
     let default = Point {
-        wg: GpuOptions::default().workgroup_size,
-        delta: args.delta.unwrap_or(DEFAULT_DELTA_FACTOR),
+        wg: rule.workgroup_size,
+        delta: args.delta.unwrap_or(rule.delta_factor),
         memory: MemoryVariant::Auto,
         device_weights: false,
     };
-    let mut gpu = GpuBackend::new(&opts(default))?;
+    gpu.reconfigure(&opts(default))?;
     let adapter = gpu.adapter();
     let spec = model::device_for_adapter(&adapter.name);
     emit(json!({
         "kind": "adapter",
         "adapter": adapter,
+        "rule": rule,
         "model": spec.map(|s| s.name),
     }));
     let mut cpu = CpuBackend::new(0)?;
@@ -728,12 +733,20 @@ fn report(path: &str) -> std::result::Result<(), String> {
         .collect();
     let kind = |v: &Value, k: &str| v["kind"].as_str() == Some(k);
     if let Some(a) = lines.iter().find(|v| kind(v, "adapter")) {
+        let r = &a["rule"];
         println!(
-            "# Device check: {}\n\nmodel: {}\n",
+            "# Device check: {}\n\nmodel: {}\n\nplan rule: {} (workgroup size {}, Δ factor {}, \
+             workgroup memory preferred: {}, min chunk {}); docs/gpu.md §11 turns the best \
+             row below into this rule\n",
             a["adapter"]["name"].as_str().unwrap_or("?"),
             a["model"]
                 .as_str()
-                .unwrap_or("none (adapter not in the model's table)")
+                .unwrap_or("none (adapter not in the model's table)"),
+            r["name"].as_str().unwrap_or("?"),
+            r["workgroup_size"],
+            r["delta_factor"],
+            r["prefer_workgroup"],
+            r["min_batch"],
         );
     }
     for p in lines.iter().filter(|v| kind(v, "parity")) {

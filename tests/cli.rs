@@ -623,6 +623,18 @@ fn gpu_run_writes_the_same_bytes_as_the_cpu_run() {
         serde_json::from_slice(&std::fs::read(outs[1].join("summary.json")).unwrap()).unwrap();
     assert_eq!(s["backend"], "gpu");
     assert!(s["backend_info"]["adapter"]["name"].is_string());
+    // The plan rule applied, and the plan follows it.
+    let info = &s["backend_info"];
+    let rule = &info["rule"];
+    if info["adapter"]["device_type"] == "Cpu" {
+        assert_eq!(
+            rule["name"], "software",
+            "lavapipe gets the software rule: {rule}"
+        );
+    }
+    assert!(rule["name"].is_string() && rule["source"].is_string());
+    assert!(rule["workgroup_size"].as_u64().unwrap().is_power_of_two());
+    assert!(info["plan"]["batch"].as_u64().unwrap() >= 1);
 }
 
 /// Every device of the machine side by side: on a machine with Mesa, the

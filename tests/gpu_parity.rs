@@ -594,7 +594,7 @@ fn workgroup_sizes_do_not_change_results() {
         (128, MemoryVariant::Workgroup),
     ] {
         let Some(mut gpu) = backend_with(&GpuOptions {
-            workgroup_size: wg,
+            workgroup_size: Some(wg),
             ..options(memory, Some(9))
         }) else {
             return;
@@ -620,7 +620,7 @@ fn the_twin_counts_the_kernels_rounds() {
                 .collect::<Vec<_>>(),
         );
         let Some(mut gpu) = backend_with(&GpuOptions {
-            workgroup_size: wg,
+            workgroup_size: Some(wg),
             ..options(MemoryVariant::Auto, Some(8))
         }) else {
             return;

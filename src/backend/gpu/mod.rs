@@ -34,6 +34,7 @@ mod error;
 pub mod layout;
 mod options;
 mod plan;
+pub mod rules;
 mod shader;
 mod slot;
 
@@ -53,6 +54,7 @@ pub use adapter::{AdapterLimits, AdapterReport, hardware_adapter_available, list
 pub use error::GpuError;
 pub use options::{GpuOptions, MemoryVariant};
 pub use plan::{DEFAULT_DELTA_FACTOR, GpuPlan};
+pub use rules::{AdapterClass, PlanRule};
 pub use shader::{
     MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL, SOLVE_WGSL, WEIGHTS_DEVICE_WGSL, WEIGHTS_HOST_WGSL,
     WORKGROUP_SIZE, shader_source,
@@ -276,6 +278,12 @@ impl GpuBackend {
         };
     }
 
+    /// The plan rule of the adapter in use ([`rules`]): the defaults the
+    /// plan takes where the options leave a choice open.
+    pub fn rule(&self) -> &'static PlanRule {
+        rules::rule_for(&self.report)
+    }
+
     /// The plan in use (after the first `run`).
     pub fn plan(&self) -> Option<GpuPlan> {
         self.prepared.as_ref().map(|p| p.plan.clone())
@@ -319,7 +327,7 @@ impl GpuBackend {
             return Ok(());
         }
         let t0 = Instant::now();
-        let plan = plan::plan(&self.report.limits, sizes, &self.opts)?;
+        let plan = plan::plan(&self.report.limits, self.rule(), sizes, &self.opts)?;
         let key = PipelineKey::of(&plan);
         self.pipelines.compile(&self.device, key)?;
         // Slots are reused when they have the sizes the new plan needs;
@@ -383,6 +391,7 @@ impl Backend for GpuBackend {
     fn details(&self) -> serde_json::Value {
         serde_json::json!({
             "adapter": self.report,
+            "rule": self.rule(),
             "plan": self.plan(),
             "timings": self.timings,
             "gpu_memory_bytes": self.memory_bytes(),
@@ -769,7 +778,7 @@ mod tests {
         let before = gpu.options().clone();
         let delta = gpu.plan().unwrap().delta;
         let bad = GpuOptions {
-            delta_factor: 0.0,
+            delta_factor: Some(0.0),
             ..before.clone()
         };
         assert!(matches!(
@@ -792,7 +801,7 @@ mod tests {
         ));
         assert_eq!(gpu.options(), &before);
         let quarter = GpuOptions {
-            delta_factor: before.delta_factor / 4.0,
+            delta_factor: Some(before.delta_factor.unwrap_or(gpu.rule().delta_factor) / 4.0),
             batch: Some(3),
             ..before.clone()
         };

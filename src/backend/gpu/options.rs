@@ -11,8 +11,6 @@
 use serde::Serialize;
 
 use super::error::GpuError;
-use super::plan::DEFAULT_DELTA_FACTOR;
-use super::shader::WORKGROUP_SIZE;
 
 /// Where a realization's distances and active bitmaps live on the device.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -36,23 +34,26 @@ pub struct GpuOptions {
     /// Without `adapter`: take the best software adapter (lavapipe) when
     /// there is no hardware one, instead of failing. For tests and CI.
     pub software_fallback: bool,
-    /// Memory variant of the solve kernel.
+    /// Memory variant of the solve kernel (`Auto`: the adapter's plan rule,
+    /// [`PlanRule::prefer_workgroup`](super::PlanRule::prefer_workgroup)).
     pub memory: MemoryVariant,
     /// Host threads generating bond weights (0 = one per core).
     pub threads: usize,
-    /// Realizations per GPU chunk; `None` sizes chunks from the device limits.
+    /// Realizations per GPU chunk; `None` sizes chunks from the device
+    /// limits and the adapter's plan rule.
     pub batch: Option<u32>,
     /// Δ, the near bucket width, in mean bond costs (rounded to a power of
-    /// two); a tuning knob: Δ changes the order of relaxations, never the
-    /// results.
-    pub delta_factor: f64,
+    /// two); `None`: the adapter's plan rule ([`super::PlanRule`]). A tuning
+    /// knob: Δ changes the order of relaxations, never the results.
+    pub delta_factor: Option<f64>,
     /// Generate the bond weights inside the kernel (the same Philox
     /// generator, bit-identical results, nothing uploaded per chunk)
     /// instead of on the host.
     pub device_weights: bool,
     /// Invocations per workgroup (the kernel's `WG_SIZE`): a power of two
-    /// from 32 to 1024, at most the adapter's limit. A tuning knob like Δ.
-    pub workgroup_size: u32,
+    /// from 32 to 1024, at most the adapter's limit; `None`: the adapter's
+    /// plan rule. A tuning knob like Δ.
+    pub workgroup_size: Option<u32>,
 }
 
 impl Default for GpuOptions {
@@ -63,9 +64,9 @@ impl Default for GpuOptions {
             memory: MemoryVariant::Auto,
             threads: 0,
             batch: None,
-            delta_factor: DEFAULT_DELTA_FACTOR,
+            delta_factor: None,
             device_weights: false,
-            workgroup_size: WORKGROUP_SIZE,
+            workgroup_size: None,
         }
     }
 }
@@ -81,17 +82,21 @@ impl GpuOptions {
                 allowed: "GPU batch size must be at least 1".into(),
             });
         }
-        if !(self.delta_factor.is_finite() && self.delta_factor > 0.0) {
+        if let Some(d) = self.delta_factor
+            && !(d.is_finite() && d > 0.0)
+        {
             return Err(GpuError::InvalidOption {
                 option: "delta_factor",
-                value: self.delta_factor.to_string(),
+                value: d.to_string(),
                 allowed: "a finite number of mean bond costs above 0".into(),
             });
         }
-        if !(self.workgroup_size.is_power_of_two() && (32..=1024).contains(&self.workgroup_size)) {
+        if let Some(w) = self.workgroup_size
+            && !(w.is_power_of_two() && (32..=1024).contains(&w))
+        {
             return Err(GpuError::InvalidOption {
                 option: "workgroup_size",
-                value: self.workgroup_size.to_string(),
+                value: w.to_string(),
                 allowed: "a power of two from 32 to 1024".into(),
             });
         }
@@ -106,7 +111,7 @@ mod tests {
     #[test]
     fn defaults_validate_and_bad_values_are_named() {
         assert!(GpuOptions::default().validate().is_ok());
-        assert_eq!(GpuOptions::default().delta_factor, DEFAULT_DELTA_FACTOR);
+        assert_eq!(GpuOptions::default().delta_factor, None, "the plan rule's");
         for (opts, field) in [
             (
                 GpuOptions {
@@ -117,28 +122,28 @@ mod tests {
             ),
             (
                 GpuOptions {
-                    delta_factor: f64::NAN,
+                    delta_factor: Some(f64::NAN),
                     ..Default::default()
                 },
                 "delta_factor",
             ),
             (
                 GpuOptions {
-                    delta_factor: -1.0,
+                    delta_factor: Some(-1.0),
                     ..Default::default()
                 },
                 "delta_factor",
             ),
             (
                 GpuOptions {
-                    workgroup_size: 96,
+                    workgroup_size: Some(96),
                     ..Default::default()
                 },
                 "workgroup_size",
             ),
             (
                 GpuOptions {
-                    workgroup_size: 16,
+                    workgroup_size: Some(16),
                     ..Default::default()
                 },
                 "workgroup_size",

@@ -2,7 +2,9 @@
 //! backend, as a pure function of the adapter's limits, the lattices' sizes
 //! and the options.
 //!
-//! Input: [`AdapterLimits`], [`Sizes`] (the largest nodes, bonds and graph
+//! Input: [`AdapterLimits`], the adapter's [`PlanRule`] (the tuned
+//! defaults: workgroup size, Δ factor, memory preference, chunk sizing;
+//! [`super::rules`]), [`Sizes`] (the largest nodes, bonds and graph
 //! words of the lattices to run, grid cells, accumulator regions wanted,
 //! mean bond cost) and [`GpuOptions`]. Output: a [`GpuPlan`] — the memory
 //! variant, the workgroup arrays and their bytes, the near bucket width Δ,
@@ -21,21 +23,13 @@ use super::adapter::AdapterLimits;
 use super::error::GpuError;
 use super::layout::{bitmap_words, pack_words, scratch_words};
 use super::options::{GpuOptions, MemoryVariant};
+use super::rules::PlanRule;
 
 /// Δ ≈ this many mean bond costs: one to two is the sweet spot between
 /// too many rounds (small Δ) and wasted relaxations (large Δ); docs/gpu.md
-/// discusses the near–far kernel and the choice of Δ.
+/// discusses the near–far kernel and the choice of Δ. Every plan rule
+/// ([`super::rules::RULES`]) uses it today; a rule is what the plan reads.
 pub const DEFAULT_DELTA_FACTOR: f64 = 2.0;
-/// Automatic chunk size: about this many device bytes of weights and scratch
-/// per slot (~900 realizations of the paper-scale lattice) ...
-const SLOT_BUDGET_BYTES: u64 = 256 << 20;
-/// ... but at least this many realizations, so that a chunk fills a large GPU
-/// (an H100 holds ~1000 resident 256-invocation workgroups) ...
-const MIN_AUTO_BATCH: u64 = 2048;
-/// ... as long as a slot stays under this many bytes.
-const SLOT_MAX_BYTES: u64 = 2 << 30;
-/// Upper bound of the automatic chunk size.
-const MAX_AUTO_BATCH: u64 = 1 << 16;
 /// Workgroup arrays are sized in steps of this many nodes, so that random
 /// lattices of similar size share one compiled pipeline.
 const NODE_BUCKET: u32 = 256;
@@ -178,21 +172,35 @@ pub(crate) fn workgroup_bytes(nodes: u32) -> u64 {
     4 * (u64::from(nodes) + 2 * u64::from(bitmap_words(nodes))) + WG_FIXED_BYTES
 }
 
-/// Plans one lattice of `sizes` on an adapter with `limits` under `opts`.
+/// Plans one lattice of `sizes` on an adapter with `limits` under `opts`,
+/// taking what `opts` leaves open from `rule`.
 /// Errors: [`GpuError::TooLarge`] when the lattice exceeds workgroup memory
 /// (workgroup variant) or a storage binding, [`GpuError::BatchTooLarge`]
 /// when `opts.batch` exceeds what fits, and the errors of
 /// [`GpuOptions::validate`].
 pub(crate) fn plan(
     limits: &AdapterLimits,
+    rule: &PlanRule,
     sizes: &Sizes,
     opts: &GpuOptions,
 ) -> Result<GpuPlan, GpuError> {
     opts.validate()?;
-    if opts.workgroup_size > limits.max_compute_invocations_per_workgroup {
+    // The rule's workgroup size, halved until the adapter allows it; an
+    // explicit one must fit as given.
+    let workgroup_size = match opts.workgroup_size {
+        Some(w) => w,
+        None => {
+            let mut w = rule.workgroup_size;
+            while w > 32 && w > limits.max_compute_invocations_per_workgroup {
+                w /= 2;
+            }
+            w
+        }
+    };
+    if workgroup_size > limits.max_compute_invocations_per_workgroup {
         return Err(GpuError::InvalidOption {
             option: "workgroup_size",
-            value: opts.workgroup_size.to_string(),
+            value: workgroup_size.to_string(),
             allowed: format!(
                 "at most {} (the adapter's max_compute_invocations_per_workgroup)",
                 limits.max_compute_invocations_per_workgroup
@@ -211,7 +219,7 @@ pub(crate) fn plan(
     };
     let fits = workgroup_bytes(nodes_cap) <= wg_limit;
     let in_workgroup = match opts.memory {
-        MemoryVariant::Auto => fits,
+        MemoryVariant::Auto => fits && rule.prefer_workgroup,
         MemoryVariant::Storage => false,
         MemoryVariant::Workgroup if fits => true,
         MemoryVariant::Workgroup => {
@@ -225,7 +233,10 @@ pub(crate) fn plan(
             });
         }
     };
-    let delta = near_width(sizes.mean_bond_cost, opts.delta_factor);
+    let delta = near_width(
+        sizes.mean_bond_cost,
+        opts.delta_factor.unwrap_or(rule.delta_factor),
+    );
 
     // Chunk size from the device limits.
     let binding = limits
@@ -282,9 +293,9 @@ pub(crate) fn plan(
         Some(b) => b,
         None => {
             let per = weights_bytes + scratch_bytes + RESULT_BYTES;
-            (SLOT_BUDGET_BYTES / per)
-                .max(MIN_AUTO_BATCH.min(SLOT_MAX_BYTES / per))
-                .min(MAX_AUTO_BATCH)
+            (rule.slot_budget_bytes / per)
+                .max(rule.min_batch.min(rule.slot_max_bytes / per))
+                .min(rule.max_batch)
                 .min(cap)
                 .max(1) as u32
         }
@@ -302,7 +313,7 @@ pub(crate) fn plan(
         bonds_cap,
         stride: stride as u32,
         acc_slots_wanted: sizes.acc_slots.max(1),
-        workgroup_size: opts.workgroup_size,
+        workgroup_size,
         nodes_cap,
         act_cap: 2 * bitmap_words(nodes_cap),
         workgroup_bytes: if in_workgroup {
@@ -318,6 +329,12 @@ pub(crate) fn plan(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::backend::gpu::rules::{self, AdapterClass, rule_of};
+
+    /// The rule of unclassified adapters: the backend's original defaults.
+    fn other() -> &'static PlanRule {
+        rule_of(AdapterClass::Other)
+    }
 
     /// Limits of a typical discrete GPU (the WebGPU defaults raised to what
     /// Vulkan drivers report).
@@ -355,7 +372,7 @@ mod tests {
 
     #[test]
     fn auto_takes_workgroup_memory_when_the_bucket_fits() {
-        let p = plan(&limits(), &paper(), &GpuOptions::default()).unwrap();
+        let p = plan(&limits(), other(), &paper(), &GpuOptions::default()).unwrap();
         assert!(p.in_workgroup);
         assert_eq!(
             p.nodes_cap, 7680,
@@ -382,12 +399,12 @@ mod tests {
         let mut l = limits();
         // Room for 7560 nodes but not for the 7680 of the bucket.
         l.max_compute_workgroup_storage_size = workgroup_bytes(7560) as u32;
-        let p = plan(&l, &paper(), &GpuOptions::default()).unwrap();
+        let p = plan(&l, other(), &paper(), &GpuOptions::default()).unwrap();
         assert!(p.in_workgroup);
         assert_eq!(p.nodes_cap, 7560);
         // One byte less: storage.
         l.max_compute_workgroup_storage_size -= 1;
-        let p = plan(&l, &paper(), &GpuOptions::default()).unwrap();
+        let p = plan(&l, other(), &paper(), &GpuOptions::default()).unwrap();
         assert!(!p.in_workgroup);
         // Scratch slices are sized for the bucket, so larger draws fit too.
         assert_eq!(p.scratch_bytes, 4 * scratch_words(7680));
@@ -403,7 +420,7 @@ mod tests {
             memory: MemoryVariant::Workgroup,
             ..Default::default()
         };
-        match plan(&l, &paper(), &opts) {
+        match plan(&l, other(), &paper(), &opts) {
             Err(e @ GpuError::TooLarge { bytes, limit, .. }) => {
                 assert_eq!(bytes, workgroup_bytes(7560));
                 assert_eq!(limit, 16 << 10);
@@ -419,14 +436,14 @@ mod tests {
             memory: MemoryVariant::Storage,
             ..Default::default()
         };
-        assert!(!plan(&l, &paper(), &storage).unwrap().in_workgroup);
+        assert!(!plan(&l, other(), &paper(), &storage).unwrap().in_workgroup);
     }
 
     #[test]
     fn a_binding_smaller_than_one_realization_is_too_large() {
         let mut l = limits();
         l.max_storage_buffer_binding_size = 100_000;
-        match plan(&l, &paper(), &GpuOptions::default()) {
+        match plan(&l, other(), &paper(), &GpuOptions::default()) {
             Err(GpuError::TooLarge { what, bytes, limit }) => {
                 assert!(what.contains("bond weights"), "{what}");
                 assert_eq!((bytes, limit), (180_224, 100_000));
@@ -444,10 +461,12 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(
-            plan(&l, &paper(), &opts(cap as u32)).unwrap().batch,
+            plan(&l, other(), &paper(), &opts(cap as u32))
+                .unwrap()
+                .batch,
             cap as u32
         );
-        match plan(&l, &paper(), &opts(cap as u32 + 1)) {
+        match plan(&l, other(), &paper(), &opts(cap as u32 + 1)) {
             Err(e @ GpuError::BatchTooLarge { .. }) => {
                 assert_eq!(
                     e,
@@ -470,7 +489,7 @@ mod tests {
             acc_slots: 1,
             mean_bond_cost: 1.0,
         };
-        match plan(&l, &tiny, &opts(u32::MAX)) {
+        match plan(&l, other(), &tiny, &opts(u32::MAX)) {
             Err(GpuError::BatchTooLarge { max, .. }) => {
                 assert_eq!(max, (1 << 30) / (4 * u64::from(BOND_BUCKET)))
             }
@@ -484,18 +503,20 @@ mod tests {
             nodes: 1 << 20,
             ..tiny
         };
-        match plan(&big_wg, &wide, &opts(u32::MAX)) {
+        match plan(&big_wg, other(), &wide, &opts(u32::MAX)) {
             Err(GpuError::BatchTooLarge { max, .. }) => assert_eq!(max, i32::MAX as u64 >> 20),
             other => panic!("{other:?}"),
         }
         // The automatic size: 256 MiB of one bond bucket's weights and the
         // result and job entry per realization, just under 2^16.
         assert_eq!(
-            plan(&l, &tiny, &GpuOptions::default()).unwrap().batch,
+            plan(&l, other(), &tiny, &GpuOptions::default())
+                .unwrap()
+                .batch,
             (256 << 20) / (4096 + 40)
         );
         assert!(matches!(
-            plan(&l, &tiny, &opts(0)),
+            plan(&l, other(), &tiny, &opts(0)),
             Err(GpuError::InvalidOption {
                 option: "batch",
                 ..
@@ -507,17 +528,17 @@ mod tests {
     fn device_weights_and_delta_factor_come_from_the_options() {
         let opts = GpuOptions {
             device_weights: true,
-            delta_factor: 0.5,
+            delta_factor: Some(0.5),
             ..Default::default()
         };
-        let p = plan(&limits(), &paper(), &opts).unwrap();
+        let p = plan(&limits(), other(), &paper(), &opts).unwrap();
         assert!(p.device_weights);
         assert_eq!(p.delta, 0.015625, "0.5 · 0.04 = 0.02 rounds to 2^-6");
     }
 
     #[test]
     fn reports_show_only_the_plan_fields_they_always_had() {
-        let p = plan(&limits(), &paper(), &GpuOptions::default()).unwrap();
+        let p = plan(&limits(), other(), &paper(), &GpuOptions::default()).unwrap();
         let json = serde_json::to_value(&p).unwrap();
         let mut keys: Vec<&str> = json
             .as_object()
@@ -545,7 +566,7 @@ mod tests {
     /// least one lattice of any size, and never more than a binding.
     #[test]
     fn graph_words_hold_several_lattices_within_the_budget() {
-        let p = plan(&limits(), &paper(), &GpuOptions::default()).unwrap();
+        let p = plan(&limits(), other(), &paper(), &GpuOptions::default()).unwrap();
         assert_eq!(p.graph_words, GRAPH_BUDGET_BYTES / 4);
         let per_draw = pack_words([paper().graph_words]);
         assert_eq!(per_draw, 250_016, "a lattice and its 16-word header");
@@ -558,12 +579,12 @@ mod tests {
         let mut l = limits();
         l.max_storage_buffer_binding_size = 1 << 32;
         l.max_buffer_size = 1 << 32;
-        let h = plan(&l, &huge, &GpuOptions::default()).unwrap();
+        let h = plan(&l, other(), &huge, &GpuOptions::default()).unwrap();
         assert_eq!(h.graph_words, pack_words([(40 << 20) + (40 << 20) / 16]));
         // ... but never beyond one binding.
         let mut tight = limits();
         tight.max_storage_buffer_binding_size = 4 * pack_words([250_000]) + 8;
-        let t = plan(&tight, &paper(), &GpuOptions::default()).unwrap();
+        let t = plan(&tight, other(), &paper(), &GpuOptions::default()).unwrap();
         assert_eq!(t.graph_words, tight.max_storage_buffer_binding_size / 4);
     }
 
@@ -571,14 +592,14 @@ mod tests {
     /// while they fit the budget; fewer when the grid is huge.
     #[test]
     fn accumulator_regions_follow_the_batches_and_the_budget() {
-        let p = plan(&limits(), &paper(), &GpuOptions::default()).unwrap();
+        let p = plan(&limits(), other(), &paper(), &GpuOptions::default()).unwrap();
         assert_eq!(p.acc_slots, 10);
         let fine = Sizes {
             cells: 4 << 20,
             acc_slots: 100,
             ..paper()
         };
-        let f = plan(&limits(), &fine, &GpuOptions::default()).unwrap();
+        let f = plan(&limits(), other(), &fine, &GpuOptions::default()).unwrap();
         assert_eq!(f.acc_slots, 4, "64 MiB / 16 MiB per region");
         assert_eq!(f.acc_slots_wanted, 100);
     }
@@ -588,7 +609,7 @@ mod tests {
     /// beyond a bucket needs a new plan.
     #[test]
     fn a_plan_covers_draws_within_its_buckets() {
-        let p = plan(&limits(), &paper(), &GpuOptions::default()).unwrap();
+        let p = plan(&limits(), other(), &paper(), &GpuOptions::default()).unwrap();
         let cells = paper().cells;
         assert!(p.covers(&paper(), cells));
         let near = Sizes {
@@ -618,6 +639,7 @@ mod tests {
         // In storage the scratch stride is the bound.
         let st = plan(
             &limits(),
+            other(),
             &paper(),
             &GpuOptions {
                 memory: MemoryVariant::Storage,
@@ -632,6 +654,159 @@ mod tests {
                 ..paper()
             },
             cells
+        ));
+    }
+
+    /// Published limits (as wgpu reports them through Vulkan or Metal) of
+    /// the devices the rules target: each gets its rule and a plan for the
+    /// paper lattice that fits its memory.
+    #[test]
+    fn published_adapters_get_their_rule_and_a_sane_plan() {
+        use crate::backend::gpu::rules::classify;
+        let adapter = |wg_bytes: u32, binding: u64, buffer: u64| AdapterLimits {
+            max_compute_workgroup_storage_size: wg_bytes,
+            max_storage_buffer_binding_size: binding,
+            max_buffer_size: buffer,
+            max_compute_invocations_per_workgroup: 1024,
+            max_compute_workgroups_per_dimension: 65535,
+            max_storage_buffers_per_shader_stage: 8,
+        };
+        let u32max = u64::from(u32::MAX);
+        // (vendor, type, name, limits, device memory, rule, in workgroup,
+        // nodes_cap, batch)
+        for (vendor, ty, name, l, memory, rule, in_wg, cap, batch) in [
+            (
+                0x10de,
+                "DiscreteGpu",
+                "NVIDIA H100 80GB HBM3",
+                adapter(48 << 10, u32max, 80 << 30),
+                80u64 << 30,
+                "nvidia-discrete",
+                true,
+                7680,
+                8192,
+            ),
+            (
+                0x10de,
+                "DiscreteGpu",
+                "NVIDIA H200",
+                adapter(48 << 10, u32max, 140 << 30),
+                141 << 30,
+                "nvidia-discrete",
+                true,
+                7680,
+                8192,
+            ),
+            (
+                0x10de,
+                "DiscreteGpu",
+                "NVIDIA GeForce RTX 4090",
+                adapter(48 << 10, u32max, 24 << 30),
+                24 << 30,
+                "nvidia-discrete",
+                true,
+                7680,
+                8192,
+            ),
+            // Metal: 32 KiB threadgroup memory holds 7560 nodes, not the
+            // 7680 of the bucket; 256 MiB slots of unified memory.
+            (
+                0,
+                "IntegratedGpu",
+                "Apple M2 Max",
+                adapter(32 << 10, 1 << 34, 1 << 34),
+                32 << 30,
+                "apple",
+                true,
+                7560,
+                (256 << 20) / 180_264,
+            ),
+            // lavapipe: a 128 MiB binding bounds the chunk (744 weights slices).
+            (
+                0x10005,
+                "Cpu",
+                "llvmpipe (LLVM 15.0.6, 256 bits)",
+                adapter(32 << 10, 128 << 20, 2047 << 20),
+                8 << 30,
+                "software",
+                true,
+                7560,
+                (128 << 20) / 180_224,
+            ),
+        ] {
+            let r = rules::rule_of(classify(vendor, ty, name));
+            assert_eq!(r.name, rule, "{name}");
+            let p = plan(&l, r, &paper(), &GpuOptions::default()).unwrap();
+            assert_eq!(
+                (p.in_workgroup, p.nodes_cap, p.batch),
+                (in_wg, cap, batch),
+                "{name}"
+            );
+            assert_eq!(p.workgroup_size, r.workgroup_size, "{name}");
+            assert_eq!(p.delta, 0.0625, "{name}: Δ factor 2 · 0.04");
+            // Two slots of weights, scratch and results fit in an eighth
+            // of the device's memory, and a chunk fills the device: at
+            // least ~1000 resident workgroups on the NVIDIA parts.
+            let slot = u64::from(p.batch) * (p.weights_bytes + p.scratch_bytes + RESULT_BYTES);
+            assert!(2 * slot <= memory / 8, "{name}: {slot} bytes per slot");
+            assert!(slot <= r.slot_max_bytes.max(r.slot_budget_bytes), "{name}");
+            if r.name == "nvidia-discrete" {
+                assert!(p.batch >= 132 * 7, "{name}: {}", p.batch);
+            }
+        }
+    }
+
+    /// Options override the rule; a rule's preferences apply only where
+    /// the options leave the choice open, within the adapter's limits.
+    #[test]
+    fn options_override_the_rule_and_limits_bound_it() {
+        let nv = rules::rule_of(AdapterClass::NvidiaDiscrete);
+        let opts = GpuOptions {
+            workgroup_size: Some(64),
+            delta_factor: Some(4.0),
+            batch: Some(100),
+            memory: MemoryVariant::Storage,
+            ..Default::default()
+        };
+        let p = plan(&limits(), nv, &paper(), &opts).unwrap();
+        assert_eq!(
+            (p.workgroup_size, p.batch, p.in_workgroup),
+            (64, 100, false)
+        );
+        assert_eq!(p.delta, 0.125, "4 · 0.04 rounds to 2^-3");
+        // A rule that prefers storage: Auto follows it, Workgroup does not.
+        let storage_rule = PlanRule {
+            prefer_workgroup: false,
+            workgroup_size: 512,
+            ..*nv
+        };
+        let p = plan(&limits(), &storage_rule, &paper(), &GpuOptions::default()).unwrap();
+        assert!(!p.in_workgroup);
+        let forced = GpuOptions {
+            memory: MemoryVariant::Workgroup,
+            ..Default::default()
+        };
+        assert!(
+            plan(&limits(), &storage_rule, &paper(), &forced)
+                .unwrap()
+                .in_workgroup
+        );
+        // The rule's 512 halves to an adapter limit of 128; an explicit 512
+        // is an error naming the limit.
+        let mut small = limits();
+        small.max_compute_invocations_per_workgroup = 128;
+        let p = plan(&small, &storage_rule, &paper(), &GpuOptions::default()).unwrap();
+        assert_eq!(p.workgroup_size, 128);
+        let explicit = GpuOptions {
+            workgroup_size: Some(512),
+            ..Default::default()
+        };
+        assert!(matches!(
+            plan(&small, &storage_rule, &paper(), &explicit),
+            Err(GpuError::InvalidOption {
+                option: "workgroup_size",
+                ..
+            })
         ));
     }
 }
