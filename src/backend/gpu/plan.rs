@@ -42,9 +42,6 @@ const RESULT_BYTES: u64 = 16 + 24;
 /// Weights are sized for bond counts rounded up to this many bonds, so that
 /// random draws with a few more bonds still fit.
 const BOND_BUCKET: u32 = 1024;
-/// Device bytes per slot for the packed lattices of one chunk (at least one
-/// lattice, whatever its size).
-const GRAPH_BUDGET_BYTES: u64 = 64 << 20;
 /// Device bytes per slot for the accumulator regions of one chunk.
 const DIFF_BUDGET_BYTES: u64 = 64 << 20;
 
@@ -268,7 +265,7 @@ pub(crate) fn plan(
     }
     // Packed lattices: a budget's worth (with room for a few more words per
     // draw), at least the largest lattice, within one binding.
-    let graph_words = (GRAPH_BUDGET_BYTES / 4)
+    let graph_words = (rule.graph_budget_bytes / 4)
         .min(binding / 4)
         .max(pack_words([sizes.graph_words + sizes.graph_words / 16]).min(binding / 4))
         .max(one_graph);
@@ -567,7 +564,7 @@ mod tests {
     #[test]
     fn graph_words_hold_several_lattices_within_the_budget() {
         let p = plan(&limits(), other(), &paper(), &GpuOptions::default()).unwrap();
-        assert_eq!(p.graph_words, GRAPH_BUDGET_BYTES / 4);
+        assert_eq!(p.graph_words, other().graph_budget_bytes / 4);
         let per_draw = pack_words([paper().graph_words]);
         assert_eq!(per_draw, 250_016, "a lattice and its 16-word header");
         assert_eq!(p.graph_words / per_draw, 67, "draws per chunk");
@@ -753,6 +750,14 @@ mod tests {
             if r.name == "nvidia-discrete" {
                 assert!(p.batch >= 132 * 7, "{name}: {}", p.batch);
             }
+            // The packed-lattice room holds a full chunk of the real paper
+            // lattice (598 954 words per draw, 200 realizations each).
+            let draws = p.graph_words / pack_words([598_954]);
+            assert!(
+                draws * 200 >= u64::from(p.batch),
+                "{name}: {draws} draws for a chunk of {}",
+                p.batch
+            );
         }
     }
 

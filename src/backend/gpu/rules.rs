@@ -70,6 +70,10 @@ pub struct PlanRule {
     pub slot_max_bytes: u64,
     /// ... and at most this many.
     pub max_batch: u64,
+    /// Device bytes per slot for the packed lattices of one chunk: with
+    /// `redraw_every` realizations per draw, a chunk holds at most this
+    /// many bytes' worth of draws (and always the largest one).
+    pub graph_budget_bytes: u64,
     /// Where the values come from (measured, modelled or conservative).
     pub source: &'static str,
 }
@@ -86,8 +90,11 @@ pub const RULES: &[PlanRule] = &[
         // An H100 keeps ~1000 workgroups of 256 resident (132 SMs × 7 paper
         // lattices in 228 KiB): 8 chunks' worth per dispatch (issue 9).
         min_batch: 8192,
+        // ... and 8192 paper realizations at redraw_every 200 are 41 draws
+        // of 2.4 MB: 256 MiB of packed lattices holds 112.
         slot_max_bytes: 2 << 30,
         max_batch: 1 << 16,
+        graph_budget_bytes: 256 << 20,
         source: "conservative, not measured: the model (bench --model, h100) predicts workgroup \
                  size 64 in storage memory at 2.09 M/s against 1.47 M/s for 256 in workgroup \
                  memory with device weights, and Δ factor 4 within 2 % of 2; kept at 256, \
@@ -103,6 +110,7 @@ pub const RULES: &[PlanRule] = &[
         min_batch: 4096,
         slot_max_bytes: 1 << 30,
         max_batch: 1 << 16,
+        graph_budget_bytes: 128 << 20,
         source: "conservative, not measured: the backend's original defaults, chunks sized for \
                  a large discrete GPU (64 KiB LDS per workgroup)",
     },
@@ -116,6 +124,7 @@ pub const RULES: &[PlanRule] = &[
         min_batch: 1024,
         slot_max_bytes: 512 << 20,
         max_batch: 1 << 15,
+        graph_budget_bytes: 64 << 20,
         source: "conservative, not measured: original defaults; unified memory shared with the \
                  host, so smaller slots (32 KiB threadgroup memory holds the paper lattice \
                  only without its node bucket)",
@@ -130,6 +139,7 @@ pub const RULES: &[PlanRule] = &[
         min_batch: 256,
         slot_max_bytes: 256 << 20,
         max_batch: 1 << 14,
+        graph_budget_bytes: 64 << 20,
         source: "conservative, not measured: original defaults; few execution units and \
                  system memory, so small chunks",
     },
@@ -143,6 +153,7 @@ pub const RULES: &[PlanRule] = &[
         min_batch: 2048,
         slot_max_bytes: 2 << 30,
         max_batch: 1 << 16,
+        graph_budget_bytes: 64 << 20,
         source: "the backend's original defaults, the ones every lavapipe test and the \
                  README's lavapipe numbers ran with (correctness, not speed)",
     },
@@ -156,6 +167,7 @@ pub const RULES: &[PlanRule] = &[
         min_batch: 2048,
         slot_max_bytes: 2 << 30,
         max_batch: 1 << 16,
+        graph_budget_bytes: 64 << 20,
         source: "the backend's original defaults",
     },
 ];
