@@ -309,6 +309,7 @@ fn parity(
     opts: &dyn Fn(Point) -> GpuOptions,
     default: Point,
     paper: Option<&Config>,
+    current: &Current,
 ) -> Result<bool> {
     let mut ok = true;
     let modes = [
@@ -333,12 +334,16 @@ fn parity(
             batch.map_or(String::from(" auto-batch"), |b| format!(" batch{b}")),
         );
         let t0 = Instant::now();
+        // Under the watchdog as index 0: a hang exits 4 and the script
+        // reruns without parity (which then counts as failed).
+        *current.lock().expect("watchdog lock") = Some((0, format!("parity {label}"), t0));
         let got = gpu
             .reconfigure(&GpuOptions { batch, ..opts(pt) })
             .and_then(|()| run(gpu));
         let got = match got {
             Ok(g) => g,
             Err(Error::Gpu(e @ GpuError::TooLarge { .. })) => {
+                *current.lock().expect("watchdog lock") = None;
                 emit(
                     json!({ "kind": "skip", "index": 0, "config": format!("parity {label}"), "reason": e.to_string() }),
                 );
@@ -347,6 +352,7 @@ fn parity(
             Err(e) => return Err(e),
         };
         let tg = t0.elapsed().as_secs_f64();
+        *current.lock().expect("watchdog lock") = None;
         let mut got = got;
         if args.tamper {
             // Self-test of the check: one count off must be caught.
@@ -661,13 +667,12 @@ fn run(args: &Args) -> Result<bool> {
         configs.push(Config::new(&format!("square8-{l}x{l}"), &ov)?);
     }
 
-    if args.parity > 0 && args.from == 0 {
-        let paper = args.paper.then(|| &configs[0]);
-        ok &= parity(&mut gpu, &mut cpu, args, &opts, default, paper)?;
-    }
-
     let current: Current = Arc::new(Mutex::new(None));
     watchdog(current.clone(), args.config_timeout);
+    if args.parity > 0 && args.from == 0 {
+        let paper = args.paper.then(|| &configs[0]);
+        ok &= parity(&mut gpu, &mut cpu, args, &opts, default, paper, &current)?;
+    }
     let mut cache = HashMap::new();
     let mut index = 0usize;
     let skip = usize::from(args.paper && !args.paper_grid);

@@ -133,6 +133,8 @@ while :; do
         last=$(grep '"kind":"timeout"' "$log" | tail -n 1 | grep -o '"index":[0-9]*' | grep -o '[0-9]*$')
         from=$((last))
         status=1
+        # Index 0 is a parity mode: go on with the grid, without parity.
+        [ "$from" = 0 ] && grid+=(--parity 0)
         continue
     fi
     status=$((status > st ? status : st))
