@@ -3,7 +3,8 @@
 //! Input: command-line options (below). Output on stdout, one JSON object per
 //! line:
 //! - `{"kind":"adapters", ...}`: every adapter wgpu sees, with key limits;
-//! - `{"kind":"adapter", ...}`: the one chosen;
+//! - `{"kind":"adapter", ...}`: the one chosen, with its plan rule
+//!   (`rule`: the defaults the grid varies around, docs/gpu.md §11);
 //! - `{"kind":"parity", ...}`: GPU against CPU in every mode — host and
 //!   device weights × workgroup and storage memory (and workgroup size 64)
 //!   on the paper-scale isotropic lattice, then the same four modes on a
