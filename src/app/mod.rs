@@ -301,26 +301,38 @@ pub(crate) fn commit_run(
     figure_format: FigureFormat,
     obs: &dyn Observer,
 ) -> Result<std::path::PathBuf> {
+    claim.commit(obs, |dir| {
+        write_files(dir, sc, m, summary, state, figure_format)
+    })
+}
+
+/// Every file of a measured run into the (fresh) directory `dir`.
+fn write_files(
+    dir: &std::path::Path,
+    sc: &Scenario,
+    m: &Measured,
+    summary: &Summary,
+    state: &[u8],
+    figure_format: FigureFormat,
+) -> Result<()> {
     let overlays = prediction_overlay(m.prediction.as_ref());
     let materials = material_labels(sc, &m.ensemble.grid);
     let provenance = Provenance::now(command_line());
-    claim.commit(obs, |dir| {
-        crate::output::write_run_files(
-            dir,
-            &crate::output::RunFiles {
-                scenario: sc,
-                ensemble: &m.ensemble,
-                analysis: &m.analysis,
-                summary,
-                overlays: &overlays,
-                materials: &materials,
-                figure_format,
-                state,
-                prediction: m.prediction.as_ref(),
-                provenance: &provenance,
-            },
-        )
-    })
+    crate::output::write_run_files(
+        dir,
+        &crate::output::RunFiles {
+            scenario: sc,
+            ensemble: &m.ensemble,
+            analysis: &m.analysis,
+            summary,
+            overlays: &overlays,
+            materials: &materials,
+            figure_format,
+            state,
+            prediction: m.prediction.as_ref(),
+            provenance: &provenance,
+        },
+    )
 }
 
 /// How many adapters `shearzone devices` lists.
@@ -682,24 +694,7 @@ pub(crate) fn write_run_folder(
     let mut summary = summarize(sc, backend, m);
     summary.ensemble_crc32 = crc32fast::hash(state);
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let overlays = prediction_overlay(m.prediction.as_ref());
-    let materials = material_labels(sc, &m.ensemble.grid);
-    let provenance = Provenance::now(command_line());
-    crate::output::write_run_files(
-        dir,
-        &crate::output::RunFiles {
-            scenario: sc,
-            ensemble: &m.ensemble,
-            analysis: &m.analysis,
-            summary: &summary,
-            overlays: &overlays,
-            materials: &materials,
-            figure_format,
-            state,
-            prediction: m.prediction.as_ref(),
-            provenance: &provenance,
-        },
-    )?;
+    write_files(dir, sc, m, &summary, state, figure_format)?;
     let marker = dir.join(crate::output::MARKER);
     let body = serde_json::json!({
         "kind": crate::output::OutputKind::Run,
