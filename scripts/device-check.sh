@@ -16,7 +16,7 @@
 # storage memory × host / device weights, each configuration under its own
 # timeout (a configuration that hangs is reported and the run continues with
 # the next), plus the CPU path — as JSON lines on stdout. With OUT set it
-# writes $OUT/device-check.jsonl and $OUT/device-check.md (per graph, the
+# writes $OUT/device-check.jsonl and $OUT/device-check-ranking.txt (per graph, the
 # configurations ranked by measured throughput, the device model's estimate
 # beside each, docs/gpu.md §10). The full grid is sized for ~3.5 minutes on
 # a large GPU (144 configurations × ~1.2 s: 0.6 s measured after a warm-up
@@ -141,8 +141,8 @@ while :; do
     break
 done
 if [ -n "$out" ]; then
-    "$bin" --report "$log" >"$out/device-check.md" || status=1
-    cat "$out/device-check.md" >&2
+    "$bin" --report "$log" >"$out/device-check-ranking.txt" || status=1
+    cat "$out/device-check-ranking.txt" >&2
 else
     "$bin" --report "$log" >&2 || status=1
     rm -f "$log"
