@@ -123,24 +123,11 @@ pub fn analyse(
     if !is_output(dir) || !dir.join("ensemble.bin").is_file() {
         return Err(refuse(dir, "not a shearzone run result folder"));
     }
-    let text = std::fs::read_to_string(dir.join("summary.json"))
-        .map_err(|e| refuse(dir, format!("summary.json: {e}")))?;
-    let s: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| refuse(dir, format!("summary.json: {e}")))?;
-    let version = s["version"].as_str().unwrap_or("?");
-    if version != env!("CARGO_PKG_VERSION") {
-        return Err(refuse(
-            dir,
-            format!(
-                "written by shearzone {version}, this is {}; its ensemble.bin cannot be read",
-                env!("CARGO_PKG_VERSION")
-            ),
-        ));
-    }
-    let toml_path = dir.join("scenario.toml");
-    let toml = std::fs::read_to_string(&toml_path)
-        .map_err(|e| refuse(dir, format!("scenario.toml: {e}")))?;
-    let old = Scenario::from_toml(&toml, Some(&toml_path.display().to_string()), &[])?;
+    let super::merge::Stored {
+        summary: s,
+        scenario: old,
+        state,
+    } = super::merge::read_stored(dir, refuse)?;
     let sc = old.with_overrides(sets)?;
     // Belt and braces: with the analysis keys put back, nothing may differ.
     let back = sc.derive(|x| {
@@ -154,14 +141,6 @@ pub fn analyse(
                 "the --set values change `{}`, which would change the integers",
                 super::merge::first_difference(&old.to_toml(), &back.to_toml())
             ),
-        ));
-    }
-    let state = std::fs::read(dir.join("ensemble.bin"))
-        .map_err(|e| refuse(dir, format!("ensemble.bin: {e}")))?;
-    if s["ensemble_crc32"].as_u64() != Some(u64::from(crc32fast::hash(&state))) {
-        return Err(refuse(
-            dir,
-            "ensemble.bin does not match its checksum in summary.json",
         ));
     }
     let acc = Accumulator::restore(&sc, Grid::new(&sc), &state)

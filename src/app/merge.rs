@@ -40,40 +40,64 @@ fn refuse(dir: &Path, why: impl std::fmt::Display) -> Error {
     Error::Usage(format!("merge: {}: {why}", dir.display()))
 }
 
+/// What a run folder stores for commands that work from its integers
+/// (`merge`, `analyse`): its summary, its scenario (text and sealed) and
+/// `ensemble.bin`, checked against this version and its checksum.
+pub(crate) struct Stored {
+    /// `summary.json`.
+    pub summary: serde_json::Value,
+    /// The scenario read from it.
+    pub scenario: Scenario,
+    /// `ensemble.bin`, matching `summary.json`'s `ensemble_crc32`.
+    pub state: Vec<u8>,
+}
+
+/// Reads and checks a run folder's stored state; errors are made by
+/// `refuse` (which names the command).
+pub(crate) fn read_stored(dir: &Path, refuse: impl Fn(&Path, String) -> Error) -> Result<Stored> {
+    let text = std::fs::read_to_string(dir.join("summary.json"))
+        .map_err(|e| refuse(dir, format!("summary.json: {e}")))?;
+    let summary: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| refuse(dir, format!("summary.json: {e}")))?;
+    let version = summary["version"].as_str().unwrap_or("?");
+    if version != env!("CARGO_PKG_VERSION") {
+        return Err(refuse(
+            dir,
+            format!(
+                "written by shearzone {version}, this is {}; its ensemble.bin cannot be read",
+                env!("CARGO_PKG_VERSION")
+            ),
+        ));
+    }
+    let toml_path = dir.join("scenario.toml");
+    let toml = std::fs::read_to_string(&toml_path)
+        .map_err(|e| refuse(dir, format!("scenario.toml: {e}")))?;
+    let scenario = Scenario::from_toml(&toml, Some(&toml_path.display().to_string()), &[])?;
+    let state = std::fs::read(dir.join("ensemble.bin"))
+        .map_err(|e| refuse(dir, format!("ensemble.bin: {e}")))?;
+    if summary["ensemble_crc32"].as_u64() != Some(u64::from(crc32fast::hash(&state))) {
+        return Err(refuse(
+            dir,
+            "ensemble.bin does not match its checksum in summary.json".into(),
+        ));
+    }
+    Ok(Stored {
+        summary,
+        scenario,
+        state,
+    })
+}
+
 /// Reads and checks one run folder.
 fn read_part(dir: &Path) -> Result<Part> {
     if !is_output(dir) {
         return Err(refuse(dir, "not a shearzone result folder"));
     }
-    let text = std::fs::read_to_string(dir.join("summary.json"))
-        .map_err(|e| refuse(dir, format!("summary.json: {e}")))?;
-    let s: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| refuse(dir, format!("summary.json: {e}")))?;
-    let version = s["version"].as_str().unwrap_or("?");
-    if version != env!("CARGO_PKG_VERSION") {
-        return Err(refuse(
-            dir,
-            format!(
-                "written by shearzone {version}, this is {}",
-                env!("CARGO_PKG_VERSION")
-            ),
-        ));
-    }
-    let toml = std::fs::read_to_string(dir.join("scenario.toml"))
-        .map_err(|e| refuse(dir, format!("scenario.toml: {e}")))?;
-    let scenario = Scenario::from_toml(
-        &toml,
-        Some(&dir.join("scenario.toml").display().to_string()),
-        &[],
-    )?;
-    let state = std::fs::read(dir.join("ensemble.bin"))
-        .map_err(|e| refuse(dir, format!("ensemble.bin: {e}")))?;
-    if s["ensemble_crc32"].as_u64() != Some(u64::from(crc32fast::hash(&state))) {
-        return Err(refuse(
-            dir,
-            "ensemble.bin does not match its checksum in summary.json",
-        ));
-    }
+    let Stored {
+        summary: s,
+        scenario,
+        state,
+    } = read_stored(dir, refuse)?;
     let ranges = s["completed_ranges"]
         .as_array()
         .ok_or_else(|| refuse(dir, "summary.json has no completed_ranges"))?
