@@ -57,6 +57,7 @@ FULL = [
     ("geometry", "isotropic", 0.2, [5, 10, 20, 40], 0.01, 3, 10, 3000),
     ("geometry", "isotropic", 0.1, [80], 0.01, 3, 10, 3000),
     ("geometry", "isotropic", 0.05, [160], 0.01, 3, 10, 2000),
+    ("geometry-fine", "isotropic", 0.2, [5, 10, 20, 40], 0.001, 3, 10, 3000),
     # 2b. delta = 0.5 with many lattice draws (10 realizations per lattice)
     ("redraw10", "isotropic", 0.2, [10, 20, 40], 0.5, 3, 10, 3000),
     ("redraw10", "isotropic", 0.1, [80], 0.5, 3, 10, 3000),
@@ -67,8 +68,13 @@ FULL = [
     ("scale", "square8", 0.2, [5, 7.071, 10, 14.14, 20, 28.28, 40], 0.5, 3, 200, 6000),
     # (20 realizations per lattice: the lattice-to-lattice spread of the
     # width dominates the error bar on the isotropic lattice)
-    ("large", "isotropic", 0.1, [226.3], 0.5, 3, 20, 2000),
     ("large", "isotropic", 0.1, [320], 0.5, 3, 20, 1500),
+    # strong noise: is the isotropic lattice's extra correction its geometric disorder?
+    # (0.8, not 0.9: at 0.9 a run on the isotropic lattice can stop with
+    # "batch_counts holds a count of 18446744073709551615" when writing
+    # result.nc: a negative crossing sum in a batch, see the README)
+    ("delta0.8", "isotropic", 0.2, [10, 20, 40, 80], 0.8, 3, 10, 3000),
+    ("delta0.8", "triangular12", 0.2, [10, 20, 40, 80], 0.8, 3, 200, 4000),
 ]
 QUICK = [
     ("default", "isotropic", 0.2, [5, 10, 20], 0.5, 3, 50, 400),
@@ -168,6 +174,12 @@ def measure(p, d):
     within = blocks.var(axis=1, ddof=1)
     vw = within.mean()
     vw_se = within.std(ddof=1) / math.sqrt(m)
+    # scatter of the per-lattice width between lattice blocks, against the
+    # scatter that sampling alone gives (from the kurtosis of the exits)
+    bstd = np.sqrt(within)
+    kurt = float(np.mean((exits - exits.mean()) ** 4) / exits.var() ** 2)
+    spread = float(bstd.std(ddof=1) / bstd.mean())
+    spread_iid = math.sqrt(max(kurt - 1.0, 0.0) / L) / 2.0
     means = blocks.mean(axis=1)
     vm = means.var(ddof=1)
     vb = vm - vw / L
@@ -183,6 +195,8 @@ def measure(p, d):
         var_between_cm2=vb,
         var_between_stderr_cm2=vb_se,
         mean_exit_cm=float(exits.mean()),
+        block_width_spread=spread,
+        block_width_spread_sampling=spread_iid,
         elapsed_s=float(s["elapsed_s"]),
     )
 
@@ -198,14 +212,27 @@ def wls(x, y, se):
     return float(k), float(math.sqrt(cov[1, 1])), chi2, len(x) - 2, float(c)
 
 
-def fit_rows(rows, key, lo=0, hi=1e9):
+def fit_rows(rows, lo=0, hi=1e9):
     sel = [r for r in rows if lo <= r["H_over_a"] <= hi]
     if len(sel) < 2:
         return None
     x = [math.log(r["H_over_a"]) for r in sel]
-    y = [math.log(r[key] if key == "s_cm" else r[key]) for r in sel]
+    y = [math.log(r["s_cm"] / r["spacing_cm"]) for r in sel]  # s/a: rows may differ in a
     se = [r["s_stderr_cm"] / r["s_cm"] for r in sel]
     return wls(x, y, se), sel
+
+
+def windows(s):
+    """Exponent of weighted fits over windows of 5 successive points spanning
+    a factor 4 in H/a: (geometric centre, exponent, s.e.)."""
+    out = []
+    for i in range(0, max(0, len(s) - 4)):
+        w = s[i : i + 5]
+        if w[-1]["H_over_a"] / w[0]["H_over_a"] < 3.9:
+            continue
+        k, e = fit_rows(w)[0][:2]
+        out.append((math.sqrt(w[0]["H_over_a"] * w[-1]["H_over_a"]), k, e))
+    return out
 
 
 def local_slopes(rows):
@@ -213,25 +240,33 @@ def local_slopes(rows):
     out = []
     for r0, r1 in zip(rows, rows[1:]):
         dx = math.log(r1["H_over_a"] / r0["H_over_a"])
-        k = math.log(r1["s_cm"] / r0["s_cm"]) / dx
+        k = math.log((r1["s_cm"] / r1["spacing_cm"]) / (r0["s_cm"] / r0["spacing_cm"])) / dx
         e = math.hypot(r0["s_stderr_cm"] / r0["s_cm"], r1["s_stderr_cm"] / r1["s_cm"]) / dx
         out.append((math.sqrt(r0["H_over_a"] * r1["H_over_a"]), k, e))
     return out
 
 
+COMBINED = ("default", "scale", "redraw10", "walls", "large")
+
+
 def series(rows, kind):
-    """One lattice's s against H/a over the whole range: the default-spacing
-    rows, the coarse-spacing 'scale' rows below their range and the 'large'
-    rows above it (s/a depends on H/a only; the overlap is checked apart)."""
-    d = [r for r in rows if r["group"] == "default" and r["lattice"] == kind]
-    lo = min((r["H_over_a"] for r in d), default=math.inf)
-    sel = d + [
-        r
-        for r in rows
-        if r["lattice"] == kind
-        and (r["group"] == "large" or (r["group"] == "scale" and r["H_over_a"] < lo))
-    ]
-    return sorted(sel, key=lambda r: r["H_over_a"])
+    """One lattice's s/a against H/a over the whole range at delta = 0.5 and
+    W = 3H: every such point of the groups in COMBINED (independent seeds;
+    s/a depends on H/a only, checked by `overlap`), averaged per H/a with
+    inverse-variance weights. Rows come back with spacing_cm = 1, so s_cm is
+    s/a."""
+    by = {}
+    for r in rows:
+        if (r["group"] in COMBINED and r["lattice"] == kind and r["delta"] == 0.5
+                and r["w_over_h"] == 3):
+            by.setdefault(r["H_over_a"], []).append(r)
+    out = []
+    for ha, rs in sorted(by.items()):
+        w = np.array([(r["spacing_cm"] / r["s_stderr_cm"]) ** 2 for r in rs])
+        y = np.array([r["s_cm"] / r["spacing_cm"] for r in rs])
+        out.append(dict(H_over_a=ha, spacing_cm=1.0, s_cm=float(np.sum(w * y) / np.sum(w)),
+                        s_stderr_cm=float(1.0 / math.sqrt(np.sum(w))), points=len(rs)))
+    return out
 
 
 def overlap(rows, kind):
@@ -268,8 +303,9 @@ def fit_with_offset(rows):
     i = int(np.argmin(chi))
     ok = zs[chi <= chi[i] + 1.0]
     c2, coef = solve(zs[i])
+    c23, coef23 = solve(TWO_THIRDS)
     return (float(zs[i]), float(ok.min()), float(ok.max()), float(coef[0]), float(coef[1]),
-            c2, len(x) - 3, solve(TWO_THIRDS)[0])
+            c2, len(x) - 3, c23, float(coef23[0]), float(coef23[1]))
 
 
 def component_fit(rows, comp):
@@ -278,7 +314,7 @@ def component_fit(rows, comp):
     if len(sel) < 2:
         return None
     x = [math.log(r["H_over_a"]) for r in sel]
-    y = [0.5 * math.log(r[f"var_{comp}_cm2"]) for r in sel]
+    y = [0.5 * math.log(r[f"var_{comp}_cm2"] / r["spacing_cm"] ** 2) for r in sel]
     se = [0.5 * r[f"var_{comp}_stderr_cm2"] / r[f"var_{comp}_cm2"] for r in sel]
     return wls(x, y, se)
 
@@ -303,7 +339,7 @@ def analyse(rows, out, quick):
     for kind in kinds:
         d = [r for r in rows if r["group"] == "default" and r["lattice"] == kind]
         if len(d) >= 2:
-            (res, sel) = fit_rows(d, "s_cm")
+            (res, sel) = fit_rows(d)
             add("default a, all H", kind, res, sel[0]["H_over_a"], sel[-1]["H_over_a"], len(sel))
         s = series(rows, kind)
         # windows of a factor 4 in H/a (5 points at sqrt(2) steps)
@@ -313,34 +349,36 @@ def analyse(rows, out, quick):
                 continue
             if len({r["H_over_a"] for r in w}) < 5:
                 continue
-            res = fit_rows(w, "s_cm")[0]
+            res = fit_rows(w)[0]
             add("window x4", kind, res, w[0]["H_over_a"], w[-1]["H_over_a"], 5)
         for comp in ("within", "between"):
-            for grp in ("default", "geometry", "redraw10"):
+            for grp in ("default", "geometry", "geometry-fine", "redraw10"):
                 g = [r for r in rows if r["group"] == grp and r["lattice"] == kind]
                 res = component_fit(g, comp)
                 if res is not None:
                     add(f"{grp}: sqrt(var {comp})", kind, res,
                         min(r["H_over_a"] for r in g), max(r["H_over_a"] for r in g), len(g))
-        for grp in ("geometry", "redraw10"):
+        for grp in ("geometry", "geometry-fine", "redraw10", "delta0.8"):
             g = [r for r in rows if r["group"] == grp and r["lattice"] == kind]
             if len(g) >= 2:
-                res, sel = fit_rows(g, "s_cm")
+                res, sel = fit_rows(g)
                 add(f"{grp}: s", kind, res, sel[0]["H_over_a"], sel[-1]["H_over_a"], len(sel))
 
     print()
     for kind in kinds:
         s = series(rows, kind)
         if len(s) >= 4:
-            z, lo, hi, A, B, c2, dof, c23 = fit_with_offset(s)
+            z, lo, hi, A, B, c2, dof, c23, A23, B23 = fit_with_offset(s)
             print(f"s/a = A (H/a)^zeta + B, {kind}, H/a {s[0]['H_over_a']:g}-{s[-1]['H_over_a']:g}:"
                   f" zeta = {z:.3f} (+{hi - z:.3f} -{z - lo:.3f}), A = {A:.3f}, B = {B:.3f},"
-                  f" chi2 = {c2:.1f}/{dof} (at zeta = 2/3: {c23:.1f}/{dof + 1})")
+                  f" chi2 = {c2:.1f}/{dof}; at zeta = 2/3: A = {A23:.3f}, B = {B23:.3f},"
+                  f" chi2 = {c23:.1f}/{dof + 1}")
             fits.append(dict(fit="A (H/a)^zeta + B", lattice=kind,
                              H_over_a_min=s[0]["H_over_a"], H_over_a_max=s[-1]["H_over_a"],
                              points=len(s), exponent=round(z, 4),
                              stderr=round((hi - lo) / 2, 4), chi2=round(c2, 2), dof=dof,
-                             stderr_scaled=round((hi - lo) / 2, 4)))
+                             stderr_scaled=round((hi - lo) / 2 * max(1.0, math.sqrt(c2 / dof)),
+                                                 4)))
         for x, k, e in local_slopes(s):
             print(f"local slope, {kind}, H/a ~ {x:.1f}: {k:.3f} ± {e:.3f}")
     for kind in kinds:
@@ -386,28 +424,37 @@ def plot(rows, out):
         y = np.array([r["s_cm"] / r["spacing_cm"] for r in s])
         e = np.array([r["s_stderr_cm"] / r["spacing_cm"] for r in s])
         ax[0].errorbar(x, y, e, fmt="o", ms=3, color=c, label=kind)
-        sl = local_slopes(s)
-        ax[1].errorbar([q[0] for q in sl], [q[1] for q in sl], [q[2] for q in sl],
-                       fmt="o-", ms=3, color=c, label=kind)
-    g = [r for r in rows if r["group"] == "geometry" and r["lattice"] == "isotropic"]
-    if g:
+        win = windows(s)
+        ax[1].errorbar([q[0] for q in win], [q[1] for q in win], [q[2] for q in win],
+                       fmt="o-", ms=3, color=c, label=f"{kind} (fit over × 4 in H/a)")
+    extra = [
+        ("redraw10", "D", "isotropic, 10 per lattice", "C0"),
+        ("delta0.8", "v", "isotropic, Δ = 0.8", "C5"),
+        ("geometry", "s", "isotropic, Δ = 0.01", "C3"),
+        ("geometry-fine", "^", "isotropic, Δ = 0.001", "C4"),
+    ]
+    for grp, marker, label, c in extra:
+        g = [r for r in rows if r["group"] == grp and r["lattice"] == "isotropic"]
+        if not g:
+            continue
         g = sorted(g, key=lambda r: r["H_over_a"])
         ax[0].errorbar([r["H_over_a"] for r in g], [r["s_cm"] / r["spacing_cm"] for r in g],
-                       [r["s_stderr_cm"] / r["spacing_cm"] for r in g], fmt="s", ms=3,
-                       mfc="none", color="C0", label="isotropic, Δ = 0.01")
+                       [r["s_stderr_cm"] / r["spacing_cm"] for r in g], fmt=marker, ms=3,
+                       mfc="none", color=c, label=label)
         sl = local_slopes(g)
         ax[1].errorbar([q[0] for q in sl], [q[1] for q in sl], [q[2] for q in sl],
-                       fmt="s--", ms=3, mfc="none", color="C0", label="isotropic, Δ = 0.01")
+                       fmt=marker + "--", ms=3, mfc="none", color=c, lw=0.8, label=label)
     xs = np.array([4, 400])
-    ax[0].plot(xs, 0.5 * xs ** TWO_THIRDS, "k:", lw=0.8, label="∝ (H/a)^{2/3}")
+    ax[0].plot(xs, 0.5 * xs**TWO_THIRDS, "k:", lw=0.8, label=r"$\propto (H/a)^{2/3}$")
     ax[1].axhline(TWO_THIRDS, color="k", ls=":", lw=0.8)
     for a_ in ax:
         a_.set_xscale("log")
         a_.set_xlabel("H / a")
     ax[0].set_yscale("log")
     ax[0].set_ylabel("s / a  (std of the exit)")
-    ax[1].set_ylabel("local slope d ln s / d ln H")
-    ax[0].legend(fontsize=6, frameon=False)
+    ax[0].set_title("Δ = 0.5 unless marked; W = 3H", fontsize=7)
+    ax[1].set_ylabel("exponent: windows (solid), local (dashed)")
+    ax[0].legend(fontsize=6, frameon=False, loc="upper left")
     ax[1].legend(fontsize=6, frameon=False)
     for a_ in ax:
         a_.tick_params(labelsize=7)
@@ -424,15 +471,21 @@ def main():
     ap.add_argument("--docs", action="store_true")
     ap.add_argument("--bin", default=os.path.join(ROOT, "target", "release", "shearzone"))
     ap.add_argument("--analyse-only", action="store_true", help="use the finished runs only")
+    ap.add_argument("--only", help="run only the points of this group (comma-separated list)")
     args = ap.parse_args()
     if args.docs and args.quick:
         ap.error("--docs writes the full study's numbers; drop --quick")
+    if not args.analyse_only and not os.access(args.bin, os.X_OK):
+        ap.error(f"--bin {args.bin}: no executable there (run `cargo build --release` first)")
     out = args.out or os.path.join(
         ROOT, "results", "width-scaling-quick" if args.quick else "width-scaling")
     os.makedirs(out, exist_ok=True)
     plan = points(QUICK if args.quick else FULL)
+    if args.only:
+        plan = [p for p in plan if p["group"] in args.only.split(",")]
 
     def batches(p):
+        # one lattice block per batch
         return max(2, min(1000, p["realizations"] // p["redraw_every"]))
 
     rows = []
