@@ -228,7 +228,7 @@ def windows(s):
     out = []
     for i in range(0, max(0, len(s) - 4)):
         w = s[i : i + 5]
-        if w[-1]["H_over_a"] / w[0]["H_over_a"] < 3.9:
+        if not 3.9 < w[-1]["H_over_a"] / w[0]["H_over_a"] < 4.1:
             continue
         k, e = fit_rows(w)[0][:2]
         out.append((math.sqrt(w[0]["H_over_a"] * w[-1]["H_over_a"]), k, e))
@@ -345,7 +345,7 @@ def analyse(rows, out, quick):
         # windows of a factor 4 in H/a (5 points at sqrt(2) steps)
         for i in range(0, max(0, len(s) - 4)):
             w = s[i : i + 5]
-            if w[-1]["H_over_a"] / w[0]["H_over_a"] < 3.9:
+            if not 3.9 < w[-1]["H_over_a"] / w[0]["H_over_a"] < 4.1:
                 continue
             if len({r["H_over_a"] for r in w}) < 5:
                 continue
@@ -455,6 +455,7 @@ def plot(rows, out):
     ax[0].set_title("Δ = 0.5 unless marked; W = 3H", fontsize=7)
     ax[1].set_ylabel("exponent: windows (solid), local (dashed)")
     ax[0].legend(fontsize=6, frameon=False, loc="upper left")
+    ax[0].set_ylim(0.3, 400)
     ax[1].legend(fontsize=6, frameon=False)
     for a_ in ax:
         a_.tick_params(labelsize=7)
