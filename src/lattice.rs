@@ -8,6 +8,12 @@
 //! - the sinks are the nodes of the top row z = H, placed exactly, in
 //!   increasing y of the unmirrored construction (the exit tie rule picks the
 //!   lowest sink rank); with `cell.exit_cm` only the top node nearest to it;
+//! - axisymmetric cell (y is r, the axis at r = 0): every axis node above
+//!   the bottom is a sink as well (reaching the axis is a free continuation
+//!   to the surface), ranked first in increasing z, then the top row in
+//!   increasing r; bonds between two axis nodes are removed (they would cost
+//!   nothing), so every bond keeps a positive cost
+//!   c0 = μ p ℓ (r_mid / R_s)²;
 //! - bonds between two top nodes are removed (p = 0 there under gravity, and
 //!   they never change which side of the path a point lies on);
 //! - every bottom node except the source loses all its bonds, so the slip line
@@ -65,14 +71,14 @@ impl Lattice {
     /// ignore `index`: they are the same for every realization).
     pub fn build(sc: &Scenario, index: u64) -> Lattice {
         let a = sc.lattice.spacing_cm;
-        let (w, h) = (sc.cell.width_cm, sc.cell.height_cm);
+        let (ys, h) = (sc.cell.y_range(), sc.cell.height_cm);
         let split = sc.cell.split_cm;
         let points = match sc.lattice.kind {
-            LatticeKind::Isotropic => isotropic(w, h, split, a, sc.ensemble.seed, index),
-            LatticeKind::Triangular12 => triangular12(w, h, split, a),
-            LatticeKind::Square8 => square(w, h, split, a, 1),
-            LatticeKind::Square16 => square(w, h, split, a, 2),
-            LatticeKind::Square32 => square(w, h, split, a, 3),
+            LatticeKind::Isotropic => isotropic(ys, h, split, a, sc.ensemble.seed, index),
+            LatticeKind::Triangular12 => triangular12(ys, h, split, a),
+            LatticeKind::Square8 => square(ys, h, split, a, 1),
+            LatticeKind::Square16 => square(ys, h, split, a, 2),
+            LatticeKind::Square32 => square(ys, h, split, a, 3),
         };
         assemble(sc, points)
     }
@@ -122,6 +128,30 @@ fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
     for &t in &top {
         is_top[t as usize] = true;
     }
+    // Axisymmetric cell: the nodes on the axis r = 0 (snapped exactly onto
+    // it); those above the bottom are sinks (docs/model.md §4.9).
+    let mut is_axis = vec![false; n];
+    let mut axis_sinks = Vec::new();
+    if sc.cell.is_axisymmetric() {
+        let tol = 1e-9 * sc.lattice.spacing_cm;
+        for (i, p) in pos.iter_mut().enumerate() {
+            if p[0].abs() < tol {
+                p[0] = 0.0;
+                is_axis[i] = true;
+                if p[1] > 0.0 && !is_top[i] {
+                    axis_sinks.push(i as u32);
+                }
+            }
+        }
+        // Up the axis in increasing z, then (below) along the free surface.
+        axis_sinks.sort_by(|&u, &v| pos[u as usize][1].total_cmp(&pos[v as usize][1]));
+    }
+    let top = if axis_sinks.is_empty() {
+        top
+    } else {
+        axis_sinks.extend(top);
+        axis_sinks
+    };
     // A fixed exit keeps one sink: the top node nearest to it (the first in
     // sink order on a tie), chosen in the unmirrored construction.
     let sinks = match sc.cell.exit_cm {
@@ -144,14 +174,20 @@ fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
     let mut base_cost = Vec::with_capacity(cand.len());
     for [u, v] in cand {
         let (ui, vi) = (u as usize, v as usize);
-        if (is_top[ui] && is_top[vi]) || (bottom[ui] && u != source) || (bottom[vi] && v != source)
+        if (is_top[ui] && is_top[vi])
+            || (is_axis[ui] && is_axis[vi])
+            || (bottom[ui] && u != source)
+            || (bottom[vi] && v != source)
         {
             continue;
         }
         let (pu, pv) = (pos[ui], pos[vi]);
         let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
         let len = (pv[0] - pu[0]).hypot(pv[1] - pu[1]);
-        let c0 = (sc.friction_at(my, mz) * sc.pressure_at(mz) * len) as f32;
+        let c0 = (sc.friction_at(my, mz)
+            * sc.pressure_at(mz)
+            * len
+            * sc.cell.geometric_factor(my)) as f32;
         debug_assert!(c0 > 0.0, "bond cost must be positive");
         let lower_first = if pu[1] <= pv[1] { [u, v] } else { [v, u] };
         bonds.push(lower_first);
@@ -242,8 +278,8 @@ fn row_positions(split: f64, a: f64, lo: f64, hi: f64) -> Vec<f64> {
 }
 
 /// Square lattice with all primitive steps of max-norm <= r (8, 16, 32 neighbours).
-fn square(w: f64, h: f64, split: f64, a: f64, r: i64) -> PointSet {
-    let ys = row_positions(split, a, -w / 2.0, w / 2.0);
+fn square((lo, hi): (f64, f64), h: f64, split: f64, a: f64, r: i64) -> PointSet {
+    let ys = row_positions(split, a, lo, hi);
     let rows = (h / a).round().max(1.0) as usize;
     let dz = h / rows as f64;
     let nx = ys.len();
@@ -287,13 +323,13 @@ fn square(w: f64, h: f64, split: f64, a: f64, r: i64) -> PointSet {
 }
 
 /// Triangular lattice, horizontal rows, 6 first plus 6 second neighbours.
-fn triangular12(w: f64, h: f64, split: f64, a: f64) -> PointSet {
+fn triangular12((y_lo, y_hi): (f64, f64), h: f64, split: f64, a: f64) -> PointSet {
     let rows = (h / (a * 3f64.sqrt() / 2.0)).round().max(1.0) as i64;
     let dz = h / rows as f64;
     // Doubled column coordinate: y = split + ix · a/2, ix ≡ row (mod 2).
     let half = a / 2.0;
-    let lo = ((-w / 2.0 - split) / half - 1e-9).ceil() as i64;
-    let hi = ((w / 2.0 - split) / half + 1e-9).floor() as i64;
+    let lo = ((y_lo - split) / half - 1e-9).ceil() as i64;
+    let hi = ((y_hi - split) / half + 1e-9).floor() as i64;
     let width = (hi - lo + 1) as usize;
     let mut grid = vec![u32::MAX; width * (rows as usize + 1)];
     let mut pos = Vec::new();
@@ -305,7 +341,7 @@ fn triangular12(w: f64, h: f64, split: f64, a: f64) -> PointSet {
             if (ix - j).rem_euclid(2) != 0 {
                 continue;
             }
-            let y = (split + ix as f64 * half).clamp(-w / 2.0, w / 2.0);
+            let y = (split + ix as f64 * half).clamp(y_lo, y_hi);
             let id = pos.len() as u32;
             grid[j as usize * width + (ix - lo) as usize] = id;
             pos.push([y, z]);
@@ -359,11 +395,18 @@ impl HasPosition for Vertex {
 /// Statistically isotropic lattice: uniform random points of density 1/a²,
 /// plus exact rows of nodes (spacing a) along the bottom, the top and both
 /// walls; bonds are the Delaunay edges and the second neighbours.
-fn isotropic(w: f64, h: f64, split: f64, a: f64, seed: u64, index: u64) -> PointSet {
+fn isotropic(
+    (lo, hi): (f64, f64),
+    h: f64,
+    split: f64,
+    a: f64,
+    seed: u64,
+    index: u64,
+) -> PointSet {
     let mut pos: Vec<[f64; 2]> = Vec::new();
     let mut bottom = Vec::new();
     let mut top = Vec::new();
-    let (lo, hi) = (-w / 2.0, w / 2.0);
+    let w = hi - lo;
     let inner = |y: f64| y > lo + 0.5 * a && y < hi - 0.5 * a;
     // Bottom and top rows through the split, walls at spacing ≈ a.
     let rows: Vec<f64> = row_positions(split, a, lo, hi)

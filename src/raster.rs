@@ -34,7 +34,7 @@ pub struct Grid {
     pub dy: f64,
     /// Cell height (cm).
     pub dz: f64,
-    /// Left wall y = −W/2.
+    /// Left wall: y = −W/2 (planar), the axis r = 0 (axisymmetric).
     pub y0: f64,
 }
 
@@ -47,7 +47,7 @@ impl Grid {
             nz,
             dy: sc.cell.width_cm / ny as f64,
             dz: sc.cell.height_cm / nz as f64,
-            y0: -sc.cell.width_cm / 2.0,
+            y0: sc.cell.y_range().0,
         }
     }
 
@@ -92,6 +92,13 @@ pub struct Crossings {
     /// Flat index `row * ny + k` of the first cell right of each crossing;
     /// crossings right of every centre (k = ny) are dropped.
     pub cells: Vec<u32>,
+    /// Offsets into `closure` per sink rank (len = sinks + 1).
+    pub closure_offsets: Vec<u32>,
+    /// The crossings (all +1) that close a path ending on the left wall below
+    /// the top (an axis sink of the axisymmetric cell): the wall from the
+    /// exit up to the free surface, an upward segment at y = y0 crossing
+    /// every row line z_j with z_exit <= z_j, with k = 0. Empty for top sinks.
+    pub closure: Vec<u32>,
 }
 
 impl Crossings {
@@ -125,7 +132,42 @@ impl Crossings {
             }
             offsets.push(cells.len() as u32);
         }
-        Crossings { offsets, cells }
+        let mut closure_offsets = Vec::with_capacity(lattice.sinks.len() + 1);
+        let mut closure = Vec::new();
+        closure_offsets.push(0);
+        for &s in &lattice.sinks {
+            let [y, z] = lattice.pos[s as usize];
+            if y == grid.y0 {
+                for j in 0..grid.nz {
+                    if grid.z_center(j) >= z {
+                        closure.push((j * grid.ny) as u32);
+                    }
+                }
+            }
+            closure_offsets.push(closure.len() as u32);
+        }
+        Crossings {
+            offsets,
+            cells,
+            closure_offsets,
+            closure,
+        }
+    }
+
+    /// Adds the closing crossings of a path that ends at sink `exit` (none
+    /// unless the exit lies on the left wall below the top): `add(cell, +1)`.
+    /// Every backend calls it on the host for each traced path, after the
+    /// path's own crossings, so CPU and GPU counts stay identical.
+    #[inline]
+    pub fn close(&self, lattice: &Lattice, exit: u32, mut add: impl FnMut(u32, i32)) {
+        let r = lattice.sink_rank[exit as usize] as usize;
+        let (a, b) = (
+            self.closure_offsets[r] as usize,
+            self.closure_offsets[r + 1] as usize,
+        );
+        for &c in &self.closure[a..b] {
+            add(c, 1);
+        }
     }
 
     /// Adds the path's crossing differences: `add(cell, ±1)`.

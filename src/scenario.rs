@@ -103,17 +103,61 @@ pub enum Side {
     Below,
 }
 
-/// The cell: a straight split-bottom cell seen in cross-section.
+/// The cell's geometry (`cell.geometry`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Geometry {
+    /// A straight split-bottom cell: the cross-section spans y in
+    /// [−W/2, W/2], every bond costs μ p ℓ.
+    #[default]
+    Planar,
+    /// The axisymmetric split-bottom (Couette) cell: the cross-section is the
+    /// (r, z) half plane r in [0, R_out], the axis at r = 0; a bond costs
+    /// μ p ℓ (r_mid / R_s)² and every axis node is a sink (docs/model.md §4.9).
+    Axisymmetric,
+}
+
+impl Geometry {
+    fn is_planar(&self) -> bool {
+        *self == Geometry::Planar
+    }
+}
+
+/// The cell: a split-bottom cell seen in cross-section, straight (planar) or
+/// axisymmetric.
+///
+/// For `geometry = "axisymmetric"` the user gives `outer_radius_cm`,
+/// `split_radius_cm` and `height_cm`; validation then sets `width_cm` to the
+/// outer radius and `split_cm` to the split radius (the cross-section's
+/// extent and the split's position along its first coordinate, r), so that
+/// every consumer of the cell's size works unchanged. Those two derived
+/// fields are never written back (scenario.toml holds the radii), and a
+/// TOML `width_cm`, `split_cm`, `mirror` or `exit_cm` is refused for this
+/// geometry.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, into = "CellToml")]
 pub struct Cell {
-    /// Width W (cm); the cell spans y in [−W/2, W/2].
+    /// `planar` (default) or `axisymmetric`.
+    #[serde(default)]
+    pub geometry: Geometry,
+    /// Width W (cm); the cell spans y in [−W/2, W/2]. Axisymmetric: the
+    /// outer radius (derived, not given).
+    #[serde(default = "missing_length")]
     pub width_cm: f64,
     /// Filling height H (cm); the free surface is at z = H.
     pub height_cm: f64,
-    /// Position of the split line at the bottom (cm).
+    /// Position of the split line at the bottom (cm). Axisymmetric: the
+    /// split radius (derived, not given).
     #[serde(default)]
     pub split_cm: f64,
+    /// Axisymmetric only: the outer radius R_out (cm); r in [0, R_out].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outer_radius_cm: Option<f64>,
+    /// Axisymmetric only: the split radius R_s (cm), 0 < R_s < R_out: the
+    /// bottom's outer ring r > R_s and the outer wall rotate, the inner disk
+    /// rests.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub split_radius_cm: Option<f64>,
     /// Which slider moves.
     #[serde(default = "default_moving")]
     pub moving: Moving,
@@ -129,8 +173,83 @@ pub struct Cell {
     pub exit_cm: Option<f64>,
 }
 
+impl Cell {
+    /// The cross-section's extent along its first coordinate (cm):
+    /// [−W/2, W/2] for a planar cell, [0, R_out] (r) for an axisymmetric one.
+    pub fn y_range(&self) -> (f64, f64) {
+        match self.geometry {
+            Geometry::Planar => (-self.width_cm / 2.0, self.width_cm / 2.0),
+            Geometry::Axisymmetric => (0.0, self.width_cm),
+        }
+    }
+
+    /// True for `geometry = "axisymmetric"`.
+    pub fn is_axisymmetric(&self) -> bool {
+        self.geometry == Geometry::Axisymmetric
+    }
+
+    /// Name of the first coordinate in outputs: `y` (planar) or `r`.
+    pub fn coordinate(&self) -> &'static str {
+        if self.is_axisymmetric() { "r" } else { "y" }
+    }
+
+    /// The geometric factor of a bond's cost at first coordinate `y`
+    /// (the bond midpoint): 1 for a planar cell, (r / R_s)² for an
+    /// axisymmetric one (a surface of revolution of radius r dissipates
+    /// ∝ μ p r per unit area, and the slip velocity grows ∝ r).
+    pub fn geometric_factor(&self, y: f64) -> f64 {
+        match self.geometry {
+            Geometry::Planar => 1.0,
+            Geometry::Axisymmetric => (y / self.split_cm).powi(2),
+        }
+    }
+}
+
 fn default_moving() -> Moving {
     Moving::Right
+}
+
+/// A `cell.width_cm` that was not given (NaN; planar validation requires it).
+fn missing_length() -> f64 {
+    f64::NAN
+}
+
+/// [`Cell`] as written to TOML: an axisymmetric cell keeps its radii and
+/// leaves out the derived `width_cm` and `split_cm`.
+#[derive(Serialize)]
+struct CellToml {
+    #[serde(skip_serializing_if = "Geometry::is_planar")]
+    geometry: Geometry,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    width_cm: Option<f64>,
+    height_cm: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    split_cm: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    outer_radius_cm: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    split_radius_cm: Option<f64>,
+    moving: Moving,
+    mirror: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    exit_cm: Option<f64>,
+}
+
+impl From<Cell> for CellToml {
+    fn from(c: Cell) -> Self {
+        let planar = c.geometry.is_planar();
+        CellToml {
+            geometry: c.geometry,
+            width_cm: planar.then_some(c.width_cm),
+            height_cm: c.height_cm,
+            split_cm: planar.then_some(c.split_cm),
+            outer_radius_cm: c.outer_radius_cm,
+            split_radius_cm: c.split_radius_cm,
+            moving: c.moving,
+            mirror: c.mirror,
+            exit_cm: c.exit_cm,
+        }
+    }
 }
 
 /// Pressure section.
@@ -486,7 +605,7 @@ impl Serialize for Scenario {
 }
 
 /// The built-in presets: (name, one-line description, TOML text).
-pub const PRESETS: [(&str, &str, &str); 5] = [
+pub const PRESETS: [(&str, &str, &str); 6] = [
     (
         "refraction",
         "the paper's refraction cell: phi = 74 deg, corundum below, glass above, gravity",
@@ -511,6 +630,11 @@ pub const PRESETS: [(&str, &str, &str); 5] = [
         "lens",
         "a granular lens: corundum ellipse around the split, glass above, no gravity; exits over 4 cm cost the same",
         include_str!("../presets/lens.toml"),
+    ),
+    (
+        "couette",
+        "the axisymmetric split-bottom (Couette) cell: R_s = 8.5 cm, outer radius 14 cm, H = 0.4 R_s, glass, gravity",
+        include_str!("../presets/couette.toml"),
     ),
 ];
 
@@ -549,6 +673,7 @@ impl Scenario {
         for o in overrides {
             apply_override(&mut value, o)?;
         }
+        check_cell_keys(&value)?;
         let spec: ScenarioSpec = value
             .try_into()
             .map_err(|e: toml::de::Error| Error::Parse {
@@ -720,9 +845,10 @@ impl Scenario {
                 &Region::Layer {
                     z_min_cm, z_max_cm, ..
                 } => {
+                    let (lo, hi) = self.cell.y_range();
                     for z in [z_min_cm, z_max_cm] {
                         if z > 0.0 && z < h {
-                            out.push([(-w / 2.0, z), (w / 2.0, z)]);
+                            out.push([(lo, z), (hi, z)]);
                         }
                     }
                 }
@@ -916,6 +1042,11 @@ pub fn unit_warnings(spec: &ScenarioSpec) -> Vec<String> {
         }
     }
     let (w, h) = (spec.cell.width_cm, spec.cell.height_cm);
+    if spec.cell.geometry == Geometry::Axisymmetric {
+        // Shallow Couette cells (H ≪ R_out) are the point of the geometry,
+        // and width_cm is derived there: no aspect or size warning.
+        return out;
+    }
     for (field, v, other_field, other) in [
         ("cell.width_cm", w, "cell.height_cm", h),
         ("cell.height_cm", h, "cell.width_cm", w),
@@ -963,7 +1094,7 @@ fn check_finite(field: &str, v: f64) -> Result<()> {
 /// layout, pressure and noise, ensemble, grid) and seals the result.
 fn validate(mut spec: ScenarioSpec) -> Result<Scenario> {
     validate_name(&spec.name)?;
-    validate_cell(&spec.cell)?;
+    validate_cell(&mut spec.cell)?;
     validate_lattice(&spec.lattice, &spec.cell)?;
     // Recorded, so that scenario.toml reproduces the run even if the default
     // ever changes.
@@ -1017,8 +1148,117 @@ fn validate_name(name: &str) -> Result<()> {
     }
 }
 
-/// `[cell]`: a finite width and height of at most 10 m.
-fn validate_cell(cell: &Cell) -> Result<()> {
+/// `[cell]` of an axisymmetric cell: both radii given, 0 < R_s < R_out
+/// <= 10 m, no planar-only key; then sets the derived `width_cm` (= R_out)
+/// and `split_cm` (= R_s).
+fn validate_axisymmetric(cell: &mut Cell) -> Result<()> {
+    let need = |field: &str, v: Option<f64>| {
+        v.ok_or_else(|| {
+            Error::scenario(
+                field,
+                "missing",
+                "a length in cm: geometry = \"axisymmetric\" needs cell.outer_radius_cm, \
+                 cell.split_radius_cm and cell.height_cm",
+            )
+        })
+    };
+    let r_out = need("cell.outer_radius_cm", cell.outer_radius_cm)?;
+    let r_s = need("cell.split_radius_cm", cell.split_radius_cm)?;
+    check_finite("cell.outer_radius_cm", r_out)?;
+    check_finite("cell.split_radius_cm", r_s)?;
+    if !(r_out > 0.0 && r_out <= 1000.0) {
+        return Err(Error::scenario(
+            "cell.outer_radius_cm",
+            r_out,
+            "an outer radius in (0, 1000] cm",
+        ));
+    }
+    if !(r_s > 0.0 && r_s < r_out) {
+        return Err(Error::scenario(
+            "cell.split_radius_cm",
+            r_s,
+            format!("a split radius in (0, {r_out}) cm (inside cell.outer_radius_cm)"),
+        ));
+    }
+    if cell.mirror {
+        return Err(Error::scenario(
+            "cell.mirror",
+            true,
+            "false for geometry = \"axisymmetric\" (the axis is at r = 0; a planar-only key)",
+        ));
+    }
+    if let Some(e) = cell.exit_cm {
+        return Err(Error::scenario(
+            "cell.exit_cm",
+            e,
+            "no fixed exit for geometry = \"axisymmetric\" (its sinks are the free surface \
+             and the axis; a planar-only key)",
+        ));
+    }
+    cell.width_cm = r_out;
+    cell.split_cm = r_s;
+    Ok(())
+}
+
+/// TOML keys of `[cell]` that an axisymmetric cell derives and so refuses.
+const AXISYMMETRIC_DERIVED: [(&str, &str); 2] = [
+    ("width_cm", "cell.outer_radius_cm"),
+    ("split_cm", "cell.split_radius_cm"),
+];
+
+/// Refuses a written `cell.width_cm` or `cell.split_cm` beside
+/// `cell.geometry = "axisymmetric"` (validation derives both from the radii,
+/// so a given value would be silently replaced).
+fn check_cell_keys(value: &toml::Value) -> Result<()> {
+    let Some(cell) = value.get("cell").and_then(|c| c.as_table()) else {
+        return Ok(());
+    };
+    if cell.get("geometry").and_then(|g| g.as_str()) != Some("axisymmetric") {
+        return Ok(());
+    }
+    for (key, instead) in AXISYMMETRIC_DERIVED {
+        if let Some(v) = cell.get(key) {
+            return Err(Error::scenario(
+                format!("cell.{key}"),
+                v.to_string(),
+                format!(
+                    "no cell.{key} with geometry = \"axisymmetric\" (a planar-only key): \
+                     give {instead}"
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// `[cell]`: a finite width and height of at most 10 m (axisymmetric: the
+/// radii, see [`validate_axisymmetric`]).
+fn validate_cell(cell: &mut Cell) -> Result<()> {
+    match cell.geometry {
+        Geometry::Axisymmetric => validate_axisymmetric(cell)?,
+        Geometry::Planar => {
+            if cell.width_cm.is_nan() {
+                return Err(Error::scenario(
+                    "cell.width_cm",
+                    "missing",
+                    "a width in (0, 1000] cm (required for geometry = \"planar\")",
+                ));
+            }
+            for (field, v) in [
+                ("cell.outer_radius_cm", cell.outer_radius_cm),
+                ("cell.split_radius_cm", cell.split_radius_cm),
+            ] {
+                if let Some(v) = v {
+                    return Err(Error::scenario(
+                        field,
+                        v,
+                        "no radius for geometry = \"planar\" (an axisymmetric-only key; \
+                         set cell.geometry = \"axisymmetric\")",
+                    ));
+                }
+            }
+        }
+    }
     check_finite("cell.width_cm", cell.width_cm)?;
     check_finite("cell.height_cm", cell.height_cm)?;
     check_finite("cell.split_cm", cell.split_cm)?;
@@ -1082,7 +1322,35 @@ fn validate_lattice(lat: &LatticeSpec, cell: &Cell) -> Result<()> {
             "at least 1 realization per point set",
         ));
     }
-    if cell.split_cm.abs() > w / 2.0 - a {
+    if cell.geometry == Geometry::Axisymmetric {
+        let r_s = cell.split_cm;
+        if !(r_s >= a && r_s <= w - a) {
+            return Err(Error::scenario(
+                "cell.split_radius_cm",
+                r_s,
+                format!(
+                    "a split radius at least one lattice spacing from the axis and the outer \
+                     wall: {a} <= R_s <= {:.4} cm",
+                    w - a
+                ),
+            ));
+        }
+        // A regular lattice has its columns at R_s + i·a: they reach the
+        // axis only when R_s is a whole number of spacings.
+        let steps = r_s / a;
+        if lat.kind != LatticeKind::Isotropic && (steps - steps.round()).abs() > 1e-6 {
+            return Err(Error::scenario(
+                "lattice.spacing_cm",
+                a,
+                format!(
+                    "a spacing that divides cell.split_radius_cm = {r_s} for lattice.kind = \
+                     \"{}\" (its columns must reach the axis r = 0; R_s / a = {steps:.4}), \
+                     or lattice.kind = \"isotropic\"",
+                    lat.kind.name()
+                ),
+            ));
+        }
+    } else if cell.split_cm.abs() > w / 2.0 - a {
         return Err(Error::scenario(
             "cell.split_cm",
             cell.split_cm,
@@ -1194,6 +1462,17 @@ fn validate_layout(
     for (i, region) in layout.regions.iter().enumerate() {
         let field = |f: &str| format!("layout.regions[{i}].{f}");
         region_ids.push(lookup(field("material"), region.material())?);
+        if cell.geometry == Geometry::Axisymmetric && !matches!(region, Region::Layer { .. }) {
+            return Err(Error::scenario(
+                field("kind"),
+                match region {
+                    Region::HalfPlane { .. } => "\"half_plane\"",
+                    _ => "\"polygon\"",
+                },
+                "\"layer\" for geometry = \"axisymmetric\" (half planes and polygons are \
+                 not supported in the (r, z) cross-section yet)",
+            ));
+        }
         match region {
             &Region::HalfPlane {
                 phi_deg,

@@ -53,6 +53,8 @@ fn solve_one(job: &Job<'_>, k: u64, w: &mut Worker) {
             let tally = &mut w.tally;
             job.crossings
                 .rasterize(&w.path.steps, |c, s| tally.diff.push((c, s)));
+            job.crossings
+                .close(lat, w.path.exit, |c, s| tally.diff.push((c, s)));
             tally
                 .exits
                 .push((k, lat.pos[w.path.exit as usize][0] as f32));

@@ -185,7 +185,7 @@ fn tally(
     let mut rounds = 0u64;
     let mut j = 0usize;
     for seg in &chunk.segs {
-        let lat = work[seg.work].job.lattice;
+        let (lat, crossings) = (work[seg.work].job.lattice, work[seg.work].job.crossings);
         let tally = &mut tallies[seg.acc as usize];
         for k in seg.range.clone() {
             let r = results[j];
@@ -203,6 +203,10 @@ fn tally(
                             ),
                         ));
                     }
+                    // The device added the path's own crossings; the
+                    // closure along the left wall (axis exits) is the
+                    // host's, as on the CPU path.
+                    crossings.close(lat, r.exit, |c, s| tally.diff.push((c, s)));
                     tally.exits.push((k, lat.pos[exit][0] as f32));
                     tally.n += 1;
                 }
