@@ -31,6 +31,7 @@
 
 pub mod analysis;
 pub mod app;
+pub mod axisym;
 pub mod backend;
 pub mod bench;
 pub mod budget;

@@ -18,6 +18,10 @@ use crate::snell::{self, SnellGeometry, SnellMethod, SplitSide};
 /// The scenario as a two-material continuum cell (unmirrored frame), when its
 /// layout is a base material plus at most one half-plane region.
 pub fn continuum_cell(sc: &Scenario) -> Option<ContinuumCell> {
+    if sc.cell.is_axisymmetric() {
+        // Its noise-free zone is `crate::axisym`'s, and it has no interface.
+        return None;
+    }
     let friction = |name: &str| {
         sc.resolved()
             .iter()
@@ -91,6 +95,9 @@ pub fn friction_ratio(sc: &Scenario) -> Option<f64> {
 /// # Ok::<(), shearzone::Error>(())
 /// ```
 pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
+    if sc.cell.is_axisymmetric() {
+        return crate::axisym::prediction(sc);
+    }
     let cell = continuum_cell(sc)?;
     let mut sol = match sc.cell.exit_cm {
         None => continuum::solve(&cell).ok()?,
@@ -112,6 +119,9 @@ pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
 /// when they apply. Both need a base material and at most one half-plane
 /// region; the Snell fit also needs that region. A sentence for the user.
 pub fn unavailable(sc: &Scenario) -> Option<String> {
+    if sc.cell.is_axisymmetric() {
+        return crate::axisym::unavailable(sc);
+    }
     let regions = &sc.layout.regions;
     let count = |pred: fn(&Region) -> bool| regions.iter().filter(|r| pred(r)).count();
     let layers = count(|r| matches!(r, Region::Layer { .. }));
