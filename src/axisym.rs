@@ -106,7 +106,9 @@ pub fn segment_cost(cell: &AxisymCell, p: [f64; 2], q: [f64; 2]) -> f64 {
 
 /// F of a polyline of [r, z] points (cm).
 pub fn path_cost(cell: &AxisymCell, path: &[[f64; 2]]) -> f64 {
-    path.windows(2).map(|w| segment_cost(cell, w[0], w[1])).sum()
+    path.windows(2)
+        .map(|w| segment_cost(cell, w[0], w[1]))
+        .sum()
 }
 
 /// The discretised problem: z_i = i·dz, r_0 = R_s fixed, r_1..r_M free.
@@ -144,7 +146,10 @@ impl Problem<'_> {
         let q = p0 * a * a + pm * (a + b) * (a + b) + p1 * b * b;
         let (la, lb) = (-d / l, d / l);
         let l2 = self.dz * self.dz / (l * l * l);
-        let (qa, qb) = (2.0 * p0 * a + 2.0 * pm * (a + b), 2.0 * pm * (a + b) + 2.0 * p1 * b);
+        let (qa, qb) = (
+            2.0 * p0 * a + 2.0 * pm * (a + b),
+            2.0 * pm * (a + b) + 2.0 * p1 * b,
+        );
         let (qaa, qbb, qab) = (2.0 * (p0 + pm), 2.0 * (pm + p1), 2.0 * pm);
         let s = l * q;
         let g = [la * q + l * qa, lb * q + l * qb];
@@ -242,9 +247,17 @@ fn thomas(diag: &[f64], off: &[f64], g: &[f64], held: &[bool], lambda: f64) -> O
             prev_d = 0.0;
             continue;
         }
-        let a = if i > 0 && !held[i - 1] { off[i - 1] } else { 0.0 };
+        let a = if i > 0 && !held[i - 1] {
+            off[i - 1]
+        } else {
+            0.0
+        };
         let b = diag[i] * (1.0 + lambda) + lambda * 1e-300;
-        let up = if i + 1 < n && !held[i + 1] { off[i] } else { 0.0 };
+        let up = if i + 1 < n && !held[i + 1] {
+            off[i]
+        } else {
+            0.0
+        };
         let piv = b - a * prev_c;
         if !(piv > 0.0 && piv.is_finite()) {
             return None;
@@ -412,8 +425,16 @@ mod tests {
         let s = |a: f64, b: f64| p.segment(3, a, b).0;
         let ga = (s(a + e, b) - s(a - e, b)) / (2.0 * e);
         let gb = (s(a, b + e) - s(a, b - e)) / (2.0 * e);
-        assert!((g[0] - ga).abs() < 1e-7 * ga.abs().max(1e-3), "{} {ga}", g[0]);
-        assert!((g[1] - gb).abs() < 1e-7 * gb.abs().max(1e-3), "{} {gb}", g[1]);
+        assert!(
+            (g[0] - ga).abs() < 1e-7 * ga.abs().max(1e-3),
+            "{} {ga}",
+            g[0]
+        );
+        assert!(
+            (g[1] - gb).abs() < 1e-7 * gb.abs().max(1e-3),
+            "{} {gb}",
+            g[1]
+        );
         let d = |i: usize, a: f64, b: f64| p.segment(3, a, b).1[i];
         let haa = (d(0, a + e, b) - d(0, a - e, b)) / (2.0 * e);
         let hbb = (d(1, a, b + e) - d(1, a, b - e)) / (2.0 * e);

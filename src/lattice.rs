@@ -184,10 +184,8 @@ fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
         let (pu, pv) = (pos[ui], pos[vi]);
         let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
         let len = (pv[0] - pu[0]).hypot(pv[1] - pu[1]);
-        let c0 = (sc.friction_at(my, mz)
-            * sc.pressure_at(mz)
-            * len
-            * sc.cell.geometric_factor(my)) as f32;
+        let c0 = (sc.friction_at(my, mz) * sc.pressure_at(mz) * len * sc.cell.geometric_factor(my))
+            as f32;
         debug_assert!(c0 > 0.0, "bond cost must be positive");
         let lower_first = if pu[1] <= pv[1] { [u, v] } else { [v, u] };
         bonds.push(lower_first);
@@ -395,14 +393,7 @@ impl HasPosition for Vertex {
 /// Statistically isotropic lattice: uniform random points of density 1/a²,
 /// plus exact rows of nodes (spacing a) along the bottom, the top and both
 /// walls; bonds are the Delaunay edges and the second neighbours.
-fn isotropic(
-    (lo, hi): (f64, f64),
-    h: f64,
-    split: f64,
-    a: f64,
-    seed: u64,
-    index: u64,
-) -> PointSet {
+fn isotropic((lo, hi): (f64, f64), h: f64, split: f64, a: f64, seed: u64, index: u64) -> PointSet {
     let mut pos: Vec<[f64; 2]> = Vec::new();
     let mut bottom = Vec::new();
     let mut top = Vec::new();

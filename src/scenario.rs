@@ -1108,7 +1108,14 @@ fn validate(mut spec: ScenarioSpec) -> Result<Scenario> {
     validate_ensemble(&spec.ensemble)?;
     validate_grid(&spec.grid, &spec.cell, spec.ensemble.batches)?;
     let m = spec.snell.margin_cm;
-    if !(m.is_finite() && m >= 0.0 && m < spec.cell.height_cm / 2.0) {
+    // The margin applies to interfaces; an axisymmetric cell has no Snell fit,
+    // and its shallow cells (H/R_s = 0.1) are thinner than twice the default.
+    let margin_max = if spec.cell.is_axisymmetric() {
+        f64::INFINITY
+    } else {
+        spec.cell.height_cm / 2.0
+    };
+    if !(m.is_finite() && m >= 0.0 && m < margin_max) {
         return Err(Error::scenario(
             "snell.margin_cm",
             m,
