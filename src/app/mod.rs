@@ -9,6 +9,7 @@
 pub mod ahead;
 pub mod analyse;
 pub mod calibrate;
+pub mod couette;
 pub mod fig5;
 pub mod merge;
 pub mod run;

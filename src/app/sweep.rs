@@ -567,6 +567,7 @@ fn write_sweep(
             &pts,
             &reference,
         )?;
+        super::couette::write_couette(tmp, &record.scenario_toml, spec, rows)?;
         if let Some(src) = points.filter(|p| p.is_dir()) {
             let dst = tmp.join("points");
             std::fs::rename(src, &dst).map_err(|e| Error::io(&dst, e))?;

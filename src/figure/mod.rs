@@ -28,7 +28,7 @@ use crate::error::{Error, Result};
 pub use format::{FigureFormat, save};
 pub use layout::Rect;
 pub use map::{MapFigure, MapPanel, MapSpec, MaterialLabel, Overlay, draw_map};
-pub use plots::{Profile, SnellPoint, draw_profiles, draw_snell};
+pub use plots::{CouettePoint, Profile, SnellPoint, draw_couette, draw_profiles, draw_snell};
 
 /// The family name the compiled-in font is registered under.
 pub(crate) const FONT: &str = "sans-serif";

@@ -354,6 +354,84 @@ pub fn draw_snell(
     super::save(&snell_figure(param, pts, reference), path, format)
 }
 
+/// One point of [`draw_couette`]: H / R_s, the ensemble's 1 − R_c/R_s with
+/// its standard error, and the noise-free one (`None`: a dome).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CouettePoint {
+    /// H / R_s.
+    pub x: f64,
+    /// 1 − R_c / R_s of the ensemble's mean exit.
+    pub shift: f64,
+    /// Its standard error.
+    pub stderr: f64,
+    /// 1 − R_c / R_s of the noise-free zone (1 for a dome).
+    pub noise_free: Option<f64>,
+}
+
+/// The Couette figure (see [`draw_couette`]).
+pub fn couette_figure(pts: &[CouettePoint]) -> PlotFigure {
+    let data = [Series::Points(
+        pts.iter().map(|p| (p.x, p.shift, p.stderr)).collect(),
+        RED,
+        true,
+    )];
+    let ((x0, x1), _) = extent(&data, 0.08, 0.0);
+    let law: Vec<(f64, f64)> = (0..=100)
+        .map(|i| {
+            let x = x0.max(0.0) + (x1 - x0.max(0.0)) * f64::from(i) / 100.0;
+            (x, x.powf(2.5))
+        })
+        .collect();
+    let nf: Vec<(f64, f64)> = pts
+        .iter()
+        .filter_map(|p| Some((p.x, p.noise_free?)))
+        .collect();
+    let series = vec![
+        Series::Line(law, Sample::Dashed(BLACK, 0.8)),
+        Series::Line(nf, Sample::Line(BLUE, layout::DATA_LINE_PT)),
+        Series::Points(
+            pts.iter().map(|p| (p.x, p.shift, p.stderr)).collect(),
+            RED,
+            true,
+        ),
+    ];
+    let legend = vec![
+        LegendEntry {
+            sample: Sample::Dashed(BLACK, 0.8),
+            label: "Fenistein–van Hecke (H/R_s)^(5/2)".into(),
+        },
+        LegendEntry {
+            sample: Sample::Line(BLUE, layout::DATA_LINE_PT),
+            label: "noise-free zone".into(),
+        },
+        LegendEntry {
+            sample: Sample::Marker(RED, true),
+            label: "ensemble (mean exit ± s.e.)".into(),
+        },
+    ];
+    let ((_, _), (y0, y1)) = extent(&series, 0.0, 0.12);
+    PlotFigure::new(
+        vec![(
+            "filling height H / R_s".into(),
+            "1 − R_c / R_s".into(),
+            series,
+            (x0, x1),
+            (y0.min(0.0), y1),
+        )],
+        5.0,
+        legend,
+        true,
+    )
+}
+
+/// The zone's position at the free surface of the axisymmetric split-bottom
+/// cell against the filling height, 1 − R_c/R_s against H/R_s: the
+/// ensemble's with error bars, the noise-free one, and the
+/// Fenistein–van Hecke law (H/R_s)^{5/2} dashed.
+pub fn draw_couette(path: &Path, format: FigureFormat, pts: &[CouettePoint]) -> Result<()> {
+    super::save(&couette_figure(pts), path, format)
+}
+
 /// One curve of [`draw_profiles`].
 #[derive(Clone, Debug)]
 pub struct Profile {
