@@ -1,5 +1,5 @@
 //! The noise-free zone of the axisymmetric split-bottom (Couette) cell
-//! (docs/model.md §4.9).
+//! (docs/model.md §4.10).
 //!
 //! A slip surface of revolution through the curve r(z) dissipates
 //! ∝ ∫ μ p r² dl (stress μ p, slip velocity ∝ r, area ∝ r dl), so the

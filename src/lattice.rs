@@ -129,7 +129,7 @@ fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
         is_top[t as usize] = true;
     }
     // Axisymmetric cell: the nodes on the axis r = 0 (snapped exactly onto
-    // it); those above the bottom are sinks (docs/model.md §4.9).
+    // it); those above the bottom are sinks (docs/model.md §4.10).
     let mut is_axis = vec![false; n];
     let mut axis_sinks = Vec::new();
     if sc.cell.is_axisymmetric() {

@@ -1,4 +1,4 @@
-//! The granular lens (docs/model.md §4.9): without gravity, an interface
+//! The granular lens (docs/model.md §4.10): without gravity, an interface
 //! shaped so that a continuum of slip paths from the split to the free
 //! surface cost the same. The split's material μ₁ fills an ellipse with a
 //! focus at the split S and eccentricity e = μ₂/μ₁ < 1; the weaker material
@@ -38,7 +38,7 @@ impl Lens {
     /// Checks the parameters: 0 < μ₂ < μ₁, H > 0, and a half-width for
     /// which the ellipse stays below the free surface, b ≤ H √((1 − e)/(1 + e))
     /// (an ellipse cut by the surface would let the straight path to the
-    /// surface inside it undercut K, docs/model.md §4.9).
+    /// surface inside it undercut K, docs/model.md §4.10).
     pub fn new(
         mu_split: f64,
         mu_above: f64,

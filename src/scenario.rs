@@ -113,7 +113,7 @@ pub enum Geometry {
     Planar,
     /// The axisymmetric split-bottom (Couette) cell: the cross-section is the
     /// (r, z) half plane r in [0, R_out], the axis at r = 0; a bond costs
-    /// μ p ℓ (r_mid / R_s)² and every axis node is a sink (docs/model.md §4.9).
+    /// μ p ℓ (r_mid / R_s)² and every axis node is a sink (docs/model.md §4.10).
     Axisymmetric,
 }
 

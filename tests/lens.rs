@@ -1,4 +1,4 @@
-//! Polygon regions and the granular lens (docs/model.md §4.9): painting
+//! Polygon regions and the granular lens (docs/model.md §4.10): painting
 //! through the scenario, refused polygons, the equal-cost property of the
 //! `lens` preset, and the width of its zone against a homogeneous cell.
 
@@ -220,7 +220,7 @@ fn every_lens_vertex_on_the_upper_arc_gives_the_same_path_cost() {
     assert!(lo < -1.99 && hi > 1.99, "exits span [{lo}, {hi}]");
     // Straight up is the family's member through the top vertex; straight
     // paths from the split to other surface points in the band cross the
-    // ellipse obliquely and cost more (docs/model.md §4.9: nothing is cheaper
+    // ellipse obliquely and cost more (docs/model.md §4.10: nothing is cheaper
     // than K).
     let up = segment_cost(&sc, s, [0.0, h]);
     assert!((up - k).abs() < 1e-9, "straight up {up} vs K {k}");

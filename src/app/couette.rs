@@ -1,5 +1,5 @@
 //! The Fenistein–van Hecke comparison of a filling-height sweep of the
-//! axisymmetric split-bottom cell (docs/model.md §4.9): `couette.csv` and the
+//! axisymmetric split-bottom cell (docs/model.md §4.10): `couette.csv` and the
 //! `couette` figure, written beside `sweep.csv` by `shearzone sweep --param
 //! cell.height_cm` whenever the swept scenario is axisymmetric.
 //!

@@ -111,6 +111,9 @@ pub struct MapFigure<'a> {
     /// Where everything goes.
     pub layout: MapLayout,
     legend: Vec<LegendEntry>,
+    /// The horizontal axis label: `y (cm)`, or `r (cm)` for an
+    /// axisymmetric cell ([`MapFigure::with_x_label`]).
+    x_label: String,
 }
 
 /// Colour-scale limits shared by `fields`: the minimum and the given
@@ -138,6 +141,12 @@ pub fn color_of(v: f64, range: (f64, f64)) -> RGBColor {
 }
 
 impl<'a> MapFigure<'a> {
+    /// The same figure with another horizontal axis label.
+    pub fn with_x_label(mut self, label: &str) -> Self {
+        self.x_label = label.to_owned();
+        self
+    }
+
     /// Lays out `panels` on a figure `width_cm` wide with the colour scale
     /// `range`.
     pub fn new(
@@ -181,6 +190,7 @@ impl<'a> MapFigure<'a> {
             colorbar_lines: colorbar.len(),
         });
         MapFigure {
+            x_label: "y (cm)".into(),
             panels,
             colorbar,
             range,
@@ -271,7 +281,7 @@ impl Figure for MapFigure<'_> {
                 ))
                 .map_err(draw_err)?;
             }
-            ax.draw_frame(root, pen, "y (cm)", "z (cm)")?;
+            ax.draw_frame(root, pen, &self.x_label, "z (cm)")?;
             // The panel letter at the left end of the axis-label area, the
             // title after it.
             let ty = self.layout.title_y as i32;
@@ -473,6 +483,16 @@ fn place_materials(
 
 /// Renders one map with its colour bar to `path`, one column wide.
 pub fn draw_map(path: &Path, format: FigureFormat, spec: &MapSpec<'_>) -> Result<()> {
+    draw_map_labelled(path, format, spec, "y (cm)")
+}
+
+/// [`draw_map`] with the horizontal axis labelled `x_label` (e.g. `r (cm)`).
+pub fn draw_map_labelled(
+    path: &Path,
+    format: FigureFormat,
+    spec: &MapSpec<'_>,
+    x_label: &str,
+) -> Result<()> {
     let range = color_range(&[spec.field], spec.clip_quantile);
     let fig = MapFigure::new(
         vec![MapPanel {
@@ -488,7 +508,8 @@ pub fn draw_map(path: &Path, format: FigureFormat, spec: &MapSpec<'_>) -> Result
         spec.colorbar.iter().map(|s| s.to_string()).collect(),
         range,
         layout::COLUMN_CM,
-    );
+    )
+    .with_x_label(x_label);
     super::save(&fig, path, format)
 }
 

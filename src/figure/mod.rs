@@ -27,7 +27,7 @@ use crate::error::{Error, Result};
 
 pub use format::{FigureFormat, save};
 pub use layout::Rect;
-pub use map::{MapFigure, MapPanel, MapSpec, MaterialLabel, Overlay, draw_map};
+pub use map::{MapFigure, MapPanel, MapSpec, MaterialLabel, Overlay, draw_map, draw_map_labelled};
 pub use plots::{CouettePoint, Profile, SnellPoint, draw_couette, draw_profiles, draw_snell};
 
 /// The family name the compiled-in font is registered under.

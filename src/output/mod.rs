@@ -18,7 +18,7 @@ use serde::Serialize;
 use crate::analysis::{Analysis, moving_counts};
 use crate::ensemble::EnsembleResult;
 use crate::error::{Error, Result};
-use crate::figure::{FigureFormat, MapSpec, MaterialLabel, Overlay, draw_map};
+use crate::figure::{FigureFormat, MapSpec, MaterialLabel, Overlay, draw_map_labelled};
 use crate::scenario::Scenario;
 
 /// Lattice facts for the summary.
@@ -174,7 +174,8 @@ pub struct GridSummary {
     pub dy_cm: f64,
     /// Cell height (cm).
     pub dz_cm: f64,
-    /// y of the grid's left edge, the wall y = −W/2 (cm).
+    /// y of the grid's left edge: the wall y = −W/2, or the axis r = 0 of an
+    /// axisymmetric cell (cm).
     pub y0_cm: f64,
     /// z of the grid's bottom edge, the cell bottom (cm).
     pub z0_cm: f64,
@@ -202,6 +203,10 @@ impl From<&crate::raster::Grid> for GridSummary {
 /// The cell's geometry for the summary (in the possibly mirrored frame).
 #[derive(Clone, Debug, Serialize)]
 pub struct GeometrySummary {
+    /// What the first coordinate of every position in the summary is: `y`
+    /// (across a planar cell) or `r` (the radius of an axisymmetric cell,
+    /// the axis at r = 0).
+    pub coordinate: &'static str,
     /// The cell's outline, [y, z] corners counter-clockwise from the
     /// bottom-left (cm).
     pub cell: Vec<[f64; 2]>,
@@ -214,9 +219,10 @@ pub struct GeometrySummary {
 
 impl From<&Scenario> for GeometrySummary {
     fn from(sc: &Scenario) -> Self {
-        let (w, h) = (sc.cell.width_cm / 2.0, sc.cell.height_cm);
+        let ((lo, hi), h) = (sc.cell.y_range(), sc.cell.height_cm);
         GeometrySummary {
-            cell: vec![[-w, 0.0], [w, 0.0], [w, h], [-w, h]],
+            coordinate: sc.cell.coordinate(),
+            cell: vec![[lo, 0.0], [hi, 0.0], [hi, h], [lo, h]],
             split_cm: sc.split_y(),
             interfaces: sc
                 .interface_segments()
@@ -350,7 +356,7 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
             0.99,
         ),
     ] {
-        draw_map(
+        draw_map_labelled(
             &f.figure_format.path(dir, stem),
             f.figure_format,
             &MapSpec {
@@ -364,6 +370,7 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
                 materials: f.materials,
                 clip_quantile: clip,
             },
+            &format!("{} (cm)", f.scenario.cell.coordinate()),
         )?;
     }
     Ok(())

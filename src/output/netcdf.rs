@@ -313,18 +313,16 @@ pub(crate) fn encode(f: &NetcdfInput<'_>) -> Result<Vec<u8>> {
             ("positive", "up"),
         ],
     )?;
+    let y_name = if sc.cell.is_axisymmetric() {
+        "radius r from the axis (column centre; axisymmetric cell, r in [0, R_out])"
+    } else {
+        "position across the cell (column centre; the cell spans [-W/2, W/2])"
+    };
     b.var(
         "y",
         &["y"],
         Data::F64((0..ny).map(|c| g.y_center(c)).collect()),
-        &[
-            ("units", "cm"),
-            (
-                "long_name",
-                "position across the cell (column centre; the cell spans [-W/2, W/2])",
-            ),
-            ("axis", "X"),
-        ],
+        &[("units", "cm"), ("long_name", y_name), ("axis", "X")],
     )?;
     let zy = ["z", "y"];
     b.var(
