@@ -452,7 +452,7 @@ mod tests {
     fn simpson_segment_cost_is_exact_for_a_linear_segment() {
         // Fine midpoint rule of ∫ μ p (r/R_s)² dl along a sloping segment.
         let c = cell(0.5);
-        let (p, q) = ([8.5, 0.0], [6.0, 3.0]);
+        let (p, q): ([f64; 2], [f64; 2]) = ([8.5, 0.0], [6.0, 3.0]);
         let n = 200_000;
         let len = (q[0] - p[0]).hypot(q[1] - p[1]);
         let mut sum = 0.0;
