@@ -5,7 +5,7 @@
 //! ∝ ∫ μ p r² dl (stress μ p, slip velocity ∝ r, area ∝ r dl), so the
 //! noise-free zone minimises
 //!
-//! F[r] = ∫₀^H μ p(z) (r / R_s)² √(1 + r′²) dz,  r(0) = R_s, 0 ≤ r ≤ R_out,
+//! F\[r\] = ∫₀^H μ p(z) (r / R_s)² √(1 + r′²) dz,  r(0) = R_s, 0 ≤ r ≤ R_out,
 //!
 //! over curves that are graphs r(z) (the zone rises from the split and never
 //! turns down: p and r² both favour no detour). The bound r ≥ 0 is the axis:
@@ -221,9 +221,6 @@ impl Problem<'_> {
                 lambda *= 10.0;
             }
             if !improved {
-                if std::env::var_os("AXISYM_DEBUG").is_some() {
-                    eprintln!("  stall: gnorm {gnorm:.3e} lambda {lambda:.1e} f {f:.9}");
-                }
                 break;
             }
         }
@@ -308,9 +305,6 @@ pub fn solve_with(cell: &AxisymCell, steps: usize) -> Result<AxisymSolution, Str
     let mut best: Option<(f64, Vec<f64>)> = None;
     for mut r in starts {
         let f = prob.minimise(&mut r);
-        if std::env::var_os("AXISYM_DEBUG").is_some() {
-            eprintln!("start -> cost {f:.9} end r {:.5}", r[m]);
-        }
         if f.is_finite() && best.as_ref().is_none_or(|b| f < b.0) {
             best = Some((f, r));
         }
