@@ -46,6 +46,9 @@
 use serde::Serialize;
 use std::fmt;
 
+mod density;
+pub use density::{DensityError, Densities, solve_with_densities};
+
 /// Number of polyline points used for a catenary arc.
 const CATENARY_POINTS: usize = 257;
 /// Number of sample intervals of the crossing-equation root bracketing.
@@ -264,6 +267,12 @@ fn family_roots(st: &Setup, s: f64, sigma: f64) -> Vec<f64> {
         let y = st.ys + sigma * catenary_offset(u * s, h, u);
         st.line.g(y, h - u)
     };
+    bracket_roots(h, f)
+}
+
+/// Every root of `f` on u ∈ (0, h): [`ROOT_SAMPLES`] quadratically spaced
+/// samples (dense near u = 0), each sign change bisected.
+fn bracket_roots(h: f64, f: impl Fn(f64) -> f64) -> Vec<f64> {
     let mut roots = Vec::new();
     let at = |k: usize| {
         let t = k as f64 / ROOT_SAMPLES as f64;

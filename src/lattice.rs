@@ -151,7 +151,7 @@ fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
         let (pu, pv) = (pos[ui], pos[vi]);
         let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
         let len = (pv[0] - pu[0]).hypot(pv[1] - pu[1]);
-        let c0 = (sc.friction_at(my, mz) * sc.pressure_at(mz) * len) as f32;
+        let c0 = (sc.friction_at(my, mz) * sc.pressure_at(my, mz) * len) as f32;
         debug_assert!(c0 > 0.0, "bond cost must be positive");
         let lower_first = if pu[1] <= pv[1] { [u, v] } else { [v, u] };
         bonds.push(lower_first);

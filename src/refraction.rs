@@ -10,7 +10,9 @@
 use serde::Serialize;
 
 use crate::analysis::{centerline, fractions};
-use crate::continuum::{self, ContinuumCell, ContinuumSolution, Crossing, Interface};
+use crate::continuum::{
+    self, ContinuumCell, ContinuumSolution, Crossing, DensityError, Densities, Interface,
+};
 use crate::ensemble::EnsembleResult;
 use crate::scenario::{PressureLaw, Region, Scenario, Side, half_plane_g};
 use crate::snell::{self, SnellGeometry, SnellMethod, SplitSide};
@@ -62,6 +64,66 @@ pub fn continuum_cell(sc: &Scenario) -> Option<ContinuumCell> {
     })
 }
 
+/// The bulk densities below and above the interface of [`continuum_cell`]
+/// (both the base material's without an interface), when the layout has a
+/// continuum cell.
+pub fn densities(sc: &Scenario) -> Option<Densities> {
+    let density = |name: &str| {
+        sc.resolved()
+            .iter()
+            .find(|m| m.name == name)
+            .map(|m| m.density)
+    };
+    let base = density(&sc.layout.base)?;
+    match sc.layout.regions.as_slice() {
+        [] => Some(Densities {
+            below: base,
+            above: base,
+        }),
+        [Region::HalfPlane { material, side, .. }] => {
+            let rho = density(material)?;
+            Some(match side {
+                Side::Above => Densities {
+                    below: base,
+                    above: rho,
+                },
+                Side::Below => Densities {
+                    below: rho,
+                    above: base,
+                },
+            })
+        }
+        _ => None,
+    }
+}
+
+/// The noise-free solution of the scenario's continuum cell with its
+/// densities, in the unmirrored frame.
+fn solve_scenario(sc: &Scenario, cell: &ContinuumCell) -> Result<ContinuumSolution, DensityError> {
+    let rho = densities(sc).unwrap_or_default();
+    match sc.cell.exit_cm {
+        None => continuum::solve_with_densities(cell, rho),
+        // With gravity a fixed exit does not bind (docs/model.md §4.8): the
+        // free-exit zone, then a ride along the surface at p = 0.
+        Some(exit) if cell.hydrostatic && rho.below != rho.above => {
+            crate::fermat::solve_fixed_exit(cell, exit)?;
+            let mut sol = continuum::solve_with_densities(cell, rho)?;
+            if sol.top_cm != exit {
+                sol.path.push([exit, cell.height]);
+                sol.top_cm = exit;
+            }
+            Ok(sol)
+        }
+        Some(exit) => {
+            let mut sol = crate::fermat::solve_fixed_exit(cell, exit)?;
+            if cell.hydrostatic {
+                sol.cost *= rho.below;
+            }
+            Ok(sol)
+        }
+    }
+}
+
 /// μ_split / μ_far: the Snell ratio sin α / sin β a refracted zone obeys
 /// (the split's side of the interface over the other side).
 pub fn friction_ratio(sc: &Scenario) -> Option<f64> {
@@ -92,10 +154,7 @@ pub fn friction_ratio(sc: &Scenario) -> Option<f64> {
 /// ```
 pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
     let cell = continuum_cell(sc)?;
-    let mut sol = match sc.cell.exit_cm {
-        None => continuum::solve(&cell).ok()?,
-        Some(exit) => crate::fermat::solve_fixed_exit(&cell, exit).ok()?,
-    };
+    let mut sol = solve_scenario(sc, &cell).ok()?;
     let s = sc.mirror_sign();
     sol.top_cm *= s;
     if let Some(c) = sol.crossing_cm.as_mut() {
@@ -143,7 +202,7 @@ pub fn unavailable(sc: &Scenario) -> Option<String> {
         ));
     }
     let cell = continuum_cell(sc)?;
-    if let Err(e) = continuum::solve(&cell) {
+    if let Err(e) = solve_scenario(sc, &cell) {
         return Some(format!(
             "no noise-free solution for scenario `{}`: {e}",
             sc.name
@@ -180,7 +239,7 @@ pub struct DeflectionThreshold {
 /// The first φ in (0°, 90°] where the noise-free zone of `cell` switches
 /// between refracted and deflected: a scan in steps of 0.25°, then
 /// bisection to 10⁻⁶°.
-fn switch_angle(cell: &ContinuumCell) -> Option<f64> {
+fn switch_angle(cell: &ContinuumCell, rho: Densities) -> Option<f64> {
     let iface = cell.interface?;
     let kind = |phi: f64| {
         let mut c = *cell;
@@ -188,7 +247,7 @@ fn switch_angle(cell: &ContinuumCell) -> Option<f64> {
             phi_deg: phi,
             surface_y: iface.surface_y,
         });
-        continuum::solve(&c)
+        continuum::solve_with_densities(&c, rho)
             .ok()
             .map(|s| s.crossing == Crossing::Deflected)
     };
@@ -228,10 +287,11 @@ pub fn thresholds(sc: &Scenario) -> Option<Thresholds> {
         cell.mu_below.min(cell.mu_above),
         cell.mu_below.max(cell.mu_above),
     );
+    let rho = densities(sc).unwrap_or_default();
     let with = |hydrostatic: bool| {
         let mut c = cell;
         c.hydrostatic = hydrostatic;
-        switch_angle(&c)
+        switch_angle(&c, rho)
     };
     Some(Thresholds {
         critical_angle_deg: (hi > lo).then(|| (lo / hi).asin().to_degrees()),
@@ -316,6 +376,35 @@ fn snell_report(
     })
 }
 
+/// `snell.method = "auto"` with gravity fits the split side with the
+/// catenary of p = H − z (docs/model.md §5.4). When the two materials'
+/// densities differ the split side's pressure is tilted (§4.10) and that
+/// shape is wrong, so `auto` falls back to straight lines (the chord
+/// estimate) and [`snell_note`] says so.
+fn density_fallback(sc: &Scenario, cell: &ContinuumCell) -> Option<SnellMethod> {
+    let rho = densities(sc)?;
+    (cell.hydrostatic && cell.interface.is_some() && rho.below != rho.above)
+        .then_some(SnellMethod::Straight)
+}
+
+/// Why `snell.method = "auto"` measures this scenario with straight lines
+/// although it has gravity (different densities, [`density_fallback`]); a
+/// sentence for the user, `None` otherwise.
+pub fn snell_note(sc: &Scenario) -> Option<String> {
+    let cell = continuum_cell(sc)?;
+    if sc.snell.method.method().is_some() {
+        return None;
+    }
+    density_fallback(sc, &cell)?;
+    Some(format!(
+        "scenario `{}`: the materials' densities differ, so the split side's pressure is not \
+         H − z and the catenary of the Snell fit does not apply; snell.method = \"auto\" fits \
+         straight lines on both sides (the chord estimate, biased low with gravity: \
+         docs/model.md §4.10)",
+        sc.name
+    ))
+}
+
 /// Depth (cm) below the free surface at which a fixed-exit gravity run is
 /// classified: below the zone's ride along the surface, above the crossing.
 const FIXED_EXIT_PROBE_CM: f64 = 0.3;
@@ -383,7 +472,7 @@ pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
         hydrostatic: cell.hydrostatic,
         margin_cm: sc.snell.margin_cm,
         split_side,
-        method: sc.snell.method.method(),
+        method: sc.snell.method.method().or(density_fallback(sc, &cell)),
     };
     let refracted = crossing == Crossing::Refracted;
     let (snell, snell_unavailable) = if refracted {

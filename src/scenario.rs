@@ -168,6 +168,11 @@ pub struct MaterialSpec {
     /// Angle of repose θr in degrees, μ = tan θr (0 < θr < 90).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub repose_deg: Option<f64>,
+    /// Bulk density ρ (relative units, default 1): with hydrostatic pressure
+    /// p(y, z) is the overburden ∫_z^H ρ dz' of the column above the point
+    /// (docs/model.md §2.2). Ignored by uniform pressure.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub density: Option<f64>,
 }
 
 /// One region of the material layout; later regions paint over earlier ones.
@@ -451,6 +456,8 @@ pub struct Material {
     pub name: String,
     /// Friction coefficient μ.
     pub friction: f64,
+    /// Bulk density ρ (1 unless `materials.NAME.density` is set).
+    pub density: f64,
 }
 
 /// A validated scenario: a [`ScenarioSpec`] known to be valid, sealed.
@@ -691,13 +698,95 @@ impl Scenario {
         self.resolved[self.material_at(y, z)].friction
     }
 
-    /// Pressure at height z.
-    pub fn pressure_at(&self, z: f64) -> f64 {
+    /// Pressure at (y, z), y in the (possibly mirrored) frame.
+    ///
+    /// Uniform: `pressure.scale` (densities play no part). Hydrostatic: the
+    /// overburden `scale · ∫_z^H ρ(y, z') dz'` of the column above the point
+    /// (docs/model.md §2.2). When every material has the same density ρ this
+    /// is `scale · ρ (H − z)`, and for ρ = 1 exactly the former
+    /// `scale · (H − z)`, bit for bit. Otherwise the column [z, H] is cut at
+    /// every crossing with a region boundary (half-plane lines, layer
+    /// boundaries, polygon edges) and each piece adds ρ of the material at its
+    /// midpoint times its length: exact for piecewise-constant densities.
+    pub fn pressure_at(&self, y: f64, z: f64) -> f64 {
         let p = match self.pressure.law {
             PressureLaw::Uniform => 1.0,
-            PressureLaw::Hydrostatic => self.cell.height_cm - z,
+            PressureLaw::Hydrostatic => match self.common_density() {
+                Some(rho) if rho == 1.0 => self.cell.height_cm - z,
+                Some(rho) => rho * (self.cell.height_cm - z),
+                None => self.overburden(y, z),
+            },
         };
         self.pressure.scale * p
+    }
+
+    /// The density every material shares, or `None` when they differ.
+    pub fn common_density(&self) -> Option<f64> {
+        let first = self.resolved.first().map_or(1.0, |m| m.density);
+        self.resolved
+            .iter()
+            .all(|m| m.density == first)
+            .then_some(first)
+    }
+
+    /// ∫_z^H ρ(y, z') dz' (cm, in units of ρ), y in the (possibly mirrored)
+    /// frame: the column cut at every region boundary it crosses.
+    pub fn overburden(&self, y: f64, z: f64) -> f64 {
+        let h = self.cell.height_cm;
+        if z >= h {
+            return 0.0;
+        }
+        let yu = self.mirror_sign() * y;
+        let mut cuts = vec![z, h];
+        let mut cut = |c: f64| {
+            if c > z && c < h {
+                cuts.push(c);
+            }
+        };
+        for region in &self.layout.regions {
+            match region {
+                &Region::HalfPlane {
+                    phi_deg,
+                    surface_y_cm,
+                    ..
+                } => {
+                    // g = y sin φ + z cos φ − (H cos φ + y_t sin φ) = 0; a
+                    // vertical interface (cos φ = 0) never cuts a column.
+                    let (s, c) = phi_deg.to_radians().sin_cos();
+                    if c > 1e-12 {
+                        cut(h - (yu - surface_y_cm) * s / c);
+                    }
+                }
+                &Region::Layer {
+                    z_min_cm, z_max_cm, ..
+                } => {
+                    cut(z_min_cm);
+                    cut(z_max_cm);
+                }
+                Region::Polygon { vertices_cm, .. } => {
+                    let n = vertices_cm.len();
+                    for i in 0..n {
+                        let (a, b) = (vertices_cm[i], vertices_cm[(i + 1) % n]);
+                        if a[0] == b[0] {
+                            if a[0] == yu {
+                                cut(a[1]);
+                                cut(b[1]);
+                            }
+                        } else if (a[0].min(b[0])..=a[0].max(b[0])).contains(&yu) {
+                            cut(a[1] + (yu - a[0]) * (b[1] - a[1]) / (b[0] - a[0]));
+                        }
+                    }
+                }
+            }
+        }
+        cuts.sort_by(f64::total_cmp);
+        cuts.dedup();
+        cuts.windows(2)
+            .map(|w| {
+                let mid = 0.5 * (w[0] + w[1]);
+                self.resolved[self.material_at(y, mid)].density * (w[1] - w[0])
+            })
+            .sum()
     }
 
     /// The interfaces of the layout clipped to the cell, as segments
@@ -885,6 +974,14 @@ pub fn unit_warnings(spec: &ScenarioSpec) -> Vec<String> {
         {
             out.push(format!(
                 "materials.{name}.friction = {mu}: a friction coefficient above {UNIT_SLIP_FRICTION} is unusual for a granular material (μ = tan θr is about 0.3 to 1); if {mu} is an angle of repose in degrees, write repose_deg = {mu}"
+            ));
+        }
+        if let Some(rho) = m.density
+            && spec.pressure.law == PressureLaw::Uniform
+            && rho != 1.0
+        {
+            out.push(format!(
+                "materials.{name}.density = {rho} has no effect: pressure.law = \"uniform\" sets p = 1 everywhere (no gravity, no overburden); densities enter through pressure.law = \"hydrostatic\""
             ));
         }
         if let Some(theta) = m.repose_deg
@@ -1156,13 +1253,32 @@ fn resolve_materials(materials: &BTreeMap<String, MaterialSpec>) -> Result<Vec<M
                 ));
             }
         };
+        let density = spec.density.unwrap_or(1.0);
+        if !(density.is_finite() && (MIN_DENSITY..=MAX_DENSITY).contains(&density)) {
+            return Err(Error::scenario(
+                format!("materials.{name}.density"),
+                density,
+                format!(
+                    "a bulk density > 0 in [{MIN_DENSITY:e}, {MAX_DENSITY:e}] (relative units: \
+                     only ratios between materials change a path; default 1)"
+                ),
+            ));
+        }
         resolved.push(Material {
             name: name.clone(),
             friction,
+            density,
         });
     }
     Ok(resolved)
 }
+
+/// Smallest accepted `materials.NAME.density` (relative units).
+pub const MIN_DENSITY: f64 = 1e-6;
+/// Largest accepted `materials.NAME.density`: with [`MIN_DENSITY`], twelve
+/// decades, like `pressure.scale`, so that every f32 bond cost stays finite
+/// and positive.
+pub const MAX_DENSITY: f64 = 1e6;
 
 /// `[layout]`: the base and every region name a defined material; a
 /// half-plane interface passes through the cell, a layer overlaps it.

@@ -713,6 +713,7 @@ pub fn scenario_notices(sc: &Scenario) -> Vec<Notice> {
         .map(Notice::Warning)
         .collect();
     out.extend(crate::refraction::unavailable(sc).map(Notice::Info));
+    out.extend(crate::refraction::snell_note(sc).map(Notice::Info));
     out
 }
 
