@@ -46,8 +46,11 @@
 use serde::Serialize;
 use std::fmt;
 
-mod density;
-pub use density::{DensityError, Densities, solve_with_densities};
+pub(crate) mod density;
+pub use density::{
+    DensityError, Densities, path_cost_with_densities, pressure_with_densities,
+    segment_cost_with_densities, solve_with_densities,
+};
 
 /// Number of polyline points used for a catenary arc.
 const CATENARY_POINTS: usize = 257;

@@ -376,20 +376,25 @@ fn snell_report(
     })
 }
 
-/// `snell.method = "auto"` with gravity fits the split side with the
-/// catenary of p = H − z (docs/model.md §5.4). When the two materials'
-/// densities differ the split side's pressure is tilted (§4.10) and that
-/// shape is wrong, so `auto` falls back to straight lines (the chord
-/// estimate) and [`snell_note`] says so.
+/// `snell.method = "auto"` with gravity fits the split side with a catenary
+/// pinned at the split: the vertical one of p = H − z, or with different
+/// densities the rotated one of the tilted overburden (docs/model.md §4.10,
+/// §5.4), which holds where the upper material overhangs the split. A split
+/// below the interface but left of where it meets the surface has a kinked
+/// pressure that neither shape follows, so `auto` falls back to straight
+/// lines there and [`snell_note`] says so.
 fn density_fallback(sc: &Scenario, cell: &ContinuumCell) -> Option<SnellMethod> {
     let rho = densities(sc)?;
-    (cell.hydrostatic && cell.interface.is_some() && rho.below != rho.above)
+    let iface = cell.interface?;
+    let below =
+        half_plane_g(iface.phi_deg, iface.surface_y, cell.height, cell.split_y, 0.0) < 0.0;
+    (cell.hydrostatic && rho.below != rho.above && below && cell.split_y < iface.surface_y)
         .then_some(SnellMethod::Straight)
 }
 
 /// Why `snell.method = "auto"` measures this scenario with straight lines
-/// although it has gravity (different densities, [`density_fallback`]); a
-/// sentence for the user, `None` otherwise.
+/// although it has gravity ([`density_fallback`]); a sentence for the user,
+/// `None` otherwise.
 pub fn snell_note(sc: &Scenario) -> Option<String> {
     let cell = continuum_cell(sc)?;
     if sc.snell.method.method().is_some() {
@@ -397,10 +402,10 @@ pub fn snell_note(sc: &Scenario) -> Option<String> {
     }
     density_fallback(sc, &cell)?;
     Some(format!(
-        "scenario `{}`: the materials' densities differ, so the split side's pressure is not \
-         H − z and the catenary of the Snell fit does not apply; snell.method = \"auto\" fits \
-         straight lines on both sides (the chord estimate, biased low with gravity: \
-         docs/model.md §4.10)",
+        "scenario `{}`: the materials' densities differ and the split lies left of where \
+         the interface meets the surface, so the pressure on the split's side has a kink \
+         that no catenary of the Snell fit follows; snell.method = \"auto\" fits straight \
+         lines on both sides (the chord estimate, docs/model.md §4.10)",
         sc.name
     ))
 }
@@ -473,6 +478,7 @@ pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
         margin_cm: sc.snell.margin_cm,
         split_side,
         method: sc.snell.method.method().or(density_fallback(sc, &cell)),
+        densities: densities(sc).unwrap_or_default(),
     };
     let refracted = crossing == Crossing::Refracted;
     let (snell, snell_unavailable) = if refracted {

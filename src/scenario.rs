@@ -1665,6 +1665,133 @@ mod tests {
     }
 
     #[test]
+    fn densities_default_to_one_and_are_validated() {
+        let sc = Scenario::preset("refraction", &[]).unwrap();
+        assert!(sc.resolved().iter().all(|m| m.density == 1.0));
+        assert_eq!(sc.common_density(), Some(1.0));
+        // Unset densities are not written; a set one round-trips.
+        assert!(!sc.to_toml().contains("density"));
+        let d = Scenario::preset("refraction", &["materials.corundum.density=1.6".into()]).unwrap();
+        assert!(d.to_toml().contains("density = 1.6"));
+        assert_eq!(Scenario::from_toml(&d.to_toml(), None, &[]).unwrap(), d);
+        assert_eq!(d.common_density(), None);
+        // Setting the friction keeps the density.
+        let f = d
+            .with_overrides(&["materials.corundum.friction=0.7".into()])
+            .unwrap();
+        assert_eq!(f.materials["corundum"].density, Some(1.6));
+        for bad in ["0", "-1", "nan", "inf", "1e7", "1e-7"] {
+            let e = Scenario::preset(
+                "refraction",
+                &[format!("materials.glass.density={bad}")],
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(
+                e.contains("materials.glass.density") && e.contains("bulk density > 0"),
+                "{bad}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn overburden_is_one_h_minus_z_bit_for_bit_with_unit_densities() {
+        for preset in ["refraction", "deflection", "lens", "homogeneous"] {
+            let grav = "pressure.law=\"hydrostatic\"".to_string();
+            let sc = Scenario::preset(preset, std::slice::from_ref(&grav)).unwrap();
+            let mut set: Vec<String> = sc
+                .materials
+                .keys()
+                .map(|k| format!("materials.{k}.density=1.0"))
+                .collect();
+            set.push(grav);
+            let ones = Scenario::preset(preset, &set).unwrap();
+            for (y, z) in [(0.3, 1.2), (-1.7, 0.01), (1.9, 4.4), (0.0, 0.0)] {
+                let want = sc.cell.height_cm - z;
+                assert_eq!(sc.pressure_at(y, z).to_bits(), want.to_bits());
+                assert_eq!(ones.pressure_at(y, z).to_bits(), want.to_bits());
+                // The general integral agrees to rounding.
+                assert!((sc.overburden(y, z) - want).abs() < 1e-12, "{preset}");
+            }
+        }
+    }
+
+    #[test]
+    fn overburden_of_a_layer_is_exact() {
+        // Glass base (ρ = 1) with a corundum layer 1 <= z < 2.5 of ρ = 1.6 and
+        // pressure.scale = 2: above the layer 2(H − z); inside it
+        // 2[1.6 (2.5 − z) + (4.5 − 2.5)]; below it 2[(1 − z) + 1.6·1.5 + 2].
+        let sc = Scenario::preset(
+            "homogeneous",
+            &[
+                "materials.corundum={ repose_deg = 33.2, density = 1.6 }".into(),
+                "layout.regions=[{ kind = \"layer\", material = \"corundum\", z_min_cm = 1.0, z_max_cm = 2.5 }]".into(),
+                "pressure.scale=2".into(),
+            ],
+        )
+        .unwrap();
+        let p = |z: f64| sc.pressure_at(0.3, z);
+        assert!((p(3.0) - 2.0 * 1.5).abs() < 1e-12);
+        assert!((p(2.0) - 2.0 * (1.6 * 0.5 + 2.0)).abs() < 1e-12);
+        assert!((p(0.5) - 2.0 * (0.5 + 1.6 * 1.5 + 2.0)).abs() < 1e-12);
+        assert!((p(0.0) - 2.0 * (1.0 + 2.4 + 2.0)).abs() < 1e-12);
+        assert_eq!(p(4.5), 0.0);
+        // Uniform pressure ignores densities.
+        let u = sc
+            .with_overrides(&["pressure.law=\"uniform\"".into()])
+            .unwrap();
+        assert_eq!(u.pressure_at(0.3, 0.5), 2.0);
+    }
+
+    #[test]
+    fn overburden_of_an_inclined_half_plane_and_a_polygon_is_exact() {
+        // Refraction cell, corundum (below) ρ = 1.6, glass (above) ρ = 1.
+        let sc = Scenario::preset("refraction", &["materials.corundum.density=1.6".into()]).unwrap();
+        let h = 4.5;
+        let zi = |y: f64| h - y * 74f64.to_radians().tan();
+        // Right of T, below the interface: corundum up to z_I, glass above.
+        for (y, z) in [(0.5, 1.0), (1.0, 0.2), (0.2, 3.0)] {
+            let want = 1.6 * (zi(y) - z) + (h - zi(y));
+            assert!((sc.pressure_at(y, z) - want).abs() < 1e-12, "({y}, {z})");
+        }
+        // Above the interface: glass only; left of T: corundum only.
+        assert!((sc.pressure_at(1.0, 2.0) - 2.5).abs() < 1e-12);
+        assert!((sc.pressure_at(-1.0, 2.0) - 1.6 * 2.5).abs() < 1e-12);
+        // Mirrored, the same column sits at −y.
+        let m = sc.with_overrides(&["cell.mirror=true".into()]).unwrap();
+        assert_eq!(m.pressure_at(-0.5, 1.0), sc.pressure_at(0.5, 1.0));
+        // A triangle (0, 1), (2, 1), (0, 3) of ρ = 3 in glass: at y = 0.5 its
+        // column runs from z = 1 to 2.5 (the hypotenuse z = 3 − y).
+        let tri = Scenario::preset(
+            "homogeneous",
+            &[
+                "materials.heavy={ friction = 0.5, density = 3.0 }".into(),
+                "layout.regions=[{ kind = \"polygon\", material = \"heavy\", vertices_cm = [[0.0, 1.0], [2.0, 1.0], [0.0, 3.0]] }]".into(),
+            ],
+        )
+        .unwrap();
+        assert!((tri.pressure_at(0.5, 0.0) - (1.0 + 3.0 * 1.5 + 2.0)).abs() < 1e-12);
+        assert!((tri.pressure_at(0.5, 2.0) - (3.0 * 0.5 + 2.0)).abs() < 1e-12);
+        assert!((tri.pressure_at(0.5, 2.8) - 1.7).abs() < 1e-12);
+        assert!((tri.pressure_at(-0.5, 0.0) - 4.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn densities_with_uniform_pressure_are_warned_about() {
+        let sc = Scenario::preset(
+            "fermat",
+            &["materials.corundum.density=1.6".into()],
+        )
+        .unwrap();
+        let w = unit_warnings(&sc);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(w[0].contains("materials.corundum.density = 1.6 has no effect"), "{w:?}");
+        let grav = Scenario::preset("refraction", &["materials.corundum.density=1.6".into()])
+            .unwrap();
+        assert!(unit_warnings(&grav).is_empty());
+    }
+
+    #[test]
     fn refraction_layout_puts_glass_above_the_interface() {
         let s = Scenario::preset("refraction", &[]).unwrap();
         let glass = s.resolved().iter().position(|m| m.name == "glass").unwrap();

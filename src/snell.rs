@@ -22,7 +22,8 @@
 //! normal (sin φ, cos φ), in [0°, 90°]; for a catenary bending toward +y
 //! this is β = φ − arcsin(A/u_x) as in §5.4.
 
-use crate::continuum::Interface;
+use crate::continuum::density::Overhung;
+use crate::continuum::{Densities, Interface};
 use serde::Serialize;
 use std::fmt;
 
@@ -64,6 +65,10 @@ pub struct SnellGeometry {
     /// The split-side fit: `None` chooses by the pressure law (catenary with
     /// gravity, straight without).
     pub method: Option<SnellMethod>,
+    /// Bulk densities below and above the interface. With gravity, a split
+    /// below and different densities, the catenary fit uses the rotated
+    /// catenary of the tilted overburden (docs/model.md §4.10, §5.4).
+    pub densities: Densities,
 }
 
 /// How the split side was fitted.
@@ -254,8 +259,12 @@ fn fit_catenary(pts: &[(f64, f64)], h: f64, ys: f64) -> Option<f64> {
 
 /// Depth u_x where the catenary c from the split first meets the interface.
 fn catenary_crossing(line: &Line, c: f64, h: f64, ys: f64) -> Option<f64> {
-    let a = c.abs();
-    let g = |u: f64| line.g(ys + signed_offset(c, h, u), h - u);
+    first_crossing(c.abs(), h, |u: f64| line.g(ys + signed_offset(c, h, u), h - u))
+}
+
+/// The first depth u in [a, h], scanning up from u = h, where `g` changes
+/// sign (bisected).
+fn first_crossing(a: f64, h: f64, g: impl Fn(f64) -> f64) -> Option<f64> {
     let g_split = g(h);
     let n = 4000;
     let at = |k: usize| h - (h - a) * k as f64 / n as f64;
@@ -358,7 +367,46 @@ pub fn measure(centre: &[(f64, f64)], geom: &SnellGeometry) -> Result<SnellFit, 
     let catenary = geom
         .method
         .map_or(geom.hydrostatic, |m| m == SnellMethod::Catenary);
-    let (beta, method) = if catenary {
+    let rotated = geom.hydrostatic
+        && geom.split_side == SplitSide::Below
+        && geom.densities.below != geom.densities.above;
+    let (beta, method) = if catenary && rotated {
+        // The tilted overburden (docs/model.md §4.10): the same one-parameter
+        // catenary pinned at the split, in the frame (s, t) whose depth s is
+        // p / |∇p|.
+        let ov = Overhung::of_interface(
+            geom.densities.below,
+            geom.densities.above,
+            phi_deg,
+            geom.interface.surface_y,
+            h,
+        );
+        let (s_s, t_s) = ov.st([geom.split_y, 0.0]);
+        let rows: Vec<(f64, f64)> = near
+            .iter()
+            .map(|&(z, y)| {
+                let (s, t) = ov.st([y, z]);
+                (s_s - s, t)
+            })
+            .collect();
+        let c = fit_catenary(&rows, s_s, t_s).ok_or(SnellError::Degenerate("catenary fit"))?;
+        let at = |s: f64| ov.point(s, t_s + signed_offset(c, s_s, s));
+        let s_x = first_crossing(c.abs(), s_s, |s| {
+            let p = at(s);
+            line.g(p[0], p[1])
+        })
+        .ok_or(SnellError::NoCatenaryCrossing)?;
+        let tilt = (c.abs() / s_x).min(1.0).asin();
+        let (ts, tc) = (c.signum() * tilt.sin(), tilt.cos());
+        let d = [
+            ts * ov.e_perp[0] + tc * ov.e[0],
+            ts * ov.e_perp[1] + tc * ov.e[1],
+        ];
+        let beta = line
+            .incidence(d[0], d[1])
+            .ok_or(SnellError::Degenerate("catenary direction"))?;
+        (beta, SnellMethod::Catenary)
+    } else if catenary {
         let c =
             fit_catenary(&near, h, geom.split_y).ok_or(SnellError::Degenerate("catenary fit"))?;
         let u_x =
@@ -429,6 +477,7 @@ mod tests {
             margin_cm: DEFAULT_MARGIN_CM,
             split_side: side,
             method: None,
+            densities: Densities::default(),
         }
     }
 
@@ -480,6 +529,67 @@ mod tests {
             assert!((fit.alpha_deg - phi).abs() < 1e-9);
             assert!((fit.beta_deg - (phi.to_radians().sin() / N).asin().to_degrees()).abs() < 1e-9);
             assert!(fit.points_split_side >= 10 && fit.points_far_side >= 10);
+        }
+    }
+
+    /// With different densities the split side of a noise-free zone is a
+    /// rotated catenary (docs/model.md §4.10): the density-aware fit
+    /// recovers the friction ratio on it, while the vertical catenary of
+    /// p = H − z (densities withheld from the fit) and the chord do not.
+    #[test]
+    fn rotated_catenary_zones_are_recovered() {
+        let (mc, mg) = (33.2f64.to_radians().tan(), 21.9f64.to_radians().tan());
+        for (phi, yt, rho) in [
+            (74.0, 0.0, (1.6, 1.0)),
+            (74.0, 0.0, (1.0, 1.1)),
+            (60.0, 0.0, (1.6, 1.0)),
+            (70.0, -0.2, (1.3, 1.0)),
+        ] {
+            let densities = Densities {
+                below: rho.0,
+                above: rho.1,
+            };
+            let cell = ContinuumCell {
+                width: 4.2,
+                height: 4.5,
+                split_y: 0.0,
+                hydrostatic: true,
+                mu_below: mc,
+                mu_above: mg,
+                interface: Some(Interface {
+                    phi_deg: phi,
+                    surface_y: yt,
+                }),
+            };
+            let sol = continuum::solve_with_densities(&cell, densities).expect("solvable");
+            assert_eq!(sol.crossing, Crossing::Refracted);
+            let rows = rows_from_path(&sol.path, 4.5);
+            let geom = SnellGeometry {
+                densities,
+                ..geometry(phi, yt, true, SplitSide::Below)
+            };
+            let fit = measure(&rows, &geom).expect("fit");
+            assert_eq!(fit.method, SnellMethod::Catenary);
+            let expect = mc / mg;
+            assert!(
+                (fit.ratio - expect).abs() < 1e-4 * expect,
+                "φ={phi} ρ={rho:?}: {} vs {expect}",
+                fit.ratio
+            );
+            let plain = measure(&rows, &geometry(phi, yt, true, SplitSide::Below)).expect("fit");
+            let chord = measure(
+                &rows,
+                &SnellGeometry {
+                    method: Some(SnellMethod::Straight),
+                    ..geom
+                },
+            )
+            .expect("fit");
+            eprintln!(
+                "φ={phi} ρ={rho:?}: rotated {:.5}, vertical catenary {:.4}, chord {:.4} (true {expect:.4})",
+                fit.ratio, plain.ratio, chord.ratio
+            );
+            assert!((plain.ratio / expect - 1.0).abs() > 1e-2, "{}", plain.ratio);
         }
     }
 
@@ -670,6 +780,10 @@ mod tests {
                 },
                 hydrostatic: k % 2 == 0,
                 method: None,
+                densities: Densities {
+                    below: 0.5 + next(),
+                    above: 0.5 + next(),
+                },
                 margin_cm: next(),
                 split_side: if k % 3 == 0 {
                     SplitSide::Above

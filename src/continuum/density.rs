@@ -166,14 +166,14 @@ pub fn solve_with_densities(
 }
 
 /// The overhung part of the split's material: p linear, in rotated
-/// coordinates (s, t) with p = G s.
-struct Overhung {
+/// coordinates (s, t) with p = G s (also used by the Snell fit).
+pub(crate) struct Overhung {
     /// |∇p|.
     g: f64,
     /// −∇p / G: the direction of decreasing pressure (the arcs' axis).
-    e: [f64; 2],
+    pub(crate) e: [f64; 2],
     /// e rotated by −90°: along the level lines, toward +y.
-    e_perp: [f64; 2],
+    pub(crate) e_perp: [f64; 2],
     /// Tilt of `e` from the vertical toward +y (rad).
     psi: f64,
     /// T = (y_t, H), where p = 0.
@@ -181,6 +181,20 @@ struct Overhung {
 }
 
 impl Overhung {
+    /// The frame of a split below an interface of inclination `phi_deg`
+    /// meeting the surface at `yt`, densities `rho_a` below and `rho_b`
+    /// above, height `h`.
+    pub(crate) fn of_interface(rho_a: f64, rho_b: f64, phi_deg: f64, yt: f64, h: f64) -> Self {
+        let line = Line::new(
+            super::Interface {
+                phi_deg,
+                surface_y: yt,
+            },
+            h,
+        );
+        Self::new(rho_a, rho_b, &line, h)
+    }
+
     fn new(rho_a: f64, rho_b: f64, line: &Line, h: f64) -> Self {
         let k = (rho_a - rho_b) * line.sin / line.cos;
         let g = k.hypot(rho_a);
@@ -194,7 +208,7 @@ impl Overhung {
     }
 
     /// (s, t) of a point.
-    fn st(&self, x: [f64; 2]) -> (f64, f64) {
+    pub(crate) fn st(&self, x: [f64; 2]) -> (f64, f64) {
         let d = [x[0] - self.t0[0], x[1] - self.t0[1]];
         (
             -(self.e[0] * d[0] + self.e[1] * d[1]),
@@ -203,7 +217,7 @@ impl Overhung {
     }
 
     /// The point with rotated coordinates (s, t).
-    fn point(&self, s: f64, t: f64) -> [f64; 2] {
+    pub(crate) fn point(&self, s: f64, t: f64) -> [f64; 2] {
         [
             self.t0[0] + t * self.e_perp[0] - s * self.e[0],
             self.t0[1] + t * self.e_perp[1] - s * self.e[1],
