@@ -114,3 +114,40 @@ fn the_noise_free_lattice_zone_follows_the_density_contrast() {
         assert!((dl - de).abs() < 0.04, "shift {dl} on the lattice, {de} exact");
     }
 }
+
+/// Layouts the density-aware noise-free solver does not solve get a reason,
+/// and a Snell fit that cannot follow the pressure says that it falls back.
+#[test]
+fn unsupported_density_layouts_say_why() {
+    let defl = scenario("deflection", &["materials.corundum.density=1.6"]);
+    assert!(prediction(&defl).is_none());
+    let why = shearzone::refraction::unavailable(&defl).expect("a reason");
+    assert!(why.contains("not an extremal"), "{why}");
+    // Equal densities are the density-free solution, with no notice.
+    let equal = scenario(
+        "deflection",
+        &["materials.corundum.density=1.6", "materials.glass.density=1.6"],
+    );
+    assert_eq!(
+        prediction(&equal).unwrap().path,
+        prediction(&scenario("deflection", &[])).unwrap().path
+    );
+    assert!(shearzone::refraction::unavailable(&equal).is_none());
+    // Split left of where the interface meets the surface: refused, and the
+    // Snell fit falls back to straight lines with a notice.
+    let left = scenario(
+        "refraction",
+        &["materials.corundum.density=1.6", "layout.regions.0.surface_y_cm=0.3"],
+    );
+    assert!(prediction(&left).is_none());
+    let why = shearzone::refraction::unavailable(&left).expect("a reason");
+    assert!(why.contains("left of where the interface meets"), "{why}");
+    let note = shearzone::refraction::snell_note(&left).expect("a note");
+    assert!(note.contains("straight"), "{note}");
+    // The paper's cell with denser corundum is solved, and fitted with the
+    // rotated catenary (no note).
+    let cor = with_densities(1.6, 1.0);
+    assert!(prediction(&cor).is_some());
+    assert!(shearzone::refraction::snell_note(&cor).is_none());
+    assert!(shearzone::refraction::unavailable(&cor).is_none());
+}
