@@ -48,7 +48,7 @@ use std::fmt;
 
 pub(crate) mod density;
 pub use density::{
-    DensityError, Densities, path_cost_with_densities, pressure_with_densities,
+    Densities, DensityError, path_cost_with_densities, pressure_with_densities,
     segment_cost_with_densities, solve_with_densities,
 };
 

@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use crate::analysis::{centerline, fractions};
 use crate::continuum::{
-    self, ContinuumCell, ContinuumSolution, Crossing, DensityError, Densities, Interface,
+    self, ContinuumCell, ContinuumSolution, Crossing, Densities, DensityError, Interface,
 };
 use crate::ensemble::EnsembleResult;
 use crate::scenario::{PressureLaw, Region, Scenario, Side, half_plane_g};
@@ -386,8 +386,13 @@ fn snell_report(
 fn density_fallback(sc: &Scenario, cell: &ContinuumCell) -> Option<SnellMethod> {
     let rho = densities(sc)?;
     let iface = cell.interface?;
-    let below =
-        half_plane_g(iface.phi_deg, iface.surface_y, cell.height, cell.split_y, 0.0) < 0.0;
+    let below = half_plane_g(
+        iface.phi_deg,
+        iface.surface_y,
+        cell.height,
+        cell.split_y,
+        0.0,
+    ) < 0.0;
     (cell.hydrostatic && rho.below != rho.above && below && cell.split_y < iface.surface_y)
         .then_some(SnellMethod::Straight)
 }

@@ -1681,12 +1681,9 @@ mod tests {
             .unwrap();
         assert_eq!(f.materials["corundum"].density, Some(1.6));
         for bad in ["0", "-1", "nan", "inf", "1e7", "1e-7"] {
-            let e = Scenario::preset(
-                "refraction",
-                &[format!("materials.glass.density={bad}")],
-            )
-            .unwrap_err()
-            .to_string();
+            let e = Scenario::preset("refraction", &[format!("materials.glass.density={bad}")])
+                .unwrap_err()
+                .to_string();
             assert!(
                 e.contains("materials.glass.density") && e.contains("bulk density > 0"),
                 "{bad}: {e}"
@@ -1746,7 +1743,8 @@ mod tests {
     #[test]
     fn overburden_of_an_inclined_half_plane_and_a_polygon_is_exact() {
         // Refraction cell, corundum (below) ρ = 1.6, glass (above) ρ = 1.
-        let sc = Scenario::preset("refraction", &["materials.corundum.density=1.6".into()]).unwrap();
+        let sc =
+            Scenario::preset("refraction", &["materials.corundum.density=1.6".into()]).unwrap();
         let h = 4.5;
         let zi = |y: f64| h - y * 74f64.to_radians().tan();
         // Right of T, below the interface: corundum up to z_I, glass above.
@@ -1778,16 +1776,15 @@ mod tests {
 
     #[test]
     fn densities_with_uniform_pressure_are_warned_about() {
-        let sc = Scenario::preset(
-            "fermat",
-            &["materials.corundum.density=1.6".into()],
-        )
-        .unwrap();
+        let sc = Scenario::preset("fermat", &["materials.corundum.density=1.6".into()]).unwrap();
         let w = unit_warnings(&sc);
         assert_eq!(w.len(), 1, "{w:?}");
-        assert!(w[0].contains("materials.corundum.density = 1.6 has no effect"), "{w:?}");
-        let grav = Scenario::preset("refraction", &["materials.corundum.density=1.6".into()])
-            .unwrap();
+        assert!(
+            w[0].contains("materials.corundum.density = 1.6 has no effect"),
+            "{w:?}"
+        );
+        let grav =
+            Scenario::preset("refraction", &["materials.corundum.density=1.6".into()]).unwrap();
         assert!(unit_warnings(&grav).is_empty());
     }
 

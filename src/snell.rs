@@ -259,7 +259,9 @@ fn fit_catenary(pts: &[(f64, f64)], h: f64, ys: f64) -> Option<f64> {
 
 /// Depth u_x where the catenary c from the split first meets the interface.
 fn catenary_crossing(line: &Line, c: f64, h: f64, ys: f64) -> Option<f64> {
-    first_crossing(c.abs(), h, |u: f64| line.g(ys + signed_offset(c, h, u), h - u))
+    first_crossing(c.abs(), h, |u: f64| {
+        line.g(ys + signed_offset(c, h, u), h - u)
+    })
 }
 
 /// The first depth u in [a, h], scanning up from u = h, where `g` changes

@@ -110,8 +110,14 @@ fn the_noise_free_lattice_zone_follows_the_density_contrast() {
     }
     for k in [1, 2] {
         let (de, dl) = (tops[k].0 - tops[0].0, tops[k].1 - tops[0].1);
-        assert!(de.abs() > 0.05 && de.signum() == dl.signum(), "{de} vs {dl}");
-        assert!((dl - de).abs() < 0.04, "shift {dl} on the lattice, {de} exact");
+        assert!(
+            de.abs() > 0.05 && de.signum() == dl.signum(),
+            "{de} vs {dl}"
+        );
+        assert!(
+            (dl - de).abs() < 0.04,
+            "shift {dl} on the lattice, {de} exact"
+        );
     }
 }
 
@@ -126,7 +132,10 @@ fn unsupported_density_layouts_say_why() {
     // Equal densities are the density-free solution, with no notice.
     let equal = scenario(
         "deflection",
-        &["materials.corundum.density=1.6", "materials.glass.density=1.6"],
+        &[
+            "materials.corundum.density=1.6",
+            "materials.glass.density=1.6",
+        ],
     );
     assert_eq!(
         prediction(&equal).unwrap().path,
@@ -137,7 +146,10 @@ fn unsupported_density_layouts_say_why() {
     // Snell fit falls back to straight lines with a notice.
     let left = scenario(
         "refraction",
-        &["materials.corundum.density=1.6", "layout.regions.0.surface_y_cm=0.3"],
+        &[
+            "materials.corundum.density=1.6",
+            "layout.regions.0.surface_y_cm=0.3",
+        ],
     );
     assert!(prediction(&left).is_none());
     let why = shearzone::refraction::unavailable(&left).expect("a reason");

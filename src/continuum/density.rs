@@ -435,8 +435,7 @@ fn split_below(
                 path.push(t);
                 cands.push(Candidate {
                     path,
-                    cost: st.mu_a * ov.g * weight
-                        + st.mu_a * rho_b * 0.5 * u * u / line.sin,
+                    cost: st.mu_a * ov.g * weight + st.mu_a * rho_b * 0.5 * u * u / line.sin,
                     crossing: Crossing::Deflected,
                     crossing_pt: None,
                     alpha: None,
@@ -454,8 +453,7 @@ fn split_below(
             path.push([c[0], h]);
             cands.push(Candidate {
                 path,
-                cost: st.mu_a * ov.g * weight
-                    + st.mu_b * rho_b * 0.5 * u * u,
+                cost: st.mu_a * ov.g * weight + st.mu_b * rho_b * 0.5 * u * u,
                 crossing: Crossing::Refracted,
                 crossing_pt: Some(c),
                 alpha: Some(line.phi.to_degrees()),
@@ -615,7 +613,10 @@ mod tests {
             for r in [1.0, 1.6, 0.37] {
                 let new = split_below(&c, rho(r, r), line).unwrap();
                 assert_eq!(new.crossing, old.crossing, "{c:?}");
-                assert!((new.cost / (r * old.cost) - 1.0).abs() < 1e-12, "{c:?} ρ = {r}");
+                assert!(
+                    (new.cost / (r * old.cost) - 1.0).abs() < 1e-12,
+                    "{c:?} ρ = {r}"
+                );
                 assert!((new.top_cm - old.top_cm).abs() < 1e-12, "{c:?} ρ = {r}");
                 if let (Some(a), Some(b)) = (new.crossing_cm, old.crossing_cm) {
                     assert!((a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12);
@@ -734,7 +735,10 @@ mod tests {
             let phi = c.interface.unwrap().phi_deg.to_radians();
             let beta = phi - tilt;
             let snell = c.mu_below * beta.sin() / (c.mu_above * phi.sin());
-            assert!((snell - 1.0).abs() < 1e-3, "μ_A sin β / μ_B sin α = {snell}");
+            assert!(
+                (snell - 1.0).abs() < 1e-3,
+                "μ_A sin β / μ_B sin α = {snell}"
+            );
             let b = s.beta_deg.unwrap().to_radians();
             assert!((c.mu_below * b.sin() - c.mu_above * phi.sin()).abs() < 1e-12);
             // The solver's own polyline arrives with that angle too, to
@@ -743,7 +747,11 @@ mod tests {
             let n = s.path.len();
             let (p, q) = (s.path[n - 3], s.path[n - 2]);
             let tilt_path = (q[0] - p[0]).atan2(q[1] - p[1]);
-            assert!((phi - tilt_path - b).abs() < 5e-3, "{tilt_path} vs {}", phi - b);
+            assert!(
+                (phi - tilt_path - b).abs() < 5e-3,
+                "{tilt_path} vs {}",
+                phi - b
+            );
         }
     }
 
