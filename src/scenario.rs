@@ -712,7 +712,7 @@ impl Scenario {
         let p = match self.pressure.law {
             PressureLaw::Uniform => 1.0,
             PressureLaw::Hydrostatic => match self.common_density() {
-                Some(rho) if rho == 1.0 => self.cell.height_cm - z,
+                Some(1.0) => self.cell.height_cm - z,
                 Some(rho) => rho * (self.cell.height_cm - z),
                 None => self.overburden(y, z),
             },
