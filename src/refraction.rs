@@ -398,7 +398,8 @@ fn density_fallback(sc: &Scenario, cell: &ContinuumCell) -> Option<SnellMethod> 
 }
 
 /// Why `snell.method = "auto"` measures this scenario with straight lines
-/// although it has gravity ([`density_fallback`]); a sentence for the user,
+/// although it has gravity (different densities and a split left of where
+/// the interface meets the surface); a sentence for the user,
 /// `None` otherwise.
 pub fn snell_note(sc: &Scenario) -> Option<String> {
     let cell = continuum_cell(sc)?;
