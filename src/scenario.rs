@@ -287,6 +287,11 @@ pub struct MaterialSpec {
     /// Angle of repose θr in degrees, μ = tan θr (0 < θr < 90).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub repose_deg: Option<f64>,
+    /// Bulk density ρ (relative units, default 1): with hydrostatic pressure
+    /// p(y, z) is the overburden ∫_z^H ρ dz' of the column above the point
+    /// (docs/model.md §2.2). Ignored by uniform pressure.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub density: Option<f64>,
 }
 
 /// One region of the material layout; later regions paint over earlier ones.
@@ -570,6 +575,8 @@ pub struct Material {
     pub name: String,
     /// Friction coefficient μ.
     pub friction: f64,
+    /// Bulk density ρ (1 unless `materials.NAME.density` is set).
+    pub density: f64,
 }
 
 /// A validated scenario: a [`ScenarioSpec`] known to be valid, sealed.
@@ -816,13 +823,95 @@ impl Scenario {
         self.resolved[self.material_at(y, z)].friction
     }
 
-    /// Pressure at height z.
-    pub fn pressure_at(&self, z: f64) -> f64 {
+    /// Pressure at (y, z), y in the (possibly mirrored) frame.
+    ///
+    /// Uniform: `pressure.scale` (densities play no part). Hydrostatic: the
+    /// overburden `scale · ∫_z^H ρ(y, z') dz'` of the column above the point
+    /// (docs/model.md §2.2). When every material has the same density ρ this
+    /// is `scale · ρ (H − z)`, and for ρ = 1 exactly the former
+    /// `scale · (H − z)`, bit for bit. Otherwise the column [z, H] is cut at
+    /// every crossing with a region boundary (half-plane lines, layer
+    /// boundaries, polygon edges) and each piece adds ρ of the material at its
+    /// midpoint times its length: exact for piecewise-constant densities.
+    pub fn pressure_at(&self, y: f64, z: f64) -> f64 {
         let p = match self.pressure.law {
             PressureLaw::Uniform => 1.0,
-            PressureLaw::Hydrostatic => self.cell.height_cm - z,
+            PressureLaw::Hydrostatic => match self.common_density() {
+                Some(1.0) => self.cell.height_cm - z,
+                Some(rho) => rho * (self.cell.height_cm - z),
+                None => self.overburden(y, z),
+            },
         };
         self.pressure.scale * p
+    }
+
+    /// The density every material shares, or `None` when they differ.
+    pub fn common_density(&self) -> Option<f64> {
+        let first = self.resolved.first().map_or(1.0, |m| m.density);
+        self.resolved
+            .iter()
+            .all(|m| m.density == first)
+            .then_some(first)
+    }
+
+    /// ∫_z^H ρ(y, z') dz' (cm, in units of ρ), y in the (possibly mirrored)
+    /// frame: the column cut at every region boundary it crosses.
+    pub fn overburden(&self, y: f64, z: f64) -> f64 {
+        let h = self.cell.height_cm;
+        if z >= h {
+            return 0.0;
+        }
+        let yu = self.mirror_sign() * y;
+        let mut cuts = vec![z, h];
+        let mut cut = |c: f64| {
+            if c > z && c < h {
+                cuts.push(c);
+            }
+        };
+        for region in &self.layout.regions {
+            match region {
+                &Region::HalfPlane {
+                    phi_deg,
+                    surface_y_cm,
+                    ..
+                } => {
+                    // g = y sin φ + z cos φ − (H cos φ + y_t sin φ) = 0; a
+                    // vertical interface (cos φ = 0) never cuts a column.
+                    let (s, c) = phi_deg.to_radians().sin_cos();
+                    if c > 1e-12 {
+                        cut(h - (yu - surface_y_cm) * s / c);
+                    }
+                }
+                &Region::Layer {
+                    z_min_cm, z_max_cm, ..
+                } => {
+                    cut(z_min_cm);
+                    cut(z_max_cm);
+                }
+                Region::Polygon { vertices_cm, .. } => {
+                    let n = vertices_cm.len();
+                    for i in 0..n {
+                        let (a, b) = (vertices_cm[i], vertices_cm[(i + 1) % n]);
+                        if a[0] == b[0] {
+                            if a[0] == yu {
+                                cut(a[1]);
+                                cut(b[1]);
+                            }
+                        } else if (a[0].min(b[0])..=a[0].max(b[0])).contains(&yu) {
+                            cut(a[1] + (yu - a[0]) * (b[1] - a[1]) / (b[0] - a[0]));
+                        }
+                    }
+                }
+            }
+        }
+        cuts.sort_by(f64::total_cmp);
+        cuts.dedup();
+        cuts.windows(2)
+            .map(|w| {
+                let mid = 0.5 * (w[0] + w[1]);
+                self.resolved[self.material_at(y, mid)].density * (w[1] - w[0])
+            })
+            .sum()
     }
 
     /// The interfaces of the layout clipped to the cell, as segments
@@ -1011,6 +1100,14 @@ pub fn unit_warnings(spec: &ScenarioSpec) -> Vec<String> {
         {
             out.push(format!(
                 "materials.{name}.friction = {mu}: a friction coefficient above {UNIT_SLIP_FRICTION} is unusual for a granular material (μ = tan θr is about 0.3 to 1); if {mu} is an angle of repose in degrees, write repose_deg = {mu}"
+            ));
+        }
+        if let Some(rho) = m.density
+            && spec.pressure.law == PressureLaw::Uniform
+            && rho != 1.0
+        {
+            out.push(format!(
+                "materials.{name}.density = {rho} has no effect: pressure.law = \"uniform\" sets p = 1 everywhere (no gravity, no overburden); densities enter through pressure.law = \"hydrostatic\""
             ));
         }
         if let Some(theta) = m.repose_deg
@@ -1431,13 +1528,32 @@ fn resolve_materials(materials: &BTreeMap<String, MaterialSpec>) -> Result<Vec<M
                 ));
             }
         };
+        let density = spec.density.unwrap_or(1.0);
+        if !(density.is_finite() && (MIN_DENSITY..=MAX_DENSITY).contains(&density)) {
+            return Err(Error::scenario(
+                format!("materials.{name}.density"),
+                density,
+                format!(
+                    "a bulk density > 0 in [{MIN_DENSITY:e}, {MAX_DENSITY:e}] (relative units: \
+                     only ratios between materials change a path; default 1)"
+                ),
+            ));
+        }
         resolved.push(Material {
             name: name.clone(),
             friction,
+            density,
         });
     }
     Ok(resolved)
 }
+
+/// Smallest accepted `materials.NAME.density` (relative units).
+pub const MIN_DENSITY: f64 = 1e-6;
+/// Largest accepted `materials.NAME.density`: with [`MIN_DENSITY`], twelve
+/// decades, like `pressure.scale`, so that every f32 bond cost stays finite
+/// and positive.
+pub const MAX_DENSITY: f64 = 1e6;
 
 /// `[layout]`: the base and every region name a defined material; a
 /// half-plane interface passes through the cell, a layer overlaps it.
@@ -1832,6 +1948,130 @@ mod tests {
             w[0].contains("layout.regions[1]") && w[0].contains("reaches past"),
             "{w:?}"
         );
+    }
+
+    #[test]
+    fn densities_default_to_one_and_are_validated() {
+        let sc = Scenario::preset("refraction", &[]).unwrap();
+        assert!(sc.resolved().iter().all(|m| m.density == 1.0));
+        assert_eq!(sc.common_density(), Some(1.0));
+        // Unset densities are not written; a set one round-trips.
+        assert!(!sc.to_toml().contains("density"));
+        let d = Scenario::preset("refraction", &["materials.corundum.density=1.6".into()]).unwrap();
+        assert!(d.to_toml().contains("density = 1.6"));
+        assert_eq!(Scenario::from_toml(&d.to_toml(), None, &[]).unwrap(), d);
+        assert_eq!(d.common_density(), None);
+        // Setting the friction keeps the density.
+        let f = d
+            .with_overrides(&["materials.corundum.friction=0.7".into()])
+            .unwrap();
+        assert_eq!(f.materials["corundum"].density, Some(1.6));
+        for bad in ["0", "-1", "nan", "inf", "1e7", "1e-7"] {
+            let e = Scenario::preset("refraction", &[format!("materials.glass.density={bad}")])
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("materials.glass.density") && e.contains("bulk density > 0"),
+                "{bad}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn overburden_is_one_h_minus_z_bit_for_bit_with_unit_densities() {
+        for preset in ["refraction", "deflection", "lens", "homogeneous"] {
+            let grav = "pressure.law=\"hydrostatic\"".to_string();
+            let sc = Scenario::preset(preset, std::slice::from_ref(&grav)).unwrap();
+            let mut set: Vec<String> = sc
+                .materials
+                .keys()
+                .map(|k| format!("materials.{k}.density=1.0"))
+                .collect();
+            set.push(grav);
+            let ones = Scenario::preset(preset, &set).unwrap();
+            for (y, z) in [(0.3, 1.2), (-1.7, 0.01), (1.9, 4.4), (0.0, 0.0)] {
+                let want = sc.cell.height_cm - z;
+                assert_eq!(sc.pressure_at(y, z).to_bits(), want.to_bits());
+                assert_eq!(ones.pressure_at(y, z).to_bits(), want.to_bits());
+                // The general integral agrees to rounding.
+                assert!((sc.overburden(y, z) - want).abs() < 1e-12, "{preset}");
+            }
+        }
+    }
+
+    #[test]
+    fn overburden_of_a_layer_is_exact() {
+        // Glass base (ρ = 1) with a corundum layer 1 <= z < 2.5 of ρ = 1.6 and
+        // pressure.scale = 2: above the layer 2(H − z); inside it
+        // 2[1.6 (2.5 − z) + (4.5 − 2.5)]; below it 2[(1 − z) + 1.6·1.5 + 2].
+        let sc = Scenario::preset(
+            "homogeneous",
+            &[
+                "materials.corundum={ repose_deg = 33.2, density = 1.6 }".into(),
+                "layout.regions=[{ kind = \"layer\", material = \"corundum\", z_min_cm = 1.0, z_max_cm = 2.5 }]".into(),
+                "pressure.scale=2".into(),
+            ],
+        )
+        .unwrap();
+        let p = |z: f64| sc.pressure_at(0.3, z);
+        assert!((p(3.0) - 2.0 * 1.5).abs() < 1e-12);
+        assert!((p(2.0) - 2.0 * (1.6 * 0.5 + 2.0)).abs() < 1e-12);
+        assert!((p(0.5) - 2.0 * (0.5 + 1.6 * 1.5 + 2.0)).abs() < 1e-12);
+        assert!((p(0.0) - 2.0 * (1.0 + 2.4 + 2.0)).abs() < 1e-12);
+        assert_eq!(p(4.5), 0.0);
+        // Uniform pressure ignores densities.
+        let u = sc
+            .with_overrides(&["pressure.law=\"uniform\"".into()])
+            .unwrap();
+        assert_eq!(u.pressure_at(0.3, 0.5), 2.0);
+    }
+
+    #[test]
+    fn overburden_of_an_inclined_half_plane_and_a_polygon_is_exact() {
+        // Refraction cell, corundum (below) ρ = 1.6, glass (above) ρ = 1.
+        let sc =
+            Scenario::preset("refraction", &["materials.corundum.density=1.6".into()]).unwrap();
+        let h = 4.5;
+        let zi = |y: f64| h - y * 74f64.to_radians().tan();
+        // Right of T, below the interface: corundum up to z_I, glass above.
+        for (y, z) in [(0.5, 1.0), (1.0, 0.2), (0.2, 3.0)] {
+            let want = 1.6 * (zi(y) - z) + (h - zi(y));
+            assert!((sc.pressure_at(y, z) - want).abs() < 1e-12, "({y}, {z})");
+        }
+        // Above the interface: glass only; left of T: corundum only.
+        assert!((sc.pressure_at(1.0, 2.0) - 2.5).abs() < 1e-12);
+        assert!((sc.pressure_at(-1.0, 2.0) - 1.6 * 2.5).abs() < 1e-12);
+        // Mirrored, the same column sits at −y.
+        let m = sc.with_overrides(&["cell.mirror=true".into()]).unwrap();
+        assert_eq!(m.pressure_at(-0.5, 1.0), sc.pressure_at(0.5, 1.0));
+        // A triangle (0, 1), (2, 1), (0, 3) of ρ = 3 in glass: at y = 0.5 its
+        // column runs from z = 1 to 2.5 (the hypotenuse z = 3 − y).
+        let tri = Scenario::preset(
+            "homogeneous",
+            &[
+                "materials.heavy={ friction = 0.5, density = 3.0 }".into(),
+                "layout.regions=[{ kind = \"polygon\", material = \"heavy\", vertices_cm = [[0.0, 1.0], [2.0, 1.0], [0.0, 3.0]] }]".into(),
+            ],
+        )
+        .unwrap();
+        assert!((tri.pressure_at(0.5, 0.0) - (1.0 + 3.0 * 1.5 + 2.0)).abs() < 1e-12);
+        assert!((tri.pressure_at(0.5, 2.0) - (3.0 * 0.5 + 2.0)).abs() < 1e-12);
+        assert!((tri.pressure_at(0.5, 2.8) - 1.7).abs() < 1e-12);
+        assert!((tri.pressure_at(-0.5, 0.0) - 4.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn densities_with_uniform_pressure_are_warned_about() {
+        let sc = Scenario::preset("fermat", &["materials.corundum.density=1.6".into()]).unwrap();
+        let w = unit_warnings(&sc);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].contains("materials.corundum.density = 1.6 has no effect"),
+            "{w:?}"
+        );
+        let grav =
+            Scenario::preset("refraction", &["materials.corundum.density=1.6".into()]).unwrap();
+        assert!(unit_warnings(&grav).is_empty());
     }
 
     #[test]
