@@ -4,14 +4,16 @@
 //         then per lattice: CSR offsets, CSR entries (node, bond), lower
 //         endpoint per bond, sinks in tie order, sink rank per node, crossing
 //         table per bond, base costs), the job table `jobs` (per workgroup:
-//         realization index, lattice, accumulator region, weights offset),
+//         realization index, lattice, accumulator region, weights offset,
+//         medium key and noise amplitude),
 //         and the bond weights of `params.count` realizations (`weights`,
 //         `lat.bonds` f32 each at the entry's `wbase`, generated on the host
 //         or by weights_device.wgsl).
 // Output: per realization its exit node and a flag (`results`), and the
 //         crossing differences of every traced path added into its
 //         accumulator region of `diff` (wrapping u32 = two's-complement i32,
-//         one word per grid cell, `params.cells` words per region).
+//         one word per cell of its own grid at the entry's `region` offset;
+//         a chunk may mix the points of a sweep, each with its own grid).
 //
 // Rust mirrors: `Params` <-> `backend::gpu::layout::Params`,
 //               `GraphHeader` <-> `backend::gpu::layout::GraphHeader`,
@@ -33,17 +35,12 @@
 struct Params {
     // Realizations in this chunk (workgroups beyond it return at once).
     count: u32,
-    // Cells of the evaluation grid (words of one accumulator region of `diff`).
-    cells: u32,
     // Storage variant: scratch words per realization.
     stride: u32,
     // Lattices packed in `graph`.
     graphs: u32,
-    // Device weights only: Philox key, noise amplitude (f32 bits), and a
-    // zero the compiler cannot see (blocks FMA contraction).
-    key0: u32,
-    key1: u32,
-    delta_bits: u32,
+    // Device weights only: a zero the compiler cannot see (blocks FMA
+    // contraction).
     zero: u32,
 }
 
@@ -78,11 +75,16 @@ struct WorkItem {
     k_hi: u32,
     // Which packed lattice.
     graph: u32,
-    // Accumulator region of `diff` (a batch, numbered within the chunk).
-    acc: u32,
+    // Word offset in `diff` of its accumulator region (one batch of one
+    // point's accumulator; as many words as that point's grid has cells).
+    region: u32,
     // Word offset of its weights in `weights`.
     wbase: u32,
-    _pad: u32,
+    // Device weights only: its medium's Philox key and noise amplitude
+    // (f32 bits); a chunk may mix media.
+    key0: u32,
+    key1: u32,
+    delta_bits: u32,
 }
 
 struct RealizationResult {
@@ -156,7 +158,7 @@ var<workgroup> pick: atomic<u32>;
 
 fn add_crossings(b: u32, sign: u32) {
     // The realization's accumulator region.
-    let region = item.acc * params.cells;
+    let region = item.region;
     let s = graph[lat.off_cross_offsets + b];
     let e = graph[lat.off_cross_offsets + b + 1u];
     for (var i = s; i < e; i++) {

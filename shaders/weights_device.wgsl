@@ -1,8 +1,8 @@
 // Weights source "device" of the solve kernel (prepended to solve.wgsl).
 //
 // Input: the base cost c0 of every bond (`graph` section off_base_cost, f32
-// bits), the Philox key, the noise amplitude and the chunk's first
-// realization (`params`, the job table entry `item`, the header `lat`). Output: realization k's bond weights in its slice
+// bits), the realization, its medium's Philox key and noise amplitude (the
+// job table entry `item`), the header `lat`. Output: realization k's bond weights in its slice
 // of `weights`, bit-identical to `Medium::fill_weights` (src/medium.rs):
 //   x = Philox4x32-10([j, k_lo, k_hi, "Bond"], key)[i] for bond 4j + i,
 //   v = f32(x >> 8) * 2^-23 - 1   (exact: a 24-bit integer, a power of two,
@@ -16,8 +16,8 @@
 // weights are stored, and read back after a barrier by the solve, which
 // adds each to a distance with a single f32 addition as in the host mode.
 //
-// Rust side: `GpuOptions::device_weights`; the Params fields key0, key1,
-// delta_bits, zero, the WorkItem's k, the GraphHeader's off_base_cost.
+// Rust side: `GpuOptions::device_weights`; the Params field zero, the
+// WorkItem's k, key0, key1 and delta_bits, the GraphHeader's off_base_cost.
 
 @group(0) @binding(2) var<storage, read_write> weights: array<f32>;
 
@@ -71,8 +71,8 @@ fn bond_weight(x: u32, c0: f32, delta: f32) -> f32 {
 fn weights_prepare(lid: u32, r: u32, wbase: u32) {
     let k_lo = item.k_lo;
     let k_hi = item.k_hi;
-    let key = vec2<u32>(params.key0, params.key1);
-    let delta = bitcast<f32>(params.delta_bits);
+    let key = vec2<u32>(item.key0, item.key1);
+    let delta = bitcast<f32>(item.delta_bits);
     let nb = lat.bonds;
     let base = lat.off_base_cost;
     for (var j = lid; j < (nb + 3u) / 4u; j += WG_SIZE) {

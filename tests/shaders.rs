@@ -151,7 +151,7 @@ fn params_mirror_has_the_wgsl_layout() {
     let (module, _) = validate(&shader_source(true, false));
     let (members, span) = wgsl_layout(&module, "Params");
     assert_eq!(span as usize, size_of::<Params>());
-    let rust = members!(Params: count, cells, stride, graphs, key0, key1, delta_bits, zero);
+    let rust = members!(Params: count, stride, graphs, zero);
     assert_eq!(members, rust);
 }
 
@@ -170,7 +170,7 @@ fn graph_header_and_work_item_mirrors_have_the_wgsl_layout() {
     assert_eq!(span as usize, size_of::<WorkItem>());
     assert_eq!(
         members,
-        members!(WorkItem: k_lo, k_hi, graph, acc, wbase, _pad)
+        members!(WorkItem: k_lo, k_hi, graph, region, wbase, key0, key1, delta_bits)
     );
 }
 

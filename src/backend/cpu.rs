@@ -7,7 +7,7 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::{Backend, Job, Work};
+use super::{Backend, Job, Work, WorkFor, check_targets};
 use crate::ensemble::{Accumulator, Tally};
 use crate::error::{Error, Result};
 use crate::path::{Path, trace};
@@ -97,10 +97,37 @@ impl Backend for CpuBackend {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
-        // A piece of a run is short: collecting its chunk list is cheap.
-        let chunks: Vec<(&Job<'_>, Range<u64>)> = work
+        let list: Vec<WorkFor<'_>> = work
             .iter()
-            .flat_map(|w| acc.chunks(w.range.clone(), CHUNK).map(move |r| (&w.job, r)))
+            .map(|w| WorkFor {
+                work: w.clone(),
+                acc: 0,
+            })
+            .collect();
+        self.run_for(&list, &[acc], progress)
+    }
+
+    /// Every item's work items, of every accumulator, in one parallel loop:
+    /// the points of a sweep run side by side on the threads. Each work
+    /// item (at most [`CHUNK`] realizations of one batch of one
+    /// accumulator) is tallied alone and merged into its own accumulator;
+    /// every accumulator is an integer sum, so the order of the merges does
+    /// not matter.
+    fn run_for(
+        &mut self,
+        work: &[WorkFor<'_>],
+        accs: &[&Accumulator],
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
+        check_targets(work, accs.len())?;
+        // A piece of a run is short: collecting its chunk list is cheap.
+        let chunks: Vec<(&Job<'_>, &Accumulator, Range<u64>)> = work
+            .iter()
+            .flat_map(|w| {
+                let acc = accs[w.acc];
+                acc.chunks(w.work.range.clone(), CHUNK)
+                    .map(move |r| (&w.work.job, acc, r))
+            })
             .collect();
         self.pool.install(|| {
             chunks.par_iter().for_each_init(
@@ -110,7 +137,7 @@ impl Backend for CpuBackend {
                     path: Path::default(),
                     tally: Tally::default(),
                 },
-                |w, (job, r)| {
+                |w, (job, acc, r)| {
                     w.tally.reset(acc.batch_of(r.start));
                     for k in r.clone() {
                         solve_one(job, k, w);

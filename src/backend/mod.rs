@@ -42,6 +42,29 @@ pub struct Work<'a> {
     pub range: Range<u64>,
 }
 
+/// One item of a work list that spans several accumulators (the points of
+/// a sweep, the panels of a figure): a [`Work`] and the index of the
+/// accumulator its realizations go to, in the slice passed to
+/// [`Backend::run_for`].
+#[derive(Clone, Debug)]
+pub struct WorkFor<'a> {
+    /// The lattice, its crossings, the medium and the realizations.
+    pub work: Work<'a>,
+    /// Index of its accumulator.
+    pub acc: usize,
+}
+
+/// Refuses a work list whose accumulator index is out of range.
+pub(crate) fn check_targets(work: &[WorkFor<'_>], accs: usize) -> Result<()> {
+    match work.iter().find(|w| w.acc >= accs) {
+        Some(w) => Err(crate::error::Error::Runtime(format!(
+            "work list item for accumulator {} of only {accs} (a bug in the caller)",
+            w.acc
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// An ensemble solver. `Send`, so that several devices can work side by
 /// side ([`MultiBackend`]).
 pub trait Backend: Send {
@@ -88,6 +111,38 @@ pub trait Backend: Send {
     ) -> Result<()> {
         for w in work {
             self.run(w.job, w.range.clone(), acc, progress)?;
+        }
+        Ok(())
+    }
+
+    /// Solves every item of a work list that spans several accumulators:
+    /// item `w` goes to `accs[w.acc]`. The same integers in every
+    /// accumulator as one [`Backend::run`] per item; items of one
+    /// accumulator must be in increasing order and disjoint (as for
+    /// [`Backend::run_many`]). The CPU runs all items side by side on its
+    /// threads, the GPU packs items of different accumulators and media into
+    /// one dispatch (docs/gpu.md §7.3). On an error the realizations merged
+    /// before it stay in their accumulators; when
+    /// [`Backend::merges_in_order`] they are a prefix of the list. The
+    /// default runs each stretch of consecutive items of one accumulator as
+    /// one [`Backend::run_many`]. Errors: an index beyond `accs`.
+    fn run_for(
+        &mut self,
+        work: &[WorkFor<'_>],
+        accs: &[&Accumulator],
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
+        check_targets(work, accs.len())?;
+        let mut at = 0;
+        while at < work.len() {
+            let a = work[at].acc;
+            let end = work[at..]
+                .iter()
+                .position(|w| w.acc != a)
+                .map_or(work.len(), |n| at + n);
+            let list: Vec<Work<'_>> = work[at..end].iter().map(|w| w.work.clone()).collect();
+            self.run_many(&list, accs[a], progress)?;
+            at = end;
         }
         Ok(())
     }

@@ -18,7 +18,7 @@ use std::collections::VecDeque;
 use std::ops::Range;
 use std::sync::{Condvar, Mutex};
 
-use super::{Backend, Job, Work};
+use super::{Backend, Job, Work, WorkFor, check_targets};
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
 
@@ -127,10 +127,34 @@ impl Backend for MultiBackend {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
+        let list: Vec<WorkFor<'_>> = work
+            .iter()
+            .map(|w| WorkFor {
+                work: w.clone(),
+                acc: 0,
+            })
+            .collect();
+        self.run_for(&list, &[acc], progress)
+    }
+
+    /// One queue of units over every accumulator: a device's call may span
+    /// several (the points of a sweep); each unit is solved into a private
+    /// accumulator of its own target and absorbed when the call succeeded.
+    fn run_for(
+        &mut self,
+        work: &[WorkFor<'_>],
+        accs: &[&Accumulator],
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
+        check_targets(work, accs.len())?;
         let units: VecDeque<(usize, Range<u64>)> = work
             .iter()
             .enumerate()
-            .flat_map(|(i, w)| acc.chunks(w.range.clone(), u64::MAX).map(move |r| (i, r)))
+            .flat_map(|(i, w)| {
+                accs[w.acc]
+                    .chunks(w.work.range.clone(), u64::MAX)
+                    .map(move |r| (i, r))
+            })
             .collect();
         // The queue and the number of devices holding units: a device stops
         // only when the queue is empty and nobody can give units back.
@@ -162,23 +186,40 @@ impl Backend for MultiBackend {
                             }
                             q.1 += 1;
                         }
-                        let list: Vec<Work<'_>> = taken
+                        // A private accumulator per target the units touch.
+                        let mut targets: Vec<usize> = Vec::new();
+                        let list: Vec<WorkFor<'_>> = taken
                             .iter()
-                            .map(|(i, r)| Work {
-                                job: work[*i].job,
-                                range: r.clone(),
+                            .map(|(i, r)| {
+                                let a = work[*i].acc;
+                                let local =
+                                    targets.iter().position(|&t| t == a).unwrap_or_else(|| {
+                                        targets.push(a);
+                                        targets.len() - 1
+                                    });
+                                WorkFor {
+                                    work: Work {
+                                        job: work[*i].work.job,
+                                        range: r.clone(),
+                                    },
+                                    acc: local,
+                                }
                             })
                             .collect();
+                        let own: Vec<Accumulator> =
+                            targets.iter().map(|&a| accs[a].empty_like()).collect();
+                        let own_refs: Vec<&Accumulator> = own.iter().collect();
                         let n: u64 = taken.iter().map(|(_, r)| r.end - r.start).sum();
-                        let own = acc.empty_like();
-                        let outcome = w.backend.run_many(&list, &own, &|_| {});
+                        let outcome = w.backend.run_for(&list, &own_refs, &|_| {});
                         let mut q = queue.lock().expect("queue");
                         q.1 -= 1;
                         match outcome {
                             Ok(()) => {
                                 drop(q);
                                 changed.notify_all();
-                                acc.absorb(&own).expect("same shape by construction");
+                                for (&a, o) in targets.iter().zip(&own) {
+                                    accs[a].absorb(o).expect("same shape by construction");
+                                }
                                 w.realizations += n;
                                 progress(n);
                             }

@@ -6,19 +6,22 @@
 //! range). Output: the list's crossing differences, exits and flagged
 //! realizations in the accumulator, the same integers the CPU backend adds.
 //!
-//! A chunk is one dispatch. It may mix lattice draws and batches: [`cut`]
+//! A chunk is one dispatch. It may mix lattice draws, batches, media and
+//! accumulators (the points of a sweep, each with its own grid): [`cut`]
 //! fills it, in the order of the work list, with up to `plan.batch`
 //! realizations whose packed lattices fit `plan.graph_words` and whose
-//! batches fit `plan.acc_slots` accumulator regions (one medium per chunk).
+//! accumulator regions — one per (accumulator, batch), as many words as that
+//! accumulator's grid has cells — fit the slot's `diff` buffer
+//! (`plan.acc_slots` regions of the largest grid).
 //! The host packs the chunk's lattices behind a header table into the slot's
 //! `graph` buffer (skipped when the slot holds the same lattices), writes
-//! the job table (per workgroup: realization, lattice, region, weights
-//! offset) and, with host weights, generates the bond weights on all cores
+//! the job table (per workgroup: realization, lattice, region offset,
+//! weights offset, medium key and Δ) and, with host weights, generates the bond weights on all cores
 //! (the counter-based medium, so they equal the CPU path's) and hands them
 //! to the driver a piece at a time. The device writes per realization an
 //! exit and a flag and adds the path's crossing differences into its
 //! region of the slot's u32 buffer with integer atomics; each region is
-//! merged into its batch. With two slots the host prepares chunk i+1 while
+//! merged into its batch of its accumulator. With two slots the host prepares chunk i+1 while
 //! the device solves chunk i. A chunk is merged whole or not at all, and
 //! chunks are merged in order, so a failure leaves the accumulator with a
 //! prefix of the work list.
@@ -38,7 +41,7 @@ use super::layout::{
 use super::plan::{GpuPlan, Sizes, mean_cost};
 use super::slot::SLOTS;
 use super::{GpuBackend, Prepared};
-use crate::backend::Work;
+use crate::backend::WorkFor;
 use crate::ensemble::{Accumulator, Tally};
 use crate::lattice::{Lattice, NOT_SINK};
 
@@ -57,8 +60,8 @@ pub(crate) struct Seg {
     pub range: Range<u64>,
     /// Local index of its lattice in the chunk's pack.
     pub graph: u32,
-    /// Local accumulator region.
-    pub acc: u32,
+    /// Local accumulator region (index into [`Chunk::regions`]).
+    pub region: u32,
 }
 
 /// One dispatch: which realizations, lattices and batches it holds.
@@ -70,8 +73,12 @@ pub(crate) struct Chunk {
     pub graphs: Vec<usize>,
     /// A work item of each packed lattice.
     pub graph_work: Vec<usize>,
-    /// Batch of each accumulator region.
-    pub batches: Vec<u32>,
+    /// (accumulator, batch) of each accumulator region.
+    pub regions: Vec<(usize, u32)>,
+    /// Word offset of each region in `diff`.
+    pub region_at: Vec<u32>,
+    /// Words of `diff` the regions take.
+    pub region_words: u64,
     /// Realizations.
     pub count: u32,
     /// Packed words (headers included).
@@ -85,29 +92,32 @@ pub(crate) fn lattice_id(l: &Lattice) -> usize {
 }
 
 /// Cuts a work list into chunks of `plan` (pure; `words[i]` = packed words
-/// of item i's lattice, `medium[i]` = its medium's (key, Δ bits)). Chunks
-/// follow the list's order; a new chunk starts when the current one is
-/// full, when its pack or its regions would overflow, or when the medium
-/// changes.
+/// of item i's lattice, `cells[a]` = grid cells of accumulator a, `room` =
+/// words of the slot's `diff` buffer). Chunks follow the list's order; a
+/// new chunk starts when the current one is full, or when its pack or its
+/// regions would overflow. Media and accumulators may mix: the job table
+/// carries both per workgroup.
 pub(crate) fn cut(
-    work: &[Work<'_>],
+    work: &[WorkFor<'_>],
     words: &[u64],
-    medium: &[[u32; 3]],
-    acc: &Accumulator,
+    accs: &[&Accumulator],
+    cells: &[u32],
+    room: u64,
     plan: &GpuPlan,
 ) -> Vec<Chunk> {
     let mut out = Vec::new();
     let mut cur = Chunk::default();
-    let mut cur_medium: Option<[u32; 3]> = None;
     let cap = plan.batch.max(1);
     for (wi, w) in work.iter().enumerate() {
-        let id = lattice_id(w.job.lattice);
-        for block in acc.chunks(w.range.clone(), u64::MAX) {
+        let id = lattice_id(w.work.job.lattice);
+        let acc = accs[w.acc];
+        let region_cells = u64::from(cells[w.acc]);
+        for block in acc.chunks(w.work.range.clone(), u64::MAX) {
             let b = acc.batch_of(block.start);
             let mut k = block.start;
             while k < block.end {
                 let graph = cur.graphs.iter().position(|&g| g == id);
-                let region = cur.batches.iter().position(|&x| x == b);
+                let region = cur.regions.iter().position(|&x| x == (w.acc, b));
                 let grow = if graph.is_none() {
                     pack_words([words[wi]])
                 } else {
@@ -115,15 +125,12 @@ pub(crate) fn cut(
                 };
                 let fits = cur.count < cap
                     && cur.words + grow <= plan.graph_words
-                    && (region.is_some() || cur.batches.len() < plan.acc_slots as usize)
-                    && cur_medium.is_none_or(|m| m == medium[wi]);
+                    && (region.is_some() || cur.region_words + region_cells <= room);
                 if !fits {
                     debug_assert!(cur.count > 0, "an empty chunk takes any realization");
                     out.push(std::mem::take(&mut cur));
-                    cur_medium = None;
                     continue;
                 }
-                cur_medium = Some(medium[wi]);
                 let graph = graph.unwrap_or_else(|| {
                     cur.graphs.push(id);
                     cur.graph_work.push(wi);
@@ -131,15 +138,17 @@ pub(crate) fn cut(
                     cur.graphs.len() - 1
                 }) as u32;
                 let region = region.unwrap_or_else(|| {
-                    cur.batches.push(b);
-                    cur.batches.len() - 1
+                    cur.regions.push((w.acc, b));
+                    cur.region_at.push(cur.region_words as u32);
+                    cur.region_words += region_cells;
+                    cur.regions.len() - 1
                 }) as u32;
                 let take = (block.end - k).min(u64::from(cap - cur.count));
                 cur.segs.push(Seg {
                     work: wi,
                     range: k..k + take,
                     graph,
-                    acc: region,
+                    region,
                 });
                 cur.count += take as u32;
                 k += take;
@@ -171,12 +180,12 @@ fn no_lattice() -> GpuError {
 fn tally(
     results: &[RealizationResult],
     chunk: &Chunk,
-    work: &[Work<'_>],
+    work: &[WorkFor<'_>],
 ) -> Result<(Vec<Tally>, u64), GpuError> {
     let mut tallies: Vec<Tally> = chunk
-        .batches
+        .regions
         .iter()
-        .map(|&b| {
+        .map(|&(_, b)| {
             let mut t = Tally::default();
             t.reset(b);
             t
@@ -185,8 +194,8 @@ fn tally(
     let mut rounds = 0u64;
     let mut j = 0usize;
     for seg in &chunk.segs {
-        let lat = work[seg.work].job.lattice;
-        let tally = &mut tallies[seg.acc as usize];
+        let lat = work[seg.work].work.job.lattice;
+        let tally = &mut tallies[seg.region as usize];
         for k in seg.range.clone() {
             let r = results[j];
             j += 1;
@@ -232,19 +241,13 @@ impl GpuBackend {
     /// at a time. Safe while the slot's previous chunk still runs: queue
     /// writes take effect at the next submission, after the work submitted
     /// before it.
-    fn upload(&mut self, slot: usize, work: &[Work<'_>], chunk: &Chunk) -> Result<(), GpuError> {
+    fn upload(&mut self, slot: usize, work: &[WorkFor<'_>], chunk: &Chunk) -> Result<(), GpuError> {
         let t0 = Instant::now();
         let prep = self.prepared.as_mut().ok_or_else(no_lattice)?;
-        let medium = work[chunk.segs[0].work].job.medium;
-        let [key0, key1] = medium.key();
         let params = Params {
             count: chunk.count,
-            cells: prep.cells,
             stride: prep.plan.stride,
             graphs: chunk.graphs.len() as u32,
-            key0,
-            key1,
-            delta_bits: medium.delta().to_bits(),
             zero: 0,
         };
         let s = &mut prep.slots[slot];
@@ -254,15 +257,20 @@ impl GpuBackend {
         let mut jobs = Vec::with_capacity(chunk.count as usize);
         let mut wbase = 0u64;
         for seg in &chunk.segs {
-            let bonds = work[seg.work].job.lattice.bonds.len() as u64;
+            let job = &work[seg.work].work.job;
+            let bonds = job.lattice.bonds.len() as u64;
+            let [key0, key1] = job.medium.key();
+            let delta_bits = job.medium.delta().to_bits();
             for k in seg.range.clone() {
                 jobs.push(WorkItem {
                     k_lo: k as u32,
                     k_hi: (k >> 32) as u32,
                     graph: seg.graph,
-                    acc: seg.acc,
+                    region: chunk.region_at[seg.region as usize],
                     wbase: wbase as u32,
-                    _pad: 0,
+                    key0,
+                    key1,
+                    delta_bits,
                 });
                 wbase += bonds;
             }
@@ -275,7 +283,10 @@ impl GpuBackend {
             let images = chunk
                 .graph_work
                 .iter()
-                .map(|&wi| GraphImage::new(work[wi].job.lattice, work[wi].job.crossings))
+                .map(|&wi| {
+                    let job = &work[wi].work.job;
+                    GraphImage::new(job.lattice, job.crossings)
+                })
                 .collect::<Result<Vec<_>, _>>()?;
             pack(&images, &mut self.packed)?;
             self.queue
@@ -298,7 +309,7 @@ impl GpuBackend {
             let mut end = at;
             let mut words = 0usize;
             while end < reals.len() {
-                let b = work[reals[end].1].job.lattice.bonds.len();
+                let b = work[reals[end].1].work.job.lattice.bonds.len();
                 if end > at && 4 * (words + b) as u64 > self.piece_bytes {
                     break;
                 }
@@ -310,13 +321,13 @@ impl GpuBackend {
             let mut rest: &mut [f32] = &mut self.host;
             let mut slices = Vec::with_capacity(end - at);
             for &(k, wi) in &reals[at..end] {
-                let (head, tail) = rest.split_at_mut(work[wi].job.lattice.bonds.len());
+                let (head, tail) = rest.split_at_mut(work[wi].work.job.lattice.bonds.len());
                 slices.push((k, wi, head));
                 rest = tail;
             }
             self.pool.install(|| {
                 slices.into_par_iter().for_each(|(k, wi, w)| {
-                    let job = &work[wi].job;
+                    let job = &work[wi].work.job;
                     job.medium.fill_weights(k, &job.lattice.base_cost, w);
                 });
             });
@@ -337,7 +348,7 @@ impl GpuBackend {
         let prep = self.prepared()?;
         let s = &prep.slots[slot];
         let count = chunk.count;
-        let diff_bytes = 4 * u64::from(prep.cells) * chunk.batches.len() as u64;
+        let diff_bytes = 4 * chunk.region_words;
         let pipeline = self
             .pipelines
             .get(&prep.key)
@@ -410,8 +421,8 @@ impl GpuBackend {
     fn complete(
         &mut self,
         f: InFlight,
-        work: &[Work<'_>],
-        acc: &Accumulator,
+        work: &[WorkFor<'_>],
+        accs: &[&Accumulator],
     ) -> Result<u64, GpuError> {
         let t0 = Instant::now();
         self.device
@@ -442,8 +453,7 @@ impl GpuBackend {
         let prep = self.prepared()?;
         let s = &prep.slots[f.slot];
         let count = f.chunk.count as usize;
-        let cells = prep.cells as usize;
-        let regions = f.chunk.batches.len();
+        let diff_words = f.chunk.region_words as usize;
         let (results, diff, stamps) = {
             let view = s
                 .readback
@@ -453,7 +463,7 @@ impl GpuBackend {
             let res_bytes = count * size_of::<RealizationResult>();
             let results: Vec<RealizationResult> = bytemuck::pod_collect_to_vec(&view[..res_bytes]);
             let diff: Vec<u32> = bytemuck::pod_collect_to_vec(
-                &view[s.diff_at as usize..s.diff_at as usize + 4 * cells * regions],
+                &view[s.diff_at as usize..s.diff_at as usize + 4 * diff_words],
             );
             let stamps: Vec<u64> = bytemuck::pod_collect_to_vec(
                 &view[s.stamps_at as usize..s.stamps_at as usize + 16],
@@ -463,9 +473,11 @@ impl GpuBackend {
         s.readback.unmap();
 
         let (tallies, rounds) = tally(&results, &f.chunk, work)?;
-        for (t, region) in tallies.iter().zip(diff.chunks(cells.max(1))) {
+        for ((t, &(a, _)), &at) in tallies.iter().zip(&f.chunk.regions).zip(&f.chunk.region_at) {
+            let acc = accs[a];
+            let at = at as usize;
             acc.merge(t);
-            acc.merge_dense_wrapping(t.batch, region);
+            acc.merge_dense_wrapping(t.batch, &diff[at..at + acc.grid().cells()]);
         }
 
         let t = &mut self.timings;
@@ -479,67 +491,84 @@ impl GpuBackend {
         t.chunks += 1;
         t.rounds += rounds;
         t.graphs_packed += f.chunk.graphs.len() as u64;
+        let mut targets: Vec<usize> = f.chunk.regions.iter().map(|r| r.0).collect();
+        targets.dedup();
+        t.accumulators_packed += targets.len() as u64;
+        t.max_chunk_accumulators = t.max_chunk_accumulators.max(targets.len() as u64);
         t.max_chunk_realizations = t.max_chunk_realizations.max(count as u64);
         t.max_chunk_graphs = t.max_chunk_graphs.max(f.chunk.graphs.len() as u64);
         Ok(count as u64)
     }
 
-    /// Plans for the work list's lattices (the largest of them), cuts the
-    /// list into chunks and runs them through the slots in order. `merged`
-    /// counts the realizations merged so far; `submitted` turns true once
-    /// work reached the device.
+    /// Plans for the work list's lattices and grids (the largest of them),
+    /// cuts the list into chunks and runs them through the slots in order.
+    /// `merged` counts the realizations merged so far; `submitted` turns
+    /// true once work reached the device.
     pub(super) fn run_chunks(
         &mut self,
-        work: &[Work<'_>],
-        acc: &Accumulator,
+        work: &[WorkFor<'_>],
+        accs: &[&Accumulator],
         progress: &(dyn Fn(u64) + Sync),
         merged: &mut u64,
         submitted: &mut bool,
     ) -> Result<(), GpuError> {
-        let work: Vec<Work<'_>> = work
+        let work: Vec<WorkFor<'_>> = work
             .iter()
-            .filter(|w| w.range.start < w.range.end)
+            .filter(|w| w.work.range.start < w.work.range.end)
             .cloned()
             .collect();
         if work.is_empty() {
             return Ok(());
         }
-        let cells = u32::try_from(acc.grid().cells()).map_err(|_| GpuError::TooLarge {
-            what: "grid cells in the kernel's u32 indices".into(),
-            bytes: 4 * acc.grid().cells() as u64,
-            limit: 4 * u64::from(u32::MAX),
-        })?;
+        let cells: Vec<u32> = accs
+            .iter()
+            .map(|a| {
+                u32::try_from(a.grid().cells()).map_err(|_| GpuError::TooLarge {
+                    what: "grid cells in the kernel's u32 indices".into(),
+                    bytes: 4 * a.grid().cells() as u64,
+                    limit: 4 * u64::from(u32::MAX),
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        // The accumulators the list targets, in order of first use: their
+        // batches are the regions a chunk may want.
+        let mut targets: Vec<usize> = Vec::new();
+        for w in &work {
+            if !targets.contains(&w.acc) {
+                targets.push(w.acc);
+            }
+        }
+        let max_cells = targets.iter().map(|&a| cells[a]).max().unwrap_or(1);
+        let regions: u32 = targets
+            .iter()
+            .map(|&a| accs[a].batches())
+            .fold(0u32, u32::saturating_add);
         let words: Vec<u64> = work
             .iter()
-            .map(|w| image_words(w.job.lattice, w.job.crossings))
+            .map(|w| image_words(w.work.job.lattice, w.work.job.crossings))
             .collect();
         let sizes = work
             .iter()
             .zip(&words)
             .map(|(w, &graph_words)| Sizes {
-                nodes: w.job.lattice.nodes().min(u32::MAX as usize) as u32,
-                bonds: w.job.lattice.bonds.len().min(u32::MAX as usize) as u32,
-                cells,
+                nodes: w.work.job.lattice.nodes().min(u32::MAX as usize) as u32,
+                bonds: w.work.job.lattice.bonds.len().min(u32::MAX as usize) as u32,
+                cells: max_cells,
                 graph_words,
-                acc_slots: acc.batches(),
+                acc_slots: regions,
                 mean_bond_cost: 0.0,
             })
             .reduce(|a, b| a.max(&b))
             .expect("work is not empty");
         let sizes = Sizes {
-            mean_bond_cost: mean_cost(&work[0].job.lattice.base_cost),
+            mean_bond_cost: mean_cost(&work[0].work.job.lattice.base_cost),
             ..sizes
         };
-        self.prepare(&sizes, cells)?;
+        self.prepare(&sizes, max_cells)?;
         self.epoch += 1;
-        let media: Vec<[u32; 3]> = work
-            .iter()
-            .map(|w| {
-                let [a, b] = w.job.medium.key();
-                [a, b, w.job.medium.delta().to_bits()]
-            })
-            .collect();
-        let chunks = cut(&work, &words, &media, acc, &self.prepared()?.plan);
+        let prep = self.prepared()?;
+        let room = u64::from(prep.plan.acc_slots) * u64::from(prep.cells);
+        let chunks = cut(&work, &words, accs, &cells, room, &prep.plan);
         let mut inflight: VecDeque<InFlight> = VecDeque::with_capacity(SLOTS);
         for (i, ch) in chunks.into_iter().enumerate() {
             // Generate and upload while the device works on the chunks in flight.
@@ -547,7 +576,7 @@ impl GpuBackend {
             if inflight.len() == SLOTS
                 && let Some(f) = inflight.pop_front()
             {
-                let n = self.complete(f, &work, acc)?;
+                let n = self.complete(f, &work, accs)?;
                 *merged += n;
                 progress(n);
             }
@@ -556,7 +585,7 @@ impl GpuBackend {
             inflight.push_back(f);
         }
         while let Some(f) = inflight.pop_front() {
-            let n = self.complete(f, &work, acc)?;
+            let n = self.complete(f, &work, accs)?;
             *merged += n;
             progress(n);
         }
@@ -568,7 +597,7 @@ impl GpuBackend {
 mod tests {
     use super::*;
     use crate::Scenario;
-    use crate::backend::Job;
+    use crate::backend::{Job, Work};
     use crate::medium::Medium;
     use crate::raster::Grid;
 
@@ -614,32 +643,36 @@ mod tests {
         let acc = Accumulator::new(&sc, grid);
         let medium = Medium::new(&sc);
         let preps: Vec<_> = (0..9).map(|i| crate::app::prepare(&sc, &grid, i)).collect();
-        let work: Vec<Work<'_>> = preps
+        let work: Vec<WorkFor<'_>> = preps
             .iter()
             .enumerate()
-            .map(|(i, p)| Work {
-                job: Job {
-                    lattice: &p.lattice,
-                    crossings: &p.crossings,
-                    medium: &medium,
+            .map(|(i, p)| WorkFor {
+                work: Work {
+                    job: Job {
+                        lattice: &p.lattice,
+                        crossings: &p.crossings,
+                        medium: &medium,
+                    },
+                    range: (i as u64 * 7).max(3)..((i as u64 + 1) * 7).min(60),
                 },
-                range: (i as u64 * 7).max(3)..((i as u64 + 1) * 7).min(60),
+                acc: 0,
             })
             .collect();
         let words: Vec<u64> = work
             .iter()
-            .map(|w| image_words(w.job.lattice, w.job.crossings))
+            .map(|w| image_words(w.work.job.lattice, w.work.job.crossings))
             .collect();
-        let media = vec![[0, 0, 0]; work.len()];
         let big = *words.iter().max().unwrap();
+        let cells = [grid.cells() as u32];
         // Room for 4 lattices, 2 regions, 16 realizations per chunk.
         let p = plan(16, pack_words([big]) * 4, 2);
-        let chunks = cut(&work, &words, &media, &acc, &p);
+        let room = 2 * u64::from(cells[0]);
+        let chunks = cut(&work, &words, &[&acc], &cells, room, &p);
         let mut next = 3u64;
         for c in &chunks {
             assert!(c.count <= 16 && c.count > 0);
-            assert!(c.graphs.len() <= 4 && c.batches.len() <= 2);
-            assert!(c.words <= p.graph_words);
+            assert!(c.graphs.len() <= 4 && c.regions.len() <= 2);
+            assert!(c.words <= p.graph_words && c.region_words <= room);
             assert_eq!(
                 c.count as u64,
                 c.segs
@@ -654,21 +687,104 @@ mod tests {
                 assert_eq!(s.work as u64, k / 7, "realization k is on lattice k / 7");
                 assert_eq!(
                     c.graphs[s.graph as usize],
-                    lattice_id(work[s.work].job.lattice)
+                    lattice_id(work[s.work].work.job.lattice)
                 );
-                assert_eq!(c.batches[s.acc as usize], acc.batch_of(k));
+                assert_eq!(c.regions[s.region as usize], (0, acc.batch_of(k)));
                 assert_eq!(acc.batch_of(s.range.end - 1), acc.batch_of(k));
             }
         }
         assert_eq!(next, 60);
         assert!(chunks.iter().any(|c| c.graphs.len() > 1), "lattices mixed");
-        // A medium change always starts a new chunk.
-        let mut media2 = media.clone();
-        media2[4] = [1, 0, 0];
-        let c2 = cut(&work, &words, &media2, &acc, &p);
-        for c in &c2 {
-            let m: Vec<_> = c.segs.iter().map(|s| media2[s.work]).collect();
-            assert!(m.windows(2).all(|w| w[0] == w[1]));
+    }
+
+    /// Items of two accumulators on different grids and media share
+    /// chunks: each (accumulator, batch) gets its own region, sized for its
+    /// own grid, at its own offset, and the regions never overlap or exceed
+    /// the room.
+    #[test]
+    fn chunks_mix_accumulators_with_regions_sized_per_grid() {
+        let a = Scenario::preset(
+            "refraction",
+            &[
+                "lattice.kind=\"square8\"".into(),
+                "lattice.redraw_every=4".into(),
+                "cell.width_cm=1.2".into(),
+                "cell.height_cm=1.0".into(),
+                "ensemble.batches=2".into(),
+                "ensemble.realizations=10".into(),
+            ],
+        )
+        .unwrap();
+        let b = a
+            .derive(|s| {
+                s.cell.height_cm = 1.4;
+                s.noise.delta = 0.3;
+                s.ensemble.batches = 3;
+                s.ensemble.realizations = 12;
+            })
+            .unwrap();
+        let (ga, gb) = (Grid::new(&a), Grid::new(&b));
+        assert_ne!(ga.cells(), gb.cells(), "two grids");
+        let (acc_a, acc_b) = (Accumulator::new(&a, ga), Accumulator::new(&b, gb));
+        let (ma, mb) = (Medium::new(&a), Medium::new(&b));
+        let (pa, pb) = (
+            crate::app::prepare(&a, &ga, 0),
+            crate::app::prepare(&b, &gb, 0),
+        );
+        fn item<'a>(
+            p: &'a crate::app::Prepared,
+            medium: &'a Medium,
+            range: Range<u64>,
+            acc: usize,
+        ) -> WorkFor<'a> {
+            WorkFor {
+                work: Work {
+                    job: Job {
+                        lattice: &p.lattice,
+                        crossings: &p.crossings,
+                        medium,
+                    },
+                    range,
+                },
+                acc,
+            }
         }
+        let work = vec![item(&pa, &ma, 0..10, 0), item(&pb, &mb, 0..12, 1)];
+        let words: Vec<u64> = work
+            .iter()
+            .map(|w| image_words(w.work.job.lattice, w.work.job.crossings))
+            .collect();
+        let cells = [ga.cells() as u32, gb.cells() as u32];
+        let accs = [&acc_a, &acc_b];
+        let room = 5 * u64::from(cells[0].max(cells[1]));
+        let p = plan(64, pack_words(words.iter().copied()), 5);
+        let chunks = cut(&work, &words, &accs, &cells, room, &p);
+        assert_eq!(chunks.len(), 1, "{chunks:?}");
+        let c = &chunks[0];
+        assert_eq!(c.count, 22);
+        assert_eq!(c.graphs.len(), 2);
+        assert_eq!(c.regions, vec![(0, 0), (0, 1), (1, 0), (1, 1), (1, 2)]);
+        let mut at = 0u64;
+        for (r, &(acc, _)) in c.regions.iter().enumerate() {
+            assert_eq!(u64::from(c.region_at[r]), at, "regions back to back");
+            at += u64::from(cells[acc]);
+        }
+        assert_eq!(c.region_words, at);
+        assert!(at <= room);
+        for s in &c.segs {
+            let (acc, batch) = c.regions[s.region as usize];
+            assert_eq!(acc, work[s.work].acc);
+            assert_eq!(batch, accs[acc].batch_of(s.range.start));
+        }
+        // Room for only the first accumulator's regions and one more of the
+        // larger grid: the chunk is cut where the regions run out.
+        let tight = 2 * u64::from(cells[0]) + u64::from(cells[1]);
+        let chunks = cut(&work, &words, &accs, &cells, tight, &p);
+        assert!(chunks.len() >= 2);
+        for c in &chunks {
+            assert!(c.region_words <= tight);
+        }
+        let n: u32 = chunks.iter().map(|c| c.count).sum();
+        assert_eq!(n, 22);
     }
 }

@@ -14,26 +14,19 @@ use crate::lattice::Lattice;
 use crate::raster::Crossings;
 
 /// Mirror of WGSL `Params` (uniform): what every workgroup of a chunk
-/// shares. Per-lattice sizes are in the [`GraphHeader`]s, per-realization
-/// addresses in the [`WorkItem`] table.
+/// shares. Per-lattice sizes are in the [`GraphHeader`]s; per-realization
+/// addresses and the medium (a chunk may mix the points of a sweep) in the
+/// [`WorkItem`] table.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct Params {
     /// Realizations in the current chunk (entries of the work table).
     pub count: u32,
-    /// Cells of the evaluation grid (words of one accumulator region of `diff`).
-    pub cells: u32,
     /// Storage variant: scratch words per realization (distances and two
     /// bitmaps of the largest lattice the plan admits).
     pub stride: u32,
     /// Lattices packed in the chunk's `graph` buffer.
     pub graphs: u32,
-    /// Philox key, low word (device weights).
-    pub key0: u32,
-    /// Philox key, high word.
-    pub key1: u32,
-    /// Noise amplitude Δ as f32 bits (device weights).
-    pub delta_bits: u32,
     /// Always 0; the shader XORs with it to block FMA contraction.
     pub zero: u32,
 }
@@ -91,13 +84,18 @@ pub struct WorkItem {
     pub k_hi: u32,
     /// Which packed lattice (index of its [`GraphHeader`]).
     pub graph: u32,
-    /// Accumulator region of `diff` its crossings go to (a batch of the run,
-    /// numbered within the chunk).
-    pub acc: u32,
+    /// Word offset in `diff` of the accumulator region its crossings go to
+    /// (one (accumulator, batch) of the chunk; as many words as that
+    /// accumulator's grid has cells).
+    pub region: u32,
     /// Word offset of its bond weights in `weights`.
     pub wbase: u32,
-    /// Padding.
-    pub _pad: u32,
+    /// Philox key of its medium, low word (device weights).
+    pub key0: u32,
+    /// Philox key, high word.
+    pub key1: u32,
+    /// Noise amplitude Δ of its medium as f32 bits (device weights).
+    pub delta_bits: u32,
 }
 
 /// Mirror of WGSL `RealizationResult`: what one workgroup reports.
@@ -270,16 +268,18 @@ mod tests {
 
     #[test]
     fn params_header_and_work_item_layouts_match_the_wgsl_structs() {
-        assert_eq!(size_of::<Params>(), 32);
+        assert_eq!(size_of::<Params>(), 16);
         assert_eq!(offset_of!(Params, count), 0);
-        assert_eq!(offset_of!(Params, stride), 8);
-        assert_eq!(offset_of!(Params, zero), 28);
+        assert_eq!(offset_of!(Params, stride), 4);
+        assert_eq!(offset_of!(Params, zero), 12);
         assert_eq!(size_of::<GraphHeader>(), 64);
         assert_eq!(HEADER_WORDS, 16);
         assert_eq!(offset_of!(GraphHeader, word_shift), 20);
         assert_eq!(offset_of!(GraphHeader, off_base_cost), 52);
-        assert_eq!(size_of::<WorkItem>(), 24);
+        assert_eq!(size_of::<WorkItem>(), 32);
+        assert_eq!(offset_of!(WorkItem, region), 12);
         assert_eq!(offset_of!(WorkItem, wbase), 16);
+        assert_eq!(offset_of!(WorkItem, delta_bits), 28);
     }
 
     /// Two lattices in one buffer: headers first, every section offset

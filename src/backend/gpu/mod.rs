@@ -44,7 +44,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use super::{Backend, Job, Work};
+use super::{Backend, Job, Work, WorkFor, check_targets};
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
 use shader::{PipelineKey, Pipelines};
@@ -95,6 +95,11 @@ pub struct GpuTimings {
     pub max_chunk_realizations: u64,
     /// Lattices of the dispatch that packed the most.
     pub max_chunk_graphs: u64,
+    /// Accumulators (sweep points, figure panels) fed, summed over chunks
+    /// (÷ `chunks`: points per dispatch).
+    pub accumulators_packed: u64,
+    /// Accumulators of the dispatch that fed the most.
+    pub max_chunk_accumulators: u64,
 }
 
 /// State built once per plan (shared by every lattice it covers).
@@ -313,16 +318,17 @@ impl GpuBackend {
         }
     }
 
-    /// Plans for lattices of `sizes` on a grid of `cells` cells
+    /// Plans for lattices of `sizes` on grids of at most `cells` cells
     /// ([`plan`](GpuPlan)), builds the pipeline and allocates (or reuses)
     /// the chunk slots the plan asks for. A no-op when the current plan
-    /// covers the sizes ([`GpuPlan::covers`]): random draws of a scenario
-    /// share one plan, pipeline and set of buffers.
+    /// covers the sizes ([`GpuPlan::covers`]): random draws of a scenario,
+    /// and the points of a sweep on grids no larger, share one plan,
+    /// pipeline and set of buffers.
     fn prepare(&mut self, sizes: &plan::Sizes, cells: u32) -> Result<(), GpuError> {
         if self
             .prepared
             .as_ref()
-            .is_some_and(|p| p.cells == cells && p.plan.covers(sizes, cells))
+            .is_some_and(|p| p.plan.covers(sizes, p.cells))
         {
             return Ok(());
         }
@@ -427,15 +433,34 @@ impl Backend for GpuBackend {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
+        let list: Vec<WorkFor<'_>> = work
+            .iter()
+            .map(|w| WorkFor {
+                work: w.clone(),
+                acc: 0,
+            })
+            .collect();
+        self.run_for(&list, &[acc], progress)
+    }
+
+    /// Packs the list's lattices, media and accumulators into shared
+    /// dispatches (docs/gpu.md §7.3).
+    fn run_for(
+        &mut self,
+        work: &[WorkFor<'_>],
+        accs: &[&Accumulator],
+        progress: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
         let t0 = Instant::now();
+        check_targets(work, accs.len())?;
         self.check_device()?;
         let total = work
             .iter()
-            .map(|w| w.range.end.saturating_sub(w.range.start))
+            .map(|w| w.work.range.end.saturating_sub(w.work.range.start))
             .sum();
         let mut merged = 0u64;
         let mut submitted = false;
-        let out = self.run_chunks(work, acc, progress, &mut merged, &mut submitted);
+        let out = self.run_chunks(work, accs, progress, &mut merged, &mut submitted);
         self.timings.total_s += t0.elapsed().as_secs_f64();
         out.map_err(|cause| {
             if submitted {

@@ -66,7 +66,9 @@ pub struct GpuPlan {
     /// Words of packed lattices one chunk may hold (headers included): as
     /// many draws as fit, at least the largest one.
     pub graph_words: u64,
-    /// Accumulator regions (batches of the run) one chunk may touch.
+    /// Accumulator regions of the largest grid's size one chunk may fill
+    /// (every batch of every accumulator of the work list when they fit;
+    /// smaller grids take fewer words).
     pub acc_slots: u32,
     /// Bonds one realization's weights have room for (bucketed).
     #[serde(skip)]
@@ -112,7 +114,8 @@ pub(crate) struct Sizes {
     pub cells: u32,
     /// Words of the largest lattice's packed image ([`super::layout::image_words`]).
     pub graph_words: u64,
-    /// Accumulator regions a chunk may want: the run's batch count.
+    /// Accumulator regions a chunk may want: the batches of the work
+    /// list's accumulators, summed.
     pub acc_slots: u32,
     /// Mean noise-free bond cost (sets Δ).
     pub mean_bond_cost: f64,
@@ -133,9 +136,11 @@ impl Sizes {
 }
 
 impl GpuPlan {
-    /// True when chunks of this plan can hold a lattice of `sizes` (and the
-    /// grid and accumulators are the planned ones): no new plan, pipeline
-    /// or buffers are needed for it.
+    /// True when chunks of this plan can hold a lattice of `sizes` on a
+    /// grid of at most `cells` cells (the planned grid) with at most the
+    /// planned accumulator regions: no new plan, pipeline or buffers are
+    /// needed for it. (Fewer regions or a smaller grid fit the planned
+    /// `diff` buffer, so the points of a sweep share one plan.)
     pub(crate) fn covers(&self, sizes: &Sizes, cells: u32) -> bool {
         let nodes_fit = if self.in_workgroup {
             sizes.nodes <= self.nodes_cap && 2 * bitmap_words(sizes.nodes) <= self.act_cap
@@ -145,8 +150,8 @@ impl GpuPlan {
         nodes_fit
             && sizes.bonds <= self.bonds_cap
             && pack_words([sizes.graph_words]) <= self.graph_words
-            && sizes.acc_slots.max(1) == self.acc_slots_wanted
-            && sizes.cells == cells
+            && sizes.acc_slots.max(1) <= self.acc_slots_wanted
+            && sizes.cells <= cells
             && u64::from(self.batch) * u64::from(sizes.nodes.max(1)) <= i32::MAX as u64
     }
 }
@@ -602,7 +607,8 @@ mod tests {
     }
 
     /// One plan serves the random draws of a scenario: a few more nodes or
-    /// bonds stay within the buckets; another grid, batch count or a draw
+    /// bonds stay within the buckets, and fewer accumulator regions or a
+    /// smaller grid fit its buffers; a larger grid, more regions or a draw
     /// beyond a bucket needs a new plan.
     #[test]
     fn a_plan_covers_draws_within_its_buckets() {
@@ -626,13 +632,28 @@ mod tests {
                 ..paper()
             },
             Sizes {
-                acc_slots: 3,
+                acc_slots: paper().acc_slots + 1,
+                ..paper()
+            },
+            Sizes {
+                cells: cells + 1,
                 ..paper()
             },
         ] {
             assert!(!p.covers(&beyond, cells), "{beyond:?}");
         }
-        assert!(!p.covers(&paper(), cells + 1));
+        for within in [
+            Sizes {
+                acc_slots: 3,
+                ..paper()
+            },
+            Sizes {
+                cells: cells - 1,
+                ..paper()
+            },
+        ] {
+            assert!(p.covers(&within, cells), "{within:?}");
+        }
         // In storage the scratch stride is the bound.
         let st = plan(
             &limits(),

@@ -289,7 +289,7 @@ mod tests {
             "one region of 30 cells per accumulator slot"
         );
         assert_eq!(s.graph, 4 * 5000);
-        assert_eq!(s.jobs, 7 * 24);
+        assert_eq!(s.jobs, 7 * 32);
         assert_eq!(s.scratch, None);
         assert_eq!(s.diff_at, 112);
         assert_eq!(s.stamps_at, 112 + 368);
