@@ -557,6 +557,109 @@ fn mixed_lattice_chunks_match_the_cpu() {
     }
 }
 
+/// Two scenarios (the points of a sweep) in one work list: different Δ,
+/// cell height (so different grids and lattices), batch counts and N. The
+/// list interleaves their items, so chunks mix media, accumulators and
+/// grids; every accumulator must hold, byte for byte, what a run of its own
+/// scenario alone gives on the CPU — on the CPU's `run_for` too, in both
+/// memory variants, with host and device weights.
+#[test]
+fn mixed_scenario_chunks_match_the_cpu() {
+    use shearzone::backend::{Work, WorkFor};
+    use shearzone::ensemble::Accumulator;
+    let a = mixed();
+    let b = a
+        .derive(|s| {
+            s.noise.delta = 0.3;
+            s.cell.height_cm = 1.4;
+            s.ensemble.batches = 2;
+            s.ensemble.realizations = 30;
+        })
+        .unwrap();
+    let scs = [a, b];
+    let grids = scs.each_ref().map(shearzone::raster::Grid::new);
+    assert_ne!(grids[0].cells(), grids[1].cells(), "two grids");
+    let media = scs.each_ref().map(shearzone::medium::Medium::new);
+    assert_ne!(media[0].delta(), media[1].delta(), "two media");
+    let preps: Vec<Vec<_>> = (0..2)
+        .map(|p| {
+            let n = scs[p].ensemble.realizations;
+            (0..n.div_ceil(7))
+                .map(|i| shearzone::app::prepare(&scs[p], &grids[p], i))
+                .collect()
+        })
+        .collect();
+    // Each scenario alone, on the CPU: the reference bytes.
+    let alone: Vec<Vec<u8>> = (0..2)
+        .map(|p| {
+            let acc = Accumulator::new(&scs[p], grids[p]);
+            let n = scs[p].ensemble.realizations;
+            CpuBackend::new(2)
+                .unwrap()
+                .run_many(&work_list(&scs[p], &preps[p], &media[p], 0..n), &acc, &|_| {})
+                .unwrap();
+            let bytes = acc.to_bytes();
+            assert_nontrivial(&acc.finish(), n);
+            bytes
+        })
+        .collect();
+    // Interleaved: A 0..20, B 0..15, A 20..45, B 15..30.
+    let pieces = [(0, 0..20), (1, 0..15), (0, 20..45), (1, 15..30)];
+    let list: Vec<WorkFor<'_>> = pieces
+        .iter()
+        .flat_map(|(p, r)| {
+            work_list(&scs[*p], &preps[*p], &media[*p], r.clone())
+                .into_iter()
+                .map(move |w: Work<'_>| WorkFor { work: w, acc: *p })
+        })
+        .collect();
+    let run = |backend: &mut dyn Backend, what: &str| {
+        let accs = [0, 1].map(|p| Accumulator::new(&scs[p], grids[p]));
+        let done = std::sync::atomic::AtomicU64::new(0);
+        backend
+            .run_for(&list, &[&accs[0], &accs[1]], &|k| {
+                done.fetch_add(k, std::sync::atomic::Ordering::Relaxed);
+            })
+            .unwrap_or_else(|e| panic!("{what}: {e}"));
+        assert_eq!(done.into_inner(), 75, "{what}: progress");
+        for p in 0..2 {
+            assert!(
+                accs[p].to_bytes() == alone[p],
+                "{what}: scenario {p} differs from its run alone"
+            );
+        }
+    };
+    run(&mut CpuBackend::new(2).unwrap(), "cpu run_for");
+    // A bad accumulator index is an error, not a panic.
+    let bad = [WorkFor {
+        work: list[0].work.clone(),
+        acc: 2,
+    }];
+    let acc = Accumulator::new(&scs[0], grids[0]);
+    let e = CpuBackend::new(1)
+        .unwrap()
+        .run_for(&bad, &[&acc], &|_| {})
+        .unwrap_err();
+    assert!(e.to_string().contains("accumulator 2 of only 1"), "{e}");
+    for memory in [MemoryVariant::Workgroup, MemoryVariant::Storage] {
+        for device_weights in [false, true] {
+            // 16 per chunk: chunks straddle the changes of scenario.
+            let Some(mut gpu) = backend_with(&GpuOptions {
+                device_weights,
+                ..options(memory, Some(16))
+            }) else {
+                return;
+            };
+            let what = format!("mixed scenarios/{memory:?}/device weights {device_weights}");
+            run(&mut gpu, &what);
+            let t = gpu.timings();
+            assert_eq!(t.max_chunk_accumulators, 2, "{what}: {t:?}");
+            assert!(t.accumulators_packed > t.chunks, "{what}: {t:?}");
+            assert_eq!(t.realizations, 75, "{what}: {t:?}");
+        }
+    }
+}
+
 /// Through the run driver: pieces span draws built ahead, the GPU packs
 /// them, and the whole ensemble equals the CPU's.
 #[test]
