@@ -596,7 +596,11 @@ fn mixed_scenario_chunks_match_the_cpu() {
             let n = scs[p].ensemble.realizations;
             CpuBackend::new(2)
                 .unwrap()
-                .run_many(&work_list(&scs[p], &preps[p], &media[p], 0..n), &acc, &|_| {})
+                .run_many(
+                    &work_list(&scs[p], &preps[p], &media[p], 0..n),
+                    &acc,
+                    &|_| {},
+                )
                 .unwrap();
             let bytes = acc.to_bytes();
             assert_nontrivial(&acc.finish(), n);

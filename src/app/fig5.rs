@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use super::{Measured, material_labels, measure_run, prediction_overlay};
+use super::{Measured, material_labels, prediction_overlay};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::figure::layout::TWO_COLUMN_CM;
@@ -61,11 +61,14 @@ pub fn fig5(
         });
     }
     obs.begin(scs.iter().map(|s| s.ensemble.realizations).sum());
+    // Both presets in one stream of work (app::points): their dispatches
+    // are shared where one ends and the other starts.
+    let labels: Vec<String> = scs.iter().map(|s| s.name.clone()).collect();
     let mut runs: Vec<Measured> = Vec::new();
-    for sc in &scs {
-        obs.stage(&sc.name);
-        runs.push(measure_run(sc, backend, obs)?);
-    }
+    super::points::drive_points(&scs, &labels, backend, obs, &mut |i, acc, stats, _| {
+        runs.push(super::measured(&scs[i], acc.finish(), stats));
+        Ok(())
+    })?;
     obs.end();
     let panels: Vec<Fig5Panel> = scs
         .iter()

@@ -11,6 +11,7 @@ pub mod analyse;
 pub mod calibrate;
 pub mod fig5;
 pub mod merge;
+mod points;
 pub mod run;
 pub mod slurm;
 pub mod sweep;
@@ -661,23 +662,6 @@ fn measured(sc: &Scenario, ensemble: EnsembleResult, stats: RunStats) -> Measure
         interface,
         stats,
     }
-}
-
-/// [`measure_run`] that also returns the accumulator's integers
-/// ([`Accumulator::to_bytes`]), for writing the run's own result folder.
-pub(crate) fn measure_run_with_state(
-    sc: &Scenario,
-    backend: &mut dyn Backend,
-    obs: &dyn Observer,
-) -> Result<(Measured, Vec<u8>)> {
-    let acc = Accumulator::new(sc, Grid::new(sc));
-    let n = sc.ensemble.realizations;
-    let (stats, err) = drive(sc, backend, obs, &acc, 0..n, 0, &mut |_, _| Ok(()));
-    if let Some(e) = err {
-        return Err(e);
-    }
-    let state = acc.to_bytes();
-    Ok((measured(sc, acc.finish(), stats), state))
 }
 
 /// Writes a complete run folder of a measured ensemble into `dir` (which

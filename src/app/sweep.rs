@@ -12,7 +12,6 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::measure_run;
 use crate::backend::Backend;
 use crate::continuum::{self, Crossing};
 use crate::error::{Error, Result};
@@ -304,40 +303,57 @@ pub fn run_sweep_from(
     );
     let skip = done.len();
     let mut rows = done;
-    for (k, (value, gravity, sc, y_t)) in points.into_iter().enumerate().skip(skip) {
-        obs.stage(&format!("{} = {value}", spec.param));
-        let m = match points_dir {
-            Some(dir) => {
-                let (m, state) = super::measure_run_with_state(&sc, backend, obs)?;
-                let d = dir.join(point_dir_name(first + k, value));
-                if d.exists() {
-                    std::fs::remove_dir_all(&d).map_err(|e| Error::io(&d, e))?;
+    // Every pending point in one stream of work (app::points): a dispatch
+    // may span the end of one point and the start of the next, and each
+    // point is finished (folder, row, checkpoint) as soon as it is complete.
+    let pending: Vec<_> = points.into_iter().skip(skip).collect();
+    let scs: Vec<Scenario> = pending.iter().map(|p| p.2.clone()).collect();
+    let labels: Vec<String> = pending
+        .iter()
+        .map(|p| format!("{} = {}", spec.param, p.0))
+        .collect();
+    super::points::drive_points(
+        &scs,
+        &labels,
+        backend,
+        obs,
+        &mut |i, acc, stats, backend| {
+            let (value, gravity, sc, y_t) = &pending[i];
+            let (value, gravity, y_t) = (*value, *gravity, *y_t);
+            let m = match points_dir {
+                Some(dir) => {
+                    let state = acc.to_bytes();
+                    let m = super::measured(sc, acc.finish(), stats);
+                    let d = dir.join(point_dir_name(first + skip + i, value));
+                    if d.exists() {
+                        std::fs::remove_dir_all(&d).map_err(|e| Error::io(&d, e))?;
+                    }
+                    super::write_run_folder(&d, sc, backend, &m, &state, spec.figure_format)?;
+                    m
                 }
-                super::write_run_folder(&d, &sc, backend, &m, &state, spec.figure_format)?;
-                m
-            }
-            None => measure_run(&sc, backend, obs)?,
-        };
-        let snell = m.interface.as_ref().and_then(|i| i.snell.as_ref());
-        rows.push(SweepRow {
-            value,
-            gravity,
-            ratio: snell.map(|s| s.ratio),
-            ratio_stderr: snell.and_then(|s| s.ratio_stderr),
-            friction_ratio: crate::refraction::friction_ratio(&sc),
-            alpha_deg: snell.map(|s| s.alpha_deg),
-            beta_deg: snell.map(|s| s.beta_deg),
-            top_center_cm: m.analysis.top_center_cm,
-            top_center_stderr_cm: m.analysis.top_center_stderr_cm,
-            top_width_cm: m.analysis.top_width_cm,
-            crossing: m.interface.as_ref().map(|i| i.crossing),
-            continuum_top_cm: m.prediction.as_ref().map(|p| p.top_cm),
-            continuum_crossing: m.prediction.as_ref().map(|p| p.crossing),
-            surface_y_cm: y_t,
-            width_cm: sc.cell.width_cm,
-        });
-        after_point(&rows)?;
-    }
+                None => super::measured(sc, acc.finish(), stats),
+            };
+            let snell = m.interface.as_ref().and_then(|i| i.snell.as_ref());
+            rows.push(SweepRow {
+                value,
+                gravity,
+                ratio: snell.map(|s| s.ratio),
+                ratio_stderr: snell.and_then(|s| s.ratio_stderr),
+                friction_ratio: crate::refraction::friction_ratio(sc),
+                alpha_deg: snell.map(|s| s.alpha_deg),
+                beta_deg: snell.map(|s| s.beta_deg),
+                top_center_cm: m.analysis.top_center_cm,
+                top_center_stderr_cm: m.analysis.top_center_stderr_cm,
+                top_width_cm: m.analysis.top_width_cm,
+                crossing: m.interface.as_ref().map(|i| i.crossing),
+                continuum_top_cm: m.prediction.as_ref().map(|p| p.top_cm),
+                continuum_crossing: m.prediction.as_ref().map(|p| p.crossing),
+                surface_y_cm: y_t,
+                width_cm: sc.cell.width_cm,
+            });
+            after_point(&rows)
+        },
+    )?;
     obs.end();
     Ok(rows)
 }
