@@ -135,6 +135,11 @@ impl Stream {
     }
 }
 
+/// What is done with each finished point: `(index, accumulator, stats,
+/// backend)`.
+pub(crate) type Finished<'f> =
+    dyn FnMut(usize, Accumulator, RunStats, &dyn Backend) -> Result<()> + 'f;
+
 /// Runs the ensembles of `scs` as one stream (see the module docs) on
 /// `backend`. `labels[i]` is shown as the stage when point i starts.
 /// `finished(i, acc, stats, backend)` is called for each point, in order,
@@ -147,7 +152,7 @@ pub(crate) fn drive_points(
     labels: &[String],
     backend: &mut dyn Backend,
     obs: &dyn Observer,
-    finished: &mut dyn FnMut(usize, Accumulator, RunStats, &dyn Backend) -> Result<()>,
+    finished: &mut Finished<'_>,
 ) -> Result<()> {
     let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
     let mut streams: VecDeque<Stream> = VecDeque::new();
