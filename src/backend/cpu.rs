@@ -99,14 +99,7 @@ impl Backend for CpuBackend {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
-        let list: Vec<WorkFor<'_>> = work
-            .iter()
-            .map(|w| WorkFor {
-                work: w.clone(),
-                acc: 0,
-            })
-            .collect();
-        self.run_for(&list, &[acc], progress)
+        self.run_for(&WorkFor::all_to_first(work), &[acc], progress)
     }
 
     /// Every item's work items, of every accumulator, in one parallel loop:

@@ -54,6 +54,20 @@ pub struct WorkFor<'a> {
     pub acc: usize,
 }
 
+impl<'a> WorkFor<'a> {
+    /// A one-accumulator work list as a [`Backend::run_for`] list: every
+    /// item goes to accumulator 0 (backends that implement `run_for`
+    /// express `run_many` through it).
+    pub fn all_to_first(work: &[Work<'a>]) -> Vec<WorkFor<'a>> {
+        work.iter()
+            .map(|w| WorkFor {
+                work: w.clone(),
+                acc: 0,
+            })
+            .collect()
+    }
+}
+
 /// Refuses a work list whose accumulator index is out of range.
 pub(crate) fn check_targets(work: &[WorkFor<'_>], accs: usize) -> Result<()> {
     match work.iter().find(|w| w.acc >= accs) {

@@ -433,14 +433,7 @@ impl Backend for GpuBackend {
         acc: &Accumulator,
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
-        let list: Vec<WorkFor<'_>> = work
-            .iter()
-            .map(|w| WorkFor {
-                work: w.clone(),
-                acc: 0,
-            })
-            .collect();
-        self.run_for(&list, &[acc], progress)
+        self.run_for(&WorkFor::all_to_first(work), &[acc], progress)
     }
 
     /// Packs the list's lattices, media and accumulators into shared
