@@ -104,7 +104,7 @@ impl Backend for CpuBackend {
 
     /// Every item's work items, of every accumulator, in one parallel loop:
     /// the points of a sweep run side by side on the threads. Each work
-    /// item (at most [`CHUNK`] realizations of one batch of one
+    /// item (at most `CHUNK` realizations of one batch of one
     /// accumulator) is tallied alone and merged into its own accumulator;
     /// every accumulator is an integer sum, so the order of the merges does
     /// not matter.
