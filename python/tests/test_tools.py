@@ -10,9 +10,12 @@ import pytest
 import shearzone
 
 
-def test_presets_are_the_programs():
+def test_presets_are_the_programs(cli):
     p = shearzone.presets()
-    assert list(p) == ["refraction", "deflection", "homogeneous", "fermat", "lens"]
+    # Same names, same order as `shearzone presets` lists them.
+    listed = [line.split()[0] for line in cli("presets").splitlines() if line.strip()]
+    assert list(p) == listed
+    assert {"refraction", "deflection", "homogeneous", "fermat", "lens", "couette"} <= set(p)
     assert all(isinstance(v, str) and v for v in p.values())
     for name in p:
         # The text is the preset: run from it, the scenario is the preset's.
