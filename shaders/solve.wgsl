@@ -3,7 +3,8 @@
 // Input:  the chunk's lattices packed into `graph` (a GraphHeader table,
 //         then per lattice: CSR offsets, CSR entries (node, bond), lower
 //         endpoint per bond, sinks in tie order, sink rank per node, crossing
-//         table per bond, base costs), the job table `jobs` (per workgroup:
+//         table per bond, base costs, first closure row per sink rank), the
+//         job table `jobs` (per workgroup:
 //         realization index, lattice, accumulator region, weights offset,
 //         medium key and noise amplitude),
 //         and the bond weights of `params.count` realizations (`weights`,
@@ -14,6 +15,10 @@
 //         accumulator region of `diff` (wrapping u32 = two's-complement i32,
 //         one word per cell of its own grid at the entry's `region` offset;
 //         a chunk may mix the points of a sweep, each with its own grid).
+//         `marks` is scratch: per workgroup one bit per cell, the cells its
+//         path's crossings toggled (src/raster.rs, the parity rule: along a
+//         row the differences alternate +1, -1, ... from the left, so a path
+//         that crosses itself still adds 0 or 1 to every cell).
 //
 // Rust mirrors: `Params` <-> `backend::gpu::layout::Params`,
 //               `GraphHeader` <-> `backend::gpu::layout::GraphHeader`,
@@ -42,10 +47,15 @@ struct Params {
     // Device weights only: a zero the compiler cannot see (blocks FMA
     // contraction).
     zero: u32,
+    // Words of `marks` per workgroup (one bit per cell of the largest grid).
+    marks: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 // One packed lattice: sizes, and the absolute offsets of its sections in
-// `graph` (u32 words). The chunk's headers open `graph`, 16 words each.
+// `graph` (u32 words). The chunk's headers open `graph`, 20 words each.
 struct GraphHeader {
     nodes: u32,
     bonds: u32,
@@ -64,8 +74,15 @@ struct GraphHeader {
     off_cross_cells: u32,
     // Base costs (f32 bits), read by device weights only.
     off_base_cost: u32,
+    // Per sink rank, the first row a path ending there is closed through
+    // along the left wall (grid_nz: none).
+    off_closure: u32,
+    // The evaluation grid of the crossing table: cells across, rows.
+    grid_ny: u32,
+    grid_nz: u32,
     _pad0: u32,
     _pad1: u32,
+    _pad2: u32,
 }
 
 // The job table: what workgroup r of the chunk solves.
@@ -119,18 +136,24 @@ override DELTA: f32 = 1.0;
 @group(0) @binding(3) var<storage, read_write> results: array<RealizationResult>;
 @group(0) @binding(4) var<storage, read_write> diff: array<atomic<u32>>;
 @group(0) @binding(6) var<storage, read> jobs: array<WorkItem>;
+// Written by lane 0 during the walk, read by every lane after a barrier;
+// never by two workgroups (each owns `params.marks` words).
+@group(0) @binding(7) var<storage, read_write> marks: array<u32>;
 
 // This workgroup's job table entry and lattice header (set first in main).
 var<private> item: WorkItem;
 var<private> lat: GraphHeader;
+// First word of this workgroup's marks.
+var<private> mark_base: u32;
 
 fn load_header(g: u32) -> GraphHeader {
-    let b = 16u * g;
+    let b = 20u * g;
     return GraphHeader(
         graph[b], graph[b + 1u], graph[b + 2u], graph[b + 3u],
         graph[b + 4u], graph[b + 5u], graph[b + 6u], graph[b + 7u],
         graph[b + 8u], graph[b + 9u], graph[b + 10u], graph[b + 11u],
         graph[b + 12u], graph[b + 13u], graph[b + 14u], graph[b + 15u],
+        graph[b + 16u], graph[b + 17u], graph[b + 18u], graph[b + 19u],
     );
 }
 
@@ -156,28 +179,59 @@ var<workgroup> walk_state: vec4<u32>;
 // Lowest CSR index among the current node's predecessor candidates.
 var<workgroup> pick: atomic<u32>;
 
-fn add_crossings(b: u32, sign: u32) {
-    // The realization's accumulator region.
-    let region = item.region;
+fn toggle(c: u32) {
+    marks[mark_base + (c >> 5u)] ^= 1u << (c & 31u);
+}
+
+// Lane 0 only: toggles the mark of every crossing of bond b.
+fn mark_crossings(b: u32) {
     let s = graph[lat.off_cross_offsets + b];
     let e = graph[lat.off_cross_offsets + b + 1u];
     for (var i = s; i < e; i++) {
-        atomicAdd(&diff[region + graph[lat.off_cross_cells + i]], sign);
+        toggle(graph[lat.off_cross_cells + i]);
     }
 }
 
-// Walks back from `exit` for at most `max_steps` steps, adding each step's
-// crossings with `up` (bond traversed lower -> upper endpoint) or `down`.
-// Returns (steps, flag), uniform across the workgroup. Walking again with
-// the signs swapped and max_steps = steps undoes a failed walk exactly
-// (integer atomics commute).
+// After a traced path's marks are complete and published: each lane takes
+// rows, walks their marked cells from the left and adds +1, -1, +1, ... to
+// the accumulator region (the parity rule of src/raster.rs). Reads only, so
+// two lanes may share a word at a row boundary.
+fn emit_rows(lid: u32) {
+    let ny = lat.grid_ny;
+    for (var j = lid; j < lat.grid_nz; j += WG_SIZE) {
+        let first = j * ny;
+        let end = first + ny;
+        var inside = false;
+        let last = (end - 1u) / 32u;
+        for (var w = first / 32u; w <= last; w++) {
+            var m = marks[mark_base + w];
+            let lo = w << 5u;
+            if first > lo {
+                m &= ~((1u << (first - lo)) - 1u);
+            }
+            if end - lo < 32u {
+                m &= (1u << (end - lo)) - 1u;
+            }
+            while m != 0u {
+                let c = lo + firstTrailingBit(m);
+                m &= m - 1u;
+                atomicAdd(&diff[item.region + c], select(1u, NONE, inside));
+                inside = !inside;
+            }
+        }
+    }
+}
+
+// Walks back from `exit` for at most `max_steps` steps, toggling the marks
+// of each step's crossings. Returns (steps, flag), uniform across the
+// workgroup.
 //
 // The predecessor of v is the first CSR neighbour u with d[u] < d[v] and
 // bits(f32(d[u]) + w) == d[v] (src/path.rs). The workgroup tests all
 // neighbours at once and keeps the lowest CSR index with an atomicMin, so
 // a step costs two barriers instead of deg(v) dependent loads on one lane.
 // Must be called from uniform control flow.
-fn walk(lid: u32, exit: u32, wbase: u32, up: u32, down: u32, max_steps: u32) -> vec2<u32> {
+fn walk(lid: u32, exit: u32, wbase: u32, max_steps: u32) -> vec2<u32> {
     if lid == 0u {
         var flag = 0u;
         if exit == lat.source {
@@ -213,8 +267,7 @@ fn walk(lid: u32, exit: u32, wbase: u32, up: u32, down: u32, max_steps: u32) -> 
             } else {
                 let u = graph[lat.off_adj + 2u * i];
                 let b = graph[lat.off_adj + 2u * i + 1u];
-                let upward = graph[lat.off_lower + b] == u;
-                add_crossings(b, select(down, up, upward));
+                mark_crossings(b);
                 let steps = st.y + 1u;
                 var flag = 0u;
                 if u == lat.source {
@@ -244,6 +297,7 @@ fn main(
     item = jobs[r];
     lat = load_header(item.graph);
     mem_bind(r);
+    mark_base = r * params.marks;
     let n = lat.nodes;
     let words = lat.words;
     let shift = lat.word_shift;
@@ -257,7 +311,15 @@ fn main(
     for (var i = lid; i < 2u * words; i += WG_SIZE) {
         act_store(i, 0u);
     }
+    // This grid's marks (the words of the previous realization in the slot).
+    let grid_words = (lat.grid_ny * lat.grid_nz + 31u) / 32u;
+    for (var i = lid; i < grid_words; i += WG_SIZE) {
+        marks[mark_base + i] = 0u;
+    }
     weights_prepare(lid, r, wbase);
+    // The cleared marks must be visible to lane 0's walk (sync() alone
+    // publishes only workgroup memory in the workgroup variant).
+    storageBarrier();
     if lid == 0u {
         atomicStore(&far_min, BIG);
         atomicStore(&best_sink, BIG);
@@ -390,10 +452,20 @@ fn main(
         res.steps = 0u;
     } else {
         let exit = graph[lat.off_sinks + urank];
-        let w = walk(lid, exit, wbase, 1u, NONE, n);
-        if w.y != FLAG_OK && w.x > 0u {
-            // Flagged realizations add nothing (as on the CPU): undo.
-            _ = walk(lid, exit, wbase, NONE, 1u, w.x);
+        let w = walk(lid, exit, wbase, n);
+        if lid == 0u && w.y == FLAG_OK {
+            // The closure along the left wall of an axis exit: a crossing
+            // at k = 0 in every row from its first.
+            for (var j = graph[lat.off_closure + urank]; j < lat.grid_nz; j++) {
+                toggle(j * lat.grid_ny);
+            }
+        }
+        // Publish lane 0's marks to every lane.
+        storageBarrier();
+        workgroupBarrier();
+        // Flagged realizations add nothing (as on the CPU).
+        if w.y == FLAG_OK {
+            emit_rows(lid);
         }
         res.exit = exit;
         res.flag = w.y;

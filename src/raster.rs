@@ -1,12 +1,21 @@
 //! Rasterizer: which evaluation-grid cells lie on the moving side of a path.
 //!
 //! A cell centre is right of the path when a ray from it toward −y crosses
-//! the path an odd number of times. For a simple path from the bottom to the
-//! top the signed crossing count (upward +1, downward −1) left of a point is
-//! 0 or 1 and equals that parity. So each crossing of the row line z_j
-//! contributes ±1 to every cell right of it: one entry `diff[j][k] += ±1` where
-//! k is the first cell whose centre lies right of the crossing; a prefix sum
-//! over k at the end turns the accumulated differences into counts.
+//! the path an odd number of times. Along each row line z_j, the path's
+//! crossings sorted by y therefore alternate: the first one starts the moving
+//! side, the second ends it, the third starts it again. Each crossing becomes
+//! one entry `diff[j][k] += ±1`, where k is the first cell whose centre lies
+//! right of the crossing and the sign alternates +1, −1, +1 … in the sorted
+//! order of the row; a prefix sum over k at the end turns the accumulated
+//! differences into counts. Every realization adds 0 or 1 to every cell.
+//!
+//! The parity rule needs no orientation and holds for any path. For a simple
+//! path (one that does not cross itself) it agrees with the signed rule
+//! (upward +1, downward −1); a path on the isotropic lattice can cross itself
+//! where two of its bonds cross (second-neighbour bonds cross Delaunay
+//! edges), and there the signed rule would give −1 or 2 inside the loop.
+//! Two crossings with the same k cancel, as they must: both lie between the
+//! same two centres.
 //!
 //! A centre exactly on a crossing (common when the grid and a regular lattice
 //! share the spacing: diagonal bonds cross row lines at cell centres) is
@@ -17,7 +26,9 @@
 //!
 //! The crossings of every bond with every row line are computed once per
 //! lattice, in f64, into integer (row, k) pairs. A path is then rasterized with
-//! integer additions only, so the CPU and the GPU produce identical counts.
+//! integer operations only (a sort here, a bitmap of toggled cells in the
+//! kernel, `shaders/solve.wgsl`), so the CPU and the GPU produce identical
+//! counts.
 
 use crate::lattice::Lattice;
 use crate::path::Step;
@@ -90,15 +101,19 @@ pub struct Crossings {
     /// Offsets into `cells` per bond (len = bonds + 1).
     pub offsets: Vec<u32>,
     /// Flat index `row * ny + k` of the first cell right of each crossing;
-    /// crossings right of every centre (k = ny) are dropped.
+    /// crossings right of every centre (k = ny) are dropped (they come last
+    /// in their row, so they change no other crossing's sign).
     pub cells: Vec<u32>,
-    /// Offsets into `closure` per sink rank (len = sinks + 1).
-    pub closure_offsets: Vec<u32>,
-    /// The crossings (all +1) that close a path ending on the left wall below
-    /// the top (an axis sink of the axisymmetric cell): the wall from the
-    /// exit up to the free surface, an upward segment at y = y0 crossing
-    /// every row line z_j with z_exit <= z_j, with k = 0. Empty for top sinks.
-    pub closure: Vec<u32>,
+    /// Per sink rank, the first row of the closure of a path that ends there:
+    /// a path ending on the left wall below the top (an axis sink of the
+    /// axisymmetric cell) is closed along the wall up to the free surface, an
+    /// upward segment at y = y0 that crosses every row line z_j with
+    /// z_exit <= z_j at k = 0. `nz` (no row) for top sinks.
+    pub closure_start: Vec<u32>,
+    /// Cells across y and along z of the grid the table was made for.
+    pub ny: u32,
+    /// Rows.
+    pub nz: u32,
 }
 
 impl Crossings {
@@ -132,53 +147,65 @@ impl Crossings {
             }
             offsets.push(cells.len() as u32);
         }
-        let mut closure_offsets = Vec::with_capacity(lattice.sinks.len() + 1);
-        let mut closure = Vec::new();
-        closure_offsets.push(0);
-        for &s in &lattice.sinks {
-            let [y, z] = lattice.pos[s as usize];
-            if y == grid.y0 {
-                for j in 0..grid.nz {
-                    if grid.z_center(j) >= z {
-                        closure.push((j * grid.ny) as u32);
-                    }
-                }
-            }
-            closure_offsets.push(closure.len() as u32);
-        }
+        let closure_start = lattice
+            .sinks
+            .iter()
+            .map(|&s| {
+                let [y, z] = lattice.pos[s as usize];
+                let start = if y == grid.y0 {
+                    (0..grid.nz).find(|&j| grid.z_center(j) >= z)
+                } else {
+                    None
+                };
+                start.unwrap_or(grid.nz) as u32
+            })
+            .collect();
         Crossings {
             offsets,
             cells,
-            closure_offsets,
-            closure,
+            closure_start,
+            ny: grid.ny as u32,
+            nz: grid.nz as u32,
         }
     }
 
-    /// Adds the closing crossings of a path that ends at sink `exit` (none
-    /// unless the exit lies on the left wall below the top): `add(cell, +1)`.
-    /// Every backend calls it on the host for each traced path, after the
-    /// path's own crossings, so CPU and GPU counts stay identical.
-    #[inline]
-    pub fn close(&self, lattice: &Lattice, exit: u32, mut add: impl FnMut(u32, i32)) {
-        let r = lattice.sink_rank[exit as usize] as usize;
-        let (a, b) = (
-            self.closure_offsets[r] as usize,
-            self.closure_offsets[r + 1] as usize,
-        );
-        for &c in &self.closure[a..b] {
-            add(c, 1);
-        }
-    }
-
-    /// Adds the path's crossing differences: `add(cell, ±1)`.
-    #[inline]
-    pub fn rasterize(&self, steps: &[Step], mut add: impl FnMut(u32, i32)) {
+    /// Adds the differences of the path `steps` that ends at sink `exit`:
+    /// `add(cell, ±1)`, at most once per cell, signs alternating along each
+    /// row from +1 (the module's parity rule). The path's crossings and its
+    /// closure along the left wall (axis exits) are collected into `buf`
+    /// (scratch, reused between calls) and sorted.
+    pub fn rasterize(
+        &self,
+        lattice: &Lattice,
+        steps: &[Step],
+        exit: u32,
+        buf: &mut Vec<u32>,
+        mut add: impl FnMut(u32, i32),
+    ) {
+        buf.clear();
         for s in steps {
             let b = s.bond as usize;
-            let sign = if s.upward { 1 } else { -1 };
-            for &c in &self.cells[self.offsets[b] as usize..self.offsets[b + 1] as usize] {
-                add(c, sign);
+            buf.extend_from_slice(
+                &self.cells[self.offsets[b] as usize..self.offsets[b + 1] as usize],
+            );
+        }
+        let start = self.closure_start[lattice.sink_rank[exit as usize] as usize];
+        buf.extend((start..self.nz).map(|j| j * self.ny));
+        buf.sort_unstable();
+        let mut row = u32::MAX;
+        let mut inside = false;
+        for run in buf.chunk_by(|a, b| a == b) {
+            // Crossings at the same k: only their number's parity counts.
+            if run.len() % 2 == 0 {
+                continue;
             }
+            let c = run[0];
+            if c / self.ny != row {
+                row = c / self.ny;
+                inside = false;
+            }
+            add(c, if inside { -1 } else { 1 });
+            inside = !inside;
         }
     }
 }

@@ -213,8 +213,9 @@ fn under_a_dome_rests_and_above_it_moves() {
     let grid = Grid::new(&sc);
     let cr = Crossings::new(&l, &grid);
     let mut diff = vec![0i64; grid.cells()];
-    cr.rasterize(&p.steps, |c, s| diff[c as usize] += i64::from(s));
-    cr.close(&l, p.exit, |c, s| diff[c as usize] += i64::from(s));
+    cr.rasterize(&l, &p.steps, p.exit, &mut Vec::new(), |c, s| {
+        diff[c as usize] += i64::from(s)
+    });
     let d = prefix_rows(&diff, grid.ny);
     assert!(d.iter().all(|&x| x <= 1));
     let zd = l.pos[p.exit as usize][1];

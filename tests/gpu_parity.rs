@@ -21,6 +21,7 @@ use shearzone::backend::gpu::{
 use shearzone::backend::{Backend, CpuBackend};
 use shearzone::ensemble::EnsembleResult;
 use shearzone::lattice::Lattice;
+use shearzone::solver::{Dial, Solver};
 
 /// Small refraction cells (24 × 20 nodes at a = 0.05 cm), 24 realizations in 5 batches.
 fn small(kind: &str, law: &str) -> Vec<String> {
@@ -802,4 +803,79 @@ fn validation_errors_are_caught() {
         "the validation layer reported no error for a zero-sized buffer: \
          is it installed (vulkan-validationlayers) and loaded?"
     );
+}
+
+/// True when two bonds of the path cross each other (not at a shared node).
+fn crosses_itself(lat: &Lattice, path: &shearzone::path::Path) -> bool {
+    let seg = |s: &shearzone::path::Step| {
+        let [a, b] = lat.bonds[s.bond as usize];
+        (a, b, lat.pos[a as usize], lat.pos[b as usize])
+    };
+    let orient = |p: [f64; 2], q: [f64; 2], r: [f64; 2]| {
+        ((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])).signum()
+    };
+    let steps = &path.steps;
+    for i in 0..steps.len() {
+        let (a1, b1, p1, q1) = seg(&steps[i]);
+        for s in &steps[i + 1..] {
+            let (a2, b2, p2, q2) = seg(s);
+            if [a2, b2].contains(&a1) || [a2, b2].contains(&b1) {
+                continue;
+            }
+            if orient(p1, q1, p2) * orient(p1, q1, q2) < 0.0
+                && orient(p2, q2, p1) * orient(p2, q2, q1) < 0.0
+            {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+/// Strong noise on a coarse isotropic lattice, where some optimal paths
+/// cross themselves: the kernel's parity rasterizer (cell marks, rows
+/// emitted from the left) gives the CPU's counts bit for bit, in both
+/// memory variants.
+#[test]
+fn self_crossing_paths_match_the_cpu() {
+    let o: Vec<String> = [
+        "lattice.kind=\"isotropic\"",
+        "pressure.law=\"uniform\"",
+        "cell.height_cm=2",
+        "cell.width_cm=6",
+        "lattice.spacing_cm=0.2",
+        "noise.delta=0.9",
+        "ensemble.realizations=300",
+        "ensemble.batches=7",
+    ]
+    .map(String::from)
+    .into();
+    let sc = shearzone::Scenario::preset("homogeneous", &o).unwrap();
+    let lattice = Lattice::build(&sc, 0);
+    let s = Setup::with_lattice(sc, lattice);
+    let n = s.sc.ensemble.realizations;
+    // The range holds self-crossing paths (else the test proves nothing).
+    let (mut w, mut dial, mut path) = (
+        vec![0f32; s.lattice.bonds.len()],
+        Dial::new(),
+        shearzone::path::Path::default(),
+    );
+    let crossing = (0..n)
+        .filter(|&k| {
+            s.medium.fill_weights(k, &s.lattice.base_cost, &mut w);
+            let d = dial.solve(&s.lattice, &w).to_vec();
+            shearzone::path::trace(&s.lattice, &w, &d, &mut path).is_ok()
+                && crosses_itself(&s.lattice, &path)
+        })
+        .count();
+    assert!(crossing > 0, "no self-crossing path in 0..{n}");
+    let cpu = cpu_result(&s, 0..n);
+    assert_nontrivial(&cpu, n);
+    for (memory, batch) in [(MemoryVariant::Workgroup, 64), (MemoryVariant::Storage, 37)] {
+        let Some(mut gpu) = backend(memory, Some(batch)) else {
+            return;
+        };
+        let got = gpu_result(&mut gpu, &s, 0..n);
+        assert_same(&cpu, &got, &format!("self-crossing/{memory:?}"));
+    }
 }

@@ -12,24 +12,52 @@ use shearzone::path::{Path, trace};
 use shearzone::raster::{Crossings, Grid, prefix_rows};
 use shearzone::solver::{Dial, Solver};
 
-fn check(overrides: &[&str]) -> (usize, usize) {
+/// Rasterizes `n` realizations of `preset` with `overrides` and compares
+/// every cell with ray casting against the closed path. Returns the cells
+/// checked, the ties skipped (centres on the path) and the realizations
+/// whose path crosses itself (where the signed rule would differ).
+fn check_preset(preset: &str, overrides: &[&str], n: u64) -> (usize, usize, usize) {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    let sc = Scenario::preset("refraction", &o).unwrap();
+    let sc = Scenario::preset(preset, &o).unwrap();
     let grid = Grid::new(&sc);
     let lat = Lattice::build(&sc, 0);
     let cr = Crossings::new(&lat, &grid);
     let m = Medium::new(&sc);
     let mut w = vec![0f32; lat.bonds.len()];
     let mut solver = Dial::new();
-    let (mut checked, mut ties) = (0, 0);
-    for k in 0..40u64 {
+    let (mut checked, mut ties, mut crossing) = (0, 0, 0);
+    let mut buf = Vec::new();
+    for k in 0..n {
         m.fill_weights(k, &lat.base_cost, &mut w);
         let dist = solver.solve(&lat, &w).to_vec();
         let mut p = Path::default();
         trace(&lat, &w, &dist, &mut p).unwrap();
         let mut diff = vec![0i64; grid.cells()];
-        cr.rasterize(&p.steps, |c, s| diff[c as usize] += i64::from(s));
+        cr.rasterize(&lat, &p.steps, p.exit, &mut buf, |c, s| {
+            diff[c as usize] += i64::from(s)
+        });
         let counts = prefix_rows(&diff, grid.ny);
+        // The signed rule (upward +1, downward −1) agrees unless the path
+        // crosses itself.
+        let mut signed = vec![0i64; grid.cells()];
+        for st in &p.steps {
+            let b = st.bond as usize;
+            for &c in &cr.cells[cr.offsets[b] as usize..cr.offsets[b + 1] as usize] {
+                signed[c as usize] += if st.upward { 1 } else { -1 };
+            }
+        }
+        let signed: Vec<i64> = signed
+            .chunks(grid.ny)
+            .flat_map(|row| {
+                row.iter().scan(0i64, |acc, &d| {
+                    *acc += d;
+                    Some(*acc)
+                })
+            })
+            .collect();
+        if signed.iter().zip(&counts).any(|(&a, &b)| a != b as i64) {
+            crossing += 1;
+        }
         // Closed polygon: exit → … → source, then far right along the bottom
         // and back up beyond the right wall.
         let mut poly = vec![lat.pos[p.exit as usize]];
@@ -67,6 +95,11 @@ fn check(overrides: &[&str]) -> (usize, usize) {
             }
         }
     }
+    (checked, ties, crossing)
+}
+
+fn check(overrides: &[&str]) -> (usize, usize) {
+    let (checked, ties, _) = check_preset("refraction", overrides, 40);
     (checked, ties)
 }
 
@@ -88,4 +121,30 @@ fn rasterizer_matches_ray_casting_on_every_lattice() {
             }
         }
     }
+}
+
+/// Strong noise on a coarse isotropic lattice: some optimal paths cross
+/// themselves (two of their bonds cross), which once gave counts of −1 and 2
+/// (and a wrapped u64 batch count). The parity rule gives 0 or 1 everywhere,
+/// as ray casting does.
+#[test]
+fn self_crossing_paths_rasterize_by_parity() {
+    let (checked, ties, crossing) = check_preset(
+        "homogeneous",
+        &[
+            "pressure.law=\"uniform\"",
+            "cell.height_cm=2",
+            "cell.width_cm=6",
+            "lattice.spacing_cm=0.2",
+            "lattice.redraw_every=10",
+            "noise.delta=0.9",
+        ],
+        600,
+    );
+    assert!(checked > 600 * 1000, "only {checked} cells checked");
+    assert_eq!(ties, 0);
+    assert!(
+        crossing > 0,
+        "no self-crossing path among 600 realizations: the case is not exercised"
+    );
 }

@@ -151,7 +151,7 @@ fn params_mirror_has_the_wgsl_layout() {
     let (module, _) = validate(&shader_source(true, false));
     let (members, span) = wgsl_layout(&module, "Params");
     assert_eq!(span as usize, size_of::<Params>());
-    let rust = members!(Params: count, stride, graphs, zero);
+    let rust = members!(Params: count, stride, graphs, zero, marks, _pad0, _pad1, _pad2);
     assert_eq!(members, rust);
 }
 
@@ -164,7 +164,7 @@ fn graph_header_and_work_item_mirrors_have_the_wgsl_layout() {
     assert_eq!(span as usize, size_of::<GraphHeader>());
     let rust = members!(GraphHeader: nodes, bonds, sinks, source, words, word_shift,
         off_offsets, off_adj, off_lower, off_sinks, off_sink_rank, off_cross_offsets,
-        off_cross_cells, off_base_cost, _pad0, _pad1);
+        off_cross_cells, off_base_cost, off_closure, grid_ny, grid_nz, _pad0, _pad1, _pad2);
     assert_eq!(members, rust);
     let (members, span) = wgsl_layout(&module, "WorkItem");
     assert_eq!(span as usize, size_of::<WorkItem>());

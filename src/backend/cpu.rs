@@ -39,6 +39,8 @@ struct Worker {
     solver: Dial,
     weights: Vec<f32>,
     path: Path,
+    /// The rasterizer's sorted crossings.
+    cells: Vec<u32>,
     tally: Tally,
 }
 
@@ -52,9 +54,9 @@ fn solve_one(job: &Job<'_>, k: u64, w: &mut Worker) {
         Ok(()) => {
             let tally = &mut w.tally;
             job.crossings
-                .rasterize(&w.path.steps, |c, s| tally.diff.push((c, s)));
-            job.crossings
-                .close(lat, w.path.exit, |c, s| tally.diff.push((c, s)));
+                .rasterize(lat, &w.path.steps, w.path.exit, &mut w.cells, |c, s| {
+                    tally.diff.push((c, s))
+                });
             tally
                 .exits
                 .push((k, lat.pos[w.path.exit as usize][0] as f32));
@@ -130,6 +132,7 @@ impl Backend for CpuBackend {
                     solver: Dial::new(),
                     weights: Vec::new(),
                     path: Path::default(),
+                    cells: Vec::new(),
                     tally: Tally::default(),
                 },
                 |w, (job, acc, r)| {

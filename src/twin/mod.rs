@@ -596,14 +596,25 @@ fn walk(
     (steps, None)
 }
 
-/// Adds the raster atomics of a traced path: one per crossing cell of each
-/// step (`crossings`: per-bond cell counts).
-pub fn count_raster(c: &mut Counters, steps: &[Step], cells_of_bond: impl Fn(u32) -> u64) {
+/// Adds the rasterization of a traced path (docs/gpu.md §4.3): per step the
+/// bond's crossing-table reads and one mark toggle (read and write) per
+/// crossing cell; per realization the clearing and the row scan of the
+/// `mark_words` words of marks; and one `atomicAdd` per crossing, an upper
+/// bound on the entries the parity rule emits (`cells_of_bond`: per-bond
+/// cell counts).
+pub fn count_raster(
+    c: &mut Counters,
+    steps: &[Step],
+    mark_words: u64,
+    cells_of_bond: impl Fn(u32) -> u64,
+) {
     for s in steps {
         let k = cells_of_bond(s.bond);
         c.atomics_raster += k;
         c.graph_bytes += 8 + 4 * k;
+        c.scratch_accesses += 2 * k;
     }
+    c.scratch_accesses += 2 * mark_words;
 }
 
 #[cfg(test)]

@@ -264,6 +264,7 @@ pub fn profile(
     let lattice = Lattice::build(sc, 0);
     let grid = Grid::new(sc);
     let crossings = Crossings::new(&lattice, &grid);
+    let mark_words = grid.cells().div_ceil(32) as u64;
     let medium = Medium::new(sc);
     let opts = make(&lattice);
     let mut w = vec![0f32; lattice.bonds.len()];
@@ -272,7 +273,7 @@ pub fn profile(
         medium.fill_weights(k, &lattice.base_cost, &mut w);
         let mut run = solve(&lattice, &w, &opts);
         if run.flag.is_none() {
-            super::count_raster(&mut run.counters, &run.steps, |b| {
+            super::count_raster(&mut run.counters, &run.steps, mark_words, |b| {
                 u64::from(crossings.offsets[b as usize + 1] - crossings.offsets[b as usize])
             });
         }

@@ -194,10 +194,7 @@ fn tally(
     let mut rounds = 0u64;
     let mut j = 0usize;
     for seg in &chunk.segs {
-        let (lat, crossings) = (
-            work[seg.work].work.job.lattice,
-            work[seg.work].work.job.crossings,
-        );
+        let lat = work[seg.work].work.job.lattice;
         let tally = &mut tallies[seg.region as usize];
         for k in seg.range.clone() {
             let r = results[j];
@@ -215,10 +212,6 @@ fn tally(
                             ),
                         ));
                     }
-                    // The device added the path's own crossings; the
-                    // closure along the left wall (axis exits) is the
-                    // host's, as on the CPU path.
-                    crossings.close(lat, r.exit, |c, s| tally.diff.push((c, s)));
                     tally.exits.push((k, lat.pos[exit][0] as f32));
                     tally.n += 1;
                 }
@@ -256,6 +249,8 @@ impl GpuBackend {
             stride: prep.plan.stride,
             graphs: chunk.graphs.len() as u32,
             zero: 0,
+            marks: prep.plan.mark_words,
+            ..Params::default()
         };
         let s = &mut prep.slots[slot];
         self.queue
@@ -627,6 +622,7 @@ mod tests {
             workgroup_bytes: 0,
             weights_bytes: 4096,
             scratch_bytes: 0,
+            mark_words: 1,
         }
     }
 

@@ -29,11 +29,20 @@ pub struct Params {
     pub graphs: u32,
     /// Always 0; the shader XORs with it to block FMA contraction.
     pub zero: u32,
+    /// Words per realization of the `marks` buffer: one bit per cell of the
+    /// largest grid the plan admits, ⌈cells / 32⌉).
+    pub marks: u32,
+    /// Padding to 32 bytes.
+    pub _pad0: u32,
+    /// Padding.
+    pub _pad1: u32,
+    /// Padding.
+    pub _pad2: u32,
 }
 
 /// Mirror of WGSL `GraphHeader`: one packed lattice's sizes and the
 /// absolute word offsets of its sections in the `graph` buffer. The
-/// headers of a chunk's lattices open the buffer, 16 words each.
+/// headers of a chunk's lattices open the buffer, 20 words each.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct GraphHeader {
@@ -65,10 +74,19 @@ pub struct GraphHeader {
     pub off_cross_cells: u32,
     /// Offset of the base cost of each bond (f32 bits; device weights).
     pub off_base_cost: u32,
-    /// Padding to 16 words.
+    /// Offset of the first closure row of each sink rank
+    /// ([`Crossings::closure_start`]).
+    pub off_closure: u32,
+    /// Cells across y of the grid the crossing table was made for.
+    pub grid_ny: u32,
+    /// Rows of that grid.
+    pub grid_nz: u32,
+    /// Padding to 20 words.
     pub _pad0: u32,
     /// Padding.
     pub _pad1: u32,
+    /// Padding.
+    pub _pad2: u32,
 }
 
 /// Words of one [`GraphHeader`] in the `graph` buffer.
@@ -129,6 +147,12 @@ pub(crate) fn scratch_words(nodes: u32) -> u64 {
     u64::from(nodes) + 2 * u64::from(bitmap_words(nodes))
 }
 
+/// Words of one realization's `marks` (one bit per cell of a grid of
+/// `cells` cells): the cells its path's crossings toggled.
+pub(crate) fn mark_words(cells: u32) -> u32 {
+    cells.div_ceil(32).max(1)
+}
+
 /// Words of one active bitmap: enough for `nodes` bits, a power of two so
 /// that the kernel's interleaved node -> (word, bit) map is a mask and a shift.
 pub(crate) fn bitmap_words(nodes: u32) -> u32 {
@@ -153,7 +177,8 @@ pub(crate) fn image_words(lattice: &Lattice, crossings: &Crossings) -> u64 {
         + lattice.sinks.len()
         + lattice.sink_rank.len()
         + crossings.offsets.len()
-        + crossings.cells.len()) as u64
+        + crossings.cells.len()
+        + crossings.closure_start.len()) as u64
 }
 
 impl GraphImage {
@@ -187,6 +212,7 @@ impl GraphImage {
             &mut words,
             &mut lattice.base_cost.iter().map(|c| c.to_bits()),
         );
+        let off_closure = section(&mut words, &mut crossings.closure_start.iter().copied());
         Ok(GraphImage {
             words,
             header: GraphHeader {
@@ -204,8 +230,12 @@ impl GraphImage {
                 off_cross_offsets,
                 off_cross_cells,
                 off_base_cost,
+                off_closure,
+                grid_ny: crossings.ny,
+                grid_nz: crossings.nz,
                 _pad0: 0,
                 _pad1: 0,
+                _pad2: 0,
             },
         })
     }
@@ -230,7 +260,7 @@ pub(crate) fn pack_words(image_words: impl IntoIterator<Item = u64>) -> u64 {
 }
 
 /// Packs several lattices into one `graph` buffer: the [`GraphHeader`]
-/// table (16 words per lattice, offsets made absolute), then each
+/// table (20 words per lattice, offsets made absolute), then each
 /// lattice's words in order.
 pub(crate) fn pack(images: &[GraphImage], out: &mut Vec<u32>) -> Result<(), GpuError> {
     out.clear();
@@ -249,6 +279,7 @@ pub(crate) fn pack(images: &[GraphImage], out: &mut Vec<u32>) -> Result<(), GpuE
             &mut h.off_cross_offsets,
             &mut h.off_cross_cells,
             &mut h.off_base_cost,
+            &mut h.off_closure,
         ] {
             *off += base;
         }
@@ -268,14 +299,17 @@ mod tests {
 
     #[test]
     fn params_header_and_work_item_layouts_match_the_wgsl_structs() {
-        assert_eq!(size_of::<Params>(), 16);
+        assert_eq!(size_of::<Params>(), 32);
         assert_eq!(offset_of!(Params, count), 0);
         assert_eq!(offset_of!(Params, stride), 4);
         assert_eq!(offset_of!(Params, zero), 12);
-        assert_eq!(size_of::<GraphHeader>(), 64);
-        assert_eq!(HEADER_WORDS, 16);
+        assert_eq!(offset_of!(Params, marks), 16);
+        assert_eq!(size_of::<GraphHeader>(), 80);
+        assert_eq!(HEADER_WORDS, 20);
         assert_eq!(offset_of!(GraphHeader, word_shift), 20);
         assert_eq!(offset_of!(GraphHeader, off_base_cost), 52);
+        assert_eq!(offset_of!(GraphHeader, off_closure), 56);
+        assert_eq!(offset_of!(GraphHeader, grid_nz), 64);
         assert_eq!(size_of::<WorkItem>(), 32);
         assert_eq!(offset_of!(WorkItem, region), 12);
         assert_eq!(offset_of!(WorkItem, wbase), 16);
@@ -310,8 +344,9 @@ mod tests {
         assert_eq!(out.len() as u64, pack_words(sizes));
         for (g, img) in images.iter().enumerate() {
             let at = g * HEADER_WORDS as usize;
-            let h: GraphHeader =
-                bytemuck::pod_read_unaligned(bytemuck::cast_slice(&out[at..at + 16]));
+            let h: GraphHeader = bytemuck::pod_read_unaligned(bytemuck::cast_slice(
+                &out[at..at + HEADER_WORDS as usize],
+            ));
             assert_eq!((h.nodes, h.bonds), (img.header.nodes, img.header.bonds));
             let n = h.nodes as usize;
             let rel = img.header;
@@ -319,6 +354,7 @@ mod tests {
                 (h.off_offsets, rel.off_offsets, n + 1),
                 (h.off_sink_rank, rel.off_sink_rank, n),
                 (h.off_base_cost, rel.off_base_cost, h.bonds as usize),
+                (h.off_closure, rel.off_closure, h.sinks as usize),
             ] {
                 let (abs, rel) = (abs as usize, rel as usize);
                 assert_eq!(out[abs..abs + len], img.words[rel..rel + len]);

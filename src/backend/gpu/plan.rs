@@ -21,7 +21,7 @@ use serde::Serialize;
 
 use super::adapter::AdapterLimits;
 use super::error::GpuError;
-use super::layout::{bitmap_words, pack_words, scratch_words};
+use super::layout::{bitmap_words, mark_words, pack_words, scratch_words};
 use super::options::{GpuOptions, MemoryVariant};
 use super::rules::PlanRule;
 
@@ -100,6 +100,10 @@ pub struct GpuPlan {
     /// Device bytes of one realization's storage scratch (0 in workgroup memory).
     #[serde(skip)]
     pub scratch_bytes: u64,
+    /// Words of one realization's cell marks (one bit per cell of the
+    /// largest grid: the rasterizer's toggles, both variants).
+    #[serde(skip)]
+    pub mark_words: u32,
 }
 
 /// The sizes of the lattices that the plan depends on (the largest of
@@ -252,11 +256,14 @@ pub(crate) fn plan(
         scratch_words(bucketed).min(u64::from(u32::MAX))
     };
     let scratch_bytes = 4 * stride;
+    let mark_words = mark_words(sizes.cells);
+    let marks_bytes = 4 * u64::from(mark_words);
     let one_graph = pack_words([sizes.graph_words]);
     let region = 4 * u64::from(sizes.cells);
     for (what, bytes) in [
         ("one realization's bond weights", weights_bytes),
         ("one realization's distance scratch", scratch_bytes),
+        ("one realization's cell marks", marks_bytes),
         ("the graph", 4 * one_graph),
         ("the grid differences", region),
     ] {
@@ -283,8 +290,9 @@ pub(crate) fn plan(
     if let Some(c) = binding.checked_div(scratch_bytes) {
         cap = cap.min(c);
     }
-    // Each path step adds ±1 to a cell at most once, so a chunk's
-    // per-cell sum stays within i32 if batch · nodes does.
+    cap = cap.min(binding / marks_bytes);
+    // A realization adds 0 or ±1 to a cell, so a chunk's per-cell sum
+    // stays within i32 if batch · nodes does (a generous bound).
     cap = cap.min(i32::MAX as u64 / u64::from(nodes.max(1)));
     cap = cap.min(binding / RESULT_BYTES);
     cap = cap.min(u64::from(u32::MAX));
@@ -294,7 +302,7 @@ pub(crate) fn plan(
         }
         Some(b) => b,
         None => {
-            let per = weights_bytes + scratch_bytes + RESULT_BYTES;
+            let per = weights_bytes + scratch_bytes + marks_bytes + RESULT_BYTES;
             (rule.slot_budget_bytes / per)
                 .max(rule.min_batch.min(rule.slot_max_bytes / per))
                 .min(rule.max_batch)
@@ -325,6 +333,7 @@ pub(crate) fn plan(
         },
         weights_bytes,
         scratch_bytes,
+        mark_words,
     })
 }
 
@@ -509,13 +518,14 @@ mod tests {
             Err(GpuError::BatchTooLarge { max, .. }) => assert_eq!(max, i32::MAX as u64 >> 20),
             other => panic!("{other:?}"),
         }
-        // The automatic size: 256 MiB of one bond bucket's weights and the
-        // result and job entry per realization, just under 2^16.
+        // The automatic size: 256 MiB of one bond bucket's weights, one word
+        // of cell marks and the result and job entry per realization, just
+        // under 2^16.
         assert_eq!(
             plan(&l, other(), &tiny, &GpuOptions::default())
                 .unwrap()
                 .batch,
-            (256 << 20) / (4096 + 40)
+            (256 << 20) / (4096 + 4 + 40)
         );
         assert!(matches!(
             plan(&l, other(), &tiny, &opts(0)),
@@ -571,7 +581,7 @@ mod tests {
         let p = plan(&limits(), other(), &paper(), &GpuOptions::default()).unwrap();
         assert_eq!(p.graph_words, other().graph_budget_bytes / 4);
         let per_draw = pack_words([paper().graph_words]);
-        assert_eq!(per_draw, 250_016, "a lattice and its 16-word header");
+        assert_eq!(per_draw, 250_020, "a lattice and its 20-word header");
         assert_eq!(p.graph_words / per_draw, 67, "draws per chunk");
         // A lattice larger than the budget: room for it (and its growth).
         let huge = Sizes {
@@ -727,7 +737,8 @@ mod tests {
                 8192,
             ),
             // Metal: 32 KiB threadgroup memory holds 7560 nodes, not the
-            // 7680 of the bucket; 256 MiB slots of unified memory.
+            // 7680 of the bucket; 256 MiB slots of unified memory (weights,
+            // results and jobs, and 94 words of cell marks per realization).
             (
                 0,
                 "IntegratedGpu",
@@ -737,7 +748,7 @@ mod tests {
                 "apple",
                 true,
                 7560,
-                (256 << 20) / 180_264,
+                (256 << 20) / (180_264 + 4 * 94),
             ),
             // lavapipe: a 128 MiB binding bounds the chunk (744 weights slices).
             (

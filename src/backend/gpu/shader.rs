@@ -87,7 +87,7 @@ fn layout_index(in_workgroup: bool, device_weights: bool) -> usize {
 
 /// Bindings: 0 params (uniform), 1 packed graphs, 2 weights (written by
 /// the kernel with device weights), 3 results, 4 differences, 5 scratch
-/// (storage variant only), 6 the job table.
+/// (storage variant only), 6 the job table, 7 the cell marks.
 fn bind_group_layout(
     device: &wgpu::Device,
     with_scratch: bool,
@@ -113,6 +113,7 @@ fn bind_group_layout(
         entries.push(storage_entry(5, false));
     }
     entries.push(storage_entry(6, true));
+    entries.push(storage_entry(7, false));
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("shearzone solve"),
         entries: &entries,

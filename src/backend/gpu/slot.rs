@@ -5,7 +5,7 @@
 //! packed-lattice words, accumulator regions, variant) and the grid's cell
 //! count. Output: [`SLOTS`] [`Slot`]s, each with its params, packed graphs,
 //! job table, weights, results, differences, scratch (storage variant),
-//! timestamp and readback buffers. Two slots let the host fill one while
+//! cell marks, timestamp and readback buffers. Two slots let the host fill one while
 //! the device solves the other. A slot serves every chunk of its plan,
 //! whichever lattices the chunk packs.
 
@@ -44,6 +44,7 @@ pub(crate) struct SlotSizes {
     pub results: u64,
     pub diff: u64,
     pub scratch: Option<u64>,
+    pub marks: u64,
     /// Byte offsets of the differences and timestamps in the readback buffer.
     pub diff_at: u64,
     pub stamps_at: u64,
@@ -65,6 +66,7 @@ impl SlotSizes {
             results,
             diff,
             scratch: (!plan.in_workgroup).then_some(n * plan.scratch_bytes),
+            marks: n * 4 * u64::from(plan.mark_words),
             diff_at,
             stamps_at,
             readback: stamps_at + 16,
@@ -81,6 +83,7 @@ impl SlotSizes {
             self.weights,
             self.results,
             self.diff,
+            self.marks,
             16,
             self.readback,
         ];
@@ -97,6 +100,7 @@ pub(crate) struct Slot {
     pub results: wgpu::Buffer,
     pub diff: wgpu::Buffer,
     pub scratch: Option<wgpu::Buffer>,
+    pub marks: wgpu::Buffer,
     pub resolve: Option<wgpu::Buffer>,
     pub readback: wgpu::Buffer,
     pub bind_group: wgpu::BindGroup,
@@ -157,6 +161,8 @@ impl Slot {
         let scratch = sz
             .scratch
             .map(|bytes| buffer(device, "shearzone scratch", bytes, U::STORAGE));
+        // Cleared by each workgroup before it marks (no host upload).
+        let marks = buffer(device, "shearzone marks", sz.marks, U::STORAGE);
         let resolve = timestamps.then(|| {
             buffer(
                 device,
@@ -177,6 +183,7 @@ impl Slot {
             [&params, &graph, &weights, &results, &diff],
             scratch.as_ref(),
             &jobs,
+            &marks,
         );
         Slot {
             params,
@@ -186,6 +193,7 @@ impl Slot {
             results,
             diff,
             scratch,
+            marks,
             resolve,
             readback,
             bind_group,
@@ -213,19 +221,22 @@ impl Slot {
         total += self.graph.size() + self.jobs.size();
         total += self.diff.size() + self.readback.size();
         total += self.scratch.as_ref().map_or(0, |b| b.size());
+        total += self.marks.size();
         total += self.resolve.as_ref().map_or(0, |b| b.size());
         total
     }
 }
 
 /// The solve bind group over a slot's buffers (params, graph, weights,
-/// results, diff; scratch for the storage variant; the job table).
+/// results, diff; scratch for the storage variant; the job table; the
+/// cell marks).
 fn bind_group(
     device: &wgpu::Device,
     layout: &wgpu::BindGroupLayout,
     buffers: [&wgpu::Buffer; 5],
     scratch: Option<&wgpu::Buffer>,
     jobs: &wgpu::Buffer,
+    marks: &wgpu::Buffer,
 ) -> wgpu::BindGroup {
     let mut entries: Vec<wgpu::BindGroupEntry<'_>> = buffers
         .into_iter()
@@ -244,6 +255,10 @@ fn bind_group(
     entries.push(wgpu::BindGroupEntry {
         binding: 6,
         resource: jobs.as_entire_binding(),
+    });
+    entries.push(wgpu::BindGroupEntry {
+        binding: 7,
+        resource: marks.as_entire_binding(),
     });
     device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some("shearzone solve"),
@@ -275,6 +290,7 @@ mod tests {
             workgroup_bytes: 0,
             weights_bytes: 1200,
             scratch_bytes: if in_workgroup { 0 } else { 4 * 108 },
+            mark_words: 1,
         }
     }
 
@@ -291,6 +307,7 @@ mod tests {
         assert_eq!(s.graph, 4 * 5000);
         assert_eq!(s.jobs, 7 * 32);
         assert_eq!(s.scratch, None);
+        assert_eq!(s.marks, 7 * 4, "30 cells: one word per realization");
         assert_eq!(s.diff_at, 112);
         assert_eq!(s.stamps_at, 112 + 368);
         assert_eq!(s.readback, s.stamps_at + 16);
