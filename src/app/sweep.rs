@@ -151,7 +151,15 @@ pub fn parse_values(s: &str) -> Result<Vec<f64>> {
             if n > 1000 {
                 return Err(bad());
             }
-            (0..n).map(|i| a + i as f64 * st).collect()
+            // a + i·STEP carries binary rounding (5.949999999999999 for
+            // 5.7 + 5 · 0.05); the values are the decimals the user meant,
+            // to the places A and STEP are written with.
+            let places = [parts[0], parts[2]].map(decimal_places);
+            let round = |v: f64| match places {
+                [Some(p), Some(q)] => format!("{v:.*}", p.max(q)).parse().unwrap_or(v),
+                _ => v,
+            };
+            (0..n).map(|i| round(a + i as f64 * st)).collect()
         }
         [list] => list
             .split(',')
@@ -163,6 +171,16 @@ pub fn parse_values(s: &str) -> Result<Vec<f64>> {
         return Err(bad());
     }
     Ok(vals)
+}
+
+/// Digits after the point of a plain decimal (`"0.05"` → 2, `"40"` → 0);
+/// `None` for an exponent form such as `1e-3`.
+fn decimal_places(s: &str) -> Option<usize> {
+    let s = s.trim();
+    if s.contains(['e', 'E']) {
+        return None;
+    }
+    Some(s.split_once('.').map_or(0, |(_, f)| f.len()))
 }
 
 /// The scenario of one sweep point. The swept key is the user's dotted key
@@ -934,6 +952,26 @@ pub fn resume_sweep(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A range gives the decimals it spells (as a list of them would),
+    /// not a + i·STEP with its binary rounding; bad ranges name the flag.
+    #[test]
+    fn ranges_give_the_decimals_they_spell() {
+        let v = parse_values("5.7:6.0:0.05").unwrap();
+        assert_eq!(v, parse_values("5.7,5.75,5.8,5.85,5.9,5.95,6.0").unwrap());
+        assert_eq!(v[5].to_string(), "5.95");
+        assert_eq!(
+            parse_values("40:70:10").unwrap(),
+            vec![40.0, 50.0, 60.0, 70.0]
+        );
+        assert_eq!(parse_values("0.1:0.3:0.1").unwrap(), vec![0.1, 0.2, 0.3]);
+        // An exponent form is left as computed.
+        assert_eq!(parse_values("1e-3:3e-3:1e-3").unwrap().len(), 3);
+        for bad in ["1:0:0.5", "0:1:0", "0:1", "a:b:c", "0:2000:1"] {
+            let e = parse_values(bad).unwrap_err().to_string();
+            assert!(e.contains("--values"), "{bad}: {e}");
+        }
+    }
 
     #[test]
     fn the_figure_format_does_not_make_another_sweep() {
