@@ -744,6 +744,69 @@ pub fn surface_y_for_crossing(
     Some(y_c - u_c * phi.cos() / phi.sin())
 }
 
+/// Test oracle: Dijkstra on a square grid of spacing `h` over the cell,
+/// every primitive step with |Δi|, |Δj| ≤ `reach`, each bond costing
+/// `cost(from, to)` (integrated exactly by the caller's segment cost), from
+/// the node at the split to the cheapest top node. Returns (cost, top y).
+/// Every grid path is an admissible path, so its optimum can only lie above
+/// the continuum optimum, by at most the stencil's anisotropy (docs/model.md
+/// §4.7, §6.1).
+#[cfg(test)]
+pub(crate) fn grid_dijkstra(
+    c: &ContinuumCell,
+    h: f64,
+    reach: i64,
+    cost: impl Fn([f64; 2], [f64; 2]) -> f64,
+) -> (f64, f64) {
+    use std::cmp::Reverse;
+    use std::collections::BinaryHeap;
+    fn gcd(a: i64, b: i64) -> i64 {
+        if b == 0 { a.abs() } else { gcd(b, a % b) }
+    }
+    let ny = (c.width / h).round() as i64 + 1;
+    let nz = (c.height / h).round() as i64 + 1;
+    let pos = |i: i64, j: i64| [-0.5 * c.width + i as f64 * h, j as f64 * h];
+    let idx = |i: i64, j: i64| (j * ny + i) as usize;
+    let mut stencil = Vec::new();
+    for a in -reach..=reach {
+        for b in -reach..=reach {
+            if (a, b) != (0, 0) && gcd(a, b) == 1 {
+                stencil.push((a, b));
+            }
+        }
+    }
+    let mut dist = vec![f64::INFINITY; (ny * nz) as usize];
+    let si = ((c.split_y + 0.5 * c.width) / h).round() as i64;
+    dist[idx(si, 0)] = 0.0;
+    let mut heap = BinaryHeap::new();
+    heap.push((Reverse(0u64), si, 0i64));
+    while let Some((Reverse(dbits), i, j)) = heap.pop() {
+        let d = f64::from_bits(dbits);
+        if d > dist[idx(i, j)] || j == nz - 1 {
+            continue;
+        }
+        for &(a, b) in &stencil {
+            let (i2, j2) = (i + a, j + b);
+            if i2 < 0 || i2 >= ny || j2 < 0 || j2 >= nz || (j == 0 && j2 == 0) {
+                continue;
+            }
+            let nd = d + cost(pos(i, j), pos(i2, j2));
+            if nd < dist[idx(i2, j2)] {
+                dist[idx(i2, j2)] = nd;
+                heap.push((Reverse(nd.to_bits()), i2, j2));
+            }
+        }
+    }
+    let (mut best, mut top) = (f64::INFINITY, f64::NAN);
+    for i in 0..ny {
+        if dist[idx(i, nz - 1)] < best {
+            best = dist[idx(i, nz - 1)];
+            top = pos(i, nz - 1)[0];
+        }
+    }
+    (best, top)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1376,61 +1439,9 @@ mod tests {
     }
 
     // ---------------------------------------------------------------
-    // Brute force: Dijkstra on a square grid with a large stencil and
-    // exact bond integration (docs/model.md §4.7). Every grid path is an admissible path, so its
-    // optimum can only be above the continuum optimum; the stencil's
-    // anisotropy (0.49 % at |a|, |b| ≤ 5, docs/model.md §6.1) bounds the excess.
-
-    fn gcd(a: i64, b: i64) -> i64 {
-        if b == 0 { a.abs() } else { gcd(b, a % b) }
-    }
-
-    fn dijkstra(c: &ContinuumCell, h: f64, reach: i64) -> (f64, f64) {
-        use std::cmp::Reverse;
-        use std::collections::BinaryHeap;
-        let ny = (c.width / h).round() as i64 + 1;
-        let nz = (c.height / h).round() as i64 + 1;
-        let pos = |i: i64, j: i64| [-0.5 * c.width + i as f64 * h, j as f64 * h];
-        let idx = |i: i64, j: i64| (j * ny + i) as usize;
-        let mut stencil = Vec::new();
-        for a in -reach..=reach {
-            for b in -reach..=reach {
-                if (a, b) != (0, 0) && gcd(a, b) == 1 {
-                    stencil.push((a, b));
-                }
-            }
-        }
-        let mut dist = vec![f64::INFINITY; (ny * nz) as usize];
-        let si = ((c.split_y + 0.5 * c.width) / h).round() as i64;
-        dist[idx(si, 0)] = 0.0;
-        let mut heap = BinaryHeap::new();
-        heap.push((Reverse(0u64), si, 0i64));
-        while let Some((Reverse(dbits), i, j)) = heap.pop() {
-            let d = f64::from_bits(dbits);
-            if d > dist[idx(i, j)] || j == nz - 1 {
-                continue;
-            }
-            for &(a, b) in &stencil {
-                let (i2, j2) = (i + a, j + b);
-                if i2 < 0 || i2 >= ny || j2 < 0 || j2 >= nz || (j == 0 && j2 == 0) {
-                    continue;
-                }
-                let nd = d + segment_cost(c, pos(i, j), pos(i2, j2));
-                if nd < dist[idx(i2, j2)] {
-                    dist[idx(i2, j2)] = nd;
-                    heap.push((Reverse(nd.to_bits()), i2, j2));
-                }
-            }
-        }
-        let (mut best, mut top) = (f64::INFINITY, f64::NAN);
-        for i in 0..ny {
-            if dist[idx(i, nz - 1)] < best {
-                best = dist[idx(i, nz - 1)];
-                top = pos(i, nz - 1)[0];
-            }
-        }
-        (best, top)
-    }
+    // Brute force: `grid_dijkstra` with a large stencil and exact bond
+    // integration (docs/model.md §4.7); the stencil's anisotropy (0.49 % at
+    // |a|, |b| ≤ 5, docs/model.md §6.1) bounds the excess.
 
     #[test]
     fn brute_force_dijkstra_agrees() {
@@ -1469,7 +1480,7 @@ mod tests {
         ];
         for (name, c, top_tol) in cases {
             let s = solved(&c);
-            let (cost, top) = dijkstra(&c, 0.05, 5);
+            let (cost, top) = super::grid_dijkstra(&c, 0.05, 5, |p, q| segment_cost(&c, p, q));
             let excess = cost / s.cost - 1.0;
             eprintln!(
                 "{name}: continuum top {:.4} cost {:.5}; dijkstra top {top:.3} cost {cost:.5} (+{:.3} %)",

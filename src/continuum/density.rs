@@ -783,59 +783,6 @@ mod tests {
         assert!(direct_min(&c, rho(1.0, 1.6)).0 > s.cost);
     }
 
-    fn gcd(a: i64, b: i64) -> i64 {
-        if b == 0 { a.abs() } else { gcd(b, a % b) }
-    }
-
-    /// Dijkstra on a square grid (spacing h, every primitive step with
-    /// |Δi|, |Δj| ≤ reach), each bond integrated exactly with the densities.
-    fn dijkstra(c: &ContinuumCell, r: Densities, h: f64, reach: i64) -> (f64, f64) {
-        use std::cmp::Reverse;
-        use std::collections::BinaryHeap;
-        let ny = (c.width / h).round() as i64 + 1;
-        let nz = (c.height / h).round() as i64 + 1;
-        let pos = |i: i64, j: i64| [-0.5 * c.width + i as f64 * h, j as f64 * h];
-        let idx = |i: i64, j: i64| (j * ny + i) as usize;
-        let mut stencil = Vec::new();
-        for a in -reach..=reach {
-            for b in -reach..=reach {
-                if (a, b) != (0, 0) && gcd(a, b) == 1 {
-                    stencil.push((a, b));
-                }
-            }
-        }
-        let mut dist = vec![f64::INFINITY; (ny * nz) as usize];
-        let si = ((c.split_y + 0.5 * c.width) / h).round() as i64;
-        dist[idx(si, 0)] = 0.0;
-        let mut heap = BinaryHeap::new();
-        heap.push((Reverse(0u64), si, 0i64));
-        while let Some((Reverse(dbits), i, j)) = heap.pop() {
-            let d = f64::from_bits(dbits);
-            if d > dist[idx(i, j)] || j == nz - 1 {
-                continue;
-            }
-            for &(a, b) in &stencil {
-                let (i2, j2) = (i + a, j + b);
-                if i2 < 0 || i2 >= ny || j2 < 0 || j2 >= nz || (j == 0 && j2 == 0) {
-                    continue;
-                }
-                let nd = d + segment_cost_with_densities(c, r, pos(i, j), pos(i2, j2));
-                if nd < dist[idx(i2, j2)] {
-                    dist[idx(i2, j2)] = nd;
-                    heap.push((Reverse(nd.to_bits()), i2, j2));
-                }
-            }
-        }
-        let (mut best, mut top) = (f64::INFINITY, f64::NAN);
-        for i in 0..ny {
-            if dist[idx(i, nz - 1)] < best {
-                best = dist[idx(i, nz - 1)];
-                top = pos(i, nz - 1)[0];
-            }
-        }
-        (best, top)
-    }
-
     /// (c) A noise-free fine-grid Dijkstra (every grid path is admissible,
     /// so it can only cost more, by at most the stencil's 0.49 % length
     /// error, docs/model.md §4.7) finds the same zone, for both stacking
@@ -845,7 +792,9 @@ mod tests {
         for r in [rho(1.6, 1.0), rho(1.0, 1.1), rho(1.0, 1.6)] {
             let c = refraction();
             let s = solved(&c, r);
-            let (cost, top) = dijkstra(&c, r, 0.05, 5);
+            let (cost, top) = crate::continuum::grid_dijkstra(&c, 0.05, 5, |p, q| {
+                segment_cost_with_densities(&c, r, p, q)
+            });
             let excess = cost / s.cost - 1.0;
             eprintln!(
                 "ρ = {r:?}: continuum top {:.4} cost {:.5}; dijkstra top {top:.3} cost {cost:.5} (+{:.3} %)",
