@@ -428,6 +428,59 @@ fn continuum_prints_the_documented_json_keys() {
     assert_eq!(v["top_cm"], -1.15);
 }
 
+/// A height sweep of the Couette cell writes its table and figure against
+/// the Fenistein–van Hecke law, one row per height, and no Snell figure
+/// (there is no interface to refract at).
+#[test]
+fn couette_sweep_writes_its_table_and_no_snell_figure() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("cw");
+    let o = shearzone(&[
+        "sweep",
+        "--preset",
+        "couette",
+        "--param",
+        "cell.height_cm",
+        "--values",
+        "1.7:3.4:0.85",
+        "--gravity",
+        "on",
+        "--realizations",
+        "60",
+        "--set",
+        "ensemble.batches=3",
+        "--quiet",
+        "--backend",
+        "cpu",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(out.join("couette.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    let h: Vec<f64> = rows.iter().map(|r| r[0]).collect();
+    // H / R_s of 1.7, 2.55 and 3.4 cm at R_s = 8.5 cm.
+    assert_eq!(h.len(), 3);
+    for (got, want) in h.iter().zip([0.2, 0.3, 0.4]) {
+        assert!((got - want).abs() < 1e-12, "{h:?}");
+    }
+    for r in &rows {
+        // The law (H/R_s)^{5/2}, and shifts that grow with the height.
+        assert!((r[4] - r[0].powf(2.5)).abs() < 1e-12, "{r:?}");
+        assert!(r[1] > 0.0 && r[2] > 0.0, "{r:?}");
+    }
+    assert!(
+        rows[0][1] < rows[2][1] && rows[0][2] < rows[2][2],
+        "{rows:?}"
+    );
+    assert!(out.join("couette.png").is_file());
+    assert!(!out.join("snell.png").exists());
+}
+
 #[test]
 fn sweep_writes_csv_json_and_figure() {
     let tmp = tempfile::tempdir().unwrap();

@@ -556,7 +556,8 @@ fn common_friction_ratio(rows: &[SweepRow]) -> Option<f64> {
         .then_some(first)
 }
 
-/// Writes `sweep.csv`, `sweep.json` and `snell.png` into the claimed folder
+/// Writes `sweep.csv`, `sweep.json` and `snell.png` (when a point has a
+/// Snell ratio or a friction ratio) into the claimed folder
 /// (atomically), with the point folders of `--keep-points` moved in from
 /// `points` (the checkpoint's); returns where they went.
 fn write_sweep(
@@ -594,13 +595,17 @@ fn write_sweep(
             .iter()
             .filter_map(|r| Some((r.value, r.friction_ratio?)))
             .collect();
-        draw_snell(
-            &spec.figure_format.path(tmp, "snell"),
-            spec.figure_format,
-            &spec.param,
-            &pts,
-            &reference,
-        )?;
+        // No interface, no Snell ratio (a homogeneous or Couette sweep):
+        // no empty figure either.
+        if !pts.is_empty() || !reference.is_empty() {
+            draw_snell(
+                &spec.figure_format.path(tmp, "snell"),
+                spec.figure_format,
+                &spec.param,
+                &pts,
+                &reference,
+            )?;
+        }
         super::couette::write_couette(tmp, &record.scenario_toml, spec, rows)?;
         if let Some(src) = points.filter(|p| p.is_dir()) {
             let dst = tmp.join("points");
