@@ -271,13 +271,19 @@ fn cpu_solvers_agree_bit_for_bit_on_the_couette_cell() {
 
 #[test]
 fn gpu_matches_the_cpu_on_the_couette_cell() {
-    // Surface exits and domes in one ensemble (H/R_s = 0.8 on the small
-    // cell); counts include the axis closures added on the host.
-    let Some(mut gpu) = backend(MemoryVariant::Workgroup, Some(7)) else {
-        return;
-    };
-    for h in [1.2, 3.0] {
-        let s = setup(&small(h, "square16"));
+    // Surface exits and domes in one ensemble (H/R_s = 0.8 and 2 on the
+    // small cell); the kernel closes the domes along the axis itself
+    // (Crossings::closure_start), as the CPU rasterizer does.
+    for (kind, memory, h) in [
+        ("square16", MemoryVariant::Workgroup, 1.2),
+        ("square16", MemoryVariant::Workgroup, 3.0),
+        ("isotropic", MemoryVariant::Storage, 1.2),
+        ("isotropic", MemoryVariant::Storage, 3.0),
+    ] {
+        let Some(mut gpu) = backend(memory, Some(7)) else {
+            return;
+        };
+        let s = setup(&small(h, kind));
         let n = s.sc.ensemble.realizations;
         let acc = s.accumulator();
         let mut cpu = CpuBackend::new(2).unwrap();
@@ -286,8 +292,11 @@ fn gpu_matches_the_cpu_on_the_couette_cell() {
         let acc = s.accumulator();
         gpu.run(s.job(), 0..n, &acc, &|_| {}).unwrap();
         let got = acc.finish();
-        assert_eq!(want.flagged, got.flagged, "H = {h}");
-        assert_eq!(want.right_counts, got.right_counts, "H = {h}: counts");
+        assert_eq!(want.flagged, got.flagged, "{kind} H = {h}");
+        assert_eq!(
+            want.right_counts, got.right_counts,
+            "{kind} H = {h}: counts"
+        );
         let bits = |r: &shearzone::ensemble::EnsembleResult| {
             r.exits
                 .as_ref()
@@ -296,7 +305,7 @@ fn gpu_matches_the_cpu_on_the_couette_cell() {
                 .map(|x| x.to_bits())
                 .collect::<Vec<_>>()
         };
-        assert_eq!(bits(&want), bits(&got), "H = {h}: exits");
+        assert_eq!(bits(&want), bits(&got), "{kind} H = {h}: exits");
         let domes = want
             .exits
             .as_ref()
@@ -305,7 +314,7 @@ fn gpu_matches_the_cpu_on_the_couette_cell() {
             .filter(|&&x| x == 0.0)
             .count();
         if h == 3.0 {
-            assert!(domes > 0, "no dome to compare");
+            assert!(domes > 0, "{kind}: no dome to compare");
         }
     }
 }
