@@ -539,7 +539,8 @@ pub fn solve(lattice: &Lattice, weights: &[f32], opts: &TwinOptions) -> TwinRun 
 
 /// The kernel's backtrack: the lowest CSR index among the strict
 /// predecessor candidates (all lanes test the row at once), at most
-/// `nodes` steps. Crossings are counted as raster atomics.
+/// `nodes` steps. The rasterization (mark toggles and row emission) is
+/// counted by [`count_raster`] for traced paths.
 #[allow(clippy::too_many_arguments)]
 fn walk(
     lattice: &Lattice,
@@ -585,7 +586,9 @@ fn walk(
         c.atomics_control += 2;
         let a = lattice.adj[pick as usize];
         let upward = lattice.bonds[a.bond as usize][0] == a.node;
-        c.graph_bytes += 8 + 4;
+        // The picked entry (node, bond); the kernel no longer reads the
+        // bond's lower endpoint (the parity raster needs no direction).
+        c.graph_bytes += 8;
         steps.push(Step {
             bond: a.bond,
             upward,

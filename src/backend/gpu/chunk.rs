@@ -532,6 +532,20 @@ impl GpuBackend {
                 })
             })
             .collect::<Result<_, _>>()?;
+        // The kernel marks and emits on the crossing table's grid, into a
+        // region and marks sized by the accumulator's: they must agree.
+        for w in &work {
+            let c = w.work.job.crossings;
+            if u64::from(c.ny) * u64::from(c.nz) != u64::from(cells[w.acc]) {
+                return Err(GpuError::other(
+                    "work list",
+                    format!(
+                        "a crossing table for a {} x {} grid feeds an accumulator of {} cells",
+                        c.ny, c.nz, cells[w.acc]
+                    ),
+                ));
+            }
+        }
         // The accumulators the list targets, in order of first use: their
         // batches are the regions a chunk may want.
         let mut targets: Vec<usize> = Vec::new();

@@ -30,7 +30,7 @@ pub struct Params {
     /// Always 0; the shader XORs with it to block FMA contraction.
     pub zero: u32,
     /// Words per realization of the `marks` buffer: one bit per cell of the
-    /// largest grid the plan admits, ⌈cells / 32⌉).
+    /// largest grid the plan admits, ⌈cells / 32⌉.
     pub marks: u32,
     /// Padding to 32 bytes.
     pub _pad0: u32,

@@ -773,18 +773,20 @@ mod tests {
             );
             assert_eq!(p.workgroup_size, r.workgroup_size, "{name}");
             assert_eq!(p.delta, 0.0625, "{name}: Δ factor 2 · 0.04");
-            // Two slots of weights, scratch and results fit in an eighth
+            // Two slots of weights, scratch, marks and results fit in an eighth
             // of the device's memory, and a chunk fills the device: at
             // least ~1000 resident workgroups on the NVIDIA parts.
-            let slot = u64::from(p.batch) * (p.weights_bytes + p.scratch_bytes + RESULT_BYTES);
+            let marks = 4 * u64::from(p.mark_words);
+            let slot =
+                u64::from(p.batch) * (p.weights_bytes + p.scratch_bytes + marks + RESULT_BYTES);
             assert!(2 * slot <= memory / 8, "{name}: {slot} bytes per slot");
             assert!(slot <= r.slot_max_bytes.max(r.slot_budget_bytes), "{name}");
             if r.name == "nvidia-discrete" {
                 assert!(p.batch >= 132 * 7, "{name}: {}", p.batch);
             }
             // The packed-lattice room holds a full chunk of the real paper
-            // lattice (598 954 words per draw, 200 realizations each).
-            let draws = p.graph_words / pack_words([598_954]);
+            // lattice (599 039 words per draw, 200 realizations each).
+            let draws = p.graph_words / pack_words([599_039]);
             assert!(
                 draws * 200 >= u64::from(p.batch),
                 "{name}: {draws} draws for a chunk of {}",
