@@ -6,8 +6,9 @@
 //! - `{"kind":"adapter", ...}`: the one chosen, with its plan rule
 //!   (`rule`: the defaults the grid varies around, docs/gpu.md §11);
 //! - `{"kind":"parity", ...}`: GPU against CPU in every mode — host and
-//!   device weights × workgroup and storage memory (and workgroup size 64)
-//!   on the paper-scale isotropic lattice, then the same four modes on a
+//!   device weights × workgroup and storage memory (and workgroup size 64,
+//!   and arcs dealt over lanes with device weights in both memories)
+//!   on the paper-scale isotropic lattice, then the same six modes on a
 //!   work list of isotropic draws redrawn every 7 realizations (`--mixed N`
 //!   realizations in 3 batches, chunks of `--mixed-batch` that mix draws
 //!   and batches, and once the automatic chunk size): identical counts,
@@ -16,7 +17,9 @@
 //!   time split (generate / upload / solve / wait / readback) per
 //!   configuration of the grid — graph (the paper-scale lattice, L×L square8
 //!   lattices) × workgroup size × Δ factor × memory variant × host/device
-//!   weights — each with its index, and the device model's estimate for the
+//!   weights × lane work (arcs by node, or dealt over lanes; the latter with
+//!   device weights only unless `--arc-host`: with host weights the host's
+//!   generation is the bound) — each with its index, and the device model's estimate for the
 //!   same configuration (`model`, from the CPU twin's counters; null when the
 //!   adapter is not in the model's table), plus the CPU path per graph;
 //! - `{"kind":"skip"|"timeout", ...}`: a configuration that does not fit,
@@ -33,8 +36,9 @@
 //! 64,128,256`, `--max N` (cap per measurement, default 1000000), `--batch N`,
 //! `--delta F` (Δ in mean bond costs; the same as `--deltas F`), `--no-paper`,
 //! `--no-paper-grid` (the paper lattice for parity only),
-//! `--no-cpu`; the grid: `--wg 64,128,256`, `--deltas 0.5,1,2,4`,
-//! `--memories workgroup,storage`, `--weights host,device`,
+//! `--no-cpu`; the grid: `--wg 64,128,256`, `--deltas 1,2,4` (0.5 costs
+//! rounds: docs/gpu.md §10.3), `--memories workgroup,storage`, `--weights
+//! host,device`, `--lanes node,arc`, `--arc-host`,
 //! `--config-timeout S` (default 20), `--from INDEX` (skip the first
 //! configurations; parity only runs from 0), `--mixed N` (default 253; 0
 //! skips), `--mixed-batch B` (default 64), `--mixed-set KEY=VALUE` (an
@@ -49,7 +53,9 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use serde_json::{Value, json};
-use shearzone::backend::gpu::{GpuBackend, GpuError, GpuOptions, MemoryVariant, list_adapters};
+use shearzone::backend::gpu::{
+    GpuBackend, GpuError, GpuOptions, LaneWork, MemoryVariant, list_adapters,
+};
 use shearzone::backend::{Backend, CpuBackend, Job, Work};
 use shearzone::ensemble::{Accumulator, EnsembleResult};
 use shearzone::lattice::Lattice;
@@ -74,6 +80,8 @@ struct Args {
     deltas: Vec<f64>,
     memories: Vec<MemoryVariant>,
     weights: Vec<bool>,
+    lanes: Vec<LaneWork>,
+    arc_host: bool,
     config_timeout: f64,
     from: usize,
     report: Option<String>,
@@ -104,9 +112,11 @@ fn parse_args() -> std::result::Result<Args, String> {
         paper_grid: true,
         cpu: true,
         wg: vec![64, 128, 256],
-        deltas: vec![0.5, 1.0, 2.0, 4.0],
+        deltas: vec![1.0, 2.0, 4.0],
         memories: vec![MemoryVariant::Workgroup, MemoryVariant::Storage],
         weights: vec![false, true],
+        lanes: vec![LaneWork::Node, LaneWork::Arc],
+        arc_host: false,
         config_timeout: 20.0,
         from: 0,
         report: None,
@@ -144,6 +154,14 @@ fn parse_args() -> std::result::Result<Args, String> {
                     _ => None,
                 })?
             }
+            "--lanes" => {
+                a.lanes = list(&value()?, |s| match s {
+                    "node" => Some(LaneWork::Node),
+                    "arc" => Some(LaneWork::Arc),
+                    _ => None,
+                })?
+            }
+            "--arc-host" => a.arc_host = true,
             "--config-timeout" => {
                 a.config_timeout = value()?.parse().map_err(|_| bad("config-timeout"))?
             }
@@ -314,10 +332,12 @@ fn parity(
 ) -> Result<bool> {
     let mut ok = true;
     let modes = [
-        (MemoryVariant::Workgroup, false),
-        (MemoryVariant::Storage, false),
-        (MemoryVariant::Workgroup, true),
-        (MemoryVariant::Storage, true),
+        (MemoryVariant::Workgroup, false, LaneWork::Node),
+        (MemoryVariant::Storage, false, LaneWork::Node),
+        (MemoryVariant::Workgroup, true, LaneWork::Node),
+        (MemoryVariant::Storage, true, LaneWork::Node),
+        (MemoryVariant::Workgroup, true, LaneWork::Arc),
+        (MemoryVariant::Storage, true, LaneWork::Arc),
     ];
     let mut check = |gpu: &mut GpuBackend,
                      what: &str,
@@ -328,10 +348,11 @@ fn parity(
                      run: &mut dyn FnMut(&mut GpuBackend) -> Result<EnsembleResult>|
      -> Result<()> {
         let label = format!(
-            "{what} {} {} wg{}{}",
+            "{what} {} {} wg{} lanes-{}{}",
             memory_name(pt.memory),
             if pt.device_weights { "device" } else { "host" },
             pt.wg,
+            lanes_name(pt.lanes),
             batch.map_or(String::from(" auto-batch"), |b| format!(" batch{b}")),
         );
         let t0 = Instant::now();
@@ -343,7 +364,7 @@ fn parity(
             .and_then(|()| run(gpu));
         let got = match got {
             Ok(g) => g,
-            Err(Error::Gpu(e @ GpuError::TooLarge { .. })) => {
+            Err(e) if does_not_fit(&e) => {
                 *current.lock().expect("watchdog lock") = None;
                 emit(
                     json!({ "kind": "skip", "index": 0, "config": format!("parity {label}"), "reason": e.to_string() }),
@@ -371,6 +392,7 @@ fn parity(
             "memory": memory_name(pt.memory),
             "device_weights": pt.device_weights,
             "workgroup_size": pt.wg,
+            "lanes": lanes_name(pt.lanes),
             "in_workgroup": gpu.plan().map(|p| p.in_workgroup),
             "batch": gpu.plan().map(|p| p.batch),
             "realizations": want.realizations + want.flagged.len() as u64,
@@ -390,9 +412,10 @@ fn parity(
         let (want, tc) = solve(cpu, c, n)?;
         let mut pts: Vec<Point> = modes
             .iter()
-            .map(|&(memory, device_weights)| Point {
+            .map(|&(memory, device_weights, lanes)| Point {
                 memory,
                 device_weights,
+                lanes,
                 ..default
             })
             .collect();
@@ -459,10 +482,11 @@ fn parity(
             .mixed_batch
             .min(u32::try_from(n).unwrap_or(u32::MAX))
             .max(1);
-        for &(memory, device_weights) in &modes {
+        for &(memory, device_weights, lanes) in &modes {
             let pt = Point {
                 memory,
                 device_weights,
+                lanes,
                 ..default
             };
             check(gpu, &what, pt, Some(batch), &want, tc, &mut |g| run_many(g))?;
@@ -480,6 +504,14 @@ struct Point {
     delta: f64,
     memory: MemoryVariant,
     device_weights: bool,
+    lanes: LaneWork,
+}
+
+fn lanes_name(l: LaneWork) -> &'static str {
+    match l {
+        LaneWork::Node => "node",
+        LaneWork::Arc => "arc",
+    }
 }
 
 fn memory_name(m: MemoryVariant) -> &'static str {
@@ -491,9 +523,9 @@ fn memory_name(m: MemoryVariant) -> &'static str {
 }
 
 /// The device model's estimate of `pt` on `c` (null without a model of the
-/// adapter). Profiles are cached per (graph, workgroup size, Δ).
+/// adapter). Profiles are cached per (graph, workgroup size, Δ, lane work).
 fn model_estimate(
-    cache: &mut HashMap<(String, u32, u64), model::Profile>,
+    cache: &mut HashMap<(String, u32, u64, LaneWork), model::Profile>,
     spec: Option<&'static model::DeviceSpec>,
     c: &Config,
     pt: Point,
@@ -502,7 +534,7 @@ fn model_estimate(
     let Some(spec) = spec else {
         return Value::Null;
     };
-    let key = (c.name.clone(), pt.wg, pt.delta.to_bits());
+    let key = (c.name.clone(), pt.wg, pt.delta.to_bits(), pt.lanes);
     let p = cache.entry(key).or_insert_with(|| {
         let rate = model::host_weight_rate(&c.sc, 0.1);
         model::profile(
@@ -511,6 +543,7 @@ fn model_estimate(
             "kernel",
             |l| TwinOptions {
                 workgroup_size: pt.wg,
+                lanes: pt.lanes,
                 ..TwinOptions::kernel(l, pt.delta)
             },
             rate,
@@ -558,7 +591,7 @@ fn gpu_bench(
     index: usize,
     pt: Point,
     spec: Option<&'static model::DeviceSpec>,
-    cache: &mut HashMap<(String, u32, u64), model::Profile>,
+    cache: &mut HashMap<(String, u32, u64, LaneWork), model::Profile>,
 ) -> Result<()> {
     let warm = u64::from(gpu.plan().map_or(64, |p| p.batch)).clamp(2, 4096);
     let (_, t) = solve(gpu, c, warm)?;
@@ -582,6 +615,7 @@ fn gpu_bench(
         "delta_factor": pt.delta,
         "in_workgroup": in_workgroup,
         "device_weights": pt.device_weights,
+        "lanes": lanes_name(pt.lanes),
         "batch": batch,
         "delta": plan.as_ref().map(|p| p.delta),
         "nodes": c.lattice.nodes(),
@@ -616,6 +650,34 @@ fn cpu_bench(cpu: &mut CpuBackend, c: &Config, args: &Args) -> Result<()> {
     Ok(())
 }
 
+/// True when `e` says the configuration does not fit this adapter (a limit
+/// or an option it cannot take), also when the run that planned it wraps
+/// the cause ([`GpuError::Interrupted`]): a `skip`, not a failure.
+fn does_not_fit(e: &Error) -> bool {
+    matches!(
+        e,
+        Error::Gpu(g) if matches!(
+            g.cause(),
+            GpuError::TooLarge { .. } | GpuError::InvalidOption { .. } | GpuError::BatchTooLarge { .. }
+        )
+    )
+}
+
+/// The (device weights, lane work) pairs of the grid: every weight source
+/// with lanes by node, and arcs over lanes with device weights (with host
+/// weights too under `--arc-host`).
+fn weight_lanes(args: &Args) -> Vec<(bool, LaneWork)> {
+    let mut v = Vec::new();
+    for &lanes in &args.lanes {
+        for &w in &args.weights {
+            if lanes == LaneWork::Node || w || args.arc_host {
+                v.push((w, lanes));
+            }
+        }
+    }
+    v
+}
+
 fn run(args: &Args) -> Result<bool> {
     emit(json!({ "kind": "adapters", "adapters": list_adapters() }));
     let opts = |pt: Point| GpuOptions {
@@ -625,6 +687,7 @@ fn run(args: &Args) -> Result<bool> {
         delta_factor: Some(pt.delta),
         device_weights: pt.device_weights,
         workgroup_size: Some(pt.wg),
+        lanes: Some(pt.lanes),
         ..GpuOptions::default()
     };
     // The adapter's plan rule sets the defaults the grid varies around.
@@ -638,6 +701,7 @@ fn run(args: &Args) -> Result<bool> {
         delta: args.delta.unwrap_or(rule.delta_factor),
         memory: MemoryVariant::Auto,
         device_weights: false,
+        lanes: rule.lanes,
     };
     gpu.reconfigure(&opts(default))?;
     let adapter = gpu.adapter();
@@ -681,22 +745,24 @@ fn run(args: &Args) -> Result<bool> {
         for &wg in &args.wg {
             for &delta in &args.deltas {
                 for &memory in &args.memories {
-                    for &device_weights in &args.weights {
+                    for (device_weights, lanes) in weight_lanes(args) {
                         let pt = Point {
                             wg,
                             delta,
                             memory,
                             device_weights,
+                            lanes,
                         };
                         index += 1;
                         if index <= args.from {
                             continue;
                         }
                         let label = format!(
-                            "{} wg{wg} delta{delta} {} {}",
+                            "{} wg{wg} delta{delta} {} {} lanes-{}",
                             c.name,
                             memory_name(memory),
-                            if device_weights { "device" } else { "host" }
+                            if device_weights { "device" } else { "host" },
+                            lanes_name(lanes)
                         );
                         *current.lock().expect("watchdog lock") =
                             Some((index, label.clone(), Instant::now()));
@@ -705,9 +771,7 @@ fn run(args: &Args) -> Result<bool> {
                         });
                         match res {
                             Ok(()) => {}
-                            Err(Error::Gpu(
-                                e @ (GpuError::TooLarge { .. } | GpuError::InvalidOption { .. }),
-                            )) => {
+                            Err(e) if does_not_fit(&e) => {
                                 emit(
                                     json!({ "kind": "skip", "index": index, "config": label, "reason": e.to_string() }),
                                 );
@@ -794,15 +858,15 @@ fn report(path: &str) -> std::result::Result<(), String> {
         rows.sort_by(|a, b| f(b, "realizations_per_s").total_cmp(&f(a, "realizations_per_s")));
         println!("\n## {g}\n");
         println!(
-            "| rank | backend | wg | Δ factor | memory | weights | measured real./s | model real./s | model bound | measured / model |"
+            "| rank | backend | wg | Δ factor | memory | weights | lanes | measured real./s | model real./s | model bound | measured / model |"
         );
-        println!("|---:|---|---:|---:|---|---|---:|---:|---|---:|");
+        println!("|---:|---|---:|---:|---|---|---|---:|---:|---|---:|");
         for (i, v) in rows.iter().enumerate() {
             let gpu = v["backend"].as_str() == Some("gpu");
             let m = &v["model"];
             let est = m["realizations_per_s"].as_f64();
             println!(
-                "| {} | {} | {} | {} | {} | {} | {:.0} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {:.0} | {} | {} | {} |",
                 i + 1,
                 if gpu {
                     "gpu".to_string()
@@ -837,6 +901,7 @@ fn report(path: &str) -> std::result::Result<(), String> {
                 } else {
                     ""
                 },
+                v["lanes"].as_str().unwrap_or(""),
                 f(v, "realizations_per_s"),
                 est.map_or(String::new(), |e| format!("{e:.0}")),
                 m["bound"].as_str().unwrap_or(""),

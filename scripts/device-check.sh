@@ -8,26 +8,29 @@
 #   cargo build --release --example device_check
 #   mkdir -p dist && strip -o dist/device_check target/release/examples/device_check
 # (7 MB stripped; 90 MB with line tables). It prints the adapters and their limits, runs GPU-vs-CPU
-# parity in every mode (host/device weights × workgroup/storage memory on
-# 256 paper-lattice realizations, and the same on 253 realizations of
+# parity in every mode (host/device weights × workgroup/storage memory, and
+# arcs over lanes with device weights, on 256 paper-lattice realizations,
+# and the same on 253 realizations of
 # isotropic draws redrawn every 7, in chunks that mix draws and batches) and
 # benchmarks a grid — the paper-scale lattice and 128², 256² square8
-# lattices × workgroup size 64/128/256 × Δ factor 0.5/1/2/4 × workgroup /
-# storage memory × host / device weights, each configuration under its own
+# lattices × workgroup size 64/128/256 × Δ factor 1/2/4 × workgroup /
+# storage memory × (host weights, device weights, device weights with arcs
+# dealt over lanes), each configuration under its own
 # timeout (a configuration that hangs is reported and the run continues with
 # the next), plus the CPU path — as JSON lines on stdout. With OUT set it
 # writes $OUT/device-check.jsonl and $OUT/device-check-ranking.txt (per graph, the
 # configurations ranked by measured throughput, the device model's estimate
-# beside each, docs/gpu.md §10). The full grid is sized for ~3.5 minutes on
-# a large GPU (144 configurations × ~1.2 s: 0.6 s measured after a warm-up
-# of one chunk, plus a pipeline compile; ~15 s of parity; 3 CPU
+# beside each, docs/gpu.md §10). The full grid is sized for ~3.7 minutes on
+# a large GPU (162 configurations × ~1.2 s: 0.6 s measured after a warm-up
+# of one chunk, plus a pipeline compile; ~20 s of parity; 3 CPU
 # measurements of 1.5 s), under a hard limit of 290 s.
 #
 # --smoke: a tiny grid that runs end to end on lavapipe in well under a
 # minute (CI runs it): parity on 4 paper-lattice realizations and on 45
 # realizations of small isotropic draws (chunks of 16 over 7 draws) in every
-# mode, a self-test that a tampered count fails the check (exit 1), then square8 16² × workgroup 64/256 × Δ factor 1/4 × both memory
-# variants × both weight sources, 0.2 s per measurement.
+# mode, a self-test that a tampered count fails the check (exit 1), then
+# square8 16² × workgroup 64/256 × Δ factor 1/4 × both memory variants ×
+# (host, device, device with arcs over lanes), 0.2 s per measurement.
 #
 # Exit status: 0 all good, 1 parity failed or the GPU failed, 3 no adapter.
 # Extra arguments go to the example (e.g. --deltas 1 --batch 2048 --sizes 64).

@@ -26,9 +26,11 @@
 //               `RealizationResult` <-> `backend::gpu::layout::RealizationResult`.
 //
 // The host prepends a memory variant (memory_workgroup.wgsl or
-// memory_storage.wgsl: mem_bind, dist_*, act_*, sync) and a weights source
+// memory_storage.wgsl: mem_bind, dist_*, act_*, sync), a weights source
 // (weights_host.wgsl or weights_device.wgsl: the `weights` binding and
-// weights_prepare).
+// weights_prepare) and a lane work (lanes_node.wgsl or lanes_arc.wgsl:
+// lanes_reset, near_node, near_flush: how a round's near nodes' arcs are
+// dealt to lanes).
 //
 // Determinism (docs/gpu.md §5): distances are atomic<u32> bit patterns of
 // non-negative f32, whose integer order is the numeric order, so atomicMin
@@ -178,6 +180,46 @@ var<workgroup> ctl: vec4<u32>;
 var<workgroup> walk_state: vec4<u32>;
 // Lowest CSR index among the current node's predecessor candidates.
 var<workgroup> pick: atomic<u32>;
+
+// This invocation's flags of the current round, folded into the workgroup
+// counters once per round (not once per relaxation).
+var<private> l_any: bool;
+var<private> l_near: bool;
+var<private> l_min: u32;
+
+// Relaxes CSR arc i of a node at distance dv in a round with threshold thr,
+// best-sink bound `best`, writing the next active bitmap q.
+fn relax_arc(dv: f32, i: u32, thr: f32, best: u32, q: u32) {
+    let u = graph[lat.off_adj + 2u * i];
+    let bond = graph[lat.off_adj + 2u * i + 1u];
+    // The single f32 addition of the determinism contract.
+    let cb = bitcast<u32>(dv + weights[item.wbase + bond]);
+    if cb > best {
+        return;
+    }
+    let old = dist_min(u, cb);
+    if cb < old {
+        act_or(q * lat.words + (u & (lat.words - 1u)), 1u << (u >> lat.word_shift));
+        l_any = true;
+        if bitcast<f32>(cb) < thr {
+            l_near = true;
+        } else {
+            l_min = min(l_min, cb);
+        }
+        if graph[lat.off_sink_rank + u] != NONE {
+            atomicMin(&best_sink, cb);
+        }
+    }
+}
+
+// Relaxes every arc of node v (at distance dv) on this lane.
+fn relax_row(v: u32, dv: f32, thr: f32, best: u32, q: u32) {
+    let s = graph[lat.off_offsets + v];
+    let e = graph[lat.off_offsets + v + 1u];
+    for (var i = s; i < e; i++) {
+        relax_arc(dv, i, thr, best, q);
+    }
+}
 
 fn toggle(c: u32) {
     marks[mark_base + (c >> 5u)] ^= 1u << (c & 31u);
@@ -346,6 +388,7 @@ fn main(
                 atomicExchange(&far_min, BIG),
                 0u,
             );
+            lanes_reset();
         }
         // Contains the barrier that ends the previous round; the value is
         // uniform, so the loop's barriers stay in uniform control flow.
@@ -362,9 +405,9 @@ fn main(
         // Nodes above the best sink's distance cannot lie on the exit's path
         // nor be a predecessor candidate on it (their d exceeds the exit's).
         let best = atomicLoad(&best_sink);
-        var l_any = false;
-        var l_near = false;
-        var l_min = BIG;
+        l_any = false;
+        l_near = false;
+        l_min = BIG;
         for (var wi = lid; wi < words; wi += WG_SIZE) {
             var m = act_take(p * words + wi);
             var far = 0u;
@@ -376,42 +419,19 @@ fn main(
                 if dvb > best {
                     continue;
                 }
-                let dv = bitcast<f32>(dvb);
-                if dv >= thr {
+                if bitcast<f32>(dvb) >= thr {
                     far |= 1u << b;
                     l_min = min(l_min, dvb);
                     continue;
                 }
-                let s = graph[lat.off_offsets + v];
-                let e = graph[lat.off_offsets + v + 1u];
-                for (var i = s; i < e; i++) {
-                    let u = graph[lat.off_adj + 2u * i];
-                    let bond = graph[lat.off_adj + 2u * i + 1u];
-                    // The single f32 addition of the determinism contract.
-                    let cb = bitcast<u32>(dv + weights[wbase + bond]);
-                    if cb > best {
-                        continue;
-                    }
-                    let old = dist_min(u, cb);
-                    if cb < old {
-                        act_or(q * words + (u & (words - 1u)), 1u << (u >> shift));
-                        l_any = true;
-                        if bitcast<f32>(cb) < thr {
-                            l_near = true;
-                        } else {
-                            l_min = min(l_min, cb);
-                        }
-                        if graph[lat.off_sink_rank + u] != NONE {
-                            atomicMin(&best_sink, cb);
-                        }
-                    }
-                }
+                near_node(v, dvb, thr, best, q);
             }
             if far != 0u {
                 act_or(q * words + wi, far);
                 l_any = true;
             }
         }
+        near_flush(lid, thr, best, q);
         // One atomic per invocation and round, not per relaxation.
         if l_any {
             atomicOr(&cnt_any, 1u);

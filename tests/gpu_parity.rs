@@ -15,7 +15,7 @@ mod common {
 use common::gpu::{Setup, backend, backend_with, options, square_overrides};
 use shearzone::Error;
 use shearzone::backend::gpu::{
-    GpuBackend, GpuError, GpuOptions, MemoryVariant, adapter, hardware_adapter_available,
+    GpuBackend, GpuError, GpuOptions, LaneWork, MemoryVariant, adapter, hardware_adapter_available,
     list_adapters,
 };
 use shearzone::backend::{Backend, CpuBackend};
@@ -526,35 +526,43 @@ fn mixed_lattice_chunks_match_the_cpu() {
         acc.finish()
     };
     assert_nontrivial(&cpu, n);
-    for memory in [MemoryVariant::Workgroup, MemoryVariant::Storage] {
-        for device_weights in [false, true] {
-            // 16 per chunk: a chunk spans three or four draws.
-            let Some(mut gpu) = backend_with(&GpuOptions {
-                device_weights,
-                ..options(memory, Some(16))
-            }) else {
-                return;
-            };
-            let what = format!("mixed/{memory:?}/device weights {device_weights}");
-            let whole = 0..n;
-            let splits: [&[Range<u64>]; 2] = [std::slice::from_ref(&whole), &[0..20, 20..n]];
-            for split in splits {
-                let acc = shearzone::ensemble::Accumulator::new(&sc, grid);
-                let done = std::sync::atomic::AtomicU64::new(0);
-                for r in split {
-                    gpu.run_many(&work_list(&sc, &preps, &medium, r.clone()), &acc, &|k| {
-                        done.fetch_add(k, std::sync::atomic::Ordering::Relaxed);
-                    })
-                    .unwrap_or_else(|e| panic!("{what}: {e}"));
-                }
-                assert_eq!(done.into_inner(), n, "{what}: progress");
-                assert_same(&cpu, &acc.finish(), &format!("{what}/{split:?}"));
+    use LaneWork::{Arc, Node};
+    use MemoryVariant::{Storage, Workgroup};
+    for (memory, device_weights, lanes) in [
+        (Workgroup, false, Node),
+        (Workgroup, true, Node),
+        (Storage, false, Node),
+        (Storage, true, Node),
+        (Workgroup, true, Arc),
+        (Storage, false, Arc),
+    ] {
+        // 16 per chunk: a chunk spans three or four draws.
+        let Some(mut gpu) = backend_with(&GpuOptions {
+            device_weights,
+            lanes: Some(lanes),
+            ..options(memory, Some(16))
+        }) else {
+            return;
+        };
+        let what = format!("mixed/{memory:?}/device weights {device_weights}/{lanes:?}");
+        let whole = 0..n;
+        let splits: [&[Range<u64>]; 2] = [std::slice::from_ref(&whole), &[0..20, 20..n]];
+        for split in splits {
+            let acc = shearzone::ensemble::Accumulator::new(&sc, grid);
+            let done = std::sync::atomic::AtomicU64::new(0);
+            for r in split {
+                gpu.run_many(&work_list(&sc, &preps, &medium, r.clone()), &acc, &|k| {
+                    done.fetch_add(k, std::sync::atomic::Ordering::Relaxed);
+                })
+                .unwrap_or_else(|e| panic!("{what}: {e}"));
             }
-            let t = gpu.timings();
-            assert!(t.max_chunk_graphs >= 3, "{what}: {t:?}");
-            assert_eq!(t.max_chunk_realizations, 16, "{what}: {t:?}");
-            assert!(t.graphs_packed > t.chunks, "{what}: {t:?}");
+            assert_eq!(done.into_inner(), n, "{what}: progress");
+            assert_same(&cpu, &acc.finish(), &format!("{what}/{split:?}"));
         }
+        let t = gpu.timings();
+        assert!(t.max_chunk_graphs >= 3, "{what}: {t:?}");
+        assert_eq!(t.max_chunk_realizations, 16, "{what}: {t:?}");
+        assert!(t.graphs_packed > t.chunks, "{what}: {t:?}");
     }
 }
 
@@ -710,6 +718,69 @@ fn workgroup_sizes_do_not_change_results() {
         let got = gpu_result(&mut gpu, &s, 0..24);
         assert_eq!(gpu.plan().unwrap().workgroup_size, wg);
         assert_same(&cpu, &got, &format!("workgroup size {wg}, {memory:?}"));
+    }
+}
+
+/// Lane work `Arc` (a round's near nodes queued in workgroup memory, their
+/// arcs dealt over all lanes) changes only who relaxes which arc: every
+/// family, both memory variants, host and device weights, and queues so
+/// small (1 and 4 entries) that most near nodes overflow them and are
+/// relaxed by the lane that found them, give the CPU's integers.
+#[test]
+fn arc_lanes_match_the_cpu() {
+    use MemoryVariant::{Storage, Workgroup};
+    use shearzone::twin::{self, TwinOptions};
+    for (kind, law, memory, device_weights, queue) in [
+        ("isotropic", "hydrostatic", Workgroup, false, None),
+        ("isotropic", "uniform", Storage, true, None),
+        ("triangular12", "hydrostatic", Storage, false, Some(4)),
+        ("square8", "uniform", Workgroup, true, Some(1)),
+        ("isotropic", "hydrostatic", Workgroup, true, Some(4)),
+    ] {
+        let what = format!("arc lanes, {kind}/{law}/{memory:?}/device {device_weights}/{queue:?}");
+        let Some(mut gpu) = backend_with(&GpuOptions {
+            device_weights,
+            lanes: Some(LaneWork::Arc),
+            arc_queue: queue,
+            ..options(memory, Some(7))
+        }) else {
+            return;
+        };
+        let s = Setup::new(
+            &small(kind, law)
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
+        let cpu = cpu_result(&s, 0..24);
+        assert_nontrivial(&cpu, 24);
+        let got = gpu_result(&mut gpu, &s, 0..24);
+        let plan = gpu.plan().unwrap();
+        assert_eq!(plan.lanes, LaneWork::Arc, "{what}");
+        assert_eq!(
+            plan.queue_cap,
+            queue.unwrap_or(twin::ARC_QUEUE_CAP),
+            "{what}"
+        );
+        assert_same(&cpu, &got, &what);
+        if let Some(cap) = queue {
+            // The small queue really overflows: the twin (same rounds) finds
+            // rounds with more near nodes than it holds.
+            let opts = TwinOptions {
+                lanes: LaneWork::Arc,
+                queue_cap: cap,
+                ..TwinOptions::kernel(&s.lattice, shearzone::backend::gpu::DEFAULT_DELTA_FACTOR)
+            };
+            let mut w = vec![0f32; s.lattice.bonds.len()];
+            s.medium.fill_weights(0, &s.lattice.base_cost, &mut w);
+            let c = twin::solve(&s.lattice, &w, &opts).counters;
+            assert!(
+                c.nodes_relaxed > u64::from(cap) * c.rounds,
+                "{what}: {} near nodes in {} rounds",
+                c.nodes_relaxed,
+                c.rounds
+            );
+        }
     }
 }
 

@@ -14,9 +14,23 @@ use shearzone::backend::gpu::layout::{
     RealizationResult, WorkItem,
 };
 use shearzone::backend::gpu::{
-    MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL, SOLVE_WGSL, WEIGHTS_DEVICE_WGSL, WEIGHTS_HOST_WGSL,
-    WORKGROUP_SIZE, shader_source,
+    LANES_ARC_WGSL, LANES_NODE_WGSL, LaneWork, MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL,
+    SOLVE_WGSL, WEIGHTS_DEVICE_WGSL, WEIGHTS_HOST_WGSL, WORKGROUP_SIZE, shader_source,
 };
+use shearzone::twin::ARC_QUEUE_CAP;
+
+/// Every (in_workgroup, device_weights, lanes) combination the host builds.
+fn variants() -> Vec<(bool, bool, LaneWork)> {
+    let mut v = Vec::new();
+    for lanes in [LaneWork::Node, LaneWork::Arc] {
+        for (in_workgroup, device_weights) in
+            [(true, false), (false, false), (true, true), (false, true)]
+        {
+            v.push((in_workgroup, device_weights, lanes));
+        }
+    }
+    v
+}
 
 fn validate(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
     let module =
@@ -36,6 +50,8 @@ fn every_shader_file_belongs_to_a_variant() {
         MEMORY_STORAGE_WGSL,
         WEIGHTS_HOST_WGSL,
         WEIGHTS_DEVICE_WGSL,
+        LANES_NODE_WGSL,
+        LANES_ARC_WGSL,
     ];
     let mut seen = 0;
     for entry in std::fs::read_dir(dir).unwrap() {
@@ -55,10 +71,8 @@ fn every_shader_file_belongs_to_a_variant() {
 
 #[test]
 fn every_variant_validates_with_its_overrides() {
-    for (in_workgroup, device_weights) in
-        [(true, false), (false, false), (true, true), (false, true)]
-    {
-        let src = shader_source(in_workgroup, device_weights);
+    for (in_workgroup, device_weights, lanes) in variants() {
+        let src = shader_source(in_workgroup, device_weights, lanes);
         let (module, info) = validate(&src);
         let mut constants = PipelineConstants::default();
         constants.insert("WG_SIZE".into(), f64::from(WORKGROUP_SIZE));
@@ -66,6 +80,9 @@ fn every_variant_validates_with_its_overrides() {
         if in_workgroup {
             constants.insert("NODES_CAP".into(), 7680.0);
             constants.insert("ACT_CAP".into(), 512.0);
+        }
+        if lanes == LaneWork::Arc {
+            constants.insert("QUEUE_CAP".into(), f64::from(ARC_QUEUE_CAP));
         }
         let (m, _) = process_overrides(
             &module,
@@ -75,7 +92,7 @@ fn every_variant_validates_with_its_overrides() {
         )
         .unwrap_or_else(|e| panic!("variant in_workgroup={in_workgroup}: {e}"));
         // The override-sized workgroup arrays become fixed-size arrays.
-        let wg_arrays: Vec<u32> = m
+        let mut wg_arrays: Vec<u32> = m
             .global_variables
             .iter()
             .filter(|(_, g)| g.space == naga::AddressSpace::WorkGroup)
@@ -98,14 +115,18 @@ fn every_variant_validates_with_its_overrides() {
                 other => panic!("workgroup array of size {other:?}"),
             })
             .collect();
+        let mut want = Vec::new();
         if in_workgroup {
-            assert_eq!(wg_arrays, vec![7680, 512]);
-        } else {
-            assert!(
-                wg_arrays.is_empty(),
-                "storage variant keeps distances out of workgroup memory"
-            );
+            want.extend([7680, 512]);
         }
+        if lanes == LaneWork::Arc {
+            // The queue's arc offsets, nodes and distances.
+            want.extend([ARC_QUEUE_CAP; 3]);
+        }
+        // The storage variant keeps distances out of workgroup memory.
+        wg_arrays.sort();
+        want.sort();
+        assert_eq!(wg_arrays, want, "{in_workgroup} {device_weights} {lanes:?}");
         let ep = &m.entry_points[0];
         assert_eq!(ep.name, "main");
         assert_eq!(ep.workgroup_size, [WORKGROUP_SIZE, 1, 1]);
@@ -115,7 +136,7 @@ fn every_variant_validates_with_its_overrides() {
 #[test]
 fn an_unknown_override_is_rejected() {
     // Guards the test above: process_overrides really checks the names.
-    let (module, info) = validate(&shader_source(false, true));
+    let (module, info) = validate(&shader_source(false, true, LaneWork::Node));
     let mut constants = PipelineConstants::default();
     constants.insert("NODES_CAP".to_string(), 1.0);
     assert!(process_overrides(&module, &info, None, &constants).is_err());
@@ -148,7 +169,7 @@ macro_rules! members {
 
 #[test]
 fn params_mirror_has_the_wgsl_layout() {
-    let (module, _) = validate(&shader_source(true, false));
+    let (module, _) = validate(&shader_source(true, false, LaneWork::Node));
     let (members, span) = wgsl_layout(&module, "Params");
     assert_eq!(span as usize, size_of::<Params>());
     let rust = members!(Params: count, stride, graphs, zero, marks, _pad0, _pad1, _pad2);
@@ -159,7 +180,7 @@ fn params_mirror_has_the_wgsl_layout() {
 /// kernel reads, field by field.
 #[test]
 fn graph_header_and_work_item_mirrors_have_the_wgsl_layout() {
-    let (module, _) = validate(&shader_source(false, true));
+    let (module, _) = validate(&shader_source(false, true, LaneWork::Node));
     let (members, span) = wgsl_layout(&module, "GraphHeader");
     assert_eq!(span as usize, size_of::<GraphHeader>());
     let rust = members!(GraphHeader: nodes, bonds, sinks, source, words, word_shift,
@@ -176,7 +197,7 @@ fn graph_header_and_work_item_mirrors_have_the_wgsl_layout() {
 
 #[test]
 fn realization_result_mirror_has_the_wgsl_layout() {
-    let (module, _) = validate(&shader_source(false, true));
+    let (module, _) = validate(&shader_source(false, true, LaneWork::Node));
     let (members, span) = wgsl_layout(&module, "RealizationResult");
     assert_eq!(span as usize, size_of::<RealizationResult>());
     let rust: Vec<(String, u32)> = [
@@ -220,14 +241,12 @@ fn result_flags_have_the_kernel_values() {
         ("FLAG_STEP_CAP".to_string(), FLAG_STEP_CAP),
     ];
     rust.sort();
-    for (in_workgroup, device_weights) in
-        [(true, false), (false, false), (true, true), (false, true)]
-    {
-        let (module, _) = validate(&shader_source(in_workgroup, device_weights));
+    for (in_workgroup, device_weights, lanes) in variants() {
+        let (module, _) = validate(&shader_source(in_workgroup, device_weights, lanes));
         assert_eq!(
             wgsl_flags(&module),
             rust,
-            "variant in_workgroup={in_workgroup} device_weights={device_weights}"
+            "variant in_workgroup={in_workgroup} device_weights={device_weights} {lanes:?}"
         );
     }
     // 0 is the host's "never written" (results are cleared before each

@@ -17,9 +17,12 @@
 //! interleaved bitmaps (node v is bit v >> word_shift of word v & (words − 1);
 //! invocation i scans words i, i + W, …), the pruning by the best sink
 //! (loaded once per round), the single f32 addition, the exit and the
-//! predecessor rules. The two memory variants run the same code with other
+//! predecessor rules, and both lane works of the kernel ([`LaneWork`]:
+//! shaders/lanes_node.wgsl, shaders/lanes_arc.wgsl with its queue capacity
+//! and overflow rule). The two memory variants run the same code with other
 //! accessors, so they do the same work; the [`model`] charges the scratch
-//! accesses to shared or global memory.
+//! accesses to shared or global memory. [`WeightOrder::Arc`] is an
+//! alternative the kernel does not implement (docs/gpu.md §10.3).
 //!
 //! The schedule: the kernel's atomics may interleave in any order; the twin
 //! runs one legal interleaving, lockstep by item — in step k every lane
@@ -47,8 +50,9 @@ pub const WARP: u32 = 32;
 
 /// Where a realization's bond weights live (option (a) of issue 9).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum WeightOrder {
-    /// One weight per bond, indexed by bond (what the kernel does today):
+    /// One weight per bond, indexed by bond (what the kernel does):
     /// a node's weights are scattered over the realization's slice.
     #[default]
     Bond,
@@ -57,17 +61,30 @@ pub enum WeightOrder {
     Arc,
 }
 
-/// How a round's work is assigned to lanes (option (b) of issue 9).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+/// Entries of the kernel's arc queue by default (`QUEUE_CAP` of
+/// shaders/lanes_arc.wgsl, `GpuOptions::arc_queue`): the near nodes of one
+/// round it can deal over lanes; further ones are relaxed by the lane that
+/// found them.
+pub const ARC_QUEUE_CAP: u32 = 1024;
+/// Nodes with more arcs than this are never queued (`MAX_QUEUED_DEGREE` of
+/// shaders/lanes_arc.wgsl: keeps the queue's arc offsets below 2^21).
+pub const MAX_QUEUED_DEGREE: u32 = 2047;
+
+/// How a round's work is assigned to lanes (option (b) of issue 9; the
+/// kernel's lane work, shaders/lanes_node.wgsl and shaders/lanes_arc.wgsl).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum LaneWork {
-    /// A lane relaxes every arc of the near nodes of its bitmap words (what
-    /// the kernel does today).
+    /// A lane relaxes every arc of the near nodes of its bitmap words (the
+    /// default of every plan rule).
     #[default]
     Node,
-    /// The near nodes found in the scan are compacted into a workgroup
-    /// queue with the distance read at the scan, and their arcs dealt
-    /// round-robin over all lanes, so that one hot node's neighbours are
-    /// spread: the busiest lane does ⌈arcs / W⌉ relaxations per round.
+    /// The near nodes found in the scan are appended to a workgroup queue
+    /// (at most [`TwinOptions::queue_cap`] per round, each with the distance read at
+    /// the scan), and after a barrier their arcs are dealt round-robin over
+    /// all lanes, so that one hot node's neighbours are spread: the busiest
+    /// lane does ⌈arcs / W⌉ relaxations per round. The twin queues in lane
+    /// order (one legal order of the kernel's atomics).
     Arc,
 }
 
@@ -83,6 +100,8 @@ pub struct TwinOptions {
     pub weights: WeightOrder,
     /// How the relaxations are dealt to lanes.
     pub lanes: LaneWork,
+    /// [`LaneWork::Arc`] only: entries of the arc queue (`QUEUE_CAP`).
+    pub queue_cap: u32,
 }
 
 impl TwinOptions {
@@ -95,6 +114,7 @@ impl TwinOptions {
             delta: near_width(mean_cost(&lattice.base_cost), delta_factor),
             weights: WeightOrder::Bond,
             lanes: LaneWork::Node,
+            queue_cap: ARC_QUEUE_CAP,
         }
     }
 }
@@ -449,9 +469,34 @@ pub fn solve(lattice: &Lattice, weights: &[f32], opts: &TwinOptions) -> TwinRun 
                         }
                     }
                     LaneWork::Arc => {
-                        near_list.push((v, dvb));
-                        lane_queue[lane] +=
-                            u64::from(lattice.offsets[vi + 1] - lattice.offsets[vi]);
+                        let deg = lattice.offsets[vi + 1] - lattice.offsets[vi];
+                        if deg <= MAX_QUEUED_DEGREE && near_list.len() < opts.queue_cap as usize {
+                            near_list.push((v, dvb));
+                            lane_queue[lane] += u64::from(deg);
+                            // The ticket and the fill atomics.
+                            c.atomics_control += 2;
+                        } else {
+                            // No room (or too many arcs): the lane relaxes it
+                            // at once, as with lanes by node.
+                            c.atomics_control += 1;
+                            for i in lattice.offsets[vi] as usize..lattice.offsets[vi + 1] as usize
+                            {
+                                relax(
+                                    lane,
+                                    dv,
+                                    i,
+                                    &mut dist,
+                                    act_q,
+                                    &mut best_sink,
+                                    &mut c,
+                                    &mut wr,
+                                    &mut l_any,
+                                    &mut l_near,
+                                    &mut l_min,
+                                    &mut lane_relax,
+                                );
+                            }
+                        }
                     }
                 }
             }

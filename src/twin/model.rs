@@ -341,9 +341,12 @@ pub struct Estimate {
     pub realizations_per_s: f64,
 }
 
-/// Workgroup memory of the arc queue of [`super::LaneWork::Arc`]: 1024
-/// entries of (distance, arc), processed in tiles when a round has more.
-pub const ARC_QUEUE_BYTES: u64 = 8 << 10;
+/// Workgroup memory of the arc queue of [`super::LaneWork::Arc`] with
+/// `cap` entries of (arc offset, node, distance) and two counters
+/// (shaders/lanes_arc.wgsl); the GPU plan counts the same bytes.
+pub const fn arc_queue_bytes(cap: u32) -> u64 {
+    12 * cap as u64 + 8
+}
 
 /// Workgroup bytes of the workgroup variant (the plan's rule: nodes rounded
 /// up to 256 when that fits `limit`), or `None` when it does not fit.
@@ -393,7 +396,11 @@ pub fn estimate(
         workgroup_bytes(p.nodes, dev.shared_per_workgroup).unwrap_or(u64::MAX)
     } else {
         64
-    } + if spread { ARC_QUEUE_BYTES } else { 0 };
+    } + if spread {
+        arc_queue_bytes(p.options.queue_cap)
+    } else {
+        0
+    };
     let resident_per_sm = ((dev.shared_per_sm / wg_bytes.max(1)) as u32)
         .min(dev.threads_per_sm / wg)
         .min(dev.workgroups_per_sm)
@@ -431,12 +438,16 @@ pub fn estimate(
         0.0
     };
     // Arcs dealt over lanes: a queue in workgroup memory, written by the
-    // scanning lanes (pipelined stores), one more barrier per round, and a
-    // queue load before each relaxation.
+    // scanning lanes (pipelined stores, two shared atomics each), one more
+    // barrier per round, and before each relaxation a binary search over
+    // the round's queue (log2 of its mean length, dependent shared loads)
+    // and the entry's loads.
     let queue_cycles = if spread {
+        let queue_len = (m(|c| c.nodes_relaxed) / rounds.max(1.0)).max(2.0);
+        let per_arc = (queue_len.log2().ceil() + 2.0) * k.shared_atomic;
         m(|c| c.busiest_lane_enqueued) * 10.0
             + rounds * (k.barrier + k.shared_atomic)
-            + m(|c| c.busiest_lane) * k.shared_atomic
+            + m(|c| c.busiest_lane) * per_arc
     } else {
         0.0
     };
@@ -534,6 +545,7 @@ pub const VARIANTS: &[(&str, f64, u32, super::WeightOrder, super::LaneWork)] = {
         ("(c) delta 4", 4.0, 256, W::Bond, L::Node),
         ("wg 64", 2.0, 64, W::Bond, L::Node),
         ("wg 128", 2.0, 128, W::Bond, L::Node),
+        ("(b)+wg 64", 2.0, 64, W::Bond, L::Arc),
     ]
 };
 

@@ -43,7 +43,7 @@ fn medium() -> impl Strategy<Value = (Lattice, Vec<f32>)> {
         })
 }
 
-fn options() -> impl Strategy<Value = (u32, f64, WeightOrder, LaneWork)> {
+fn options() -> impl Strategy<Value = (u32, f64, WeightOrder, LaneWork, u32)> {
     (
         prop_oneof![Just(1u32), Just(7), Just(32), Just(64), Just(256)],
         prop_oneof![
@@ -56,6 +56,8 @@ fn options() -> impl Strategy<Value = (u32, f64, WeightOrder, LaneWork)> {
         ],
         prop_oneof![Just(WeightOrder::Bond), Just(WeightOrder::Arc)],
         prop_oneof![Just(LaneWork::Node), Just(LaneWork::Arc)],
+        // Arc queues that overflow (1, 4) and the default.
+        prop_oneof![Just(1u32), Just(4), Just(super::ARC_QUEUE_CAP)],
     )
 }
 
@@ -66,11 +68,12 @@ proptest! {
     /// beyond the exit, and therefore the same exit and the same path (the
     /// strict-predecessor rule reads only those, docs/gpu.md §5.3).
     #[test]
-    fn twin_equals_dijkstra((lat, w) in medium(), (wg, factor, weights, lanes) in options()) {
+    fn twin_equals_dijkstra((lat, w) in medium(), (wg, factor, weights, lanes, queue) in options()) {
         let mut opts = TwinOptions::kernel(&lat, factor);
         opts.workgroup_size = wg;
         opts.weights = weights;
         opts.lanes = lanes;
+        opts.queue_cap = queue;
         let run = solve(&lat, &w, &opts);
         let mut dij = Dijkstra::new();
         let d = dij.solve(&lat, &w).to_vec();

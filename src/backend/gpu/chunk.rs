@@ -631,6 +631,8 @@ mod tests {
             stride: 0,
             acc_slots_wanted: acc_slots,
             workgroup_size: 256,
+            lanes: crate::twin::LaneWork::Node,
+            queue_cap: 0,
             nodes_cap: 256,
             act_cap: 16,
             workgroup_bytes: 0,

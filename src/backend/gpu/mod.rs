@@ -52,12 +52,12 @@ use slot::{SLOTS, Slot, SlotSizes};
 
 pub use adapter::{AdapterLimits, AdapterReport, hardware_adapter_available, list_adapters};
 pub use error::GpuError;
-pub use options::{GpuOptions, MemoryVariant};
+pub use options::{GpuOptions, LaneWork, MemoryVariant};
 pub use plan::{DEFAULT_DELTA_FACTOR, GpuPlan};
 pub use rules::{AdapterClass, PlanRule};
 pub use shader::{
-    MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL, SOLVE_WGSL, WEIGHTS_DEVICE_WGSL, WEIGHTS_HOST_WGSL,
-    WORKGROUP_SIZE, shader_source,
+    LANES_ARC_WGSL, LANES_NODE_WGSL, MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL, SOLVE_WGSL,
+    WEIGHTS_DEVICE_WGSL, WEIGHTS_HOST_WGSL, WORKGROUP_SIZE, shader_source,
 };
 
 /// Where the time of the GPU backend went, summed over all runs.

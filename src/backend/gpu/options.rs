@@ -11,6 +11,7 @@
 use serde::Serialize;
 
 use super::error::GpuError;
+pub use crate::twin::LaneWork;
 
 /// Where a realization's distances and active bitmaps live on the device.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -54,6 +55,16 @@ pub struct GpuOptions {
     /// from 32 to 1024, at most the adapter's limit; `None`: the adapter's
     /// plan rule. A tuning knob like Δ.
     pub workgroup_size: Option<u32>,
+    /// How a round's near nodes' arcs are dealt to the invocations
+    /// (shaders/lanes_node.wgsl or shaders/lanes_arc.wgsl); `None`: the
+    /// adapter's plan rule. A tuning knob like Δ.
+    pub lanes: Option<LaneWork>,
+    /// Lane work `Arc` only: entries of the workgroup arc queue, the near
+    /// nodes of a round whose arcs are dealt over lanes (12 bytes of
+    /// workgroup memory each; further nodes are relaxed by the lane that
+    /// found them); `None`: [`crate::twin::ARC_QUEUE_CAP`]. A tuning knob:
+    /// memory against spreading, never a change of results.
+    pub arc_queue: Option<u32>,
 }
 
 impl Default for GpuOptions {
@@ -67,6 +78,8 @@ impl Default for GpuOptions {
             delta_factor: None,
             device_weights: false,
             workgroup_size: None,
+            lanes: None,
+            arc_queue: None,
         }
     }
 }
@@ -100,9 +113,22 @@ impl GpuOptions {
                 allowed: "a power of two from 32 to 1024".into(),
             });
         }
+        if let Some(q) = self.arc_queue
+            && !(1..=MAX_ARC_QUEUE).contains(&q)
+        {
+            return Err(GpuError::InvalidOption {
+                option: "arc_queue",
+                value: q.to_string(),
+                allowed: format!("from 1 to {MAX_ARC_QUEUE} queue entries"),
+            });
+        }
         Ok(())
     }
 }
+
+/// The largest [`GpuOptions::arc_queue`] (192 KiB of workgroup memory, more
+/// than any adapter has; the plan checks the adapter's limit).
+pub const MAX_ARC_QUEUE: u32 = 16384;
 
 #[cfg(test)]
 mod tests {
@@ -147,6 +173,20 @@ mod tests {
                     ..Default::default()
                 },
                 "workgroup_size",
+            ),
+            (
+                GpuOptions {
+                    arc_queue: Some(0),
+                    ..Default::default()
+                },
+                "arc_queue",
+            ),
+            (
+                GpuOptions {
+                    arc_queue: Some(MAX_ARC_QUEUE + 1),
+                    ..Default::default()
+                },
+                "arc_queue",
             ),
         ] {
             match opts.validate() {

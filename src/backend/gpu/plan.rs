@@ -22,8 +22,10 @@ use serde::Serialize;
 use super::adapter::AdapterLimits;
 use super::error::GpuError;
 use super::layout::{bitmap_words, mark_words, pack_words, scratch_words};
-use super::options::{GpuOptions, MemoryVariant};
+use super::options::{GpuOptions, LaneWork, MemoryVariant};
 use super::rules::PlanRule;
+use crate::twin::ARC_QUEUE_CAP;
+use crate::twin::model::arc_queue_bytes;
 
 /// Δ ≈ this many mean bond costs: one to two is the sweet spot between
 /// too many rounds (small Δ) and wasted relaxations (large Δ); docs/gpu.md
@@ -47,7 +49,7 @@ const DIFF_BUDGET_BYTES: u64 = 64 << 20;
 
 /// What the backend chose for the current lattice.
 ///
-/// Only the first eight fields go into reports (`summary.json`'s
+/// Only the first nine fields go into reports (`summary.json`'s
 /// `backend_info.plan`); the rest are the sizes the backend allocates by.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct GpuPlan {
@@ -59,6 +61,8 @@ pub struct GpuPlan {
     pub delta: f32,
     /// True when the kernel generates the bond weights itself.
     pub device_weights: bool,
+    /// How a round's arcs are dealt to the invocations.
+    pub lanes: LaneWork,
     /// Nodes of the lattice.
     pub nodes: u32,
     /// Bonds of the lattice.
@@ -104,6 +108,10 @@ pub struct GpuPlan {
     /// largest grid: the rasterizer's toggles, both variants).
     #[serde(skip)]
     pub mark_words: u32,
+    /// Entries of the arc queue (the kernel's `QUEUE_CAP`; used with lane
+    /// work `Arc` only).
+    #[serde(skip)]
+    pub queue_cap: u32,
 }
 
 /// The sizes of the lattices that the plan depends on (the largest of
@@ -214,16 +222,33 @@ pub(crate) fn plan(
         });
     }
     let nodes = sizes.nodes;
+    let lanes = opts.lanes.unwrap_or(rule.lanes);
+    // Workgroup memory of the lane work (the arc queue), in both variants.
+    let queue_cap = opts.arc_queue.unwrap_or(ARC_QUEUE_CAP);
+    let lane_bytes = match lanes {
+        LaneWork::Node => 0,
+        LaneWork::Arc => arc_queue_bytes(queue_cap),
+    };
+    let wg_limit = u64::from(limits.max_compute_workgroup_storage_size);
+    if WG_FIXED_BYTES + lane_bytes > wg_limit {
+        return Err(GpuError::TooLarge {
+            what: format!(
+                "the arc queue of lane work `arc` ({queue_cap} entries) in workgroup memory \
+                 (use a smaller arc_queue or lanes `node`)"
+            ),
+            bytes: WG_FIXED_BYTES + lane_bytes,
+            limit: wg_limit,
+        });
+    }
 
     // Memory variant: the workgroup arrays in buckets of nodes if that fits.
-    let wg_limit = u64::from(limits.max_compute_workgroup_storage_size);
     let bucketed = nodes.next_multiple_of(NODE_BUCKET);
-    let nodes_cap = if workgroup_bytes(bucketed) <= wg_limit {
+    let nodes_cap = if workgroup_bytes(bucketed) + lane_bytes <= wg_limit {
         bucketed
     } else {
         nodes
     };
-    let fits = workgroup_bytes(nodes_cap) <= wg_limit;
+    let fits = workgroup_bytes(nodes_cap) + lane_bytes <= wg_limit;
     let in_workgroup = match opts.memory {
         MemoryVariant::Auto => fits && rule.prefer_workgroup,
         MemoryVariant::Storage => false,
@@ -234,7 +259,7 @@ pub(crate) fn plan(
                     "the distances and active bitmaps of {nodes} nodes in workgroup memory \
                      (use the storage variant)"
                 ),
-                bytes: workgroup_bytes(nodes),
+                bytes: workgroup_bytes(nodes) + lane_bytes,
                 limit: wg_limit,
             });
         }
@@ -316,6 +341,8 @@ pub(crate) fn plan(
         batch,
         delta,
         device_weights: opts.device_weights,
+        lanes,
+        queue_cap,
         nodes,
         bonds: sizes.bonds,
         graph_words,
@@ -330,7 +357,7 @@ pub(crate) fn plan(
             workgroup_bytes(nodes_cap)
         } else {
             WG_FIXED_BYTES
-        },
+        } + lane_bytes,
         weights_bytes,
         scratch_bytes,
         mark_words,
@@ -549,7 +576,7 @@ mod tests {
     }
 
     #[test]
-    fn reports_show_only_the_plan_fields_they_always_had() {
+    fn reports_show_only_the_reported_plan_fields() {
         let p = plan(&limits(), other(), &paper(), &GpuOptions::default()).unwrap();
         let json = serde_json::to_value(&p).unwrap();
         let mut keys: Vec<&str> = json
@@ -569,9 +596,11 @@ mod tests {
                 "device_weights",
                 "graph_words",
                 "in_workgroup",
+                "lanes",
                 "nodes"
             ]
         );
+        assert_eq!(json["lanes"], "node");
     }
 
     /// A chunk's graph buffer holds many paper-scale draws (the budget), at
@@ -847,5 +876,67 @@ mod tests {
                 ..
             })
         ));
+    }
+    /// Lane work `Arc` puts its queue (12 bytes per entry and two counters)
+    /// in workgroup memory in both variants: the memory choice and the
+    /// workgroup bytes count it, and a queue that cannot fit is an error
+    /// naming it. Every rule keeps lanes by node until a device measures.
+    #[test]
+    fn arc_lanes_count_their_queue_in_workgroup_memory() {
+        for r in rules::RULES {
+            assert_eq!(r.lanes, LaneWork::Node, "{}", r.name);
+        }
+        let node = plan(&limits(), other(), &paper(), &GpuOptions::default()).unwrap();
+        assert_eq!(node.lanes, LaneWork::Node);
+        assert!(node.in_workgroup);
+        let arc = |q: Option<u32>, memory| GpuOptions {
+            lanes: Some(LaneWork::Arc),
+            arc_queue: q,
+            memory,
+            ..Default::default()
+        };
+        // The default 1024 entries: 12 296 bytes beside the paper lattice's
+        // 32 832 still fit 48 KiB.
+        let p = plan(
+            &limits(),
+            other(),
+            &paper(),
+            &arc(None, MemoryVariant::Auto),
+        )
+        .unwrap();
+        assert_eq!(
+            (p.lanes, p.queue_cap, p.in_workgroup),
+            (LaneWork::Arc, 1024, true)
+        );
+        assert_eq!(p.workgroup_bytes, node.workgroup_bytes + 12 * 1024 + 8);
+        // 2048 entries do not: Auto falls back to storage, Workgroup fails.
+        let p = plan(
+            &limits(),
+            other(),
+            &paper(),
+            &arc(Some(2048), MemoryVariant::Auto),
+        )
+        .unwrap();
+        assert!(!p.in_workgroup);
+        assert_eq!(p.workgroup_bytes, WG_FIXED_BYTES + 12 * 2048 + 8);
+        assert!(matches!(
+            plan(
+                &limits(),
+                other(),
+                &paper(),
+                &arc(Some(2048), MemoryVariant::Workgroup)
+            ),
+            Err(GpuError::TooLarge { .. })
+        ));
+        // 4096 entries exceed 48 KiB on their own.
+        match plan(
+            &limits(),
+            other(),
+            &paper(),
+            &arc(Some(4096), MemoryVariant::Storage),
+        ) {
+            Err(GpuError::TooLarge { what, .. }) => assert!(what.contains("arc queue"), "{what}"),
+            other => panic!("{other:?}"),
+        }
     }
 }

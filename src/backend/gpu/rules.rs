@@ -2,11 +2,12 @@
 //! class of adapter, instead of constants.
 //!
 //! Input: the adapter wgpu opened (PCI vendor id, device type, name).
-//! Output: the [`PlanRule`] of its class — workgroup size, Δ factor,
-//! memory-variant preference and the automatic chunk size (device bytes per
+//! Output: the [`PlanRule`] of its class — workgroup size, Δ factor, lane
+//! work, memory-variant preference and the automatic chunk size (device bytes per
 //! slot, minimum and maximum realizations) — that the plan ([`GpuPlan`](super::GpuPlan)) uses
 //! wherever [`GpuOptions`](super::GpuOptions) leaves a choice open
-//! (`workgroup_size`, `delta_factor` or `batch` unset, memory `Auto`). The
+//! (`workgroup_size`, `delta_factor`, `lanes` or `batch` unset, memory
+//! `Auto`). The
 //! rule applied is reported in `summary.json`'s `backend_info.rule`.
 //!
 //! Where the values come from: each row says so in [`PlanRule::source`].
@@ -21,6 +22,7 @@
 use serde::Serialize;
 
 use super::adapter::AdapterReport;
+use super::options::LaneWork;
 
 /// PCI vendor ids the rules match.
 const NVIDIA: u32 = 0x10de;
@@ -57,6 +59,8 @@ pub struct PlanRule {
     pub workgroup_size: u32,
     /// Δ in mean bond costs when `GpuOptions::delta_factor` is unset.
     pub delta_factor: f64,
+    /// Lane work when `GpuOptions::lanes` is unset.
+    pub lanes: LaneWork,
     /// With memory `Auto`: true puts the distances in workgroup memory
     /// whenever the lattice fits, false always uses the storage variant.
     pub prefer_workgroup: bool,
@@ -84,6 +88,7 @@ pub const RULES: &[PlanRule] = &[
         name: "nvidia-discrete",
         class: AdapterClass::NvidiaDiscrete,
         workgroup_size: 256,
+        lanes: LaneWork::Node,
         delta_factor: 2.0,
         prefer_workgroup: true,
         slot_budget_bytes: 1 << 30,
@@ -95,15 +100,17 @@ pub const RULES: &[PlanRule] = &[
         slot_max_bytes: 2 << 30,
         max_batch: 1 << 16,
         graph_budget_bytes: 256 << 20,
-        source: "conservative, not measured: the model (bench --model, h100) predicts workgroup \
-                 size 64 in storage memory at 2.09 M/s against 1.47 M/s for 256 in workgroup \
-                 memory with device weights, and Δ factor 4 within 2 % of 2; kept at 256, \
-                 workgroup memory and 2 until a device check confirms",
+        source: "conservative, not measured: the model (bench --model, h100) predicts arcs \
+                 over lanes in storage memory at 2.31 M/s and workgroup size 64 in storage \
+                 memory at 2.09 M/s against 1.47 M/s for 256 lanes by node in workgroup memory \
+                 with device weights, and Δ factor 4 within 2 % of 2; kept at 256, lanes by \
+                 node, workgroup memory and 2 until a device check confirms",
     },
     PlanRule {
         name: "amd",
         class: AdapterClass::Amd,
         workgroup_size: 256,
+        lanes: LaneWork::Node,
         delta_factor: 2.0,
         prefer_workgroup: true,
         slot_budget_bytes: 512 << 20,
@@ -118,6 +125,7 @@ pub const RULES: &[PlanRule] = &[
         name: "apple",
         class: AdapterClass::Apple,
         workgroup_size: 256,
+        lanes: LaneWork::Node,
         delta_factor: 2.0,
         prefer_workgroup: true,
         slot_budget_bytes: 256 << 20,
@@ -133,6 +141,7 @@ pub const RULES: &[PlanRule] = &[
         name: "intel-integrated",
         class: AdapterClass::IntelIntegrated,
         workgroup_size: 256,
+        lanes: LaneWork::Node,
         delta_factor: 2.0,
         prefer_workgroup: true,
         slot_budget_bytes: 64 << 20,
@@ -147,6 +156,7 @@ pub const RULES: &[PlanRule] = &[
         name: "software",
         class: AdapterClass::Software,
         workgroup_size: 256,
+        lanes: LaneWork::Node,
         delta_factor: 2.0,
         prefer_workgroup: true,
         slot_budget_bytes: 256 << 20,
@@ -161,6 +171,7 @@ pub const RULES: &[PlanRule] = &[
         name: "other",
         class: AdapterClass::Other,
         workgroup_size: 256,
+        lanes: LaneWork::Node,
         delta_factor: 2.0,
         prefer_workgroup: true,
         slot_budget_bytes: 256 << 20,
