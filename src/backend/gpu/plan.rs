@@ -21,7 +21,9 @@ use serde::Serialize;
 
 use super::adapter::AdapterLimits;
 use super::error::GpuError;
-use super::layout::{bitmap_words, mark_words, pack_words, scratch_words};
+use super::layout::{
+    RealizationResult, WorkItem, bitmap_words, mark_words, pack_words, scratch_words,
+};
 use super::options::{GpuOptions, LaneWork, MemoryVariant};
 use super::rules::PlanRule;
 use crate::twin::ARC_QUEUE_CAP;
@@ -38,9 +40,9 @@ const NODE_BUCKET: u32 = 256;
 /// Workgroup bytes of the kernel besides the distances and bitmaps
 /// (five atomic counters and a vec4), rounded up.
 const WG_FIXED_BYTES: u64 = 64;
-/// Bytes of one realization's result (`RealizationResult`) and job table
-/// entry (`WorkItem`), counted into the automatic chunk size.
-const RESULT_BYTES: u64 = 16 + 24;
+/// Bytes of one realization's result (`RealizationResult`, 16) and job
+/// table entry (`WorkItem`, 32), counted into the automatic chunk size.
+const RESULT_BYTES: u64 = (size_of::<RealizationResult>() + size_of::<WorkItem>()) as u64;
 /// Weights are sized for bond counts rounded up to this many bonds, so that
 /// random draws with a few more bonds still fit.
 const BOND_BUCKET: u32 = 1024;
@@ -552,7 +554,7 @@ mod tests {
             plan(&l, other(), &tiny, &GpuOptions::default())
                 .unwrap()
                 .batch,
-            (256 << 20) / (4096 + 4 + 40)
+            (256 << 20) / (4096 + 4 + 48)
         );
         assert!(matches!(
             plan(&l, other(), &tiny, &opts(0)),
@@ -767,7 +769,8 @@ mod tests {
             ),
             // Metal: 32 KiB threadgroup memory holds 7560 nodes, not the
             // 7680 of the bucket; 256 MiB slots of unified memory (weights,
-            // results and jobs, and 94 words of cell marks per realization).
+            // 16 bytes of result and 32 of job table entry, and 94 words of
+            // cell marks per realization).
             (
                 0,
                 "IntegratedGpu",
@@ -777,7 +780,7 @@ mod tests {
                 "apple",
                 true,
                 7560,
-                (256 << 20) / (180_264 + 4 * 94),
+                (256 << 20) / (180_224 + 48 + 4 * 94),
             ),
             // lavapipe: a 128 MiB binding bounds the chunk (744 weights slices).
             (
