@@ -15,14 +15,15 @@
 // whatever order the lanes arrive in. A node the queue has no room for
 // (more than QUEUE_CAP near nodes in a round: `q_tickets` counts every
 // attempt, so `q_fill` never holds more than QUEUE_CAP entries), or with
-// more than MAX_QUEUED_DEGREE arcs (none on the project's lattices; it
-// keeps the offsets below 2^ARC_BITS), is relaxed at once by its lane, as
+// more than MAX_QUEUED_DEGREE arcs (none on the project's lattices; with
+// QUEUE_CAP <= 1024, which the host enforces, it keeps the count below 2^11
+// and the offsets below 2^ARC_BITS), is relaxed at once by its lane, as
 // in lane work "node". Relaxations commute (docs/gpu.md §5), so neither the
 // queue order nor the fallback changes a single bit of the results.
 //
 // Rust side: `twin::LaneWork::Arc`, `twin::ARC_QUEUE_CAP` (QUEUE_CAP),
-// `twin::MAX_QUEUED_DEGREE`; the plan counts `twin::model::ARC_QUEUE_BYTES`
-// into the workgroup memory.
+// `twin::MAX_QUEUED_DEGREE`, `backend::gpu::options::MAX_ARC_QUEUE`; the plan
+// counts `twin::model::arc_queue_bytes` into the workgroup memory.
 
 override QUEUE_CAP: u32 = 1024u;
 const ARC_BITS: u32 = 21u;

@@ -735,7 +735,7 @@ fn arc_lanes_match_the_cpu() {
         ("isotropic", "uniform", Storage, true, None),
         ("triangular12", "hydrostatic", Storage, false, Some(4)),
         ("square8", "uniform", Workgroup, true, Some(1)),
-        ("isotropic", "hydrostatic", Workgroup, true, Some(4)),
+        ("isotropic", "hydrostatic", Storage, true, Some(4)),
     ] {
         let what = format!("arc lanes, {kind}/{law}/{memory:?}/device {device_weights}/{queue:?}");
         let Some(mut gpu) = backend_with(&GpuOptions {

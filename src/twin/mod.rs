@@ -470,15 +470,18 @@ pub fn solve(lattice: &Lattice, weights: &[f32], opts: &TwinOptions) -> TwinRun 
                     }
                     LaneWork::Arc => {
                         let deg = lattice.offsets[vi + 1] - lattice.offsets[vi];
+                        if deg <= MAX_QUEUED_DEGREE {
+                            // The ticket.
+                            c.atomics_control += 1;
+                        }
                         if deg <= MAX_QUEUED_DEGREE && near_list.len() < opts.queue_cap as usize {
                             near_list.push((v, dvb));
                             lane_queue[lane] += u64::from(deg);
-                            // The ticket and the fill atomics.
-                            c.atomics_control += 2;
+                            // The fill.
+                            c.atomics_control += 1;
                         } else {
                             // No room (or too many arcs): the lane relaxes it
                             // at once, as with lanes by node.
-                            c.atomics_control += 1;
                             for i in lattice.offsets[vi] as usize..lattice.offsets[vi + 1] as usize
                             {
                                 relax(

@@ -359,7 +359,13 @@ fn workgroup_bytes(nodes: u32, limit: u64) -> Option<u64> {
 /// Estimates of `p` on `dev`: host and device weights, the workgroup
 /// variant where it fits and the storage variant.
 pub fn estimates(p: &Profile, dev: &DeviceSpec) -> Vec<Estimate> {
-    let wg_fit = workgroup_bytes(p.nodes, dev.shared_per_workgroup);
+    // The arc queue sits in workgroup memory beside the distances.
+    let queue = if p.options.lanes == super::LaneWork::Arc {
+        arc_queue_bytes(p.options.queue_cap)
+    } else {
+        0
+    };
+    let wg_fit = workgroup_bytes(p.nodes, dev.shared_per_workgroup.saturating_sub(queue));
     let mut out = Vec::new();
     for device_weights in [false, true] {
         for in_workgroup in [true, false] {
@@ -392,15 +398,16 @@ pub fn estimate(
         dev.host_threads
     };
     let spread = p.options.lanes == super::LaneWork::Arc;
-    let wg_bytes = if in_workgroup {
-        workgroup_bytes(p.nodes, dev.shared_per_workgroup).unwrap_or(u64::MAX)
-    } else {
-        64
-    } + if spread {
+    let queue = if spread {
         arc_queue_bytes(p.options.queue_cap)
     } else {
         0
     };
+    let wg_bytes = if in_workgroup {
+        workgroup_bytes(p.nodes, dev.shared_per_workgroup.saturating_sub(queue)).unwrap_or(u64::MAX)
+    } else {
+        64
+    } + queue;
     let resident_per_sm = ((dev.shared_per_sm / wg_bytes.max(1)) as u32)
         .min(dev.threads_per_sm / wg)
         .min(dev.workgroups_per_sm)

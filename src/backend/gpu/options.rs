@@ -126,9 +126,17 @@ impl GpuOptions {
     }
 }
 
-/// The largest [`GpuOptions::arc_queue`] (192 KiB of workgroup memory, more
-/// than any adapter has; the plan checks the adapter's limit).
-pub const MAX_ARC_QUEUE: u32 = 16384;
+/// The largest [`GpuOptions::arc_queue`]: the kernel packs a round's queue
+/// length (11 bits) and arc offset (21 bits, at most this many entries of at
+/// most [`crate::twin::MAX_QUEUED_DEGREE`] arcs) into one word
+/// (shaders/lanes_arc.wgsl); the plan checks the adapter's workgroup memory.
+pub const MAX_ARC_QUEUE: u32 = crate::twin::ARC_QUEUE_CAP;
+
+// The packing holds for every allowed capacity.
+const _: () = assert!(
+    MAX_ARC_QUEUE < 1 << 11
+        && (MAX_ARC_QUEUE as u64) * (crate::twin::MAX_QUEUED_DEGREE as u64) < 1 << 21
+);
 
 #[cfg(test)]
 mod tests {

@@ -37,8 +37,8 @@ pub const DEFAULT_DELTA_FACTOR: f64 = 2.0;
 /// Workgroup arrays are sized in steps of this many nodes, so that random
 /// lattices of similar size share one compiled pipeline.
 const NODE_BUCKET: u32 = 256;
-/// Workgroup bytes of the kernel besides the distances and bitmaps
-/// (five atomic counters and a vec4), rounded up.
+/// Workgroup bytes of the kernel besides the distances, bitmaps and the arc
+/// queue (six atomic counters and two vec4 control words: 56), rounded up.
 const WG_FIXED_BYTES: u64 = 64;
 /// Bytes of one realization's result (`RealizationResult`, 16) and job
 /// table entry (`WorkItem`, 32), counted into the automatic chunk size.
@@ -191,7 +191,8 @@ pub(crate) fn workgroup_bytes(nodes: u32) -> u64 {
 /// Plans one lattice of `sizes` on an adapter with `limits` under `opts`,
 /// taking what `opts` leaves open from `rule`.
 /// Errors: [`GpuError::TooLarge`] when the lattice exceeds workgroup memory
-/// (workgroup variant) or a storage binding, [`GpuError::BatchTooLarge`]
+/// (workgroup variant), the arc queue of lane work `Arc` exceeds it on its
+/// own, or a lattice part exceeds a storage binding, [`GpuError::BatchTooLarge`]
 /// when `opts.batch` exceeds what fits, and the errors of
 /// [`GpuOptions::validate`].
 pub(crate) fn plan(
@@ -912,31 +913,37 @@ mod tests {
             (LaneWork::Arc, 1024, true)
         );
         assert_eq!(p.workgroup_bytes, node.workgroup_bytes + 12 * 1024 + 8);
-        // 2048 entries do not: Auto falls back to storage, Workgroup fails.
-        let p = plan(
-            &limits(),
-            other(),
-            &paper(),
-            &arc(Some(2048), MemoryVariant::Auto),
-        )
-        .unwrap();
+        // In 32 KiB (lavapipe, Apple) they do not: Auto falls back to
+        // storage, Workgroup fails; a smaller queue fits again.
+        let mut small = limits();
+        small.max_compute_workgroup_storage_size = 32 << 10;
+        let p = plan(&small, other(), &paper(), &arc(None, MemoryVariant::Auto)).unwrap();
         assert!(!p.in_workgroup);
-        assert_eq!(p.workgroup_bytes, WG_FIXED_BYTES + 12 * 2048 + 8);
+        assert_eq!(p.workgroup_bytes, WG_FIXED_BYTES + 12 * 1024 + 8);
         assert!(matches!(
             plan(
-                &limits(),
+                &small,
                 other(),
                 &paper(),
-                &arc(Some(2048), MemoryVariant::Workgroup)
+                &arc(None, MemoryVariant::Workgroup)
             ),
             Err(GpuError::TooLarge { .. })
         ));
-        // 4096 entries exceed 48 KiB on their own.
-        match plan(
-            &limits(),
+        let p = plan(
+            &small,
             other(),
             &paper(),
-            &arc(Some(4096), MemoryVariant::Storage),
+            &arc(Some(32), MemoryVariant::Workgroup),
+        )
+        .unwrap();
+        assert_eq!((p.in_workgroup, p.nodes_cap), (true, 7560));
+        // A queue beyond the adapter's memory on its own names itself.
+        small.max_compute_workgroup_storage_size = 8 << 10;
+        match plan(
+            &small,
+            other(),
+            &paper(),
+            &arc(None, MemoryVariant::Storage),
         ) {
             Err(GpuError::TooLarge { what, .. }) => assert!(what.contains("arc queue"), "{what}"),
             other => panic!("{other:?}"),
