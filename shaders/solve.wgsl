@@ -1,8 +1,8 @@
 // Solve kernel: one workgroup per realization; a chunk may mix lattices.
 //
 // Input:  the chunk's lattices packed into `graph` (a GraphHeader table,
-//         then per lattice: CSR offsets, CSR entries (node, bond), lower
-//         endpoint per bond, sinks in tie order, sink rank per node, crossing
+//         then per lattice: CSR offsets, CSR entries (node, bond), sinks
+//         in tie order, sink rank per node, crossing
 //         table per bond, base costs, first closure row per sink rank), the
 //         job table `jobs` (per workgroup:
 //         realization index, lattice, accumulator region, weights offset,
@@ -69,7 +69,6 @@ struct GraphHeader {
     word_shift: u32,
     off_offsets: u32,
     off_adj: u32,
-    off_lower: u32,
     off_sinks: u32,
     off_sink_rank: u32,
     off_cross_offsets: u32,
@@ -85,6 +84,7 @@ struct GraphHeader {
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
+    _pad3: u32,
 }
 
 // The job table: what workgroup r of the chunk solves.

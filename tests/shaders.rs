@@ -184,8 +184,9 @@ fn graph_header_and_work_item_mirrors_have_the_wgsl_layout() {
     let (members, span) = wgsl_layout(&module, "GraphHeader");
     assert_eq!(span as usize, size_of::<GraphHeader>());
     let rust = members!(GraphHeader: nodes, bonds, sinks, source, words, word_shift,
-        off_offsets, off_adj, off_lower, off_sinks, off_sink_rank, off_cross_offsets,
-        off_cross_cells, off_base_cost, off_closure, grid_ny, grid_nz, _pad0, _pad1, _pad2);
+        off_offsets, off_adj, off_sinks, off_sink_rank, off_cross_offsets,
+        off_cross_cells, off_base_cost, off_closure, grid_ny, grid_nz, _pad0, _pad1, _pad2,
+        _pad3);
     assert_eq!(members, rust);
     let (members, span) = wgsl_layout(&module, "WorkItem");
     assert_eq!(span as usize, size_of::<WorkItem>());

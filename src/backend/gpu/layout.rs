@@ -62,8 +62,6 @@ pub struct GraphHeader {
     pub off_offsets: u32,
     /// Offset of the CSR entries (node, bond) pairs.
     pub off_adj: u32,
-    /// Offset of the lower endpoint of each bond.
-    pub off_lower: u32,
     /// Offset of the sinks, in tie order.
     pub off_sinks: u32,
     /// Offset of the sink rank of each node (`u32::MAX` = not a sink).
@@ -87,6 +85,8 @@ pub struct GraphHeader {
     pub _pad1: u32,
     /// Padding.
     pub _pad2: u32,
+    /// Padding.
+    pub _pad3: u32,
 }
 
 /// Words of one [`GraphHeader`] in the `graph` buffer.
@@ -173,7 +173,6 @@ pub(crate) fn image_words(lattice: &Lattice, crossings: &Crossings) -> u64 {
     (lattice.offsets.len()
         + lattice.base_cost.len()
         + 2 * lattice.adj.len()
-        + lattice.bonds.len()
         + lattice.sinks.len()
         + lattice.sink_rank.len()
         + crossings.offsets.len()
@@ -203,7 +202,6 @@ impl GraphImage {
             &mut words,
             &mut lattice.adj.iter().flat_map(|a| [a.node, a.bond]),
         );
-        let off_lower = section(&mut words, &mut lattice.bonds.iter().map(|b| b[0]));
         let off_sinks = section(&mut words, &mut lattice.sinks.iter().copied());
         let off_sink_rank = section(&mut words, &mut lattice.sink_rank.iter().copied());
         let off_cross_offsets = section(&mut words, &mut crossings.offsets.iter().copied());
@@ -224,7 +222,6 @@ impl GraphImage {
                 word_shift: bitmap_words(nodes).trailing_zeros(),
                 off_offsets,
                 off_adj,
-                off_lower,
                 off_sinks,
                 off_sink_rank,
                 off_cross_offsets,
@@ -236,6 +233,7 @@ impl GraphImage {
                 _pad0: 0,
                 _pad1: 0,
                 _pad2: 0,
+                _pad3: 0,
             },
         })
     }
@@ -273,7 +271,6 @@ pub(crate) fn pack(images: &[GraphImage], out: &mut Vec<u32>) -> Result<(), GpuE
         for off in [
             &mut h.off_offsets,
             &mut h.off_adj,
-            &mut h.off_lower,
             &mut h.off_sinks,
             &mut h.off_sink_rank,
             &mut h.off_cross_offsets,
@@ -307,9 +304,9 @@ mod tests {
         assert_eq!(size_of::<GraphHeader>(), 80);
         assert_eq!(HEADER_WORDS, 20);
         assert_eq!(offset_of!(GraphHeader, word_shift), 20);
-        assert_eq!(offset_of!(GraphHeader, off_base_cost), 52);
-        assert_eq!(offset_of!(GraphHeader, off_closure), 56);
-        assert_eq!(offset_of!(GraphHeader, grid_nz), 64);
+        assert_eq!(offset_of!(GraphHeader, off_base_cost), 48);
+        assert_eq!(offset_of!(GraphHeader, off_closure), 52);
+        assert_eq!(offset_of!(GraphHeader, grid_nz), 60);
         assert_eq!(size_of::<WorkItem>(), 32);
         assert_eq!(offset_of!(WorkItem, region), 12);
         assert_eq!(offset_of!(WorkItem, wbase), 16);

@@ -818,8 +818,8 @@ mod tests {
                 assert!(p.batch >= 132 * 7, "{name}: {}", p.batch);
             }
             // The packed-lattice room holds a full chunk of the real paper
-            // lattice (599 039 words per draw, 200 realizations each).
-            let draws = p.graph_words / pack_words([599_039]);
+            // lattice (527 792 words per draw, 200 realizations each).
+            let draws = p.graph_words / pack_words([527_792]);
             assert!(
                 draws * 200 >= u64::from(p.batch),
                 "{name}: {draws} draws for a chunk of {}",

@@ -96,7 +96,7 @@ pub const RULES: &[PlanRule] = &[
         // lattices in 228 KiB): 8 chunks' worth per dispatch (issue 9).
         min_batch: 8192,
         // ... and 8192 paper realizations at redraw_every 200 are 41 draws
-        // of 2.4 MB: 256 MiB of packed lattices holds 112.
+        // of 2.1 MB: 256 MiB of packed lattices holds 127.
         slot_max_bytes: 2 << 30,
         max_batch: 1 << 16,
         graph_budget_bytes: 256 << 20,
