@@ -36,6 +36,16 @@ fn small(kind: &str, law: &str) -> Vec<String> {
     ]
 }
 
+/// The scenario, lattice 0 and medium of [`small`].
+fn small_setup(kind: &str, law: &str) -> Setup {
+    Setup::new(
+        &small(kind, law)
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    )
+}
+
 fn cpu_result(s: &Setup, range: Range<u64>) -> EnsembleResult {
     let acc = s.accumulator();
     let mut cpu = CpuBackend::new(2).unwrap();
@@ -109,12 +119,7 @@ fn parity(kind: &str, law: &str, memory: MemoryVariant, batch: u32) {
     let Some(mut gpu) = backend(memory, Some(batch)) else {
         return;
     };
-    let s = Setup::new(
-        &small(kind, law)
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
+    let s = small_setup(kind, law);
     let n = s.sc.ensemble.realizations;
     let cpu = cpu_result(&s, 0..n);
     let got = gpu_result(&mut gpu, &s, 0..n);
@@ -201,12 +206,7 @@ fn automatic_choices_and_split_runs_match_the_cpu() {
     let Some(mut gpu) = backend(MemoryVariant::Auto, None) else {
         return;
     };
-    let s = Setup::new(
-        &small("isotropic", "hydrostatic")
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
+    let s = small_setup("isotropic", "hydrostatic");
     let ranges = [0..3, 3..17, 17..24];
     let cpu = cpu_result(&s, 0..24);
     let got = gpu_runs(&mut gpu, &s, &ranges);
@@ -252,12 +252,7 @@ fn unreachable_sinks_are_flagged_like_the_cpu() {
     let Some(mut gpu) = backend(MemoryVariant::Auto, Some(4)) else {
         return;
     };
-    let base = Setup::new(
-        &small("square8", "uniform")
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
+    let base = small_setup("square8", "uniform");
     let l = &base.lattice;
     let keep: Vec<usize> = (0..l.bonds.len())
         .filter(|&b| {
@@ -322,12 +317,7 @@ fn a_lattice_too_large_for_workgroup_memory_is_a_clear_error() {
         other => panic!("expected Error::Gpu, got {other:?}"),
     }
     // Nothing was submitted, so the backend is still usable.
-    let small = Setup::new(
-        &small("square8", "uniform")
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
+    let small = small_setup("square8", "uniform");
     let acc = small.accumulator();
     gpu.run(small.job(), 0..2, &acc, &|_| {})
         .expect("backend usable after a refused lattice");
@@ -338,12 +328,7 @@ fn an_oversized_batch_is_refused() {
     let Some(mut gpu) = backend(MemoryVariant::Storage, Some(u32::MAX)) else {
         return;
     };
-    let s = Setup::new(
-        &small("square8", "uniform")
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
+    let s = small_setup("square8", "uniform");
     let acc = s.accumulator();
     match gpu.run(s.job(), 0..24, &acc, &|_| {}) {
         Err(Error::Gpu(e)) => {
@@ -424,12 +409,7 @@ fn device_generated_weights_match_the_cpu() {
         }) else {
             return;
         };
-        let s = Setup::new(
-            &small(kind, law)
-                .iter()
-                .map(String::as_str)
-                .collect::<Vec<_>>(),
-        );
+        let s = small_setup(kind, law);
         let cpu = cpu_result(&s, 0..24);
         assert_nontrivial(&cpu, 24);
         let got = gpu_result(&mut gpu, &s, 0..24);
@@ -696,12 +676,7 @@ fn a_run_of_many_draws_matches_the_cpu() {
 /// the work is spread over invocations, never the integers.
 #[test]
 fn workgroup_sizes_do_not_change_results() {
-    let s = Setup::new(
-        &small("isotropic", "hydrostatic")
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    );
+    let s = small_setup("isotropic", "hydrostatic");
     let cpu = cpu_result(&s, 0..24);
     assert_nontrivial(&cpu, 24);
     for (wg, memory) in [
@@ -746,12 +721,7 @@ fn arc_lanes_match_the_cpu() {
         }) else {
             return;
         };
-        let s = Setup::new(
-            &small(kind, law)
-                .iter()
-                .map(String::as_str)
-                .collect::<Vec<_>>(),
-        );
+        let s = small_setup(kind, law);
         let cpu = cpu_result(&s, 0..24);
         assert_nontrivial(&cpu, 24);
         let got = gpu_result(&mut gpu, &s, 0..24);
@@ -792,12 +762,7 @@ fn arc_lanes_match_the_cpu() {
 fn the_twin_counts_the_kernels_rounds() {
     use shearzone::twin::{self, TwinOptions};
     for (kind, wg) in [("isotropic", 256), ("square8", 64)] {
-        let s = Setup::new(
-            &small(kind, "hydrostatic")
-                .iter()
-                .map(String::as_str)
-                .collect::<Vec<_>>(),
-        );
+        let s = small_setup(kind, "hydrostatic");
         let Some(mut gpu) = backend_with(&GpuOptions {
             workgroup_size: Some(wg),
             ..options(MemoryVariant::Auto, Some(8))

@@ -445,61 +445,34 @@ pub fn solve(lattice: &Lattice, weights: &[f32], opts: &TwinOptions) -> TwinRun 
                 }
                 c.nodes_relaxed += 1;
                 c.graph_bytes += 8;
-                match opts.lanes {
-                    LaneWork::Node => {
-                        let (s, e) = (
-                            lattice.offsets[vi] as usize,
-                            lattice.offsets[vi + 1] as usize,
+                // Lanes by arc: queue it if there is room (the ticket, then
+                // the fill atomic); otherwise, and with lanes by node, the
+                // lane relaxes its arcs at once.
+                let deg = lattice.offsets[vi + 1] - lattice.offsets[vi];
+                let queued = opts.lanes == LaneWork::Arc && deg <= MAX_QUEUED_DEGREE && {
+                    c.atomics_control += 1;
+                    near_list.len() < opts.queue_cap as usize
+                };
+                if queued {
+                    near_list.push((v, dvb));
+                    lane_queue[lane] += u64::from(deg);
+                    c.atomics_control += 1;
+                } else {
+                    for i in lattice.offsets[vi] as usize..lattice.offsets[vi + 1] as usize {
+                        relax(
+                            lane,
+                            dv,
+                            i,
+                            &mut dist,
+                            act_q,
+                            &mut best_sink,
+                            &mut c,
+                            &mut wr,
+                            &mut l_any,
+                            &mut l_near,
+                            &mut l_min,
+                            &mut lane_relax,
                         );
-                        for i in s..e {
-                            relax(
-                                lane,
-                                dv,
-                                i,
-                                &mut dist,
-                                act_q,
-                                &mut best_sink,
-                                &mut c,
-                                &mut wr,
-                                &mut l_any,
-                                &mut l_near,
-                                &mut l_min,
-                                &mut lane_relax,
-                            );
-                        }
-                    }
-                    LaneWork::Arc => {
-                        let deg = lattice.offsets[vi + 1] - lattice.offsets[vi];
-                        if deg <= MAX_QUEUED_DEGREE {
-                            // The ticket.
-                            c.atomics_control += 1;
-                        }
-                        if deg <= MAX_QUEUED_DEGREE && near_list.len() < opts.queue_cap as usize {
-                            near_list.push((v, dvb));
-                            lane_queue[lane] += u64::from(deg);
-                            // The fill.
-                            c.atomics_control += 1;
-                        } else {
-                            // No room (or too many arcs): the lane relaxes it
-                            // at once, as with lanes by node.
-                            for i in lattice.offsets[vi] as usize..lattice.offsets[vi + 1] as usize
-                            {
-                                relax(
-                                    lane,
-                                    dv,
-                                    i,
-                                    &mut dist,
-                                    act_q,
-                                    &mut best_sink,
-                                    &mut c,
-                                    &mut wr,
-                                    &mut l_any,
-                                    &mut l_near,
-                                    &mut l_min,
-                                    &mut lane_relax,
-                                );
-                            }
-                        }
                     }
                 }
             }
