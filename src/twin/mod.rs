@@ -478,8 +478,9 @@ pub fn solve(lattice: &Lattice, weights: &[f32], opts: &TwinOptions) -> TwinRun 
             }
         }
         if opts.lanes == LaneWork::Arc && !near_list.is_empty() {
-            // Compaction (a prefix sum over the lanes' near counts), then
-            // arc j of the round goes to lane j mod W, lockstep by arc.
+            // The queue in slot order (the kernel's one atomicAdd per entry
+            // hands out slot and arc offset together), then arc j of the
+            // round goes to lane j mod W, lockstep by arc.
             let arcs: Vec<(u32, usize)> = near_list
                 .iter()
                 .flat_map(|&(v, dvb)| {
