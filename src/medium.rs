@@ -8,7 +8,7 @@
 //! correctly rounded f32 operation, so the same weights come out of any IEEE
 //! machine.
 
-use crate::philox::{STREAM_BONDS, philox4x32, philox8, seed_key};
+use crate::philox::{STREAM_BONDS, philox4x32, seed_key};
 use crate::scenario::Scenario;
 
 /// Maps 32 random bits to v ∈ [−1, 1) exactly (24 significant bits).
@@ -45,35 +45,30 @@ impl Medium {
 
     /// Bond weights w_b = c0_b · ξ_b(k) of realization `k` into `out`.
     ///
-    /// Bond b takes word b % 4 of Philox block b / 4. Blocks are generated
-    /// eight at a time in lane-parallel form so that the compiler can
-    /// vectorise the multiplications; the values are those of [`philox4x32`].
+    /// Bond b takes word b % 4 of Philox block b / 4. The loop is written one
+    /// block at a time so that LLVM's loop vectoriser can run several blocks
+    /// side by side (SSE2 `pmuludq` on any x86-64): 2.5–3× the rate of the
+    /// hand-laid eight-block form this replaced, which defeated it
+    /// (docs/gpu.md §6.1 has the measurements).
     pub fn fill_weights(&self, k: u64, base_cost: &[f32], out: &mut [f32]) {
         assert_eq!(base_cost.len(), out.len());
         let (klo, khi) = (k as u32, (k >> 32) as u32);
         let delta = self.delta;
-        let mut c0 = base_cost.chunks_exact(32);
-        let mut w = out.chunks_exact_mut(32);
-        let mut block = 0u32;
-        for (c, o) in (&mut c0).zip(&mut w) {
-            let r = philox8(block, klo, khi, STREAM_BONDS, self.key);
-            for lane in 0..8 {
-                for i in 0..4 {
-                    let xi = 1.0 + delta * signed_unit(r[i][lane]);
-                    o[4 * lane + i] = c[4 * lane + i] * xi;
-                }
+        let weight = |c: f32, x: u32| c * (1.0 + delta * signed_unit(x));
+        let mut c0 = base_cost.chunks_exact(4);
+        let mut w = out.chunks_exact_mut(4);
+        for (block, (c, o)) in (&mut c0).zip(&mut w).enumerate() {
+            let r = philox4x32([block as u32, klo, khi, STREAM_BONDS], self.key);
+            for i in 0..4 {
+                o[i] = weight(c[i], r[i]);
             }
-            block += 8;
         }
-        for (j, (c, o)) in c0
-            .remainder()
-            .chunks(4)
-            .zip(w.into_remainder().chunks_mut(4))
-            .enumerate()
-        {
-            let r = philox4x32([block + j as u32, klo, khi, STREAM_BONDS], self.key);
-            for i in 0..c.len() {
-                o[i] = c[i] * (1.0 + delta * signed_unit(r[i]));
+        let (c, o) = (c0.remainder(), w.into_remainder());
+        if !c.is_empty() {
+            let block = (base_cost.len() / 4) as u32;
+            let r = philox4x32([block, klo, khi, STREAM_BONDS], self.key);
+            for ((o, &c), &x) in o.iter_mut().zip(c).zip(&r) {
+                *o = weight(c, x);
             }
         }
     }
@@ -84,7 +79,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn lane_parallel_fill_equals_the_scalar_generator() {
+    fn fill_equals_the_generator_bond_by_bond() {
         let sc = Scenario::preset("homogeneous", &[]).unwrap();
         let m = Medium::new(&sc);
         for len in [0usize, 3, 31, 32, 33, 100, 1027] {

@@ -22,7 +22,10 @@ fn mulhilo(a: u32, b: u32) -> (u32, u32) {
 
 /// Philox4x32 with 10 rounds: four 32-bit outputs for a 128-bit counter and a
 /// 64-bit key.
-#[inline]
+///
+/// Always inlined: `Medium::fill_weights` relies on it for its loop to be
+/// vectorised across blocks (a call per block runs at a third of the rate).
+#[inline(always)]
 pub fn philox4x32(ctr: [u32; 4], key: [u32; 2]) -> [u32; 4] {
     let mut c = ctr;
     let mut k = key;
@@ -53,37 +56,6 @@ pub(crate) fn lattice_key(seed: u64, index: u64) -> [u32; 2] {
     [r[0], r[1]]
 }
 
-/// Eight consecutive Philox blocks, counters `[first + l, klo, khi, stream]`
-/// for l in 0..8, word-major (`out[word][lane]`): the same values as eight
-/// calls of [`philox4x32`], in a form the compiler vectorises.
-#[inline]
-pub(crate) fn philox8(first: u32, klo: u32, khi: u32, stream: u32, key: [u32; 2]) -> [[u32; 8]; 4] {
-    let mut c0: [u32; 8] = std::array::from_fn(|l| first + l as u32);
-    let mut c1 = [klo; 8];
-    let mut c2 = [khi; 8];
-    let mut c3 = [stream; 8];
-    let mut k = key;
-    for round in 0..10 {
-        if round > 0 {
-            k[0] = k[0].wrapping_add(W0);
-            k[1] = k[1].wrapping_add(W1);
-        }
-        for l in 0..8 {
-            let p0 = u64::from(M0) * u64::from(c0[l]);
-            let p1 = u64::from(M1) * u64::from(c2[l]);
-            let (hi0, lo0) = ((p0 >> 32) as u32, p0 as u32);
-            let (hi1, lo1) = ((p1 >> 32) as u32, p1 as u32);
-            let n0 = hi1 ^ c1[l] ^ k[0];
-            let n2 = hi0 ^ c3[l] ^ k[1];
-            c0[l] = n0;
-            c1[l] = lo1;
-            c2[l] = n2;
-            c3[l] = lo0;
-        }
-    }
-    [c0, c1, c2, c3]
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -105,18 +77,6 @@ mod tests {
             ),
             [0xd16c_fe09, 0x94fd_cceb, 0x5001_e420, 0x2412_6ea1]
         );
-    }
-
-    #[test]
-    fn eight_lanes_equal_eight_scalar_calls() {
-        let key = [0x1234_5678, 0x9abc_def0];
-        let r = philox8(40, 7, 1, STREAM_BONDS, key);
-        for l in 0..8u32 {
-            let one = philox4x32([40 + l, 7, 1, STREAM_BONDS], key);
-            for (w, word) in r.iter().enumerate() {
-                assert_eq!(word[l as usize], one[w], "lane {l} word {w}");
-            }
-        }
     }
 
     #[test]

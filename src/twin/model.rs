@@ -21,7 +21,8 @@
 //! - DRAM: weight bytes written (upload or generation) plus the distinct
 //!   weight sectors read, over the memory bandwidth;
 //! - host weights only: the upload over the host link, and the generation
-//!   on the host's threads at the rate measured on this machine.
+//!   (with the copy into staging memory) on the host's threads at the rate
+//!   measured on this machine.
 
 use serde::Serialize;
 
@@ -241,7 +242,8 @@ pub struct Profile {
     pub realizations: u64,
     /// Counters summed over the realizations.
     pub total: Counters,
-    /// Host weight generation, weights per second per thread (measured here).
+    /// Host weights generated and copied per second per thread (measured
+    /// here by [`host_weight_rate`]).
     pub host_weights_per_s: f64,
 }
 
@@ -290,20 +292,28 @@ pub fn profile(
     }
 }
 
-/// Weights per second one host thread generates for `sc`'s lattice 0
-/// (`Medium::fill_weights`, measured for about `seconds`).
+/// Weights per second one host thread prepares for `sc`'s lattice 0, as a
+/// thread of the GPU backend's host-weights path does (measured for about
+/// `seconds`): `Medium::fill_weights` into a scratch buffer, then a copy into
+/// a destination larger than the caches (standing in for the staging
+/// memory `write_buffer` copies into).
 pub fn host_weight_rate(sc: &Scenario, seconds: f64) -> f64 {
+    const DESTINATION_REALIZATIONS: usize = 32;
     let lattice = Lattice::build(sc, 0);
     let medium = Medium::new(sc);
-    let mut w = vec![0f32; lattice.bonds.len()];
+    let bonds = lattice.bonds.len();
+    let mut w = vec![0f32; bonds];
+    let mut staging = vec![0f32; bonds * DESTINATION_REALIZATIONS];
     let start = std::time::Instant::now();
     let mut k = 0u64;
     while k < 4 || start.elapsed().as_secs_f64() < seconds {
         medium.fill_weights(k, &lattice.base_cost, &mut w);
+        let at = bonds * (k as usize % DESTINATION_REALIZATIONS);
+        staging[at..at + bonds].copy_from_slice(&w);
         k += 1;
     }
-    std::hint::black_box(&w);
-    (k * lattice.bonds.len() as u64) as f64 / start.elapsed().as_secs_f64()
+    std::hint::black_box(&staging);
+    (k * bonds as u64) as f64 / start.elapsed().as_secs_f64()
 }
 
 /// One estimate: a device, a weights mode, a memory variant.
@@ -331,7 +341,8 @@ pub struct Estimate {
     pub dram_us: f64,
     /// Host link bound (host weights; 0 otherwise).
     pub link_us: f64,
-    /// Host generation bound (host weights; 0 otherwise).
+    /// Host generation bound, with the copy into staging (host weights; 0
+    /// otherwise).
     pub host_us: f64,
     /// Which bound binds.
     pub bound: &'static str,

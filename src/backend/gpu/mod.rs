@@ -63,10 +63,13 @@ pub use shader::{
 /// Where the time of the GPU backend went, summed over all runs.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct GpuTimings {
-    /// Host: generating bond weights (all cores).
+    /// Host: generating bond weights (on all cores; wall time of the
+    /// weights section, in the share of its thread time spent generating).
     pub generate_s: f64,
-    /// Host: handing weights to the driver (`write_buffer`: a copy into
-    /// staging memory; the DMA itself runs on the device queue).
+    /// Host: handing params, job tables, lattices and weights to the driver
+    /// (`write_buffer`: a copy into staging memory, for weights on all cores
+    /// and counted as the rest of the weights section's wall time; the DMA
+    /// itself runs on the device queue).
     pub upload_s: f64,
     /// Host: encoding and submitting chunks.
     pub submit_s: f64,
@@ -125,14 +128,13 @@ pub struct GpuBackend {
     timestamp_period_ns: f64,
     pipelines: Pipelines,
     prepared: Option<Prepared>,
-    host: Vec<f32>,
     /// The packed lattices of the chunk being uploaded (reused buffer).
     packed: Vec<u32>,
     /// Counts `run_many` calls: a slot's packed lattices are named by
     /// (call, lattice addresses), which are stable within one call only.
     epoch: u64,
     timings: GpuTimings,
-    /// Host bytes generated per `write_buffer` (HOST_PIECE_BYTES; smaller in tests).
+    /// Most host bytes per weights `write_buffer` (HOST_PIECE_BYTES; smaller in tests).
     piece_bytes: u64,
     /// Fault injection for tests: fail once this many chunks were merged.
     fail_after_chunks: Option<u64>,
@@ -213,7 +215,6 @@ impl GpuBackend {
             timestamp_period_ns,
             pipelines,
             prepared: None,
-            host: Vec::new(),
             packed: Vec::new(),
             epoch: 0,
             timings: GpuTimings {

@@ -717,7 +717,7 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
             );
         }
         say!(
-            "estimates (first order, docs/gpu.md §10; host weights generated at {:.0} M/s per thread here):",
+            "estimates (first order, docs/gpu.md §10; host weights generated and copied at {:.0} M/s per thread here):",
             p0.host_weights_per_s / 1e6
         );
         say!(
