@@ -349,7 +349,7 @@ impl GpuBackend {
         } else {
             SLOTS as u64 * slot_bytes
         };
-        let (device, layout) = (&self.device, self.pipelines.layout(&plan));
+        let (device, layout) = (&self.device, self.pipelines.layout(&plan)?);
         let timestamps = self.query_set.is_some();
         let slots = error::scoped(
             device,

@@ -188,12 +188,22 @@ pub(crate) fn workgroup_bytes(nodes: u32) -> u64 {
     4 * (u64::from(nodes) + 2 * u64::from(bitmap_words(nodes))) + WG_FIXED_BYTES
 }
 
+/// Storage buffers the kernel binds (its params are a uniform buffer):
+/// graph, weights, results, differences, job table and cell marks, plus the
+/// distance scratch in the storage variant (`shader.rs`'s layout entries).
+pub(crate) const fn storage_buffers(in_workgroup: bool) -> u32 {
+    if in_workgroup { 6 } else { 7 }
+}
+
 /// Plans one lattice of `sizes` on an adapter with `limits` under `opts`,
 /// taking what `opts` leaves open from `rule`.
 /// Errors: [`GpuError::TooLarge`] when the lattice exceeds workgroup memory
 /// (workgroup variant), the arc queue of lane work `Arc` exceeds it on its
 /// own, or a lattice part exceeds a storage binding, [`GpuError::BatchTooLarge`]
-/// when `opts.batch` exceeds what fits, and the errors of
+/// when `opts.batch` exceeds what fits, [`GpuError::InvalidOption`] for the
+/// storage variant on an adapter that allows fewer storage buffers per
+/// shader stage than it binds, [`GpuError::Other`] when the adapter allows
+/// fewer than either variant binds, and the errors of
 /// [`GpuOptions::validate`].
 pub(crate) fn plan(
     limits: &AdapterLimits,
@@ -252,20 +262,53 @@ pub(crate) fn plan(
         nodes
     };
     let fits = workgroup_bytes(nodes_cap) + lane_bytes <= wg_limit;
+    // Storage buffers per shader stage: the storage variant binds one more.
+    let max_storage = limits.max_storage_buffers_per_shader_stage;
+    if storage_buffers(true) > max_storage {
+        return Err(GpuError::other(
+            "planning",
+            format!(
+                "the adapter allows {max_storage} storage buffers per shader stage \
+                 (max_storage_buffers_per_shader_stage); the kernel binds at least {}",
+                storage_buffers(true)
+            ),
+        ));
+    }
+    let storage_allowed = storage_buffers(false) <= max_storage;
+    let too_large = || GpuError::TooLarge {
+        what: if storage_allowed {
+            format!(
+                "the distances and active bitmaps of {nodes} nodes in workgroup memory \
+                 (use the storage variant)"
+            )
+        } else {
+            format!(
+                "the distances and active bitmaps of {nodes} nodes in workgroup memory \
+                 (the storage variant binds {} storage buffers, the adapter allows {max_storage})",
+                storage_buffers(false)
+            )
+        },
+        bytes: workgroup_bytes(nodes) + lane_bytes,
+        limit: wg_limit,
+    };
     let in_workgroup = match opts.memory {
-        MemoryVariant::Auto => fits && rule.prefer_workgroup,
-        MemoryVariant::Storage => false,
-        MemoryVariant::Workgroup if fits => true,
-        MemoryVariant::Workgroup => {
-            return Err(GpuError::TooLarge {
-                what: format!(
-                    "the distances and active bitmaps of {nodes} nodes in workgroup memory \
-                     (use the storage variant)"
+        MemoryVariant::Auto if fits => rule.prefer_workgroup || !storage_allowed,
+        MemoryVariant::Auto if storage_allowed => false,
+        MemoryVariant::Auto => return Err(too_large()),
+        MemoryVariant::Storage if storage_allowed => false,
+        MemoryVariant::Storage => {
+            return Err(GpuError::InvalidOption {
+                option: "memory",
+                value: "storage".into(),
+                allowed: format!(
+                    "workgroup or auto on this adapter: the storage variant binds {} storage \
+                     buffers and its max_storage_buffers_per_shader_stage is {max_storage}",
+                    storage_buffers(false)
                 ),
-                bytes: workgroup_bytes(nodes) + lane_bytes,
-                limit: wg_limit,
             });
         }
+        MemoryVariant::Workgroup if fits => true,
+        MemoryVariant::Workgroup => return Err(too_large()),
     };
     let delta = near_width(
         sizes.mean_bond_cost,
@@ -433,6 +476,61 @@ mod tests {
         assert!(!p.device_weights);
         // 256 MiB / 180 kB is ~1490, below the 2048 minimum that a 2 GiB slot allows.
         assert_eq!(p.batch, 2048);
+    }
+
+    /// An adapter with too few storage buffers per shader stage for the
+    /// storage variant's seven: auto takes workgroup memory even under a
+    /// rule that prefers storage, asking for storage names the limit, and a
+    /// lattice too large for workgroup memory says why storage cannot help.
+    #[test]
+    fn the_storage_buffer_limit_decides_the_variant() {
+        assert_eq!((storage_buffers(true), storage_buffers(false)), (6, 7));
+        let mut l = limits();
+        l.max_storage_buffers_per_shader_stage = 6;
+        let prefers_storage = PlanRule {
+            prefer_workgroup: false,
+            ..*other()
+        };
+        let auto = GpuOptions::default();
+        assert!(
+            !plan(&limits(), &prefers_storage, &paper(), &auto)
+                .unwrap()
+                .in_workgroup
+        );
+        assert!(
+            plan(&l, &prefers_storage, &paper(), &auto)
+                .unwrap()
+                .in_workgroup
+        );
+        let storage = GpuOptions {
+            memory: MemoryVariant::Storage,
+            ..GpuOptions::default()
+        };
+        match plan(&l, other(), &paper(), &storage) {
+            Err(GpuError::InvalidOption {
+                option, allowed, ..
+            }) => {
+                assert_eq!(option, "memory");
+                assert!(
+                    allowed.contains("max_storage_buffers_per_shader_stage is 6"),
+                    "{allowed}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        l.max_compute_workgroup_storage_size = 16 << 10;
+        match plan(&l, other(), &paper(), &auto) {
+            Err(GpuError::TooLarge { what, .. }) => {
+                assert!(
+                    what.contains("binds 7 storage buffers, the adapter allows 6"),
+                    "{what}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        l.max_storage_buffers_per_shader_stage = 5;
+        let e = plan(&l, other(), &paper(), &auto).unwrap_err();
+        assert!(e.to_string().contains("allows 5 storage buffers"), "{e}");
     }
 
     #[test]

@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use super::error::{GpuError, scoped};
 use super::layout::Params;
 use super::options::LaneWork;
-use super::plan::GpuPlan;
+use super::plan::{GpuPlan, storage_buffers};
 
 /// WGSL sources, embedded at build time.
 pub const SOLVE_WGSL: &str = include_str!("../../../shaders/solve.wgsl");
@@ -106,12 +106,9 @@ fn layout_index(in_workgroup: bool, device_weights: bool) -> usize {
 
 /// Bindings: 0 params (uniform), 1 packed graphs, 2 weights (written by
 /// the kernel with device weights), 3 results, 4 differences, 5 scratch
-/// (storage variant only), 6 the job table, 7 the cell marks.
-fn bind_group_layout(
-    device: &wgpu::Device,
-    with_scratch: bool,
-    device_weights: bool,
-) -> wgpu::BindGroupLayout {
+/// (storage variant only), 6 the job table, 7 the cell marks — so
+/// [`storage_buffers`] storage buffers.
+fn layout_entries(with_scratch: bool, device_weights: bool) -> Vec<wgpu::BindGroupLayoutEntry> {
     let mut entries = vec![
         wgpu::BindGroupLayoutEntry {
             binding: 0,
@@ -133,44 +130,70 @@ fn bind_group_layout(
     }
     entries.push(storage_entry(6, true));
     entries.push(storage_entry(7, false));
-    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-        label: Some("shearzone solve"),
-        entries: &entries,
-    })
+    entries
 }
 
 /// The bind group layouts of the four variants and the pipelines compiled
 /// so far.
 pub(crate) struct Pipelines {
-    /// Indexed by `layout_index(in_workgroup, device_weights)`.
-    layouts: [wgpu::BindGroupLayout; 4],
-    pipeline_layouts: [wgpu::PipelineLayout; 4],
+    /// Indexed by `layout_index(in_workgroup, device_weights)`; `None` for a
+    /// variant that binds more storage buffers than the device allows (the
+    /// plan never chooses it there).
+    layouts: [Option<(wgpu::BindGroupLayout, wgpu::PipelineLayout)>; 4],
     compiled: HashMap<PipelineKey, wgpu::ComputePipeline>,
 }
 
 impl Pipelines {
-    /// The layouts of every variant; no pipeline is compiled yet.
+    /// The layouts of every variant the device's
+    /// `max_storage_buffers_per_shader_stage` allows; no pipeline is
+    /// compiled yet.
     pub fn new(device: &wgpu::Device) -> Self {
-        let layouts = [(true, false), (true, true), (false, false), (false, true)]
-            .map(|(wg, dev)| bind_group_layout(device, !wg, dev));
+        let max = device.limits().max_storage_buffers_per_shader_stage;
+        let layouts =
+            [(true, false), (true, true), (false, false), (false, true)].map(|(wg, dev)| {
+                (storage_buffers(wg) <= max).then(|| {
+                    let layout =
+                        device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                            label: Some("shearzone solve"),
+                            entries: &layout_entries(!wg, dev),
+                        });
+                    let pipeline = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                        label: Some("shearzone solve"),
+                        bind_group_layouts: &[Some(&layout)],
+                        immediate_size: 0,
+                    });
+                    (layout, pipeline)
+                })
+            });
         debug_assert_eq!(layout_index(false, true), 3);
-        let pipeline_layouts = [0, 1, 2, 3].map(|i| {
-            device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some("shearzone solve"),
-                bind_group_layouts: &[Some(&layouts[i])],
-                immediate_size: 0,
-            })
-        });
         Pipelines {
             layouts,
-            pipeline_layouts,
             compiled: HashMap::new(),
         }
     }
 
+    fn layouts(
+        &self,
+        in_workgroup: bool,
+        device_weights: bool,
+    ) -> Result<&(wgpu::BindGroupLayout, wgpu::PipelineLayout), GpuError> {
+        self.layouts[layout_index(in_workgroup, device_weights)]
+            .as_ref()
+            .ok_or_else(|| {
+                GpuError::other(
+                    "planning",
+                    format!(
+                        "the {} variant binds {} storage buffers, more than the device allows",
+                        if in_workgroup { "workgroup" } else { "storage" },
+                        storage_buffers(in_workgroup)
+                    ),
+                )
+            })
+    }
+
     /// The bind group layout of `plan`'s variant.
-    pub fn layout(&self, plan: &GpuPlan) -> &wgpu::BindGroupLayout {
-        &self.layouts[layout_index(plan.in_workgroup, plan.device_weights)]
+    pub fn layout(&self, plan: &GpuPlan) -> Result<&wgpu::BindGroupLayout, GpuError> {
+        Ok(&self.layouts(plan.in_workgroup, plan.device_weights)?.0)
     }
 
     /// The compiled pipeline for `key`, if [`Pipelines::compile`] built it.
@@ -195,7 +218,7 @@ impl Pipelines {
             constants.push(("NODES_CAP", f64::from(key.nodes_cap)));
             constants.push(("ACT_CAP", f64::from(key.act_cap)));
         }
-        let layout = &self.pipeline_layouts[layout_index(key.in_workgroup, key.device_weights)];
+        let layout = &self.layouts(key.in_workgroup, key.device_weights)?.1;
         let pipeline = scoped(device, "compiling the solve shader", None, || {
             let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some("shearzone solve"),
@@ -217,5 +240,37 @@ impl Pipelines {
         })?;
         self.compiled.insert(key, pipeline);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The layouts bind exactly the storage buffers the plan counts against
+    /// the adapter's `max_storage_buffers_per_shader_stage`.
+    #[test]
+    fn layouts_bind_the_storage_buffers_the_plan_counts() {
+        for (in_workgroup, device_weights) in
+            [(true, false), (true, true), (false, false), (false, true)]
+        {
+            let storage = layout_entries(!in_workgroup, device_weights)
+                .iter()
+                .filter(|e| {
+                    matches!(
+                        e.ty,
+                        wgpu::BindingType::Buffer {
+                            ty: wgpu::BufferBindingType::Storage { .. },
+                            ..
+                        }
+                    )
+                })
+                .count();
+            assert_eq!(
+                storage as u32,
+                storage_buffers(in_workgroup),
+                "{in_workgroup} {device_weights}"
+            );
+        }
     }
 }
