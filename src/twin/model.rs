@@ -295,20 +295,24 @@ pub fn profile(
 /// Weights per second one host thread prepares for `sc`'s lattice 0, as a
 /// thread of the GPU backend's host-weights path does (measured for about
 /// `seconds`): `Medium::fill_weights` into a scratch buffer, then a copy into
-/// a destination larger than the caches (standing in for the staging
-/// memory `write_buffer` copies into).
+/// a 64 MiB destination (larger than the last-level caches of the machines
+/// in view, standing in for the fresh staging memory `write_buffer` copies
+/// into; alone on one thread, so with the whole memory bandwidth).
 pub fn host_weight_rate(sc: &Scenario, seconds: f64) -> f64 {
-    const DESTINATION_REALIZATIONS: usize = 32;
+    const DESTINATION_BYTES: usize = 64 << 20;
     let lattice = Lattice::build(sc, 0);
     let medium = Medium::new(sc);
     let bonds = lattice.bonds.len();
     let mut w = vec![0f32; bonds];
-    let mut staging = vec![0f32; bonds * DESTINATION_REALIZATIONS];
+    let slots = (DESTINATION_BYTES / (4 * bonds.max(1))).max(1);
+    // Touched before the clock starts: staging memory comes from the
+    // driver's allocator blocks, already mapped.
+    let mut staging = vec![1f32; bonds * slots];
     let start = std::time::Instant::now();
     let mut k = 0u64;
     while k < 4 || start.elapsed().as_secs_f64() < seconds {
         medium.fill_weights(k, &lattice.base_cost, &mut w);
-        let at = bonds * (k as usize % DESTINATION_REALIZATIONS);
+        let at = bonds * (k as usize % slots);
         staging[at..at + bonds].copy_from_slice(&w);
         k += 1;
     }

@@ -46,9 +46,39 @@ use crate::ensemble::{Accumulator, Tally};
 use crate::lattice::{Lattice, NOT_SINK};
 
 /// Most host bytes of weights one pool thread generates before it hands
-/// them to the driver (one `write_buffer`, one staging allocation): bounds
-/// the host memory per thread independently of the chunk size.
+/// them to the driver (one `write_buffer`, one staging allocation; a
+/// single larger realization is a piece of its own): bounds the host
+/// memory per thread independently of the chunk size.
 pub(crate) const HOST_PIECE_BYTES: u64 = 8 << 20;
+
+/// Pieces are not cut smaller than this to spread a small chunk over the
+/// threads: each costs a staging allocation.
+const MIN_PIECE_BYTES: u64 = 64 << 10;
+
+/// Cuts realizations of `words[i]` weights each, in order, into pieces of
+/// whole realizations of at most `cap` words (a larger realization is a
+/// piece of its own): per piece, its first word's offset and its
+/// realizations. The offsets are the running sum of the words, so each
+/// realization lands where the job table's `wbase` says.
+pub(crate) fn cut_pieces(words: &[usize], cap: u64) -> Vec<(u64, Range<usize>)> {
+    let mut pieces = Vec::new();
+    let (mut at, mut offset) = (0usize, 0u64);
+    while at < words.len() {
+        let (mut end, mut sum) = (at, 0u64);
+        while end < words.len() {
+            let w = words[end] as u64;
+            if end > at && sum + w > cap {
+                break;
+            }
+            sum += w;
+            end += 1;
+        }
+        pieces.push((offset, at..end));
+        offset += sum;
+        at = end;
+    }
+    pieces
+}
 
 type MapResult = std::result::Result<(), wgpu::BufferAsyncError>;
 
@@ -238,8 +268,8 @@ impl GpuBackend {
 
     /// Writes the chunk's params, job table and (unless the slot holds them
     /// already) packed lattices into `slot`, and with host weights generates
-    /// the weights on all cores and hands them to the driver, a host piece
-    /// at a time. Safe while the slot's previous chunk still runs: queue
+    /// the weights on all cores, each pool thread handing its own pieces to
+    /// the driver. Safe while the slot's previous chunk still runs: queue
     /// writes take effect at the next submission, after the work submitted
     /// before it.
     fn upload(&mut self, slot: usize, work: &[WorkFor<'_>], chunk: &Chunk) -> Result<(), GpuError> {
@@ -310,28 +340,19 @@ impl GpuBackend {
             .flat_map(|seg| seg.range.clone().map(move |k| (k, seg.work)))
             .collect();
         let bonds = |wi: usize| work[wi].work.job.lattice.bonds.len();
-        let total: usize = reals.iter().map(|&(_, wi)| bonds(wi)).sum();
-        // At least two pieces per thread while a piece stays within piece_bytes.
-        let threads = self.pool.current_num_threads().max(1);
-        let cap = (self.piece_bytes / 4)
-            .min((total / (2 * threads)) as u64)
+        let words: Vec<usize> = reals.iter().map(|&(_, wi)| bonds(wi)).collect();
+        // At least two pieces per thread while a piece stays within
+        // piece_bytes, and none below MIN_PIECE_BYTES (a staging allocation each).
+        let threads = self.pool.current_num_threads().max(1) as u64;
+        let total: u64 = words.iter().map(|&w| w as u64).sum();
+        let cap = (total / (2 * threads))
+            .max(MIN_PIECE_BYTES / 4)
+            .min(self.piece_bytes / 4)
             .max(1);
-        let mut pieces: Vec<(u64, &[(u64, usize)])> = Vec::new();
-        let (mut at, mut offset) = (0usize, 0u64);
-        while at < reals.len() {
-            let (mut end, mut words) = (at, 0u64);
-            while end < reals.len() {
-                let b = bonds(reals[end].1) as u64;
-                if end > at && words + b > cap {
-                    break;
-                }
-                words += b;
-                end += 1;
-            }
-            pieces.push((offset, &reals[at..end]));
-            offset += words;
-            at = end;
-        }
+        let pieces: Vec<(u64, &[(u64, usize)])> = cut_pieces(&words, cap)
+            .into_iter()
+            .map(|(offset, r)| (offset, &reals[r]))
+            .collect();
         let t0 = Instant::now();
         let (queue, weights) = (&self.queue, &s.weights);
         let (generate, copy) = self.pool.install(|| {
@@ -638,6 +659,34 @@ mod tests {
     use crate::backend::{Job, Work};
     use crate::medium::Medium;
     use crate::raster::Grid;
+
+    /// Pieces tile the realizations in order, start at the running sum of
+    /// the words, stay within the cap unless one realization exceeds it,
+    /// and take as many realizations as fit.
+    #[test]
+    fn weight_pieces_tile_the_chunk_at_the_job_tables_offsets() {
+        let words = [5usize, 3, 9, 2, 2, 7, 1];
+        for cap in [1u64, 4, 7, 9, 10, 100] {
+            let pieces = cut_pieces(&words, cap);
+            let mut next = 0usize;
+            for (offset, r) in &pieces {
+                assert_eq!(r.start, next, "cap {cap}: in order, no gaps");
+                assert!(!r.is_empty());
+                let before: usize = words[..r.start].iter().sum();
+                assert_eq!(*offset, before as u64, "cap {cap}: offset = wbase");
+                let sum: usize = words[r.clone()].iter().sum();
+                assert!(sum as u64 <= cap || r.len() == 1, "cap {cap}: {r:?}");
+                if r.end < words.len() {
+                    assert!((sum + words[r.end]) as u64 > cap, "cap {cap}: greedy");
+                }
+                next = r.end;
+            }
+            assert_eq!(next, words.len());
+        }
+        assert_eq!(cut_pieces(&words, 100), vec![(0, 0..7)]);
+        assert_eq!(cut_pieces(&words, 9).len(), 4, "5+3 | 9 | 2+2 | 7+1");
+        assert!(cut_pieces(&[], 10).is_empty());
+    }
 
     fn plan(batch: u32, graph_words: u64, acc_slots: u32) -> GpuPlan {
         GpuPlan {

@@ -153,7 +153,8 @@ fn host_pool(threads: usize) -> Result<rayon::ThreadPool> {
 impl GpuBackend {
     /// Opens the adapter chosen by `opts` and creates a device with the
     /// adapter's own limits. Errors: [`GpuError::InvalidOption`] for a bad
-    /// option, [`GpuError::NoAdapter`] when no adapter qualifies,
+    /// option, [`GpuError::NoAdapter`] when no adapter qualifies (also one
+    /// with fewer storage buffers per shader stage than the kernel binds),
     /// [`GpuError::Other`] when the device cannot be created (all as
     /// [`Error::Gpu`]); [`Error::Runtime`] when the host threads cannot start.
     pub fn new(opts: &GpuOptions) -> Result<Self> {
@@ -164,6 +165,20 @@ impl GpuBackend {
         let wanted = wgpu::Features::TIMESTAMP_QUERY;
         let features = adapter.features() & wanted;
         let limits = adapter.limits();
+        // An adapter that cannot bind even the workgroup variant's storage
+        // buffers could open but never run (so `auto` takes the CPU).
+        let needed = plan::storage_buffers(true);
+        if limits.max_storage_buffers_per_shader_stage < needed {
+            return Err(GpuError::NoAdapter {
+                reason: format!(
+                    "{} allows {} storage buffers per shader stage \
+                     (max_storage_buffers_per_shader_stage); the kernel binds at least {needed}",
+                    report.short(),
+                    limits.max_storage_buffers_per_shader_stage
+                ),
+            }
+            .into());
+        }
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("shearzone"),
             required_features: features,
@@ -545,12 +560,19 @@ mod tests {
     }
 
     /// Weights uploaded in pieces smaller than a chunk land at the right
-    /// offsets: GPU equals CPU with 3-realization pieces in 7-realization chunks.
+    /// offsets: GPU equals CPU with pieces of 3, 3 and 1 realizations in
+    /// 7-realization chunks (one host thread, so the pieces are cut by
+    /// `piece_bytes` and not spread over threads).
     #[test]
     fn weights_uploaded_in_pieces_match_the_cpu() {
         let Some(mut gpu) = test_backend(7) else {
             return;
         };
+        let one_thread = GpuOptions {
+            threads: 1,
+            ..gpu.options().clone()
+        };
+        gpu.reconfigure(&one_thread).unwrap();
         let t = small(16);
         let job = t.job();
         gpu.piece_bytes = 3 * 4 * t.lattice.bonds.len() as u64;

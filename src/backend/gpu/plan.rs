@@ -198,7 +198,7 @@ pub(crate) const fn storage_buffers(in_workgroup: bool) -> u32 {
 /// Plans one lattice of `sizes` on an adapter with `limits` under `opts`,
 /// taking what `opts` leaves open from `rule`.
 /// Errors: [`GpuError::TooLarge`] when the lattice exceeds workgroup memory
-/// (workgroup variant), the arc queue of lane work `Arc` exceeds it on its
+/// (workgroup variant, or `Auto` where the storage variant is not allowed), the arc queue of lane work `Arc` exceeds it on its
 /// own, or a lattice part exceeds a storage binding, [`GpuError::BatchTooLarge`]
 /// when `opts.batch` exceeds what fits, [`GpuError::InvalidOption`] for the
 /// storage variant on an adapter that allows fewer storage buffers per
@@ -302,7 +302,7 @@ pub(crate) fn plan(
                 value: "storage".into(),
                 allowed: format!(
                     "workgroup or auto on this adapter: the storage variant binds {} storage \
-                     buffers and its max_storage_buffers_per_shader_stage is {max_storage}",
+                     buffers and the adapter's max_storage_buffers_per_shader_stage is {max_storage}",
                     storage_buffers(false)
                 ),
             });

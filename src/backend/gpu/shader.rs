@@ -133,8 +133,8 @@ fn layout_entries(with_scratch: bool, device_weights: bool) -> Vec<wgpu::BindGro
     entries
 }
 
-/// The bind group layouts of the four variants and the pipelines compiled
-/// so far.
+/// The bind group layouts of the variants the device allows and the
+/// pipelines compiled so far.
 pub(crate) struct Pipelines {
     /// Indexed by `layout_index(in_workgroup, device_weights)`; `None` for a
     /// variant that binds more storage buffers than the device allows (the
