@@ -559,6 +559,42 @@ fn calibrate_brackets_the_target_width() {
     // The two ends bracket the target.
     assert!(evals[0]["top_width_cm"].as_f64().unwrap() < 0.2);
     assert!(evals[1]["top_width_cm"].as_f64().unwrap() > 0.2);
+    // Two Δ per step: 2 + 2·2 evaluations, the same ends, a result inside.
+    let per_step = |k: &str| {
+        shearzone(&[
+            "calibrate",
+            "--json",
+            "--preset",
+            "homogeneous",
+            "--target-top-width",
+            "0.2",
+            "--set",
+            "cell.height_cm=2.0",
+            "--set",
+            "cell.width_cm=3.0",
+            "--realizations",
+            "300",
+            "--iterations",
+            "2",
+            "--per-step",
+            k,
+            "--quiet",
+            "--backend",
+            "cpu",
+        ])
+    };
+    let o = per_step("2");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let w: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(w["per_step"], 2);
+    let evals2 = w["evaluations"].as_array().unwrap();
+    assert_eq!(evals2.len(), 6);
+    assert_eq!(evals2[..2], evals[..2]);
+    let d2 = w["delta"].as_f64().unwrap();
+    assert!(d2 > 0.02 && d2 < 0.98, "{d2}");
+    let o = per_step("0");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--per-step"));
     // An unreachable width is a usage error naming the flag.
     let o = shearzone(&[
         "calibrate",

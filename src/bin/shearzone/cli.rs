@@ -342,9 +342,14 @@ pub struct CalibrateArgs {
     /// The requested top width: std of the exit position (cm).
     #[arg(long)]
     pub target_top_width: f64,
-    /// Bisection steps after the two ends.
+    /// Bracketing steps after the two ends.
     #[arg(long, default_value_t = 6)]
     pub iterations: u32,
+    /// Δ values evaluated together per step (1 to 16): 1 takes a secant
+    /// step, K > 1 splits the bracket into K+1 equal parts with K ensembles
+    /// run as one stream of work (fills a GPU's dispatches).
+    #[arg(long, default_value_t = 1, value_name = "K")]
+    pub per_step: u32,
     /// JSON output: Δ, its uncertainty and every evaluation.
     #[command(flatten)]
     pub json: JsonArg,

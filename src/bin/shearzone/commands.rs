@@ -437,6 +437,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         &sc,
         a.target_top_width,
         a.iterations,
+        a.per_step,
         backend.as_mut(),
         &term,
     )?;
@@ -445,11 +446,12 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         return Ok(());
     }
     say!(
-        "Δ = {:.4} ± {:.4} gives a top width of {} cm ({} per evaluation)",
+        "Δ = {:.4} ± {:.4} gives a top width of {} cm ({} per evaluation, {} per step)",
         cal.delta,
         cal.delta_uncertainty,
         cal.target_top_width_cm,
-        count(cal.realizations, "realization")
+        count(cal.realizations, "realization"),
+        cal.per_step
     );
     for e in &cal.evaluations {
         say!(
