@@ -530,37 +530,9 @@ fn sweep_writes_csv_json_and_figure() {
 
 #[test]
 fn calibrate_brackets_the_target_width() {
-    let o = shearzone(&[
-        "calibrate",
-        "--json",
-        "--preset",
-        "homogeneous",
-        "--target-top-width",
-        "0.2",
-        "--set",
-        "cell.height_cm=2.0",
-        "--set",
-        "cell.width_cm=3.0",
-        "--realizations",
-        "300",
-        "--iterations",
-        "3",
-        "--quiet",
-        "--backend",
-        "cpu",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let d = v["delta"].as_f64().unwrap();
-    assert!(d > 0.02 && d < 0.98, "{d}");
-    assert!(v["delta_uncertainty"].as_f64().unwrap() > 0.0);
-    let evals = v["evaluations"].as_array().unwrap();
-    assert_eq!(evals.len(), 5);
-    // The two ends bracket the target.
-    assert!(evals[0]["top_width_cm"].as_f64().unwrap() < 0.2);
-    assert!(evals[1]["top_width_cm"].as_f64().unwrap() > 0.2);
-    // Two Δ per step: 2 + 2·2 evaluations, the same ends, a result inside.
-    let per_step = |k: &str| {
+    // A small homogeneous cell, target 0.2 cm, on the CPU; `steps` is
+    // (--iterations, --per-step).
+    let calibrate = |steps: [&str; 2]| {
         shearzone(&[
             "calibrate",
             "--json",
@@ -575,14 +547,27 @@ fn calibrate_brackets_the_target_width() {
             "--realizations",
             "300",
             "--iterations",
-            "2",
+            steps[0],
             "--per-step",
-            k,
+            steps[1],
             "--quiet",
             "--backend",
             "cpu",
         ])
     };
+    let o = calibrate(["3", "1"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let d = v["delta"].as_f64().unwrap();
+    assert!(d > 0.02 && d < 0.98, "{d}");
+    assert!(v["delta_uncertainty"].as_f64().unwrap() > 0.0);
+    let evals = v["evaluations"].as_array().unwrap();
+    assert_eq!(evals.len(), 5);
+    // The two ends bracket the target.
+    assert!(evals[0]["top_width_cm"].as_f64().unwrap() < 0.2);
+    assert!(evals[1]["top_width_cm"].as_f64().unwrap() > 0.2);
+    // Two Δ per step: 2 + 2·2 evaluations, the same ends, a result inside.
+    let per_step = |k: &str| calibrate(["2", k]);
     let o = per_step("2");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let w: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
