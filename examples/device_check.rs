@@ -22,6 +22,11 @@
 //!   generation is the bound) — each with its index, and the device model's estimate for the
 //!   same configuration (`model`, from the CPU twin's counters; null when the
 //!   adapter is not in the model's table), plus the CPU path per graph;
+//! - `{"kind":"host", ...}`: the host-weights ceiling of this machine for
+//!   the first graph: weights per second generated and copied by one thread
+//!   (the model's per-thread rate) and by all cores at once, and the
+//!   realizations per second the latter allows (host weights cannot go
+//!   faster, whatever the GPU);
 //! - `{"kind":"skip"|"timeout", ...}`: a configuration that does not fit,
 //!   or that ran past `--config-timeout` (the process then exits with 4 and
 //!   the script continues with `--from INDEX+1`).
@@ -561,6 +566,46 @@ fn model_estimate(
     })
 }
 
+/// The host-weights ceiling for `c` (`kind: host`): one thread as the model
+/// measures it, then every core at once for about `seconds`, each thread
+/// generating realizations into its scratch and copying them into its own
+/// 64 MiB destination, as the GPU backend's pool threads do (docs/gpu.md §6.1).
+fn host_rate(c: &Config, seconds: f64) -> Value {
+    use rayon::prelude::*;
+    let per_thread = model::host_weight_rate(&c.sc, 0.2);
+    let bonds = c.lattice.bonds.len();
+    let threads = rayon::current_num_threads();
+    let slots = ((64usize << 20) / (4 * bonds.max(1))).max(1);
+    let start = Instant::now();
+    let done: u64 = (0..threads)
+        .into_par_iter()
+        .map(|t| {
+            let mut w = vec![0f32; bonds];
+            let mut staging = vec![1f32; bonds * slots];
+            let mut n = 0u64;
+            while n < 4 || start.elapsed().as_secs_f64() < seconds {
+                let k = (t as u64) << 32 | n;
+                c.medium.fill_weights(k, &c.lattice.base_cost, &mut w);
+                let at = bonds * (n as usize % slots);
+                staging[at..at + bonds].copy_from_slice(&w);
+                n += 1;
+            }
+            std::hint::black_box(&staging);
+            n
+        })
+        .sum();
+    let all = (done * bonds as u64) as f64 / start.elapsed().as_secs_f64();
+    json!({
+        "kind": "host",
+        "config": c.name,
+        "bonds": bonds,
+        "threads": threads,
+        "weights_per_s_thread": per_thread,
+        "weights_per_s_all": all,
+        "realizations_per_s_ceiling": all / bonds.max(1) as f64,
+    })
+}
+
 /// Watchdog state: the configuration in progress and when it started.
 type Current = Arc<Mutex<Option<(usize, String, Instant)>>>;
 
@@ -732,6 +777,12 @@ fn run(args: &Args) -> Result<bool> {
         configs.push(Config::new(&format!("square8-{l}x{l}"), &ov)?);
     }
 
+    if args.from == 0
+        && let Some(c) = configs.first()
+    {
+        emit(host_rate(c, 0.5));
+    }
+
     let current: Current = Arc::new(Mutex::new(None));
     watchdog(current.clone(), args.config_timeout);
     if args.parity > 0 && args.from == 0 {
@@ -817,6 +868,19 @@ fn report(path: &str) -> std::result::Result<(), String> {
             r["delta_factor"],
             r["prefer_workgroup"],
             r["min_batch"],
+        );
+    }
+    for h in lines.iter().filter(|v| kind(v, "host")) {
+        let f = |k: &str| h[k].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "host weights on {} ({} bonds): {:.0} M/s per thread, {:.0} M/s on {} threads \
+             = at most {:.0} realizations/s with host weights\n",
+            h["config"].as_str().unwrap_or("?"),
+            h["bonds"],
+            f("weights_per_s_thread") / 1e6,
+            f("weights_per_s_all") / 1e6,
+            h["threads"],
+            f("realizations_per_s_ceiling"),
         );
     }
     for p in lines.iter().filter(|v| kind(v, "parity")) {
