@@ -541,7 +541,7 @@ fn model_estimate(
     };
     let key = (c.name.clone(), pt.wg, pt.delta.to_bits(), pt.lanes);
     let p = cache.entry(key).or_insert_with(|| {
-        let rate = model::host_weight_rate(&c.sc, 0.1);
+        let rate = model::host_weight_thread_rate(&c.lattice, &c.medium, 0, 0.1);
         model::profile(
             &c.sc,
             4,
@@ -568,33 +568,17 @@ fn model_estimate(
 
 /// The host-weights ceiling for `c` (`kind: host`): one thread as the model
 /// measures it, then every core at once for about `seconds`, each thread
-/// generating realizations into its scratch and copying them into its own
-/// 64 MiB destination, as the GPU backend's pool threads do (docs/gpu.md §6.1).
+/// doing what the GPU backend's pool threads do (docs/gpu.md §6.1); the
+/// all-core rate is the sum of the threads' concurrent rates.
 fn host_rate(c: &Config, seconds: f64) -> Value {
     use rayon::prelude::*;
-    let per_thread = model::host_weight_rate(&c.sc, 0.2);
-    let bonds = c.lattice.bonds.len();
+    let per_thread = model::host_weight_thread_rate(&c.lattice, &c.medium, 0, 0.2);
     let threads = rayon::current_num_threads();
-    let slots = ((64usize << 20) / (4 * bonds.max(1))).max(1);
-    let start = Instant::now();
-    let done: u64 = (0..threads)
+    let all: f64 = (0..threads as u64)
         .into_par_iter()
-        .map(|t| {
-            let mut w = vec![0f32; bonds];
-            let mut staging = vec![1f32; bonds * slots];
-            let mut n = 0u64;
-            while n < 4 || start.elapsed().as_secs_f64() < seconds {
-                let k = (t as u64) << 32 | n;
-                c.medium.fill_weights(k, &c.lattice.base_cost, &mut w);
-                let at = bonds * (n as usize % slots);
-                staging[at..at + bonds].copy_from_slice(&w);
-                n += 1;
-            }
-            std::hint::black_box(&staging);
-            n
-        })
+        .map(|t| model::host_weight_thread_rate(&c.lattice, &c.medium, t << 32, seconds))
         .sum();
-    let all = (done * bonds as u64) as f64 / start.elapsed().as_secs_f64();
+    let bonds = c.lattice.bonds.len();
     json!({
         "kind": "host",
         "config": c.name,

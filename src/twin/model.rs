@@ -292,16 +292,26 @@ pub fn profile(
     }
 }
 
-/// Weights per second one host thread prepares for `sc`'s lattice 0, as a
-/// thread of the GPU backend's host-weights path does (measured for about
-/// `seconds`): `Medium::fill_weights` into a scratch buffer, then a copy into
-/// a 64 MiB destination (larger than the last-level caches of the machines
-/// in view, standing in for the fresh staging memory `write_buffer` copies
-/// into; alone on one thread, so with the whole memory bandwidth).
+/// Weights per second one host thread prepares for `sc`'s lattice 0
+/// ([`host_weight_thread_rate`] from realization 0).
 pub fn host_weight_rate(sc: &Scenario, seconds: f64) -> f64 {
+    host_weight_thread_rate(&Lattice::build(sc, 0), &Medium::new(sc), 0, seconds)
+}
+
+/// Weights per second one thread of the GPU backend's host-weights path
+/// prepares on `lattice` (measured for about `seconds`, at least four
+/// realizations, from realization `first` on): `Medium::fill_weights` into
+/// a scratch buffer, then a copy into a 64 MiB destination (larger than the
+/// last-level caches of the machines in view, standing in for the fresh
+/// staging memory `write_buffer` copies into). Threads running it at once
+/// measure the host's rate on all cores.
+pub fn host_weight_thread_rate(
+    lattice: &Lattice,
+    medium: &Medium,
+    first: u64,
+    seconds: f64,
+) -> f64 {
     const DESTINATION_BYTES: usize = 64 << 20;
-    let lattice = Lattice::build(sc, 0);
-    let medium = Medium::new(sc);
     let bonds = lattice.bonds.len();
     let mut w = vec![0f32; bonds];
     let slots = (DESTINATION_BYTES / (4 * bonds.max(1))).max(1);
@@ -309,15 +319,15 @@ pub fn host_weight_rate(sc: &Scenario, seconds: f64) -> f64 {
     // driver's allocator blocks, already mapped.
     let mut staging = vec![1f32; bonds * slots];
     let start = std::time::Instant::now();
-    let mut k = 0u64;
-    while k < 4 || start.elapsed().as_secs_f64() < seconds {
-        medium.fill_weights(k, &lattice.base_cost, &mut w);
-        let at = bonds * (k as usize % slots);
+    let mut n = 0u64;
+    while n < 4 || start.elapsed().as_secs_f64() < seconds {
+        medium.fill_weights(first + n, &lattice.base_cost, &mut w);
+        let at = bonds * (n as usize % slots);
         staging[at..at + bonds].copy_from_slice(&w);
-        k += 1;
+        n += 1;
     }
     std::hint::black_box(&staging);
-    (k * bonds as u64) as f64 / start.elapsed().as_secs_f64()
+    (n * bonds as u64) as f64 / start.elapsed().as_secs_f64()
 }
 
 /// One estimate: a device, a weights mode, a memory variant.
