@@ -11,12 +11,20 @@ Environment (as ``.ci/run`` sets it):
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+# A process started in the background of a non-interactive shell inherits
+# SIGINT ignored, and Python then keeps it ignored: the Ctrl-C tests
+# (test_cancel.py) would send SIGINT to nobody and run a 10^7-realization
+# ensemble to the end. Restore Python's handler so they test the engine.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 REPO = Path(__file__).resolve().parents[2]
 
