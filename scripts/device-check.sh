@@ -54,8 +54,9 @@ if [ -n "$bin" ]; then
 fi
 cd "$(dirname "$0")/.."
 
-# Vulkan loader: some device machines ship without one; the device notes
-# say to unpack libvulkan1 from .gl/*.deb (carried) in that case.
+# Vulkan loader: some machines with an NVIDIA driver ship without one. Put
+# the Debian packages of the loader (libvulkan1_*.deb) in .gl/ beside the
+# tree and the script unpacks them when no libvulkan is installed.
 if ! ldconfig -p 2>/dev/null | grep -q libvulkan && compgen -G ".gl/*.deb" >/dev/null; then
     for f in .gl/*.deb; do dpkg -x "$f" /; done
     ldconfig

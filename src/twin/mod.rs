@@ -48,7 +48,7 @@ pub const SECTOR_BYTES: u64 = 32;
 /// [`Counters::warp_relaxations`].
 pub const WARP: u32 = 32;
 
-/// Where a realization's bond weights live (option (a) of issue 9).
+/// Where a realization's bond weights live (option (a) of docs/gpu.md §10.3).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum WeightOrder {
@@ -70,7 +70,7 @@ pub const ARC_QUEUE_CAP: u32 = 1024;
 /// shaders/lanes_arc.wgsl: keeps the queue's arc offsets below 2^21).
 pub const MAX_QUEUED_DEGREE: u32 = 2047;
 
-/// How a round's work is assigned to lanes (option (b) of issue 9; the
+/// How a round's work is assigned to lanes (option (b) of docs/gpu.md §10.3; the
 /// kernel's lane work, shaders/lanes_node.wgsl and shaders/lanes_arc.wgsl).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -89,7 +89,7 @@ pub enum LaneWork {
 }
 
 /// Knobs of the twin: the kernel's overrides and the alternatives of
-/// issue 9's item 3.
+/// docs/gpu.md §10.3.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct TwinOptions {
     /// Invocations per workgroup (`WG_SIZE`).

@@ -548,8 +548,8 @@ pub fn estimate(
 pub struct ModelReport {
     /// What was modelled (preset name or lattice and size).
     pub config: String,
-    /// The profiles: `kernel` first, then the alternatives of issue 9's
-    /// item 3 — (a) `arc-weights`, (b) `arc-lanes`, (c) other Δ factors —
+    /// The profiles: `kernel` first, then the alternatives of docs/gpu.md
+    /// §10.3 — (a) `arc-weights`, (b) `arc-lanes`, (c) other Δ factors —
     /// and other workgroup sizes.
     pub variants: Vec<ModelVariant>,
 }
