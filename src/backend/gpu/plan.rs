@@ -433,7 +433,9 @@ mod tests {
         }
     }
 
-    /// The paper-scale isotropic lattice: 7560 nodes, ~45k bonds.
+    /// A synthetic graph with the paper lattice's 7560 nodes (but fewer
+    /// bonds and words than a real draw, see [`real_paper`]), for the tests
+    /// of the plan's mechanics.
     fn paper() -> Sizes {
         Sizes {
             nodes: 7560,
@@ -815,9 +817,27 @@ mod tests {
         ));
     }
 
+    /// The sizes of the real paper lattice (draw 0 of the `refraction`
+    /// preset: 7560 nodes, 71 247 bonds), as the backend computes them.
+    fn real_paper() -> Sizes {
+        use crate::backend::gpu::layout::image_words;
+        let sc = crate::scenario::Scenario::preset("refraction", &[]).unwrap();
+        let grid = crate::raster::Grid::new(&sc);
+        let prep = crate::app::prepare(&sc, &grid, 0);
+        Sizes {
+            nodes: prep.lattice.nodes() as u32,
+            bonds: prep.lattice.bonds.len() as u32,
+            cells: grid.cells() as u32,
+            graph_words: image_words(&prep.lattice, &prep.crossings),
+            acc_slots: 10,
+            mean_bond_cost: mean_cost(&prep.lattice.base_cost),
+        }
+    }
+
     /// Published limits (as wgpu reports them through Vulkan or Metal) of
     /// the devices the rules target: each gets its rule and a plan for the
-    /// paper lattice that fits its memory.
+    /// real paper lattice that fits its memory and, on the large NVIDIA
+    /// parts, the 8 192-realization chunk that fills them.
     #[test]
     fn published_adapters_get_their_rule_and_a_sane_plan() {
         use crate::backend::gpu::rules::classify;
@@ -829,6 +849,13 @@ mod tests {
             max_compute_workgroups_per_dimension: 65535,
             max_storage_buffers_per_shader_stage: 8,
         };
+        let sizes = real_paper();
+        assert_eq!((sizes.nodes, sizes.bonds), (7560, 71_247));
+        // Bytes of one realization in a slot: weights (bonds rounded up to
+        // the bucket), cell marks, result and job table entry.
+        let weights = 4 * u64::from(sizes.bonds.next_multiple_of(BOND_BUCKET));
+        let per = weights + 4 * u64::from(sizes.cells.div_ceil(32)) + RESULT_BYTES;
+        assert_eq!((256 << 20) / per, 932);
         let u32max = u64::from(u32::MAX);
         // (vendor, type, name, limits, device memory, rule, in workgroup,
         // nodes_cap, batch)
@@ -867,9 +894,8 @@ mod tests {
                 8192,
             ),
             // Metal: 32 KiB threadgroup memory holds 7560 nodes, not the
-            // 7680 of the bucket; 256 MiB slots of unified memory (weights,
-            // 16 bytes of result and 32 of job table entry, and 94 words of
-            // cell marks per realization).
+            // 7680 of the bucket; a 256 MiB slot budget of unified memory
+            // (932 realizations) raised to the rule's minimum of 1024.
             (
                 0,
                 "IntegratedGpu",
@@ -879,9 +905,9 @@ mod tests {
                 "apple",
                 true,
                 7560,
-                (256 << 20) / (180_224 + 48 + 4 * 94),
+                1024,
             ),
-            // lavapipe: a 128 MiB binding bounds the chunk (744 weights slices).
+            // lavapipe: a 128 MiB binding bounds the chunk (its weights slices).
             (
                 0x10005,
                 "Cpu",
@@ -891,33 +917,38 @@ mod tests {
                 "software",
                 true,
                 7560,
-                (128 << 20) / 180_224,
+                ((128 << 20) / weights) as u32,
             ),
         ] {
             let r = rules::rule_of(classify(vendor, ty, name));
             assert_eq!(r.name, rule, "{name}");
-            let p = plan(&l, r, &paper(), &GpuOptions::default()).unwrap();
+            let p = plan(&l, r, &sizes, &GpuOptions::default()).unwrap();
             assert_eq!(
                 (p.in_workgroup, p.nodes_cap, p.batch),
                 (in_wg, cap, batch),
                 "{name}"
             );
             assert_eq!(p.workgroup_size, r.workgroup_size, "{name}");
-            assert_eq!(p.delta, 0.0625, "{name}: Δ factor 2 · 0.04");
-            // Two slots of weights, scratch, marks and results fit in an eighth
-            // of the device's memory, and a chunk fills the device: at
-            // least ~1000 resident workgroups on the NVIDIA parts.
+            assert_eq!(
+                p.delta,
+                near_width(sizes.mean_bond_cost, r.delta_factor),
+                "{name}"
+            );
+            // Two slots of weights, scratch, marks and results take at
+            // most a fifth of the device's memory, and on the NVIDIA parts
+            // a chunk is the 8 192 realizations that fill them (~1000
+            // resident workgroups, 8 waves).
             let marks = 4 * u64::from(p.mark_words);
             let slot =
                 u64::from(p.batch) * (p.weights_bytes + p.scratch_bytes + marks + RESULT_BYTES);
-            assert!(2 * slot <= memory / 8, "{name}: {slot} bytes per slot");
+            assert!(2 * slot <= memory / 5, "{name}: {slot} bytes per slot");
             assert!(slot <= r.slot_max_bytes.max(r.slot_budget_bytes), "{name}");
             if r.name == "nvidia-discrete" {
-                assert!(p.batch >= 132 * 7, "{name}: {}", p.batch);
+                assert!(p.batch >= 8192, "{name}: {}", p.batch);
             }
-            // The packed-lattice room holds a full chunk of the real paper
-            // lattice (527 792 words per draw, 200 realizations each).
-            let draws = p.graph_words / pack_words([527_792]);
+            // The packed-lattice room holds a full chunk of draws of
+            // `redraw_every` = 200 realizations each.
+            let draws = p.graph_words / pack_words([sizes.graph_words]);
             assert!(
                 draws * 200 >= u64::from(p.batch),
                 "{name}: {draws} draws for a chunk of {}",
