@@ -36,7 +36,7 @@ use rayon::prelude::*;
 use super::error::GpuError;
 use super::layout::{
     FLAG_NO_EXIT, FLAG_NO_PREDECESSOR, FLAG_OK, FLAG_STEP_CAP, GraphImage, Params,
-    RealizationResult, WorkItem, image_words, pack, pack_words,
+    RealizationResult, WorkItem, header_table, image_words, pack_words,
 };
 use super::plan::{GpuPlan, Sizes, mean_cost};
 use super::slot::SLOTS;
@@ -313,17 +313,27 @@ impl GpuBackend {
             .write_buffer(&s.jobs, 0, bytemuck::cast_slice(&jobs));
         let key = (self.epoch, chunk.graphs.clone());
         if s.packed.as_ref() != Some(&key) {
-            let images = chunk
-                .graph_work
-                .iter()
-                .map(|&wi| {
-                    let job = &work[wi].work.job;
-                    GraphImage::new(job.lattice, job.crossings)
+            // Each lattice packed and handed to the driver by a pool
+            // thread (a paper draw: ~3 ms to pack, 2 MB to copy), the
+            // header table by this one.
+            let (queue, graph, pool) = (&self.queue, &s.graph, &self.pool);
+            let images = pool.install(|| {
+                chunk
+                    .graph_work
+                    .par_iter()
+                    .map(|&wi| {
+                        let job = &work[wi].work.job;
+                        GraphImage::new(job.lattice, job.crossings)
+                    })
+                    .collect::<Result<Vec<_>, _>>()
+            })?;
+            let (table, starts) = header_table(&images)?;
+            queue.write_buffer(graph, 0, bytemuck::cast_slice(&table));
+            pool.install(|| {
+                images.par_iter().zip(&starts).for_each(|(img, &at)| {
+                    queue.write_buffer(graph, 4 * at, bytemuck::cast_slice(&img.words));
                 })
-                .collect::<Result<Vec<_>, _>>()?;
-            pack(&images, &mut self.packed)?;
-            self.queue
-                .write_buffer(&s.graph, 0, bytemuck::cast_slice(&self.packed));
+            });
             s.packed = Some(key);
         }
         self.timings.upload_s += t0.elapsed().as_secs_f64();

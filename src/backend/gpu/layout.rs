@@ -257,14 +257,17 @@ pub(crate) fn pack_words(image_words: impl IntoIterator<Item = u64>) -> u64 {
         .sum()
 }
 
-/// Packs several lattices into one `graph` buffer: the [`GraphHeader`]
-/// table (20 words per lattice, offsets made absolute), then each
-/// lattice's words in order.
-pub(crate) fn pack(images: &[GraphImage], out: &mut Vec<u32>) -> Result<(), GpuError> {
-    out.clear();
+/// The layout of several lattices in one `graph` buffer: the
+/// [`GraphHeader`] table (20 words per lattice, offsets made absolute),
+/// then each lattice's words in order. Returns the table and the word at
+/// which each lattice's words start; the lattices' words are written there
+/// by the caller (each by its own thread, straight into the driver's
+/// staging memory).
+pub(crate) fn header_table(images: &[GraphImage]) -> Result<(Vec<u32>, Vec<u64>), GpuError> {
     let total = pack_words(images.iter().map(|i| i.words.len() as u64));
     u32_index("packed graph words", total)?;
-    out.reserve(total as usize);
+    let mut table = Vec::with_capacity(images.len() * HEADER_WORDS as usize);
+    let mut starts = Vec::with_capacity(images.len());
     let mut base = HEADER_WORDS * images.len() as u32;
     for img in images {
         let mut h = img.header;
@@ -280,13 +283,11 @@ pub(crate) fn pack(images: &[GraphImage], out: &mut Vec<u32>) -> Result<(), GpuE
         ] {
             *off += base;
         }
-        out.extend_from_slice(bytemuck::cast_slice(std::slice::from_ref(&h)));
+        table.extend_from_slice(bytemuck::cast_slice(std::slice::from_ref(&h)));
+        starts.push(u64::from(base));
         base += img.words.len() as u32;
     }
-    for img in images {
-        out.extend_from_slice(&img.words);
-    }
-    Ok(())
+    Ok((table, starts))
 }
 
 #[cfg(test)]
@@ -335,8 +336,15 @@ mod tests {
             })
             .into();
         assert_ne!(images[0], images[1]);
-        let mut out = Vec::new();
-        pack(&images, &mut out).unwrap();
+        // The buffer as the backend writes it: the table at 0, each
+        // lattice's words at its start, nothing in between.
+        let (table, starts) = header_table(&images).unwrap();
+        assert_eq!(table.len(), images.len() * HEADER_WORDS as usize);
+        let mut out = table.clone();
+        for (img, &at) in images.iter().zip(&starts) {
+            assert_eq!(at, out.len() as u64);
+            out.extend_from_slice(&img.words);
+        }
         let sizes = images.iter().map(|i| i.words.len() as u64);
         assert_eq!(out.len() as u64, pack_words(sizes));
         for (g, img) in images.iter().enumerate() {

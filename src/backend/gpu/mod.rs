@@ -128,8 +128,6 @@ pub struct GpuBackend {
     timestamp_period_ns: f64,
     pipelines: Pipelines,
     prepared: Option<Prepared>,
-    /// The packed lattices of the chunk being uploaded (reused buffer).
-    packed: Vec<u32>,
     /// Counts `run_many` calls: a slot's packed lattices are named by
     /// (call, lattice addresses), which are stable within one call only.
     epoch: u64,
@@ -230,7 +228,6 @@ impl GpuBackend {
             timestamp_period_ns,
             pipelines,
             prepared: None,
-            packed: Vec::new(),
             epoch: 0,
             timings: GpuTimings {
                 solve_timestamps: timestamps,
