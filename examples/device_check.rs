@@ -26,7 +26,11 @@
 //!   the first graph: weights per second generated and copied by one thread
 //!   (the model's per-thread rate) and by all cores at once, and the
 //!   realizations per second the latter allows (host weights cannot go
-//!   faster, whatever the GPU);
+//!   faster, whatever the GPU); for an isotropic lattice also the draws
+//!   built per second (points, triangulation, crossing table) on one thread
+//!   and on all cores, and the realizations per second that allows at the
+//!   scenario's `redraw_every` in either weights mode (the configurations
+//!   below time one fixed draw, so this is the bound they leave out);
 //! - `{"kind":"skip"|"timeout", ...}`: a configuration that does not fit,
 //!   or that ran past `--config-timeout` (the process then exits with 4 and
 //!   the script continues with `--from INDEX+1`).
@@ -541,7 +545,12 @@ fn model_estimate(
     };
     let key = (c.name.clone(), pt.wg, pt.delta.to_bits(), pt.lanes);
     let p = cache.entry(key).or_insert_with(|| {
-        let rate = model::host_weight_thread_rate(&c.lattice, &c.medium, 0, 0.1);
+        // A configuration times one fixed draw, so its estimate leaves the
+        // lattice builds out (the `host` line reports their bound).
+        let rate = model::HostRates {
+            weights_per_s: model::host_weight_thread_rate(&c.lattice, &c.medium, 0, 0.1),
+            lattice_builds_per_s: None,
+        };
         model::profile(
             &c.sc,
             4,
@@ -578,7 +587,16 @@ fn host_rate(c: &Config, seconds: f64) -> Value {
         .into_par_iter()
         .map(|t| model::host_weight_thread_rate(&c.lattice, &c.medium, t << 32, seconds))
         .sum();
+    // Lattice draws (isotropic lattices only): one thread, then all at once.
+    let builds_thread = model::lattice_build_thread_rate(&c.sc, 1, 0.2);
+    let builds_all: Option<f64> = builds_thread.map(|_| {
+        (0..threads as u64)
+            .into_par_iter()
+            .map(|t| model::lattice_build_thread_rate(&c.sc, 1 + 1000 * t, seconds).unwrap_or(0.0))
+            .sum()
+    });
     let bonds = c.lattice.bonds.len();
+    let redraw = c.sc.redraw_every();
     json!({
         "kind": "host",
         "config": c.name,
@@ -587,6 +605,10 @@ fn host_rate(c: &Config, seconds: f64) -> Value {
         "weights_per_s_thread": per_thread,
         "weights_per_s_all": all,
         "realizations_per_s_ceiling": all / bonds.max(1) as f64,
+        "redraw_every": redraw,
+        "lattice_builds_per_s_thread": builds_thread,
+        "lattice_builds_per_s_all": builds_all,
+        "realizations_per_s_build_ceiling": builds_all.map(|b| b * redraw as f64),
     })
 }
 
@@ -866,6 +888,18 @@ fn report(path: &str) -> std::result::Result<(), String> {
             h["threads"],
             f("realizations_per_s_ceiling"),
         );
+        if h["lattice_builds_per_s_all"].is_number() {
+            println!(
+                "lattice draws of {}: {:.1}/s per thread, {:.0}/s on {} threads = at most \
+                 {:.0} realizations/s at redraw_every {} (either weights mode)\n",
+                h["config"].as_str().unwrap_or("?"),
+                f("lattice_builds_per_s_thread"),
+                f("lattice_builds_per_s_all"),
+                h["threads"],
+                f("realizations_per_s_build_ceiling"),
+                h["redraw_every"],
+            );
+        }
     }
     for p in lines.iter().filter(|v| kind(v, "parity")) {
         println!(

@@ -2,8 +2,9 @@
 //! named GPU, from the twin's counters and a table of published specs.
 //!
 //! Input: a [`Profile`] (the twin's mean counters per realization of one
-//! scenario, plus the lattice's sizes and the host's measured weight
-//! generation rate) and a [`DeviceSpec`]. Output: an [`Estimate`] per
+//! scenario, plus the lattice's sizes and the host's measured rates of
+//! weight generation and lattice building, [`HostRates`]) and a
+//! [`DeviceSpec`]. Output: an [`Estimate`] per
 //! weights mode and memory variant — resident workgroups, the time each
 //! bound allows, the binding one, realizations per second.
 //!
@@ -20,9 +21,11 @@
 //!   instructions per relaxation, over the SMs' issue rate;
 //! - DRAM: weight bytes written (upload or generation) plus the distinct
 //!   weight sectors read, over the memory bandwidth;
-//! - host weights only: the upload over the host link, and the generation
-//!   (with the copy into staging memory) on the host's threads at the rate
-//!   measured on this machine.
+//! - host weights only: the upload over the host link;
+//! - host: the host's threads, which build the lattice draws (isotropic
+//!   lattices: one draw per `lattice.redraw_every` realizations) and, with
+//!   host weights, generate the weights and copy them into staging memory,
+//!   at the per-thread rates measured on this machine.
 
 use serde::Serialize;
 
@@ -242,9 +245,32 @@ pub struct Profile {
     pub realizations: u64,
     /// Counters summed over the realizations.
     pub total: Counters,
-    /// Host weights generated and copied per second per thread (measured
-    /// here by [`host_weight_rate`]).
-    pub host_weights_per_s: f64,
+    /// What one host thread prepares per second (measured here).
+    pub host: HostRates,
+    /// Realizations per lattice draw (`lattice.redraw_every`; a fixed
+    /// lattice is built once and costs nothing per realization).
+    pub redraw_every: u64,
+}
+
+/// What one host thread prepares per second, the inputs of the model's
+/// host bound.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct HostRates {
+    /// Host weights generated and copied ([`host_weight_thread_rate`]).
+    pub weights_per_s: f64,
+    /// Lattice draws built ([`lattice_build_thread_rate`]); `None` for a
+    /// fixed lattice, built once per run.
+    pub lattice_builds_per_s: Option<f64>,
+}
+
+impl HostRates {
+    /// Both rates of `sc` on this machine, about `seconds` each.
+    pub fn measure(sc: &Scenario, seconds: f64) -> HostRates {
+        HostRates {
+            weights_per_s: host_weight_rate(sc, seconds),
+            lattice_builds_per_s: lattice_build_thread_rate(sc, 1, seconds),
+        }
+    }
 }
 
 impl Profile {
@@ -261,7 +287,7 @@ pub fn profile(
     n: u64,
     label: &str,
     make: impl Fn(&Lattice) -> TwinOptions,
-    host_weights_per_s: f64,
+    host: HostRates,
 ) -> Profile {
     let lattice = Lattice::build(sc, 0);
     let grid = Grid::new(sc);
@@ -288,8 +314,30 @@ pub fn profile(
         bonds: lattice.bonds.len() as u32,
         realizations: n.max(1),
         total,
-        host_weights_per_s,
+        host,
+        redraw_every: sc.redraw_every(),
     }
+}
+
+/// Lattice draws per second one host thread builds for `sc`, as the
+/// ensemble's builders do (points, triangulation, bonds and their costs,
+/// the crossing table; `app::prepare`), from draw `first` on for about
+/// `seconds` (at least two draws); `None` when the scenario's lattice is
+/// fixed (built once, whatever the number of realizations). Threads
+/// running it at once measure the host's rate on all cores.
+pub fn lattice_build_thread_rate(sc: &Scenario, first: u64, seconds: f64) -> Option<f64> {
+    if Lattice::is_fixed(sc.lattice.kind) {
+        return None;
+    }
+    let grid = Grid::new(sc);
+    let start = std::time::Instant::now();
+    let mut n = 0u64;
+    while n < 2 || start.elapsed().as_secs_f64() < seconds {
+        let lattice = Lattice::build(sc, first + n);
+        std::hint::black_box(Crossings::new(&lattice, &grid));
+        n += 1;
+    }
+    Some(n as f64 / start.elapsed().as_secs_f64())
 }
 
 /// Weights per second one host thread prepares for `sc`'s lattice 0
@@ -355,9 +403,13 @@ pub struct Estimate {
     pub dram_us: f64,
     /// Host link bound (host weights; 0 otherwise).
     pub link_us: f64,
-    /// Host generation bound, with the copy into staging (host weights; 0
-    /// otherwise).
+    /// Host bound: the host threads' time per realization for the weights
+    /// (generated and copied into staging; host weights only) and the
+    /// lattice draws (a draw's build ÷ `redraw_every`; isotropic lattices
+    /// only), which share the threads.
     pub host_us: f64,
+    /// The lattice draws' part of `host_us` (µs per realization).
+    pub build_us: f64,
     /// Which bound binds.
     pub bound: &'static str,
     /// The estimate, µs per realization.
@@ -504,20 +556,30 @@ pub fn estimate(
     let weight_bytes = 4.0 * f64::from(p.bonds);
     let dram_bytes = weight_bytes + m(|c| c.weight_sectors_unique) * SECTOR_BYTES as f64;
     let dram = dram_bytes / (dev.dram_gbs * 1e9);
-    let (link, host) = if device_weights {
+    let threads = f64::from(host_threads);
+    let build = p.host.lattice_builds_per_s.map_or(0.0, |r| {
+        1.0 / (r.max(1e-9) * p.redraw_every.max(1) as f64 * threads)
+    });
+    let (link, weights) = if device_weights {
         (0.0, 0.0)
     } else {
         (
             weight_bytes / (dev.link_gbs * 1e9),
-            f64::from(p.bonds) / (p.host_weights_per_s.max(1.0) * f64::from(host_threads)),
+            f64::from(p.bonds) / (p.host.weights_per_s.max(1.0) * threads),
         )
+    };
+    let host = weights + build;
+    let host_bound = if build > weights {
+        "lattice builds"
+    } else {
+        "host generation"
     };
     let bounds = [
         ("latency", latency),
         ("issue", issue),
         ("dram", dram),
         ("host link", link),
-        ("host generation", host),
+        (host_bound, host),
     ];
     let (bound, t) = bounds
         .iter()
@@ -536,6 +598,7 @@ pub fn estimate(
         dram_us: dram * 1e6,
         link_us: link * 1e6,
         host_us: host * 1e6,
+        build_us: build * 1e6,
         bound,
         us_per_realization: t * 1e6,
         realizations_per_s: 1.0 / t.max(1e-30),
@@ -590,7 +653,7 @@ pub fn model_report(
     devices: &[&DeviceSpec],
     all: bool,
 ) -> ModelReport {
-    let rate = host_weight_rate(sc, 0.2);
+    let rate = HostRates::measure(sc, 0.2);
     let take = if all { VARIANTS.len() } else { 1 };
     let variants = VARIANTS[..take]
         .iter()
@@ -628,7 +691,20 @@ mod tests {
 
     fn square() -> Profile {
         let sc = lattice_scenario(LatticeKind::Square8, 32, 32).unwrap();
-        profile(&sc, 2, "kernel", |l| TwinOptions::kernel(l, 2.0), 1e8)
+        profile(
+            &sc,
+            2,
+            "kernel",
+            |l| TwinOptions::kernel(l, 2.0),
+            rates(None),
+        )
+    }
+
+    fn rates(lattice_builds_per_s: Option<f64>) -> HostRates {
+        HostRates {
+            weights_per_s: 1e8,
+            lattice_builds_per_s,
+        }
     }
 
     #[test]
@@ -664,8 +740,47 @@ mod tests {
         assert!(h200.us_per_realization <= dev.us_per_realization);
         // Workgroup memory limits occupancy: 32 KiB workgroups, 228 KiB SMs.
         let sc = Scenario::preset("refraction", &[]).unwrap();
-        let paper = profile(&sc, 1, "kernel", |l| TwinOptions::kernel(l, 2.0), 1e8);
+        let paper = profile(
+            &sc,
+            1,
+            "kernel",
+            |l| TwinOptions::kernel(l, 2.0),
+            rates(None),
+        );
         let e = estimate(&paper, device("h100").unwrap(), true, true);
         assert_eq!(e.resident_per_sm, 7);
+    }
+
+    /// Lattice draws share the host threads with the weights: at
+    /// `redraw_every` realizations per draw they cost a draw's build time ÷
+    /// `redraw_every` per realization, and bind when that is the largest.
+    #[test]
+    fn lattice_builds_bound_the_host_by_draws_per_realization() {
+        let sc = Scenario::preset("refraction", &[]).unwrap();
+        let h100 = device("h100").unwrap();
+        let kernel = |l: &Lattice| TwinOptions::kernel(l, 2.0);
+        let none = profile(&sc, 1, "kernel", kernel, rates(None));
+        let slow = profile(&sc, 1, "kernel", kernel, rates(Some(20.0)));
+        assert_eq!(slow.redraw_every, 200);
+        let (a, b) = (
+            estimate(&none, h100, true, true),
+            estimate(&slow, h100, true, true),
+        );
+        assert_eq!((a.build_us, a.host_us), (0.0, 0.0));
+        // 20 draws/s on each of the H100 host's 16 threads, 200 per draw.
+        let per = 1e6 / (20.0 * 200.0 * f64::from(h100.host_threads));
+        assert!((b.build_us - per).abs() < 1e-9 * per, "{}", b.build_us);
+        assert_eq!(
+            (b.bound, b.us_per_realization),
+            ("lattice builds", b.host_us)
+        );
+        // With host weights both share the threads.
+        let hw = estimate(&slow, h100, false, true);
+        let weights = 1e6 * f64::from(slow.bonds) / (1e8 * f64::from(h100.host_threads));
+        assert!((hw.host_us - (weights + per)).abs() < 1e-6 * hw.host_us);
+        // A fixed lattice is built once: the measure says so.
+        let square = lattice_scenario(LatticeKind::Square8, 32, 32).unwrap();
+        assert_eq!(lattice_build_thread_rate(&square, 0, 0.0), None);
+        assert!(lattice_build_thread_rate(&sc, 1, 0.0).unwrap() > 0.0);
     }
 }

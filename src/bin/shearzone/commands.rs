@@ -718,12 +718,19 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
                 m(|c| c.weight_bytes) / 1e3
             );
         }
+        let builds = match p0.host.lattice_builds_per_s {
+            Some(r) => format!(
+                "lattice draws built at {r:.1}/s, one per {} realizations",
+                p0.redraw_every
+            ),
+            None => "a fixed lattice, built once".to_owned(),
+        };
         say!(
-            "estimates (first order, docs/gpu.md §10; host weights generated and copied at {:.0} M/s per thread here):",
-            p0.host_weights_per_s / 1e6
+            "estimates (first order, docs/gpu.md §10; per host thread here: host weights generated and copied at {:.0} M/s, {builds}):",
+            p0.host.weights_per_s / 1e6
         );
         say!(
-            "{:<16} {:<9} {:<8} {:<9} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:<16}",
+            "{:<16} {:<9} {:<8} {:<9} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:<16}",
             "variant",
             "device",
             "weights",
@@ -734,13 +741,14 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
             "dram us",
             "link us",
             "host us",
+            "(builds)",
             "real./s",
             "bound"
         );
         for v in &r.variants {
             for e in &v.estimates {
                 say!(
-                    "{:<16} {:<9} {:<8} {:<9} {:>4} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.0} {:<16}",
+                    "{:<16} {:<9} {:<8} {:<9} {:>4} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.0} {:<16}",
                     v.profile.label,
                     e.device,
                     if e.device_weights { "device" } else { "host" },
@@ -755,6 +763,7 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
                     e.dram_us,
                     e.link_us,
                     e.host_us,
+                    e.build_us,
                     e.realizations_per_s,
                     e.bound
                 );
