@@ -627,7 +627,9 @@ pub struct ModelVariant {
 }
 
 /// The variants [`model_report`] runs: a label, the Δ factor, the
-/// workgroup size, the weight order and the lane work.
+/// workgroup size, the weight order and the lane work. `kernel` is what
+/// the NVIDIA plan rule runs (`backend::gpu::rules`; a test there keeps
+/// the two equal), the others are the alternatives of docs/gpu.md §10.3.
 pub const VARIANTS: &[(&str, f64, u32, super::WeightOrder, super::LaneWork)] = {
     use super::LaneWork as L;
     use super::WeightOrder as W;

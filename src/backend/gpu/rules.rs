@@ -23,6 +23,7 @@ use serde::Serialize;
 
 use super::adapter::AdapterReport;
 use super::options::LaneWork;
+use super::plan::DEFAULT_DELTA_FACTOR;
 
 /// PCI vendor ids the rules match.
 const NVIDIA: u32 = 0x10de;
@@ -89,7 +90,7 @@ pub const RULES: &[PlanRule] = &[
         class: AdapterClass::NvidiaDiscrete,
         workgroup_size: 256,
         lanes: LaneWork::Node,
-        delta_factor: 2.0,
+        delta_factor: DEFAULT_DELTA_FACTOR,
         prefer_workgroup: true,
         slot_budget_bytes: 1 << 30,
         // An H100 keeps ~1000 workgroups of 256 resident (132 SMs × 7 paper
@@ -114,7 +115,7 @@ pub const RULES: &[PlanRule] = &[
         class: AdapterClass::Amd,
         workgroup_size: 256,
         lanes: LaneWork::Node,
-        delta_factor: 2.0,
+        delta_factor: DEFAULT_DELTA_FACTOR,
         prefer_workgroup: true,
         slot_budget_bytes: 512 << 20,
         min_batch: 4096,
@@ -129,7 +130,7 @@ pub const RULES: &[PlanRule] = &[
         class: AdapterClass::Apple,
         workgroup_size: 256,
         lanes: LaneWork::Node,
-        delta_factor: 2.0,
+        delta_factor: DEFAULT_DELTA_FACTOR,
         prefer_workgroup: true,
         slot_budget_bytes: 256 << 20,
         min_batch: 1024,
@@ -145,7 +146,7 @@ pub const RULES: &[PlanRule] = &[
         class: AdapterClass::IntelIntegrated,
         workgroup_size: 256,
         lanes: LaneWork::Node,
-        delta_factor: 2.0,
+        delta_factor: DEFAULT_DELTA_FACTOR,
         prefer_workgroup: true,
         slot_budget_bytes: 64 << 20,
         min_batch: 256,
@@ -160,7 +161,7 @@ pub const RULES: &[PlanRule] = &[
         class: AdapterClass::Software,
         workgroup_size: 256,
         lanes: LaneWork::Node,
-        delta_factor: 2.0,
+        delta_factor: DEFAULT_DELTA_FACTOR,
         prefer_workgroup: true,
         slot_budget_bytes: 256 << 20,
         min_batch: 2048,
@@ -175,7 +176,7 @@ pub const RULES: &[PlanRule] = &[
         class: AdapterClass::Other,
         workgroup_size: 256,
         lanes: LaneWork::Node,
-        delta_factor: 2.0,
+        delta_factor: DEFAULT_DELTA_FACTOR,
         prefer_workgroup: true,
         slot_budget_bytes: 256 << 20,
         min_batch: 2048,
@@ -260,6 +261,24 @@ mod tests {
             assert!(r.slot_budget_bytes <= r.slot_max_bytes, "{}", r.name);
             assert!(!r.source.is_empty());
         }
+    }
+
+    /// The device model's `kernel` row models what the NVIDIA rule runs.
+    #[test]
+    fn the_models_kernel_row_is_the_nvidia_rule() {
+        use crate::twin::{WeightOrder, model::VARIANTS};
+        let r = rule_of(AdapterClass::NvidiaDiscrete);
+        let (label, factor, wg, order, lanes) = VARIANTS[0];
+        assert_eq!(label, "kernel");
+        assert_eq!(
+            (factor, wg, lanes),
+            (r.delta_factor, r.workgroup_size, r.lanes)
+        );
+        assert_eq!(
+            order,
+            WeightOrder::Bond,
+            "the kernel reads weights in bond order"
+        );
     }
 
     #[test]

@@ -687,7 +687,10 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
             p0.realizations
         );
         say!(
-            "{:<16} {:>6} {:>7} {:>9} {:>8} {:>8} {:>8} {:>9} {:>8} {:>9} {:>9}",
+            "per realization; busiest = the busiest lane's relaxations summed over rounds, /round its mean per round; scatter/contig = weight reads"
+        );
+        say!(
+            "{:<16} {:>6} {:>7} {:>9} {:>8} {:>8} {:>8} {:>7} {:>9} {:>8} {:>8} {:>9} {:>9}",
             "variant",
             "delta",
             "rounds",
@@ -695,8 +698,10 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
             "won",
             "atomics",
             "busiest",
+            "/round",
             "warp-slot",
             "scatter",
+            "contig",
             "graph kB",
             "wt kB"
         );
@@ -704,7 +709,7 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
             let p = &v.profile;
             let m = |f: fn(&shearzone::twin::Counters) -> u64| p.mean(f);
             say!(
-                "{:<16} {:>6.4} {:>7.0} {:>9.0} {:>8.0} {:>8.0} {:>8.0} {:>9.0} {:>8.0} {:>9.1} {:>9.1}",
+                "{:<16} {:>6.4} {:>7.0} {:>9.0} {:>8.0} {:>8.0} {:>8.0} {:>7.1} {:>9.0} {:>8.0} {:>8.0} {:>9.1} {:>9.1}",
                 p.label,
                 p.options.delta,
                 m(|c| c.rounds),
@@ -712,8 +717,10 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
                 m(|c| c.relaxations_won),
                 m(|c| c.atomics()),
                 m(|c| c.busiest_lane),
+                m(|c| c.busiest_lane) / m(|c| c.rounds).max(1.0),
                 m(|c| c.warp_relaxations),
                 m(|c| c.weight_reads_scattered),
+                m(|c| c.weight_reads_contiguous),
                 m(|c| c.graph_bytes) / 1e3,
                 m(|c| c.weight_bytes) / 1e3
             );
