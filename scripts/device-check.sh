@@ -114,8 +114,10 @@ status=0
 if [ "$smoke" = 1 ]; then
     # Self-test: a GPU count changed by one must fail the parity check.
     st=0
+    # (its own per-configuration limit after the caller's options, which
+    # may set a tiny one to test the resume path below)
     "$bin" "${adapter_args[@]}" "$@" --parity 2 --mixed 0 --no-paper-grid --sizes "" --no-cpu \
-        --tamper >/dev/null 2>&1 || st=$?
+        --tamper --config-timeout 20 >/dev/null 2>&1 || st=$?
     if [ "$st" != 1 ]; then
         echo "device check: a tampered parity run exited with $st, not 1" >&2
         status=1

@@ -834,10 +834,10 @@ mod tests {
         }
     }
 
-    /// Published limits (as wgpu reports them through Vulkan or Metal) of
-    /// the devices the rules target: each gets its rule and a plan for the
-    /// real paper lattice that fits its memory and, on the large NVIDIA
-    /// parts, the 8 192-realization chunk that fills them.
+    /// Published limits (as wgpu 30 reports them through Vulkan or Metal)
+    /// of the devices the rules target: each gets its rule and a plan for
+    /// the real paper lattice that fits its memory and, on the large NVIDIA
+    /// parts, a chunk of at least 8 waves of their resident workgroups.
     #[test]
     fn published_adapters_get_their_rule_and_a_sane_plan() {
         use crate::backend::gpu::rules::classify;
@@ -856,7 +856,11 @@ mod tests {
         let weights = 4 * u64::from(sizes.bonds.next_multiple_of(BOND_BUCKET));
         let per = weights + 4 * u64::from(sizes.cells.div_ceil(32)) + RESULT_BYTES;
         assert_eq!((256 << 20) / per, 932);
-        let u32max = u64::from(u32::MAX);
+        // wgpu-hal 30 caps a storage binding at 2 GiB − 1 on Vulkan (and
+        // DX12), whatever the driver's maxStorageBufferRange.
+        let vk_binding = (1u64 << 31) - 1;
+        let nvidia_batch = (vk_binding / weights) as u32;
+        assert_eq!(nvidia_batch, 7489);
         // (vendor, type, name, limits, device memory, rule, in workgroup,
         // nodes_cap, batch)
         for (vendor, ty, name, l, memory, rule, in_wg, cap, batch) in [
@@ -864,34 +868,34 @@ mod tests {
                 0x10de,
                 "DiscreteGpu",
                 "NVIDIA H100 80GB HBM3",
-                adapter(48 << 10, u32max, 80 << 30),
+                adapter(48 << 10, vk_binding, 80 << 30),
                 80u64 << 30,
                 "nvidia-discrete",
                 true,
                 7680,
-                8192,
+                nvidia_batch,
             ),
             (
                 0x10de,
                 "DiscreteGpu",
                 "NVIDIA H200",
-                adapter(48 << 10, u32max, 140 << 30),
+                adapter(48 << 10, vk_binding, 140 << 30),
                 141 << 30,
                 "nvidia-discrete",
                 true,
                 7680,
-                8192,
+                nvidia_batch,
             ),
             (
                 0x10de,
                 "DiscreteGpu",
                 "NVIDIA GeForce RTX 4090",
-                adapter(48 << 10, u32max, 24 << 30),
+                adapter(48 << 10, vk_binding, 24 << 30),
                 24 << 30,
                 "nvidia-discrete",
                 true,
                 7680,
-                8192,
+                nvidia_batch,
             ),
             // Metal: 32 KiB threadgroup memory holds 7560 nodes, not the
             // 7680 of the bucket; a 256 MiB slot budget of unified memory
@@ -936,15 +940,15 @@ mod tests {
             );
             // Two slots of weights, scratch, marks and results take at
             // most a fifth of the device's memory, and on the NVIDIA parts
-            // a chunk is the 8 192 realizations that fill them (~1000
-            // resident workgroups, 8 waves).
+            // a chunk is at least 8 waves of an H100's resident workgroups
+            // (132 SMs × 7 paper lattices in 228 KiB).
             let marks = 4 * u64::from(p.mark_words);
             let slot =
                 u64::from(p.batch) * (p.weights_bytes + p.scratch_bytes + marks + RESULT_BYTES);
             assert!(2 * slot <= memory / 5, "{name}: {slot} bytes per slot");
             assert!(slot <= r.slot_max_bytes.max(r.slot_budget_bytes), "{name}");
             if r.name == "nvidia-discrete" {
-                assert!(p.batch >= 8192, "{name}: {}", p.batch);
+                assert!(p.batch >= 8 * 132 * 7, "{name}: {}", p.batch);
             }
             // The packed-lattice room holds a full chunk of draws of
             // `redraw_every` = 200 realizations each.

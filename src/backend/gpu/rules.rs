@@ -96,11 +96,13 @@ pub const RULES: &[PlanRule] = &[
         // An H100 keeps ~1000 workgroups of 256 resident (132 SMs × 7 paper
         // lattices in 228 KiB): 8 chunks' worth per dispatch (docs/gpu.md §11).
         min_batch: 8192,
-        // ... and 8192 realizations of the paper lattice (71 247 bonds: 287 kB
-        // of weights, marks and results each, 2.36 GB) fit a 3 GiB slot
-        // (two slots: under a tenth of an H100, a fifth of an RTX 4090); at
-        // redraw_every 200 they are 41 draws of 2.1 MB, and 256 MiB of packed
-        // lattices holds 127.
+        // ... within 3 GiB per slot, so that the slot is not what bounds the
+        // paper lattice (71 247 bonds: 288 kB of weights, marks and results
+        // each): its chunk is bounded by one storage binding of weights,
+        // which wgpu caps at 2 GiB − 1 on Vulkan and DX12 — 7 489
+        // realizations, 8 waves of the resident workgroups. At
+        // redraw_every 200 they are 38 draws of 2.1 MB, and 256 MiB of
+        // packed lattices holds 127.
         slot_max_bytes: 3 << 30,
         max_batch: 1 << 16,
         graph_budget_bytes: 256 << 20,
