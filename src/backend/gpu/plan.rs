@@ -854,7 +854,7 @@ mod tests {
         // Bytes of one realization in a slot: weights (bonds rounded up to
         // the bucket), cell marks, result and job table entry.
         let weights = 4 * u64::from(sizes.bonds.next_multiple_of(BOND_BUCKET));
-        let per = weights + 4 * u64::from(sizes.cells.div_ceil(32)) + RESULT_BYTES;
+        let per = weights + 4 * u64::from(mark_words(sizes.cells)) + RESULT_BYTES;
         assert_eq!((256 << 20) / per, 932);
         // wgpu-hal 30 caps a storage binding at 2 GiB − 1 on Vulkan (and
         // DX12), whatever the driver's maxStorageBufferRange.

@@ -94,7 +94,7 @@ pub const RULES: &[PlanRule] = &[
         prefer_workgroup: true,
         slot_budget_bytes: 1 << 30,
         // An H100 keeps ~1000 workgroups of 256 resident (132 SMs × 7 paper
-        // lattices in 228 KiB): 8 chunks' worth per dispatch (docs/gpu.md §11).
+        // lattices in 228 KiB): about 8 waves of them per dispatch (docs/gpu.md §11).
         min_batch: 8192,
         // ... within 3 GiB per slot, so that the slot is not what bounds the
         // paper lattice (71 247 bonds: 288 kB of weights, marks and results
