@@ -4,7 +4,8 @@
 # Runs a prebuilt, stripped `device_check` binary (`--bin PATH`, or
 # DEVICE_CHECK_BIN=PATH) — the device machine has no Rust toolchain — or,
 # without one, builds the release example with cargo. Build it for carrying
-# with (README, "Running on a GPU workstation"):
+# with (docs/gpu-workstation.md, "Carrying the device check to a machine
+# without a Rust toolchain"):
 #   cargo build --release --example device_check
 #   mkdir -p dist && strip -o dist/device_check target/release/examples/device_check
 # (7 MB stripped; 90 MB with line tables). It prints the adapters and their limits, runs GPU-vs-CPU
@@ -76,7 +77,7 @@ fi
 
 if [ -z "$bin" ]; then
     if ! command -v cargo >/dev/null; then
-        echo "device check: no --bin given and no cargo here; build and carry dist/device_check (README)" >&2
+        echo "device check: no --bin given and no cargo here; build and carry dist/device_check (docs/gpu-workstation.md)" >&2
         exit 2
     fi
     echo "building release example device_check ..." >&2

@@ -72,7 +72,7 @@ FULL = [
     # strong noise: is the isotropic lattice's extra correction its geometric disorder?
     # (0.8, not 0.9: at 0.9 a run on the isotropic lattice can stop with
     # "batch_counts holds a count of 18446744073709551615" when writing
-    # result.nc: a negative crossing sum in a batch, see the README)
+    # result.nc: a negative crossing sum in a batch, see docs/studies.md, "Width scaling")
     ("delta0.8", "isotropic", 0.2, [10, 20, 40, 80], 0.8, 3, 10, 3000),
     ("delta0.8", "triangular12", 0.2, [10, 20, 40, 80], 0.8, 3, 200, 4000),
 ]

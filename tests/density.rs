@@ -79,7 +79,7 @@ fn a_common_density_factor_leaves_every_path_unchanged() {
 /// exits where the exact solution does, within the lattice's own
 /// discretisation (at a = 0.05 cm the refraction preset's ensemble top
 /// centre extrapolates to 0.885 cm at Δ → 0 against the exact 0.863 cm,
-/// README, the finite-Δ bias), and a density contrast moves both the same
+/// docs/studies.md, "The finite-Δ bias"), and a density contrast moves both the same
 /// way by about the same amount.
 #[test]
 fn the_noise_free_lattice_zone_follows_the_density_contrast() {

@@ -171,7 +171,7 @@ pub const RULES: &[PlanRule] = &[
         max_batch: 1 << 16,
         graph_budget_bytes: 64 << 20,
         source: "the backend's original defaults, the ones every lavapipe test and the \
-                 README's lavapipe numbers ran with (correctness, not speed)",
+                 lavapipe numbers of docs/gpu-workstation.md ran with (correctness, not speed)",
     },
     PlanRule {
         name: "other",

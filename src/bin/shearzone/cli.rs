@@ -84,7 +84,7 @@ pub enum Command {
     /// Write a study folder that runs one ensemble as a Slurm job array of
     /// shards and merges them (submit it with STUDY/submit.sh).
     Slurm(SlurmArgs),
-    /// Print a shell completion script (see the README for where it goes).
+    /// Print a shell completion script (see docs/commands.md for where it goes).
     Completions(CompletionsArgs),
     /// Print the manual page (roff), or write one per command into --out.
     Man(ManArgs),
