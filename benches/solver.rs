@@ -62,6 +62,33 @@ fn stages(c: &mut Criterion) {
     g.finish();
 }
 
+/// One lattice draw of each kind on the refraction cell (paper spacing
+/// a = 0.05 cm): the graph with its noise-free costs and its crossing table,
+/// what a builder thread makes per draw. The isotropic draw changes with
+/// the index (points, Delaunay, second neighbours); the regular lattices are
+/// the same for every index, and are built anew only once per run.
+fn lattice_build(c: &mut Criterion) {
+    use shearzone::raster::{Crossings, Grid};
+    let mut g = c.benchmark_group("lattice/build");
+    if std::env::var_os("CI").is_some() {
+        g.sample_size(10);
+    }
+    for kind in LatticeKind::ALL {
+        let sc = Scenario::preset("refraction", &[format!("lattice.kind=\"{}\"", kind.name())])
+            .expect("valid preset");
+        let grid = Grid::new(&sc);
+        let mut index = 0u64;
+        g.bench_function(kind.name(), |b| {
+            b.iter(|| {
+                index += 1;
+                let l = Lattice::build(&sc, index);
+                Crossings::new(&l, &grid).cells.len()
+            })
+        });
+    }
+    g.finish();
+}
+
 /// The cost of one checkpoint (accumulator to bytes, CRC-32, fsync of the
 /// state and the manifest) for the refraction preset at N = 10 000 and at
 /// N = 10⁶ (the largest N whose exits are stored): divide by the checkpoint
@@ -158,7 +185,7 @@ mod gpu_chunks {
 }
 
 #[cfg(feature = "gpu")]
-criterion_group!(benches, stages, checkpoint, gpu_chunks::gpu);
+criterion_group!(benches, stages, lattice_build, checkpoint, gpu_chunks::gpu);
 #[cfg(not(feature = "gpu"))]
-criterion_group!(benches, stages, checkpoint);
+criterion_group!(benches, stages, lattice_build, checkpoint);
 criterion_main!(benches);

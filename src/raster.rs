@@ -120,33 +120,11 @@ impl Crossings {
     /// Crossing table of `lattice` against `grid`.
     pub fn new(lattice: &Lattice, grid: &Grid) -> Self {
         let mut offsets = Vec::with_capacity(lattice.bonds.len() + 1);
-        let mut cells = Vec::new();
         offsets.push(0);
-        for &[a, b] in &lattice.bonds {
-            let (p, q) = (lattice.pos[a as usize], lattice.pos[b as usize]);
-            let (z1, z2) = (p[1], q[1]);
-            if z2 > z1 {
-                // Rows whose line z_j satisfies z1 <= z_j < z2 (half-open).
-                // Start one row early; the exact test below decides.
-                let j0 = ((z1 / grid.dz - 0.5).ceil().max(1.0)) as usize - 1;
-                let mut j = j0;
-                while j < grid.nz {
-                    let zj = grid.z_center(j);
-                    if zj >= z2 {
-                        break;
-                    }
-                    if zj >= z1 {
-                        let y = p[0] + (zj - z1) * (q[0] - p[0]) / (z2 - z1);
-                        let k = first_cell_right(grid, y, q[0] - p[0], lattice.mirrored);
-                        if k < grid.ny {
-                            cells.push((j * grid.ny + k) as u32);
-                        }
-                    }
-                    j += 1;
-                }
-            }
-            offsets.push(cells.len() as u32);
-        }
+        let cells = CELLS.with(|scratch| match scratch.try_borrow_mut() {
+            Ok(mut cells) => crossing_cells(lattice, grid, &mut cells, &mut offsets),
+            Err(_) => crossing_cells(lattice, grid, &mut Vec::new(), &mut offsets),
+        });
         let closure_start = lattice
             .sinks
             .iter()
@@ -215,17 +193,96 @@ impl Crossings {
 /// decide them.
 const TIE: f64 = 1e-9;
 
+thread_local! {
+    /// Each thread's crossing cells while a table is built (the table keeps
+    /// a copy of its final length).
+    static CELLS: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The crossing cells of every bond of `lattice`, collected in `cells`
+/// (scratch) and returned at their final length; `offsets` gets each bond's
+/// end.
+fn crossing_cells(
+    lattice: &Lattice,
+    grid: &Grid,
+    cells: &mut Vec<u32>,
+    offsets: &mut Vec<u32>,
+) -> Vec<u32> {
+    cells.clear();
+    // Per node, the first row whose line z_j lies at or above it: a bond
+    // from z1 to z2 > z1 crosses the rows [row(z1), row(z2)) — the lines
+    // with z1 <= z_j < z2 (half-open), z_j increasing in j. One estimate
+    // per node instead of a search per bond; the exact test decides.
+    let row_at = |z: f64| -> usize {
+        let mut j = (ceil(z / grid.dz - 0.5).max(0.0) as usize).min(grid.nz);
+        while j > 0 && grid.z_center(j - 1) >= z {
+            j -= 1;
+        }
+        while j < grid.nz && grid.z_center(j) < z {
+            j += 1;
+        }
+        j
+    };
+    let rows: Vec<u32> = lattice.pos.iter().map(|p| row_at(p[1]) as u32).collect();
+    for &[a, b] in &lattice.bonds {
+        let (p, q) = (lattice.pos[a as usize], lattice.pos[b as usize]);
+        let (z1, z2) = (p[1], q[1]);
+        for j in rows[a as usize]..rows[b as usize] {
+            let zj = grid.z_center(j as usize);
+            let y = p[0] + (zj - z1) * (q[0] - p[0]) / (z2 - z1);
+            let k = first_cell_right(grid, y, q[0] - p[0], lattice.mirrored);
+            if k < grid.ny {
+                cells.push((j as usize * grid.ny + k) as u32);
+            }
+        }
+        offsets.push(cells.len() as u32);
+    }
+    cells.to_vec()
+}
+
+/// `x.ceil()` without a library call (x86-64's baseline has no rounding
+/// instruction): exact for |x| < 2⁵², where the truncation is exact; other
+/// values go to `ceil`. Only the sign of a zero result may differ, and the
+/// callers clamp it away.
+#[inline]
+fn ceil(x: f64) -> f64 {
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let t = x as i64 as f64;
+        if t < x { t + 1.0 } else { t }
+    } else {
+        x.ceil()
+    }
+}
+
+/// `x.round()` (half away from zero) without a library call, as [`ceil`].
+#[inline]
+fn round(x: f64) -> f64 {
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let t = x as i64 as f64;
+        let d = x - t;
+        if d >= 0.5 {
+            t + 1.0
+        } else if d <= -0.5 {
+            t - 1.0
+        } else {
+            t
+        }
+    } else {
+        x.round()
+    }
+}
+
 /// Index of the first cell whose centre lies right of a crossing at `y` of a
 /// bond whose upper end is `lean` further along y than its lower end.
 fn first_cell_right(grid: &Grid, y: f64, lean: f64, mirrored: bool) -> usize {
     let t = (y - grid.y0) / grid.dy - 0.5;
-    let r = t.round();
+    let r = round(t);
     let k = if (t - r).abs() < TIE {
         // Centre r sits on the crossing: judge it just above the row line.
         let centre_right = if lean != 0.0 { lean < 0.0 } else { !mirrored };
         if centre_right { r } else { r + 1.0 }
     } else {
-        t.ceil()
+        ceil(t)
     };
     k.clamp(0.0, grid.ny as f64) as usize
 }
@@ -243,4 +300,43 @@ pub fn prefix_rows(diff: &[i64], ny: usize) -> Vec<u64> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{ceil, round};
+
+    #[test]
+    fn ceil_and_round_agree_with_the_library() {
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+            4503599627370495.5,
+            4503599627370496.0,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+        ];
+        for _ in 0..100_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            values.push((x >> 11) as f64 / (1u64 << 53) as f64 * 400.0 - 200.0);
+            values.push(((x >> 40) as f64 - 8_388_608.0) * 0.5);
+        }
+        for v in values {
+            // Equal as numbers (a zero's sign may differ, see `ceil`).
+            assert_eq!(ceil(v), v.ceil(), "ceil {v:e}");
+            assert_eq!(round(v), v.round(), "round {v:e}");
+        }
+        assert!(ceil(f64::NAN).is_nan() && round(f64::NAN).is_nan());
+    }
 }

@@ -595,6 +595,13 @@ pub struct Scenario {
     resolved: Vec<Material>,
     base_id: usize,
     region_ids: Vec<usize>,
+    /// Per region, for a half-plane `(sin φ, cos φ, H cos φ + y_t sin φ)`
+    /// (the terms of [`half_plane_g`] that do not depend on the point,
+    /// computed once: the lattice builder asks for the material at every
+    /// bond midpoint), `None` for the other kinds.
+    half_planes: Vec<Option<[f64; 3]>>,
+    /// The density every material shares, or `None` ([`Scenario::common_density`]).
+    common_density: Option<f64>,
 }
 
 impl std::ops::Deref for Scenario {
@@ -788,17 +795,20 @@ impl Scenario {
     /// Material id at (y, z), in the (possibly mirrored) frame.
     pub fn material_at(&self, y: f64, z: f64) -> usize {
         let y = self.mirror_sign() * y;
-        let h = self.cell.height_cm;
         let mut id = self.base_id;
-        for (region, &rid) in self.layout.regions.iter().zip(&self.region_ids) {
+        for ((region, &rid), hp) in self
+            .layout
+            .regions
+            .iter()
+            .zip(&self.region_ids)
+            .zip(&self.half_planes)
+        {
             let inside = match region {
-                &Region::HalfPlane {
-                    phi_deg,
-                    surface_y_cm,
-                    side,
-                    ..
-                } => {
-                    let g = half_plane_g(phi_deg, surface_y_cm, h, y, z);
+                &Region::HalfPlane { side, .. } => {
+                    // half_plane_g with its point-free terms taken from
+                    // `half_planes`: the same operations, the same bits.
+                    let [s, c, k] = hp.expect("a half-plane has its terms");
+                    let g = y * s + z * c - k;
                     match side {
                         Side::Above => g > 0.0,
                         Side::Below => g < 0.0,
@@ -847,11 +857,7 @@ impl Scenario {
 
     /// The density every material shares, or `None` when they differ.
     pub fn common_density(&self) -> Option<f64> {
-        let first = self.resolved.first().map_or(1.0, |m| m.density);
-        self.resolved
-            .iter()
-            .all(|m| m.density == first)
-            .then_some(first)
+        self.common_density
     }
 
     /// ∫_z^H ρ(y, z') dz' (cm, in units of ρ), y in the (possibly mirrored)
@@ -1222,11 +1228,32 @@ fn validate(mut spec: ScenarioSpec) -> Result<Scenario> {
             ),
         ));
     }
+    let h = spec.cell.height_cm;
+    let half_planes = spec
+        .layout
+        .regions
+        .iter()
+        .map(|r| match r {
+            &Region::HalfPlane {
+                phi_deg,
+                surface_y_cm,
+                ..
+            } => {
+                let (s, c) = phi_deg.to_radians().sin_cos();
+                Some([s, c, h * c + surface_y_cm * s])
+            }
+            _ => None,
+        })
+        .collect();
+    let first = resolved.first().map_or(1.0, |m| m.density);
+    let common_density = resolved.iter().all(|m| m.density == first).then_some(first);
     Ok(Scenario {
         spec,
         resolved,
         base_id,
         region_ids,
+        half_planes,
+        common_density,
     })
 }
 

@@ -20,11 +20,22 @@
 //!   leaves the bottom only at the split;
 //! - each bond is stored lower endpoint first (`z[a] <= z[b]`); the rasterizer
 //!   uses that orientation for crossing signs.
+//!
+//! A build runs in two stages, one file each: [`families`] places the nodes
+//! of one family and names its candidate bonds (a stencil list, or the
+//! Delaunay graph whose first and second neighbours are the bonds), and
+//! [`assemble`] turns them into the graph (sinks, the removals above, costs
+//! and CSR in one pass over the bonds). The scratch arrays of both stages
+//! are kept per thread between draws, so that a builder thread allocates
+//! only the lattice it returns. The bits of every lattice are frozen by a
+//! test (`frozen` below): positions, bonds, costs, CSR, sinks and crossing
+//! tables of draws 0–7 of every preset and every family.
 
-use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
-use spade::{DelaunayTriangulation, HasPosition, Point2, Triangulation};
+mod assemble;
+mod families;
 
-use crate::philox::lattice_key;
+use std::cell::RefCell;
+
 use crate::scenario::{LatticeKind, Scenario};
 
 /// One CSR adjacency entry.
@@ -66,21 +77,32 @@ pub struct Lattice {
 /// Marks a node that is not a sink in [`Lattice::sink_rank`].
 pub const NOT_SINK: u32 = u32::MAX;
 
+thread_local! {
+    /// Each thread's build scratch, kept between draws.
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+/// The working arrays of one build (none of them is part of the result).
+#[derive(Default)]
+struct Scratch {
+    families: families::Scratch,
+    assemble: assemble::Scratch,
+}
+
 impl Lattice {
     /// Builds point set `index` of the scenario's lattice (regular lattices
     /// ignore `index`: they are the same for every realization).
     pub fn build(sc: &Scenario, index: u64) -> Lattice {
-        let a = sc.lattice.spacing_cm;
-        let (ys, h) = (sc.cell.y_range(), sc.cell.height_cm);
-        let split = sc.cell.split_cm;
-        let points = match sc.lattice.kind {
-            LatticeKind::Isotropic => isotropic(ys, h, split, a, sc.ensemble.seed, index),
-            LatticeKind::Triangular12 => triangular12(ys, h, split, a),
-            LatticeKind::Square8 => square(ys, h, split, a, 1),
-            LatticeKind::Square16 => square(ys, h, split, a, 2),
-            LatticeKind::Square32 => square(ys, h, split, a, 3),
-        };
-        assemble(sc, points)
+        SCRATCH.with(|s| match s.try_borrow_mut() {
+            Ok(mut s) => Self::build_with(sc, index, &mut s),
+            // Only a build nested inside a build (none today) lands here.
+            Err(_) => Self::build_with(sc, index, &mut Scratch::default()),
+        })
+    }
+
+    fn build_with(sc: &Scenario, index: u64, s: &mut Scratch) -> Lattice {
+        let points = families::points(sc, index, &mut s.families);
+        assemble::assemble(sc, points, &mut s.families, &mut s.assemble)
     }
 
     /// Number of nodes.
@@ -102,110 +124,7 @@ impl Lattice {
     pub(crate) fn is_fixed(kind: LatticeKind) -> bool {
         kind != LatticeKind::Isotropic
     }
-}
 
-/// Nodes and candidate bonds of one lattice family before assembly.
-struct PointSet {
-    pos: Vec<[f64; 2]>,
-    bonds: Vec<[u32; 2]>,
-    source: u32,
-    /// Nodes at z = 0 (only the source keeps bonds).
-    bottom: Vec<bool>,
-    /// Nodes at z = H, in sink order.
-    top: Vec<u32>,
-}
-
-fn assemble(sc: &Scenario, ps: PointSet) -> Lattice {
-    let PointSet {
-        mut pos,
-        bonds: cand,
-        source,
-        bottom,
-        top,
-    } = ps;
-    let n = pos.len();
-    let mut is_top = vec![false; n];
-    for &t in &top {
-        is_top[t as usize] = true;
-    }
-    // Axisymmetric cell: the nodes on the axis r = 0 (snapped exactly onto
-    // it); those above the bottom are sinks (docs/model.md §4.10).
-    let mut is_axis = vec![false; n];
-    let mut axis_sinks = Vec::new();
-    if sc.cell.is_axisymmetric() {
-        let tol = 1e-9 * sc.lattice.spacing_cm;
-        for (i, p) in pos.iter_mut().enumerate() {
-            if p[0].abs() < tol {
-                p[0] = 0.0;
-                is_axis[i] = true;
-                if p[1] > 0.0 && !is_top[i] {
-                    axis_sinks.push(i as u32);
-                }
-            }
-        }
-        // Up the axis in increasing z, then (below) along the free surface.
-        axis_sinks.sort_by(|&u, &v| pos[u as usize][1].total_cmp(&pos[v as usize][1]));
-    }
-    let top = if axis_sinks.is_empty() {
-        top
-    } else {
-        axis_sinks.extend(top);
-        axis_sinks
-    };
-    // A fixed exit keeps one sink: the top node nearest to it (the first in
-    // sink order on a tie), chosen in the unmirrored construction.
-    let sinks = match sc.cell.exit_cm {
-        None => top,
-        Some(e) => {
-            let dist = |t: u32| (pos[t as usize][0] - e).abs();
-            let nearest = top
-                .iter()
-                .copied()
-                .reduce(|best, t| if dist(t) < dist(best) { t } else { best });
-            nearest.into_iter().collect()
-        }
-    };
-    if sc.cell.mirror {
-        for p in &mut pos {
-            p[0] = -p[0];
-        }
-    }
-    let mut bonds = Vec::with_capacity(cand.len());
-    let mut base_cost = Vec::with_capacity(cand.len());
-    for [u, v] in cand {
-        let (ui, vi) = (u as usize, v as usize);
-        if (is_top[ui] && is_top[vi])
-            || (is_axis[ui] && is_axis[vi])
-            || (bottom[ui] && u != source)
-            || (bottom[vi] && v != source)
-        {
-            continue;
-        }
-        let (pu, pv) = (pos[ui], pos[vi]);
-        let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
-        let len = (pv[0] - pu[0]).hypot(pv[1] - pu[1]);
-        let c0 =
-            (sc.friction_at(my, mz) * sc.pressure_at(my, mz) * len * sc.cell.geometric_factor(my))
-                as f32;
-        debug_assert!(c0 > 0.0, "bond cost must be positive");
-        let lower_first = if pu[1] <= pv[1] { [u, v] } else { [v, u] };
-        bonds.push(lower_first);
-        base_cost.push(c0);
-    }
-    let mut lattice = Lattice::from_graph(
-        sc.lattice.kind,
-        sc.lattice.spacing_cm,
-        pos,
-        bonds,
-        base_cost,
-        source,
-        sinks,
-    );
-    lattice.mirrored = sc.cell.mirror;
-    lattice
-}
-
-impl Lattice {
     /// Assembles a lattice from explicit parts: positions, bonds (lower endpoint
     /// first), noise-free costs, source and sinks in tie-break order. Builds
     /// the CSR adjacency with each row sorted by neighbour index, so that the
@@ -220,34 +139,8 @@ impl Lattice {
         source: u32,
         sinks: Vec<u32>,
     ) -> Lattice {
-        let n = pos.len();
-        let mut degree = vec![0u32; n + 1];
-        for b in &bonds {
-            degree[b[0] as usize] += 1;
-            degree[b[1] as usize] += 1;
-        }
-        let mut offsets = vec![0u32; n + 1];
-        for i in 0..n {
-            offsets[i + 1] = offsets[i] + degree[i];
-        }
-        let mut fill = offsets.clone();
-        let mut adj = vec![Adj { node: 0, bond: 0 }; 2 * bonds.len()];
-        for (bi, b) in bonds.iter().enumerate() {
-            for (x, y) in [(b[0], b[1]), (b[1], b[0])] {
-                adj[fill[x as usize] as usize] = Adj {
-                    node: y,
-                    bond: bi as u32,
-                };
-                fill[x as usize] += 1;
-            }
-        }
-        for i in 0..n {
-            adj[offsets[i] as usize..offsets[i + 1] as usize].sort_unstable_by_key(|e| e.node);
-        }
-        let mut sink_rank = vec![NOT_SINK; n];
-        for (r, &t) in sinks.iter().enumerate() {
-            sink_rank[t as usize] = r as u32;
-        }
+        let (offsets, adj) = assemble::csr(pos.len(), &bonds);
+        let sink_rank = assemble::sink_ranks(pos.len(), &sinks);
         Lattice {
             kind,
             spacing,
@@ -262,246 +155,6 @@ impl Lattice {
             mirrored: false,
         }
     }
-}
-
-/// y positions split + i·a inside [lo, hi] (with a tolerance for rounding).
-fn row_positions(split: f64, a: f64, lo: f64, hi: f64) -> Vec<f64> {
-    let eps = 1e-9 * (hi - lo);
-    let i0 = ((lo - split) / a - 1e-9).ceil() as i64;
-    let i1 = ((hi - split) / a + 1e-9).floor() as i64;
-    (i0..=i1)
-        .map(|i| split + i as f64 * a)
-        .filter(|&y| y >= lo - eps && y <= hi + eps)
-        .map(|y| y.clamp(lo, hi))
-        .collect()
-}
-
-/// Square lattice with all primitive steps of max-norm <= r (8, 16, 32 neighbours).
-fn square((lo, hi): (f64, f64), h: f64, split: f64, a: f64, r: i64) -> PointSet {
-    let ys = row_positions(split, a, lo, hi);
-    let rows = (h / a).round().max(1.0) as usize;
-    let dz = h / rows as f64;
-    let nx = ys.len();
-    let idx = |i: usize, j: usize| (j * nx + i) as u32;
-    let mut pos = Vec::with_capacity(nx * (rows + 1));
-    for j in 0..=rows {
-        let z = if j == rows { h } else { j as f64 * dz };
-        for &y in &ys {
-            pos.push([y, z]);
-        }
-    }
-    let mut steps = Vec::new();
-    for dy in 0..=r {
-        for dx in -r..=r {
-            if (dy > 0 || dx > 0) && gcd(dx.unsigned_abs(), dy.unsigned_abs()) == 1 {
-                steps.push((dx, dy));
-            }
-        }
-    }
-    let mut bonds = Vec::new();
-    for j in 0..=rows as i64 {
-        for i in 0..nx as i64 {
-            for &(dx, dy) in &steps {
-                let (i2, j2) = (i + dx, j + dy);
-                if i2 >= 0 && i2 < nx as i64 && j2 <= rows as i64 {
-                    bonds.push([idx(i as usize, j as usize), idx(i2 as usize, j2 as usize)]);
-                }
-            }
-        }
-    }
-    let src_col = nearest(&ys, split);
-    let mut bottom = vec![false; pos.len()];
-    bottom[..nx].iter_mut().for_each(|b| *b = true);
-    PointSet {
-        pos,
-        bonds,
-        source: idx(src_col, 0),
-        bottom,
-        top: (0..nx).map(|i| idx(i, rows)).collect(),
-    }
-}
-
-/// Triangular lattice, horizontal rows, 6 first plus 6 second neighbours.
-fn triangular12((y_lo, y_hi): (f64, f64), h: f64, split: f64, a: f64) -> PointSet {
-    let rows = (h / (a * 3f64.sqrt() / 2.0)).round().max(1.0) as i64;
-    let dz = h / rows as f64;
-    // Doubled column coordinate: y = split + ix · a/2, ix ≡ row (mod 2).
-    let half = a / 2.0;
-    let lo = ((y_lo - split) / half - 1e-9).ceil() as i64;
-    let hi = ((y_hi - split) / half + 1e-9).floor() as i64;
-    let width = (hi - lo + 1) as usize;
-    let mut grid = vec![u32::MAX; width * (rows as usize + 1)];
-    let mut pos = Vec::new();
-    let mut bottom = Vec::new();
-    let mut top = Vec::new();
-    for j in 0..=rows {
-        let z = if j == rows { h } else { j as f64 * dz };
-        for ix in lo..=hi {
-            if (ix - j).rem_euclid(2) != 0 {
-                continue;
-            }
-            let y = (split + ix as f64 * half).clamp(y_lo, y_hi);
-            let id = pos.len() as u32;
-            grid[j as usize * width + (ix - lo) as usize] = id;
-            pos.push([y, z]);
-            bottom.push(j == 0);
-            if j == rows {
-                top.push(id);
-            }
-        }
-    }
-    let at = |ix: i64, j: i64| -> Option<u32> {
-        (ix >= lo && ix <= hi && (0..=rows).contains(&j))
-            .then(|| grid[j as usize * width + (ix - lo) as usize])
-            .filter(|&v| v != u32::MAX)
-    };
-    let steps = [(2, 0), (1, 1), (-1, 1), (0, 2), (3, 1), (-3, 1)];
-    let mut bonds = Vec::new();
-    for j in 0..=rows {
-        for ix in lo..=hi {
-            if let Some(u) = at(ix, j) {
-                for &(dx, dy) in &steps {
-                    if let Some(v) = at(ix + dx, j + dy) {
-                        bonds.push([u, v]);
-                    }
-                }
-            }
-        }
-    }
-    let source = at(0, 0).expect("the split is a lattice node of row 0");
-    PointSet {
-        pos,
-        bonds,
-        source,
-        bottom,
-        top,
-    }
-}
-
-#[derive(Clone, Copy)]
-struct Vertex {
-    p: Point2<f64>,
-    id: u32,
-}
-
-impl HasPosition for Vertex {
-    type Scalar = f64;
-    fn position(&self) -> Point2<f64> {
-        self.p
-    }
-}
-
-/// Statistically isotropic lattice: uniform random points of density 1/a²,
-/// plus exact rows of nodes (spacing a) along the bottom, the top and both
-/// walls; bonds are the Delaunay edges and the second neighbours.
-fn isotropic((lo, hi): (f64, f64), h: f64, split: f64, a: f64, seed: u64, index: u64) -> PointSet {
-    let mut pos: Vec<[f64; 2]> = Vec::new();
-    let mut bottom = Vec::new();
-    let mut top = Vec::new();
-    let w = hi - lo;
-    let inner = |y: f64| y > lo + 0.5 * a && y < hi - 0.5 * a;
-    // Bottom and top rows through the split, walls at spacing ≈ a.
-    let rows: Vec<f64> = row_positions(split, a, lo, hi)
-        .into_iter()
-        .filter(|&y| inner(y))
-        .collect();
-    let wall_n = (h / a).round().max(1.0) as usize;
-    let mut source = u32::MAX;
-    for &y in &rows {
-        if (y - split).abs() < 1e-9 * w {
-            source = pos.len() as u32;
-        }
-        pos.push([y, 0.0]);
-        bottom.push(true);
-    }
-    // Top row, including the two corners, in increasing y.
-    let mut top_ys = vec![lo];
-    top_ys.extend(rows.iter().copied());
-    top_ys.push(hi);
-    for &y in &top_ys {
-        top.push(pos.len() as u32);
-        pos.push([y, h]);
-        bottom.push(false);
-    }
-    for j in 0..wall_n {
-        let z = j as f64 * h / wall_n as f64;
-        for y in [lo, hi] {
-            pos.push([y, z]);
-            bottom.push(j == 0);
-        }
-    }
-    // Interior points: total density 1/a² over the cell. They keep half a
-    // spacing below the free surface: under gravity p → 0 there, and a bond
-    // between two points a hair below the surface would cost less than half an
-    // ulp of the path cost it is added to (f32 absorption, docs/gpu.md §5.2), which
-    // leaves its far end without a strict predecessor.
-    let total = (w * h / (a * a)).round() as usize;
-    let interior = total.saturating_sub(pos.len());
-    let z_max = h - 0.5 * a;
-    let [k0, k1] = lattice_key(seed, index);
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64((u64::from(k1) << 32) | u64::from(k0));
-    for _ in 0..interior {
-        let y = rng.random_range(lo..hi);
-        let z = rng.random_range(0.0..z_max);
-        if z > 0.0 && y > lo {
-            pos.push([y, z]);
-            bottom.push(false);
-        }
-    }
-    let verts: Vec<Vertex> = pos
-        .iter()
-        .enumerate()
-        .map(|(i, p)| Vertex {
-            p: Point2::new(p[0], p[1]),
-            id: i as u32,
-        })
-        .collect();
-    let tri: DelaunayTriangulation<Vertex> =
-        DelaunayTriangulation::bulk_load(verts).expect("finite, distinct points triangulate");
-    let n = pos.len();
-    let mut nbrs: Vec<Vec<u32>> = vec![Vec::new(); n];
-    for e in tri.undirected_edges() {
-        let [p, q] = e.vertices();
-        let (u, v) = (p.data().id, q.data().id);
-        nbrs[u as usize].push(v);
-        nbrs[v as usize].push(u);
-    }
-    let mut bonds = Vec::new();
-    let mut seen: Vec<u32> = Vec::new();
-    for u in 0..n as u32 {
-        seen.clear();
-        for &v in &nbrs[u as usize] {
-            seen.push(v);
-            seen.extend(nbrs[v as usize].iter().copied());
-        }
-        seen.sort_unstable();
-        seen.dedup();
-        for &v in &seen {
-            if v > u {
-                bonds.push([u, v]);
-            }
-        }
-    }
-    debug_assert!(source != u32::MAX);
-    PointSet {
-        pos,
-        bonds,
-        source,
-        bottom,
-        top,
-    }
-}
-
-fn nearest(ys: &[f64], y: f64) -> usize {
-    ys.iter()
-        .enumerate()
-        .min_by(|a, b| (a.1 - y).abs().total_cmp(&(b.1 - y).abs()))
-        .map(|(i, _)| i)
-        .expect("a row has at least one node")
-}
-
-fn gcd(a: u64, b: u64) -> u64 {
-    if b == 0 { a } else { gcd(b, a % b) }
 }
 
 #[cfg(test)]

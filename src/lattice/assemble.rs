@@ -1,0 +1,244 @@
+//! Assembly: a family's nodes and candidate bonds become the graph the
+//! solvers read. One pass over the candidates drops the bonds the module
+//! conventions remove, orients the rest lower endpoint first and computes
+//! their noise-free costs; the CSR adjacency follows from the kept bonds.
+//! Candidates that arrive in increasing (lower index, higher index) order
+//! (the Delaunay family) give CSR rows that are sorted by construction; a
+//! stencil's rows are sorted afterwards.
+
+use super::families::{PointSet, Scratch as FamilyScratch};
+use super::{Adj, Lattice, NOT_SINK};
+use crate::scenario::Scenario;
+
+/// Node flags of one build.
+const TOP: u8 = 1;
+const AXIS: u8 = 2;
+/// A bottom node other than the source: loses all its bonds.
+const DEAD: u8 = 4;
+
+/// Working arrays, kept between draws: the kept bonds and their costs are
+/// collected here and copied out at their final length, so that a lattice
+/// held ahead carries no spare capacity.
+#[derive(Default)]
+pub(super) struct Scratch {
+    flags: Vec<u8>,
+    bonds: Vec<[u32; 2]>,
+    cost: Vec<f32>,
+}
+
+pub(super) fn assemble(
+    sc: &Scenario,
+    ps: PointSet,
+    fam: &mut FamilyScratch,
+    scratch: &mut Scratch,
+) -> Lattice {
+    let source = ps.source;
+    let n = ps.pos.len();
+    let flags = &mut scratch.flags;
+    flags.clear();
+    flags.extend(
+        ps.bottom
+            .iter()
+            .enumerate()
+            .map(|(i, &b)| if b && i as u32 != source { DEAD } else { 0 }),
+    );
+    for &t in &ps.top {
+        flags[t as usize] |= TOP;
+    }
+    let mut pos = ps.pos;
+    // Axisymmetric cell: the nodes on the axis r = 0 (snapped exactly onto
+    // it); those above the bottom are sinks (docs/model.md §4.10).
+    let mut axis_sinks = Vec::new();
+    if sc.cell.is_axisymmetric() {
+        let tol = 1e-9 * sc.lattice.spacing_cm;
+        for (i, p) in pos.iter_mut().enumerate() {
+            if p[0].abs() < tol {
+                p[0] = 0.0;
+                flags[i] |= AXIS;
+                if p[1] > 0.0 && flags[i] & TOP == 0 {
+                    axis_sinks.push(i as u32);
+                }
+            }
+        }
+        // Up the axis in increasing z, then (below) along the free surface.
+        axis_sinks.sort_by(|&u, &v| pos[u as usize][1].total_cmp(&pos[v as usize][1]));
+    }
+    let top = if axis_sinks.is_empty() {
+        ps.top
+    } else {
+        axis_sinks.extend(ps.top);
+        axis_sinks
+    };
+    // A fixed exit keeps one sink: the top node nearest to it (the first in
+    // sink order on a tie), chosen in the unmirrored construction.
+    let sinks = match sc.cell.exit_cm {
+        None => top,
+        Some(e) => {
+            let dist = |t: u32| (pos[t as usize][0] - e).abs();
+            let nearest = top
+                .iter()
+                .copied()
+                .reduce(|best, t| if dist(t) < dist(best) { t } else { best });
+            nearest.into_iter().collect()
+        }
+    };
+    if sc.cell.mirror {
+        for p in &mut pos {
+            p[0] = -p[0];
+        }
+    }
+    let Scratch { flags, bonds, cost } = scratch;
+    bonds.clear();
+    cost.clear();
+    let flags = &*flags;
+    let pos_ref = &pos;
+    let dead = |u: u32| flags[u as usize] & DEAD != 0;
+    ps.candidates.for_each(n, fam, dead, |u, v| {
+        let (fu, fv) = (flags[u as usize], flags[v as usize]);
+        if fu & fv & (TOP | AXIS) != 0 || (fu | fv) & DEAD != 0 {
+            return;
+        }
+        let (pu, pv) = (pos_ref[u as usize], pos_ref[v as usize]);
+        let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
+        let len = hypot(pv[0] - pu[0], pv[1] - pu[1]);
+        let c0 =
+            (sc.friction_at(my, mz) * sc.pressure_at(my, mz) * len * sc.cell.geometric_factor(my))
+                as f32;
+        debug_assert!(c0 > 0.0, "bond cost must be positive");
+        bonds.push(if pu[1] <= pv[1] { [u, v] } else { [v, u] });
+        cost.push(c0);
+    });
+    let bonds = bonds.to_vec();
+    let base_cost = cost.to_vec();
+    let (offsets, adj) = csr(n, &bonds);
+    let sink_rank = sink_ranks(n, &sinks);
+    Lattice {
+        kind: sc.lattice.kind,
+        spacing: sc.lattice.spacing_cm,
+        pos,
+        bonds,
+        base_cost,
+        offsets,
+        adj,
+        source,
+        sinks,
+        sink_rank,
+        mirrored: sc.cell.mirror,
+    }
+}
+
+/// The CSR adjacency of `bonds` over `n` nodes, each row sorted by
+/// neighbour: entries are placed in bond order, which already sorts a row
+/// when the bonds come in increasing (min, max) order; other rows are
+/// sorted (the neighbours of a row are distinct, so the order is unique).
+pub(super) fn csr(n: usize, bonds: &[[u32; 2]]) -> (Vec<u32>, Vec<Adj>) {
+    let mut offsets = vec![0u32; n + 1];
+    for b in bonds {
+        offsets[b[0] as usize + 1] += 1;
+        offsets[b[1] as usize + 1] += 1;
+    }
+    for i in 0..n {
+        offsets[i + 1] += offsets[i];
+    }
+    let mut fill = offsets[..n].to_vec();
+    let mut adj = vec![Adj { node: 0, bond: 0 }; 2 * bonds.len()];
+    for (bi, &[a, b]) in bonds.iter().enumerate() {
+        let (lo, hi) = if a < b { (a, b) } else { (b, a) };
+        for (x, y) in [(lo, hi), (hi, lo)] {
+            adj[fill[x as usize] as usize] = Adj {
+                node: y,
+                bond: bi as u32,
+            };
+            fill[x as usize] += 1;
+        }
+    }
+    for i in 0..n {
+        let row = &mut adj[offsets[i] as usize..offsets[i + 1] as usize];
+        if !row.is_sorted_by_key(|e| e.node) {
+            row.sort_unstable_by_key(|e| e.node);
+        }
+    }
+    (offsets, adj)
+}
+
+/// For each of `n` nodes its rank in `sinks`, or [`NOT_SINK`].
+pub(super) fn sink_ranks(n: usize, sinks: &[u32]) -> Vec<u32> {
+    let mut rank = vec![NOT_SINK; n];
+    for (r, &t) in sinks.iter().enumerate() {
+        rank[t as usize] = r as u32;
+    }
+    rank
+}
+
+/// √(x² + y²), computed as glibc (2.35 and later) computes `hypot` on
+/// x86-64 — the square root of the rounded sum, then one correction step
+/// from the exact residual (C. F. Borges, "An improved algorithm for
+/// hypot(a, b)", 2019) — in plain IEEE arithmetic, inlined. It gives the
+/// bits the system `hypot` gave the lattices before (checked against it on
+/// 10⁸ random pairs and by the frozen lattice hashes), about twice as fast,
+/// and the same bits on every platform, where a libm `hypot` may differ.
+/// Values outside the range where the kernel cannot overflow or lose bits
+/// to underflow, and non-finite ones, go to the system `hypot`.
+#[inline]
+pub(crate) fn hypot(x: f64, y: f64) -> f64 {
+    let (mut ax, mut ay) = (x.abs(), y.abs());
+    if ax < ay {
+        std::mem::swap(&mut ax, &mut ay);
+    }
+    // ax is NaN-free here only if both are; the range test fails on NaN.
+    if !(ax < 1e150 && (ay > 1e-150 || ay == 0.0)) {
+        return x.hypot(y);
+    }
+    if ay <= ax * f64::EPSILON {
+        return ax + ay;
+    }
+    let h = (ax * ax + ay * ay).sqrt();
+    // Both corrections, then a select: which one applies is a coin toss
+    // for bonds of every direction, and a branch would mispredict.
+    let (da, db) = (h - ay, h - ax);
+    let near = (ax * (2.0 * da - ax)) + ((da - 2.0 * (ax - ay)) * da);
+    let far = (2.0 * db * (ax - 2.0 * ay)) + ((4.0 * db - ay) * ay + db * db);
+    let t = if h <= 2.0 * ay { near } else { far };
+    h - t / (2.0 * h)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The system hypot of glibc on x86-64 is the reference the lattices'
+    /// bits were frozen with; elsewhere the frozen hashes are the check.
+    #[test]
+    #[cfg(all(target_os = "linux", target_env = "gnu", target_arch = "x86_64"))]
+    fn hypot_gives_glibc_bits() {
+        use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+        for i in 0..2_000_000u32 {
+            let s = [1e-3, 0.05, 1.0, 30.0][i as usize % 4];
+            let (x, y): (f64, f64) = (rng.random_range(-s..s), rng.random_range(-s..s));
+            assert_eq!(hypot(x, y).to_bits(), x.hypot(y).to_bits(), "{x:e} {y:e}");
+        }
+    }
+
+    #[test]
+    fn hypot_edge_cases() {
+        assert_eq!(hypot(3.0, 4.0), 5.0);
+        assert_eq!(hypot(-0.5, 0.0), 0.5);
+        assert_eq!(hypot(0.0, 0.0), 0.0);
+        assert_eq!(hypot(f64::INFINITY, f64::NAN), f64::INFINITY);
+        assert!(hypot(f64::NAN, 1.0).is_nan());
+        let big = hypot(1e300, 1e300) / 1e300;
+        assert!((big - std::f64::consts::SQRT_2).abs() < 1e-15, "{big}");
+    }
+
+    #[test]
+    fn csr_rows_are_sorted_whatever_the_bond_order() {
+        let bonds = [[2, 0], [0, 1], [3, 0], [1, 2]];
+        let (off, adj) = csr(4, &bonds);
+        assert_eq!(off, [0, 3, 5, 7, 8]);
+        let nodes: Vec<u32> = adj.iter().map(|a| a.node).collect();
+        assert_eq!(nodes, [1, 2, 3, 0, 2, 0, 1, 0]);
+        let b: Vec<u32> = adj.iter().map(|a| a.bond).collect();
+        assert_eq!(b, [1, 0, 2, 1, 3, 0, 3, 2]);
+    }
+}
