@@ -87,6 +87,7 @@ fn run_writes_every_file_and_is_byte_identical_across_threads() {
         "realizations",
         "backend",
         "threads",
+        "lattice_draws_built",
         "top_center_cm",
         "top_center_stderr_cm",
         "top_width_cm",

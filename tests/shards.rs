@@ -65,6 +65,7 @@ fn same(a: &Path, b: &Path) -> Result<(), TestCaseError> {
             "backend_detail",
             "backend_info",
             "threads",
+            "lattice_draws_built",
         ] {
             v.as_object_mut().unwrap().remove(k);
         }

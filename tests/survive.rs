@@ -18,13 +18,14 @@ const EXACT: [&str; 4] = [
 ];
 
 /// summary.json fields that may differ between sessions of one run.
-const TIMING: [&str; 6] = [
+const TIMING: [&str; 7] = [
     "elapsed_s",
     "realizations_per_s",
     "backend",
     "backend_detail",
     "backend_info",
     "threads",
+    "lattice_draws_built",
 ];
 
 /// A scenario of a few seconds on one thread.

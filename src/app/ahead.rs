@@ -15,13 +15,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::sync::{Arc, Mutex};
 
+use super::draws::DrawCache;
 use super::{Prepared, prepare};
 use crate::error::{Error, Result};
 use crate::raster::Grid;
 use crate::scenario::Scenario;
 
-/// A built draw, or `None` when its builder panicked.
-type Built = (u64, Option<Prepared>);
+/// A built draw and whether it was built here rather than copied from
+/// the [`DrawCache`], or `None` when its builder panicked.
+type Built = (u64, Option<(Prepared, bool)>);
 
 /// Lattice draws `next..end`, built ahead in parallel.
 pub struct Ahead {
@@ -31,7 +33,7 @@ pub struct Ahead {
     tx: Sender<Built>,
     rx: Mutex<Receiver<Built>>,
     /// Draws that arrived but were not taken yet.
-    ready: BTreeMap<u64, Prepared>,
+    ready: BTreeMap<u64, (Prepared, bool)>,
     /// Next draw to hand out.
     next: u64,
     /// Next draw to start building.
@@ -39,6 +41,10 @@ pub struct Ahead {
     end: u64,
     window: usize,
     stop: Arc<AtomicBool>,
+    /// Draws shared with other points, if any.
+    cache: Option<Arc<DrawCache>>,
+    /// Draws taken so far that were built for this range (not copied).
+    built: u64,
 }
 
 impl Ahead {
@@ -69,7 +75,22 @@ impl Ahead {
             end: range.end,
             window: window.max(1),
             stop: Arc::new(AtomicBool::new(false)),
+            cache: None,
+            built: 0,
         })
+    }
+
+    /// Takes the draws from `cache` (shared with other points) instead of
+    /// building each one here.
+    pub fn with_cache(mut self, cache: Arc<DrawCache>) -> Self {
+        self.cache = Some(cache);
+        self
+    }
+
+    /// Draws handed out so far that were built for them, not copied from
+    /// another point's build.
+    pub fn built(&self) -> u64 {
+        self.built
     }
 
     /// Builder threads.
@@ -91,20 +112,23 @@ impl Ahead {
     /// Starts builds until `window` draws are held or all are started.
     fn fill(&mut self) {
         while self.spawned < self.end && (self.spawned - self.next) < self.window as u64 {
-            let (sc, grid, tx, stop) = (
+            let (sc, grid, tx, stop, cache) = (
                 self.sc.clone(),
                 self.grid,
                 self.tx.clone(),
                 self.stop.clone(),
+                self.cache.clone(),
             );
             let i = self.spawned;
             self.pool.spawn(move || {
                 if stop.load(Ordering::Relaxed) {
                     return;
                 }
-                let built = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    prepare(&sc, &grid, i)
-                }));
+                let built =
+                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| match &cache {
+                        Some(c) => c.get(&sc, &grid, i),
+                        None => (prepare(&sc, &grid, i), true),
+                    }));
                 // The receiver is gone when the run stopped: nothing to do.
                 let _ = tx.send((i, built.ok()));
             });
@@ -128,7 +152,8 @@ impl Ahead {
                 .ok_or_else(|| Error::Runtime(format!("building lattice {i} panicked (a bug)")))?;
             self.ready.insert(i, p);
         }
-        let p = self.ready.remove(&want).expect("present");
+        let (p, built) = self.ready.remove(&want).expect("present");
+        self.built += u64::from(built);
         self.next += 1;
         self.fill();
         Ok(Some((want, p)))

@@ -286,6 +286,7 @@ pub fn merge(
         nodes: lattice0.nodes(),
         bonds: lattice0.bonds.len(),
         lattices_drawn: n.div_ceil(per_lattice(&target)),
+        lattice_draws_built: 0,
         done: n,
         elapsed_s: clock.elapsed().as_secs_f64(),
     };

@@ -10,6 +10,7 @@ pub mod ahead;
 pub mod analyse;
 pub mod calibrate;
 pub mod couette;
+mod draws;
 pub mod fig5;
 pub mod merge;
 mod points;
@@ -396,6 +397,7 @@ fn open_gpu(_: &EngineSpec) -> Result<Box<dyn Backend>> {
 }
 
 /// A lattice and its crossing table.
+#[derive(Clone)]
 pub struct Prepared {
     /// The graph.
     pub lattice: Lattice,
@@ -437,6 +439,9 @@ pub struct RunStats {
     pub bonds: usize,
     /// Distinct lattices used.
     pub lattices_drawn: u64,
+    /// Of those, built by this process for this ensemble (the rest were
+    /// copies of draws built for another point with the same geometry).
+    pub lattice_draws_built: u64,
     /// Realizations `[part.start, done)` are in the accumulator.
     pub done: u64,
     /// Wall time of the ensemble (s).
@@ -514,6 +519,7 @@ pub(crate) fn drive(
         nodes: 0,
         bonds: 0,
         lattices_drawn: 0,
+        lattice_draws_built: 0,
         done: start,
         elapsed_s: 0.0,
     };
@@ -603,6 +609,8 @@ fn drive_pieces(
             })
             .collect();
         stats.lattices_drawn = stats.lattices_drawn.max(last + 1);
+        // The first draw was built above, the others by `ahead`.
+        stats.lattice_draws_built = 1 + ahead.built();
         let t = Instant::now();
         let before = acc.solved();
         let outcome = backend.run_many(&work, acc, &tick);
@@ -756,6 +764,7 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
         backend_detail: backend.describe(),
         backend_info: backend.details(),
         threads: backend.threads(),
+        lattice_draws_built: stats.lattice_draws_built,
         lattice: LatticeSummary {
             kind: sc.lattice.kind.name(),
             nodes: stats.nodes,

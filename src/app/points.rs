@@ -23,9 +23,11 @@
 //! spans several whole points, so they are solved together anyway.
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 use std::time::Instant;
 
-use super::{PIECE_SECONDS, Prepared, RunStats, ahead, per_lattice, prepare};
+use super::draws::DrawCache;
+use super::{PIECE_SECONDS, Prepared, RunStats, ahead, per_lattice};
 use crate::backend::{Backend, Job, Work, WorkFor};
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
@@ -51,24 +53,33 @@ struct Stream {
 
 impl Stream {
     /// Pre-flight of point `index` (its memory estimate) and its first
-    /// lattice; the others are built ahead.
-    fn open(index: usize, sc: &Scenario, cores: usize, threads: usize) -> Result<Stream> {
+    /// lattice; the others are built ahead. Draws come from `cache`, shared
+    /// with the other points of the same geometry.
+    fn open(
+        index: usize,
+        sc: &Scenario,
+        cores: usize,
+        threads: usize,
+        cache: &Arc<DrawCache>,
+    ) -> Result<Stream> {
         crate::budget::check(sc)?;
         let grid = Grid::new(sc);
         let per = per_lattice(sc);
         let n = sc.ensemble.realizations;
         let lattices = n.div_ceil(per);
-        let first = prepare(sc, &grid, 0);
+        let (first, first_built) = cache.get(sc, &grid, 0);
         let stats = RunStats {
             nodes: first.lattice.nodes(),
             bonds: first.lattice.bonds.len(),
             lattices_drawn: 0,
+            lattice_draws_built: u64::from(first_built),
             done: 0,
             elapsed_s: 0.0,
         };
         let max_window =
             crate::budget::lattices_ahead_here(sc, first.heap_bytes(), 2, super::MAX_AHEAD).max(2);
-        let ahead = ahead::Ahead::new(sc, grid, 1..lattices, threads, cores.clamp(1, max_window))?;
+        let ahead = ahead::Ahead::new(sc, grid, 1..lattices, threads, cores.clamp(1, max_window))?
+            .with_cache(cache.clone());
         Ok(Stream {
             index,
             medium: Medium::new(sc),
@@ -155,6 +166,10 @@ pub(crate) fn drive_points(
     finished: &mut Finished<'_>,
 ) -> Result<()> {
     let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    // Points with one geometry share their draws; the kept copies may take
+    // an eighth of the memory the run may use.
+    let budget = crate::budget::memory_limit_bytes().unwrap_or(16 << 30) / 8;
+    let cache = Arc::new(DrawCache::new(scs, budget));
     let mut streams: VecDeque<Stream> = VecDeque::new();
     let mut next = 0usize;
     let mut piece = (backend.threads() as u64 * 2).max(1);
@@ -164,13 +179,20 @@ pub(crate) fn drive_points(
             let mut s = streams.pop_front().expect("present");
             s.stats.elapsed_s = s.clock.elapsed().as_secs_f64();
             s.stats.lattices_drawn = s.n.div_ceil(s.per);
+            s.stats.lattice_draws_built += s.ahead.built();
             drop(s.ahead);
             finished(s.index, s.acc, s.stats, &*backend)?;
         }
         // Keep the next point open (its draws building) beside the current.
         while streams.len() < 2 && next < scs.len() {
             // Builder threads shared between the two open points.
-            streams.push_back(Stream::open(next, &scs[next], cores, cores.div_ceil(2))?);
+            streams.push_back(Stream::open(
+                next,
+                &scs[next],
+                cores,
+                cores.div_ceil(2),
+                &cache,
+            )?);
             next += 1;
         }
         if streams.is_empty() {
@@ -188,7 +210,13 @@ pub(crate) fn drive_points(
                 if next >= scs.len() {
                     break;
                 }
-                streams.push_back(Stream::open(next, &scs[next], cores, cores.div_ceil(2))?);
+                streams.push_back(Stream::open(
+                    next,
+                    &scs[next],
+                    cores,
+                    cores.div_ceil(2),
+                    &cache,
+                )?);
                 next += 1;
             }
             let s = &mut streams[at];

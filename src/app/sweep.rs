@@ -74,6 +74,11 @@ pub struct SweepRow {
     pub surface_y_cm: Option<f64>,
     /// Cell width used (cm).
     pub width_cm: f64,
+    /// Distinct lattice draws the point used (how many of them this
+    /// process built, which sharing between points lowers, is in the
+    /// point's `summary.json`: `lattice_draws_built`).
+    #[serde(default)]
+    pub lattices_drawn: u64,
 }
 
 impl SweepSpec {
@@ -338,6 +343,7 @@ pub fn run_sweep_from(
         &mut |i, acc, stats, backend| {
             let (value, gravity, sc, y_t) = &pending[i];
             let (value, gravity, y_t) = (*value, *gravity, *y_t);
+            let lattices_drawn = stats.lattices_drawn;
             let m = match points_dir {
                 Some(dir) => {
                     let state = acc.to_bytes();
@@ -368,6 +374,7 @@ pub fn run_sweep_from(
                 continuum_crossing: m.prediction.as_ref().map(|p| p.crossing),
                 surface_y_cm: y_t,
                 width_cm: sc.cell.width_cm,
+                lattices_drawn,
             });
             after_point(&rows)
         },

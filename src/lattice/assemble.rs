@@ -87,9 +87,13 @@ pub(super) fn assemble(
             p[0] = -p[0];
         }
     }
-    let Scratch { flags, bonds, cost } = scratch;
+    let Scratch {
+        flags,
+        bonds,
+        cost: costs,
+    } = scratch;
     bonds.clear();
-    cost.clear();
+    costs.clear();
     let flags = &*flags;
     let pos_ref = &pos;
     let dead = |u: u32| flags[u as usize] & DEAD != 0;
@@ -99,17 +103,12 @@ pub(super) fn assemble(
             return;
         }
         let (pu, pv) = (pos_ref[u as usize], pos_ref[v as usize]);
-        let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
-        let len = hypot(pv[0] - pu[0], pv[1] - pu[1]);
-        let c0 =
-            (sc.friction_at(my, mz) * sc.pressure_at(my, mz) * len * sc.cell.geometric_factor(my))
-                as f32;
-        debug_assert!(c0 > 0.0, "bond cost must be positive");
+        let c0 = cost(sc, pu, pv);
         bonds.push(if pu[1] <= pv[1] { [u, v] } else { [v, u] });
-        cost.push(c0);
+        costs.push(c0);
     });
     let bonds = bonds.to_vec();
-    let base_cost = cost.to_vec();
+    let base_cost = costs.to_vec();
     let (offsets, adj) = csr(n, &bonds);
     let sink_rank = sink_ranks(n, &sinks);
     Lattice {
@@ -125,6 +124,20 @@ pub(super) fn assemble(
         sink_rank,
         mirrored: sc.cell.mirror,
     }
+}
+
+/// The noise-free cost c0 = μ p ℓ (× the axisymmetric factor) of a bond
+/// between `pu` and `pv`, evaluated at its midpoint. Symmetric in its ends
+/// bit for bit (IEEE addition commutes, `hypot` takes magnitudes), so the
+/// stored orientation does not matter.
+#[inline]
+pub(super) fn cost(sc: &Scenario, pu: [f64; 2], pv: [f64; 2]) -> f32 {
+    let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
+    let len = hypot(pv[0] - pu[0], pv[1] - pu[1]);
+    let c0 = (sc.friction_at(my, mz) * sc.pressure_at(my, mz) * len * sc.cell.geometric_factor(my))
+        as f32;
+    debug_assert!(c0 > 0.0, "bond cost must be positive");
+    c0
 }
 
 /// The CSR adjacency of `bonds` over `n` nodes, each row sorted by

@@ -105,6 +105,36 @@ impl Lattice {
         assemble::assemble(sc, points, &mut s.families, &mut s.assemble)
     }
 
+    /// The same graph with the noise-free costs of `sc`, which must share
+    /// this lattice's geometry — cell, lattice kind, spacing, seed and draw
+    /// ([`Lattice::geometry_key`]): the costs are the only part of a lattice
+    /// that the materials, the layout and the pressure decide. Equal bit for
+    /// bit to `Lattice::build(sc, index)`.
+    pub fn recost(&mut self, sc: &Scenario) {
+        for (c, &[u, v]) in self.base_cost.iter_mut().zip(&self.bonds) {
+            *c = assemble::cost(sc, self.pos[u as usize], self.pos[v as usize]);
+        }
+    }
+
+    /// What decides the geometry of a scenario's draws (everything of a
+    /// lattice but its costs): the cell (size, split, exit, mirror,
+    /// axisymmetry), the lattice kind and spacing, and for the isotropic
+    /// family the seed. Two scenarios with equal keys have the same
+    /// positions, bonds, CSR and sinks in draw k, for every k.
+    pub fn geometry_key(sc: &Scenario) -> String {
+        let seed = if Self::is_fixed(sc.lattice.kind) {
+            None
+        } else {
+            Some(sc.ensemble.seed)
+        };
+        format!(
+            "{:?}|{:?}|{:x}|{seed:?}",
+            sc.cell,
+            sc.lattice.kind,
+            sc.lattice.spacing_cm.to_bits()
+        )
+    }
+
     /// Number of nodes.
     pub fn nodes(&self) -> usize {
         self.pos.len()
@@ -224,6 +254,47 @@ mod tests {
         let sc = Scenario::preset("refraction", &[]).unwrap();
         let other = Lattice::build(&sc, 1);
         assert_ne!(l.pos, other.pos, "point sets differ between draws");
+    }
+
+    #[test]
+    fn recosting_a_shared_geometry_equals_a_fresh_build() {
+        let base = Scenario::preset("refraction", &[]).unwrap();
+        for o in [
+            "layout.regions.0.phi_deg=40.0",
+            "pressure.law=\"uniform\"",
+            "materials.glass.repose_deg=25.0",
+        ] {
+            let sc = Scenario::preset("refraction", &[o.to_string()]).unwrap();
+            assert_eq!(
+                Lattice::geometry_key(&sc),
+                Lattice::geometry_key(&base),
+                "{o}"
+            );
+            let mut shared = Lattice::build(&base, 3);
+            shared.recost(&sc);
+            let fresh = Lattice::build(&sc, 3);
+            assert_eq!(shared.pos, fresh.pos);
+            assert_eq!(shared.bonds, fresh.bonds);
+            let bits = |l: &Lattice| l.base_cost.iter().map(|c| c.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&shared), bits(&fresh), "{o}");
+            assert_ne!(
+                bits(&shared),
+                bits(&Lattice::build(&base, 3)),
+                "{o} changes costs"
+            );
+        }
+        for o in [
+            "cell.width_cm=5.0",
+            "ensemble.seed=2",
+            "lattice.spacing_cm=0.06",
+        ] {
+            let sc = Scenario::preset("refraction", &[o.to_string()]).unwrap();
+            assert_ne!(
+                Lattice::geometry_key(&sc),
+                Lattice::geometry_key(&base),
+                "{o}"
+            );
+        }
     }
 
     #[test]

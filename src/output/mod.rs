@@ -75,6 +75,11 @@ pub struct Summary {
     pub backend_info: serde_json::Value,
     /// Host threads.
     pub threads: usize,
+    /// Lattice draws this process built for the run; fewer than
+    /// `lattice.lattices_drawn` when points of a sweep shared their draws
+    /// (an execution fact like `elapsed_s`: a merged or resumed result
+    /// reports its own).
+    pub lattice_draws_built: u64,
     /// Lattice facts.
     pub lattice: LatticeSummary,
     /// Evaluation grid: columns, rows, cell size, origin and cell centres (cm).
