@@ -567,3 +567,56 @@ fn a_successful_run_in_a_headless_shell_prints_no_error_line() {
         }
     }
 }
+
+/// docs/ARCHITECTURE.md names every file of src/, shaders/, tests/,
+/// scripts/ and examples/ (in backticks, with its path), and every path it
+/// names exists: the map of the code cannot drift from the code.
+#[test]
+fn architecture_names_every_file_and_only_existing_ones() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let doc = std::fs::read_to_string(root.join("docs/ARCHITECTURE.md")).unwrap();
+    fn walk(dir: &Path, root: &Path, out: &mut Vec<String>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            if name.starts_with('.') || name == "__pycache__" {
+                continue;
+            }
+            if p.is_dir() {
+                walk(&p, root, out);
+            } else {
+                out.push(p.strip_prefix(root).unwrap().to_string_lossy().into_owned());
+            }
+        }
+    }
+    let mut files = Vec::new();
+    for d in ["src", "shaders", "tests", "scripts", "examples"] {
+        walk(&root.join(d), root, &mut files);
+    }
+    let named: Vec<&str> = doc
+        .split('`')
+        .skip(1)
+        .step_by(2)
+        .filter(|s| {
+            ["src/", "shaders/", "tests/", "scripts/", "examples/"]
+                .iter()
+                .any(|d| s.starts_with(d))
+        })
+        .collect();
+    let missing: Vec<&String> = files.iter().filter(|f| !named.contains(&f.as_str())).collect();
+    assert!(missing.is_empty(), "not named in docs/ARCHITECTURE.md: {missing:?}");
+    let stale: Vec<&&str> = named
+        .iter()
+        .filter(|s| !s.contains(['*', ' ']) && !root.join(s).exists())
+        .collect();
+    assert!(stale.is_empty(), "docs/ARCHITECTURE.md names files that do not exist: {stale:?}");
+}
+
+/// The README is a front door: at most 300 lines, the rest lives in docs/.
+#[test]
+fn the_readme_stays_a_front_door() {
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md"))
+        .unwrap();
+    let lines = text.lines().count();
+    assert!(lines <= 300, "README.md has {lines} lines (at most 300)");
+}
