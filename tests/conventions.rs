@@ -603,20 +603,29 @@ fn architecture_names_every_file_and_only_existing_ones() {
                 .any(|d| s.starts_with(d))
         })
         .collect();
-    let missing: Vec<&String> = files.iter().filter(|f| !named.contains(&f.as_str())).collect();
-    assert!(missing.is_empty(), "not named in docs/ARCHITECTURE.md: {missing:?}");
+    let missing: Vec<&String> = files
+        .iter()
+        .filter(|f| !named.contains(&f.as_str()))
+        .collect();
+    assert!(
+        missing.is_empty(),
+        "not named in docs/ARCHITECTURE.md: {missing:?}"
+    );
     let stale: Vec<&&str> = named
         .iter()
         .filter(|s| !s.contains(['*', ' ']) && !root.join(s).exists())
         .collect();
-    assert!(stale.is_empty(), "docs/ARCHITECTURE.md names files that do not exist: {stale:?}");
+    assert!(
+        stale.is_empty(),
+        "docs/ARCHITECTURE.md names files that do not exist: {stale:?}"
+    );
 }
 
 /// The README is a front door: at most 300 lines, the rest lives in docs/.
 #[test]
 fn the_readme_stays_a_front_door() {
-    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md"))
-        .unwrap();
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).unwrap();
     let lines = text.lines().count();
     assert!(lines <= 300, "README.md has {lines} lines (at most 300)");
 }
