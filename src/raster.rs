@@ -247,8 +247,9 @@ fn crossing_cells(
 #[inline]
 fn ceil(x: f64) -> f64 {
     if x.abs() < 4_503_599_627_370_496.0 {
+        // Arithmetic on the comparison, not a branch: it is a coin toss.
         let t = x as i64 as f64;
-        if t < x { t + 1.0 } else { t }
+        t + f64::from(u8::from(t < x))
     } else {
         x.ceil()
     }
@@ -260,13 +261,7 @@ fn round(x: f64) -> f64 {
     if x.abs() < 4_503_599_627_370_496.0 {
         let t = x as i64 as f64;
         let d = x - t;
-        if d >= 0.5 {
-            t + 1.0
-        } else if d <= -0.5 {
-            t - 1.0
-        } else {
-            t
-        }
+        t + f64::from(u8::from(d >= 0.5)) - f64::from(u8::from(d <= -0.5))
     } else {
         x.round()
     }

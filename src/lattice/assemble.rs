@@ -102,11 +102,20 @@ pub(super) fn assemble(
         if fu & fv & (TOP | AXIS) != 0 || (fu | fv) & DEAD != 0 {
             return;
         }
-        let (pu, pv) = (pos_ref[u as usize], pos_ref[v as usize]);
-        let c0 = cost(sc, pu, pv);
-        bonds.push(if pu[1] <= pv[1] { [u, v] } else { [v, u] });
-        costs.push(c0);
+        let (zu, zv) = (pos_ref[u as usize][1], pos_ref[v as usize][1]);
+        // Lower end first; a select, since either order is as likely.
+        let up = zu <= zv;
+        bonds.push([if up { u } else { v }, if up { v } else { u }]);
     });
+    // The costs in a loop of their own: a square root and a division per
+    // bond, independent between bonds, which the processor overlaps only
+    // where no mispredicted branch (the candidates' loops above) flushes
+    // them. `cost` is symmetric in its ends, so the order does not matter.
+    costs.extend(
+        bonds
+            .iter()
+            .map(|&[a, b]| cost(sc, pos_ref[a as usize], pos_ref[b as usize])),
+    );
     let bonds = bonds.to_vec();
     let base_cost = costs.to_vec();
     let (offsets, adj) = csr(n, &bonds);
