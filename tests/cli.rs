@@ -99,6 +99,14 @@ fn run_writes_every_file_and_is_byte_identical_across_threads() {
     for key in ["kind", "nodes", "bonds", "spacing_cm", "lattices_drawn"] {
         assert!(summary["lattice"].get(key).is_some(), "lattice.{key}");
     }
+    // Both waits: the backend's for the host's draws, in all and per piece.
+    let info = &summary["backend_info"];
+    let (all, most) = (
+        info["draw_wait_s"].as_f64().unwrap(),
+        info["draw_wait_max_s"].as_f64().unwrap(),
+    );
+    assert!(0.0 <= most && most <= all, "{info}");
+    assert!(summary["lattice_draws_built"].as_u64().unwrap() >= 1);
     assert_eq!(summary["realizations"], 300);
     assert_eq!(summary["lattice"]["lattices_drawn"], 3);
     assert_eq!(summary["backend"], "cpu");
@@ -395,6 +403,36 @@ fn bench_model_prints_the_twins_counts_and_an_estimate_per_device() {
     assert!(o.status.success());
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("kernel") && text.contains("h100") && text.contains("latency"));
+    // --host-threads scales the host's share: with host weights on one
+    // thread the host binds, on 256 it does not.
+    let host_rate = |threads: &str| -> f64 {
+        let o = shearzone(&[
+            "bench",
+            "--model",
+            "--lattice",
+            "square8",
+            "--size",
+            "32x24",
+            "--host-threads",
+            threads,
+            "--realizations",
+            "2",
+            "--json",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let r: serde_json::Value =
+            serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+        let e = &r["variants"][0]["estimates"];
+        e.as_array()
+            .unwrap()
+            .iter()
+            .filter(|e| e["device_weights"] == false)
+            .map(|e| e["realizations_per_s"].as_f64().unwrap())
+            .fold(f64::INFINITY, f64::min)
+    };
+    assert!(host_rate("256") > 2.0 * host_rate("1"));
+    let o = shearzone(&["bench", "--model", "--host-threads", "0"]);
+    assert_eq!(o.status.code(), Some(2), "0 host threads is refused");
     // An unknown device is a usage error naming the flag and the choices.
     let o = shearzone(&["bench", "--model", "--device", "gtx480"]);
     assert_eq!(o.status.code(), Some(2));

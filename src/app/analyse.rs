@@ -177,6 +177,8 @@ pub fn analyse(
         bonds: lattice["bonds"].as_u64().unwrap_or(0) as usize,
         lattices_drawn: lattice["lattices_drawn"].as_u64().unwrap_or(0),
         lattice_draws_built: s["lattice_draws_built"].as_u64().unwrap_or(0),
+        draw_wait_s: s["backend_info"]["draw_wait_s"].as_f64().unwrap_or(0.0),
+        draw_wait_max_s: s["backend_info"]["draw_wait_max_s"].as_f64().unwrap_or(0.0),
         done: ranges.last().map_or(0, |r| r[1]),
         elapsed_s: s["elapsed_s"].as_f64().unwrap_or(0.0),
     };

@@ -287,6 +287,8 @@ pub fn merge(
         bonds: lattice0.bonds.len(),
         lattices_drawn: n.div_ceil(per_lattice(&target)),
         lattice_draws_built: 0,
+        draw_wait_s: 0.0,
+        draw_wait_max_s: 0.0,
         done: n,
         elapsed_s: clock.elapsed().as_secs_f64(),
     };

@@ -442,10 +442,43 @@ pub struct RunStats {
     /// Of those, built by this process for this ensemble (the rest were
     /// copies of draws built for another point with the same geometry).
     pub lattice_draws_built: u64,
+    /// Seconds the backend stood idle because the draws of the next piece
+    /// were not built yet (the device waiting for the host), in all and
+    /// the most before one piece.
+    pub draw_wait_s: f64,
+    /// See `draw_wait_s`.
+    pub draw_wait_max_s: f64,
     /// Realizations `[part.start, done)` are in the accumulator.
     pub done: u64,
     /// Wall time of the ensemble (s).
     pub elapsed_s: f64,
+}
+
+impl RunStats {
+    /// Counts `s` seconds of waiting for the draws of one piece.
+    pub(crate) fn add_draw_wait(&mut self, s: f64) {
+        self.draw_wait_s += s;
+        self.draw_wait_max_s = self.draw_wait_max_s.max(s);
+    }
+}
+
+/// The backend's own facts (`wait_s` in its timings is the host waiting for
+/// the device) with the run's wait the other way round: `draw_wait_s`, the
+/// backend idle until the host had built the next piece's lattice draws,
+/// and `draw_wait_max_s`, the longest such wait before one piece.
+fn with_draw_waits(info: serde_json::Value, stats: &RunStats) -> serde_json::Value {
+    let mut map = match info {
+        serde_json::Value::Object(m) => m,
+        serde_json::Value::Null => serde_json::Map::new(),
+        other => {
+            let mut m = serde_json::Map::new();
+            m.insert("backend".into(), other);
+            m
+        }
+    };
+    map.insert("draw_wait_s".into(), stats.draw_wait_s.into());
+    map.insert("draw_wait_max_s".into(), stats.draw_wait_max_s.into());
+    serde_json::Value::Object(map)
 }
 
 /// Runs the scenario's ensemble on `backend`; a backend failure is an error.
@@ -520,6 +553,8 @@ pub(crate) fn drive(
         bonds: 0,
         lattices_drawn: 0,
         lattice_draws_built: 0,
+        draw_wait_s: 0.0,
+        draw_wait_max_s: 0.0,
         done: start,
         elapsed_s: 0.0,
     };
@@ -588,12 +623,14 @@ fn drive_pieces(
         while held.front().is_some_and(|(i, _)| *i < range.start / per) {
             held.pop_front();
         }
+        let waited = Instant::now();
         while held.back().is_none_or(|(i, _)| *i < last) {
             match ahead.take()? {
                 Some(p) => held.push_back(p),
                 None => return Err(Error::Runtime("lattice draws ran out (a bug)".into())),
             }
         }
+        stats.add_draw_wait(waited.elapsed().as_secs_f64());
         let work: Vec<Work<'_>> = held
             .iter()
             .filter_map(|(i, p)| {
@@ -762,7 +799,7 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
         realizations: ensemble.realizations,
         backend: backend.name(),
         backend_detail: backend.describe(),
-        backend_info: backend.details(),
+        backend_info: with_draw_waits(backend.details(), stats),
         threads: backend.threads(),
         lattice_draws_built: stats.lattice_draws_built,
         lattice: LatticeSummary {

@@ -73,6 +73,8 @@ impl Stream {
             bonds: first.lattice.bonds.len(),
             lattices_drawn: 0,
             lattice_draws_built: u64::from(first_built),
+            draw_wait_s: 0.0,
+            draw_wait_max_s: 0.0,
             done: 0,
             elapsed_s: 0.0,
         };
@@ -114,12 +116,14 @@ impl Stream {
         {
             self.held.pop_front();
         }
+        let waited = Instant::now();
         while self.held.back().is_none_or(|(i, _)| *i < last) {
             match self.ahead.take()? {
                 Some(p) => self.held.push_back(p),
                 None => return Err(Error::Runtime("lattice draws ran out (a bug)".into())),
             }
         }
+        self.stats.add_draw_wait(waited.elapsed().as_secs_f64());
         self.stats.lattices_drawn = self.stats.lattices_drawn.max(last + 1);
         Ok(range)
     }

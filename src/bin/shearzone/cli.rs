@@ -452,6 +452,12 @@ pub struct BenchArgs {
     /// dealt over lanes, other Δ factors and workgroup sizes).
     #[arg(long, requires = "model")]
     pub alternatives: bool,
+    /// With --model: the host threads of the modelled workstation, which
+    /// build lattice draws and generate host weights at this machine's
+    /// measured per-thread rates (default: each device's own, 16 for the
+    /// NVIDIA cards).
+    #[arg(long, requires = "model", value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub host_threads: Option<u32>,
 }
 
 /// Backend selection shared by the science commands.

@@ -668,7 +668,14 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
                 Error::scenario("--device", d, format!("one of {}", model::device_names()))
             })
         })
+        .map(|d| {
+            d.map(|d| model::DeviceSpec {
+                host_threads: a.host_threads.unwrap_or(d.host_threads),
+                ..*d
+            })
+        })
         .collect::<Result<Vec<_>>>()?;
+    let devices: Vec<&model::DeviceSpec> = devices.iter().collect();
     let n = a.realizations.min(8);
     for (label, sc) in configs {
         let r = model::model_report(label, sc, n, &devices, a.alternatives);
@@ -732,9 +739,17 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
             ),
             None => "a fixed lattice, built once".to_owned(),
         };
+        let threads: Vec<String> = devices
+            .iter()
+            .map(|d| match d.host_threads {
+                0 => format!("{} this machine's cores", d.name),
+                t => format!("{} {t}", d.name),
+            })
+            .collect();
         say!(
-            "estimates (first order, docs/gpu.md §10; per host thread here: host weights generated and copied at {:.0} M/s, {builds}):",
-            p0.host.weights_per_s / 1e6
+            "estimates (first order, docs/gpu.md §10; per host thread here: host weights generated and copied at {:.0} M/s, {builds}; host threads of the modelled machine: {}):",
+            p0.host.weights_per_s / 1e6,
+            threads.join(", ")
         );
         say!(
             "{:<16} {:<9} {:<8} {:<9} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:<16}",
