@@ -634,7 +634,10 @@ fn watchdog(current: Current, limit: f64) {
     });
 }
 
-#[allow(clippy::too_many_arguments)]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "one configuration of the grid, passed as the script names it"
+)]
 fn gpu_bench(
     gpu: &mut GpuBackend,
     c: &Config,

@@ -800,7 +800,10 @@ fn the_twin_counts_the_kernels_rounds() {
 #[test]
 // The one unsafe block of the project: an invalid raw Vulkan call is the
 // only way past wgpu's own validation to the layer's.
-#[allow(unsafe_code)]
+#[allow(
+    unsafe_code,
+    reason = "an invalid raw Vulkan call, to prove the layer is heard"
+)]
 fn validation_errors_are_caught() {
     use common::gpu::validation;
     if !validation::requested() {

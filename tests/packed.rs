@@ -8,7 +8,7 @@
 
 mod common {
     // Only the backend constructor of the shared GPU helpers is used here.
-    #[allow(dead_code)]
+    #[allow(dead_code, reason = "only the backend constructor is used here")]
     pub mod gpu;
 }
 

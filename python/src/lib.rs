@@ -366,7 +366,10 @@ fn continuum(py: Python<'_>, source: Source, overrides: Vec<String>) -> PyResult
 /// memory, writes nothing and returns the result as NetCDF bytes.
 #[pyfunction]
 #[pyo3(signature = (source, overrides, realizations, seed, backend, threads, adapter, out, force, checkpoint_every, reporter))]
-#[allow(clippy::too_many_arguments)]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "one Python keyword argument each"
+)]
 fn run<'py>(
     py: Python<'py>,
     source: Source,
@@ -436,7 +439,10 @@ fn in_memory(sc: &Scenario, spec: &EngineSpec, obs: &Shared) -> Result<Vec<u8>> 
 /// without, in memory, returning what `sweep.json` would hold as JSON text.
 #[pyfunction]
 #[pyo3(signature = (source, overrides, realizations, param, values, gravity, fixed_geometry, backend, threads, adapter, out, force, reporter))]
-#[allow(clippy::too_many_arguments)]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "one Python keyword argument each"
+)]
 fn sweep(
     py: Python<'_>,
     source: Source,

@@ -272,7 +272,10 @@ pub fn run_sweep(
 /// `points_dir`, each new point's full result folder is written under it as
 /// [`point_dir_name`] (a folder left there by an unfinished point is
 /// replaced).
-#[allow(clippy::too_many_arguments)]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the CLI, Python and resume entry points each pass a different subset"
+)]
 pub fn run_sweep_from(
     base: &Scenario,
     spec: &SweepSpec,

@@ -563,7 +563,10 @@ pub fn solve(lattice: &Lattice, weights: &[f32], opts: &TwinOptions) -> TwinRun 
 /// predecessor candidates (all lanes test the row at once), at most
 /// `nodes` steps. The rasterization (mark toggles and row emission) is
 /// counted by [`count_raster`] for traced paths.
-#[allow(clippy::too_many_arguments)]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the walk reads the kernel's per-realization state, each a separate WGSL binding"
+)]
 fn walk(
     lattice: &Lattice,
     weights: &[f32],

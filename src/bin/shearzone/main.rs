@@ -38,7 +38,10 @@ fn shell_word(p: &std::path::Path) -> String {
 /// session directory exists. Adapter enumeration is otherwise unchanged,
 /// and real errors (no driver, a failed device) are still reported.
 #[cfg(feature = "gpu")]
-#[allow(unsafe_code)]
+#[allow(
+    unsafe_code,
+    reason = "set_var before any thread starts, the one way to quiet the Vulkan loader"
+)]
 fn quiet_headless_vulkan() {
     use std::env::var_os;
     let session = var_os("XDG_RUNTIME_DIR").is_some_and(|d| {
