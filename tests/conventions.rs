@@ -137,6 +137,22 @@ fn the_other_reporting_commands_print_json() {
         "--json",
     ]));
     assert_eq!(v["crossing"], "refracted");
+    // presets: the list and one preset.
+    let v = json_of(&shearzone(&["presets", "--json"]));
+    let names: Vec<&str> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["name"].as_str().unwrap())
+        .collect();
+    assert!(
+        names.contains(&"refraction") && names.contains(&"couette"),
+        "{v}"
+    );
+    assert!(v[0]["description"].as_str().is_some_and(|d| !d.is_empty()));
+    let v = json_of(&shearzone(&["presets", "show", "lens", "--json"]));
+    assert_eq!(v["name"], "lens");
+    assert!(v["toml"].as_str().unwrap().contains("[layout]"), "{v}");
     // calibrate: text by default, JSON with --json.
     let cal = |json: bool| {
         let mut args = small(vec![

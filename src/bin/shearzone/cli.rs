@@ -401,6 +401,10 @@ pub struct PresetsArgs {
     /// `show NAME` prints the preset.
     #[command(subcommand)]
     pub action: Option<PresetAction>,
+    /// Print JSON on stdout: the list as an array of `{name, description}`;
+    /// with `show`, `{name, description, toml}`.
+    #[arg(long, global = true)]
+    pub json: bool,
 }
 
 /// Arguments of `shearzone bench`.

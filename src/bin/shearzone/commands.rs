@@ -545,7 +545,12 @@ pub fn devices(a: DevicesArgs) -> Result<()> {
 
 /// `shearzone presets`.
 pub fn presets(a: PresetsArgs) -> Result<()> {
+    let entry = |name: &str, about: &str| serde_json::json!({"name": name, "description": about});
     match a.action {
+        None if a.json => {
+            let list: Vec<_> = PRESETS.iter().map(|(n, d, _)| entry(n, d)).collect();
+            say!("{}", serde_json::Value::Array(list));
+        }
         None => {
             for (name, about, _) in PRESETS {
                 say!("{name:<12} {about}");
@@ -562,7 +567,14 @@ pub fn presets(a: PresetsArgs) -> Result<()> {
                     ),
                 )
             })?;
-            print!("{text}");
+            if a.json {
+                let about = PRESETS.iter().find(|p| p.0 == name).map_or("", |p| p.1);
+                let mut v = entry(&name, about);
+                v["toml"] = text.into();
+                say!("{v}");
+            } else {
+                print!("{text}");
+            }
         }
     }
     Ok(())
