@@ -256,7 +256,7 @@ for f in counts.npy batch_counts.npy exits.npy exit_histogram.npy ensemble.bin; 
 done
 python3 - "$study/result/summary.json" "$work/single/summary.json" <<'EOF' || fail "summary.json differs"
 import json, sys
-skip = {"elapsed_s", "realizations_per_s", "backend", "backend_detail", "backend_info", "threads"}
+skip = {"elapsed_s", "realizations_per_s", "backend", "backend_detail", "backend_info", "threads", "lattice_draws_built", "thread_budget"}
 a, b = (json.load(open(p)) for p in sys.argv[1:3])
 da = {k: v for k, v in a.items() if k not in skip}
 db = {k: v for k, v in b.items() if k not in skip}

@@ -54,6 +54,7 @@ pub mod refraction;
 pub mod scenario;
 pub mod snell;
 pub mod solver;
+pub mod threads;
 pub mod twin;
 
 pub use error::{Error, Result};

@@ -834,3 +834,309 @@ fn several_devices_deal_the_work_and_give_the_same_bytes() {
     ]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+/// What `/proc` saw of one child run of the program.
+#[cfg(target_os = "linux")]
+struct Watched {
+    /// Most of the child's threads named like the pool's at one time.
+    pool_max: usize,
+    /// Most of its threads at one time, all names.
+    tasks_max: usize,
+    /// Each thread name seen, for the failure message.
+    names: std::collections::BTreeSet<String>,
+    /// Mean number of its threads that were running or runnable (state
+    /// `R`) at a sample: the threads that want a core, whatever the load of
+    /// the machine (unlike CPU time, which load lowers).
+    runnable_mean: f64,
+    /// User + system CPU time of the whole process (s).
+    cpu_s: f64,
+    /// Wall time from spawn to exit (s).
+    wall_s: f64,
+    status: std::process::ExitStatus,
+    stderr: String,
+}
+
+/// Clock ticks per second of `/proc/PID/stat` (`AT_CLKTCK` of the auxiliary
+/// vector, without libc; 100 on every Linux this runs on).
+#[cfg(target_os = "linux")]
+fn clock_ticks() -> f64 {
+    const AT_CLKTCK: u64 = 17;
+    let auxv = std::fs::read("/proc/self/auxv").unwrap_or_default();
+    auxv.chunks_exact(16)
+        .map(|p| {
+            let word = |b: &[u8]| u64::from_ne_bytes(b.try_into().unwrap());
+            (word(&p[..8]), word(&p[8..]))
+        })
+        .find(|&(k, _)| k == AT_CLKTCK)
+        .map_or(100.0, |(_, v)| v as f64)
+}
+
+/// Runs the program with `args`, sampling its threads in
+/// `/proc/PID/task` every few ms until it exits; its CPU time is read from
+/// `/proc/PID/stat` once it is a zombie (exited, not yet reaped: the
+/// counters then hold every thread's time, the exited ones' included).
+#[cfg(target_os = "linux")]
+fn watch(args: &[&str]) -> Watched {
+    use std::process::Stdio;
+    let err = tempfile::tempfile().unwrap();
+    let t0 = std::time::Instant::now();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_shearzone"));
+    cmd.args(args)
+        .env_remove(shearzone::threads::SLURM_CPUS_PER_TASK)
+        .stdout(Stdio::null())
+        .stderr(err.try_clone().unwrap());
+    let mut child = cmd.spawn().expect("binary runs");
+    let proc = std::path::PathBuf::from(format!("/proc/{}", child.id()));
+    let (mut pool_max, mut tasks_max) = (0, 0);
+    let (mut runnable, mut samples) = (0usize, 0usize);
+    let mut names = std::collections::BTreeSet::new();
+    let ticks = loop {
+        let stat = std::fs::read_to_string(proc.join("stat")).unwrap();
+        // After the command's name in parentheses: state is field 3, utime
+        // and stime fields 14 and 15.
+        let fields: Vec<&str> = stat[stat.rfind(')').unwrap() + 2..].split(' ').collect();
+        if fields[0] == "Z" {
+            let t: u64 = fields[11].parse::<u64>().unwrap() + fields[12].parse::<u64>().unwrap();
+            break t;
+        }
+        let (mut pool, mut tasks) = (0, 0);
+        for t in std::fs::read_dir(proc.join("task")).into_iter().flatten() {
+            let Ok(t) = t else { continue };
+            let (Ok(name), Ok(stat)) = (
+                std::fs::read_to_string(t.path().join("comm")),
+                std::fs::read_to_string(t.path().join("stat")),
+            ) else {
+                continue;
+            };
+            let name = name.trim_end().to_string();
+            tasks += 1;
+            runnable += usize::from(stat[stat.rfind(')').unwrap() + 2..].starts_with('R'));
+            pool += usize::from(name.starts_with(shearzone::threads::THREAD_PREFIX));
+            names.insert(name);
+        }
+        pool_max = pool_max.max(pool);
+        tasks_max = tasks_max.max(tasks);
+        samples += 1;
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    };
+    let wall_s = t0.elapsed().as_secs_f64();
+    let status = child.wait().unwrap();
+    let mut stderr = String::new();
+    use std::io::{Read, Seek};
+    let mut err = err;
+    err.rewind().unwrap();
+    err.read_to_string(&mut stderr).unwrap();
+    Watched {
+        pool_max,
+        tasks_max,
+        names,
+        runnable_mean: runnable as f64 / samples.max(1) as f64,
+        cpu_s: ticks as f64 / clock_ticks(),
+        wall_s,
+        status,
+        stderr,
+    }
+}
+
+/// A CPU run of about two seconds on one thread that draws a new lattice
+/// for every realization: the lattice builders and the solver both busy.
+#[cfg(target_os = "linux")]
+const REDRAWN: [&str; 14] = [
+    "--preset",
+    "refraction",
+    "--quiet",
+    "--backend",
+    "cpu",
+    "--set",
+    "ensemble.realizations=150",
+    "--set",
+    "ensemble.batches=3",
+    "--set",
+    "cell.height_cm=3.0",
+    "--set",
+    "lattice.redraw_every=1",
+    "--checkpoint-every=0",
+];
+
+/// The program's threads that are not the pool's, and compute nothing:
+/// the main thread (it waits for the pool while a run computes, and
+/// writes the files after) and the signal watcher (waits for SIGINT and
+/// SIGTERM).
+#[cfg(target_os = "linux")]
+const WAITING_THREADS: usize = 2;
+
+/// `--threads N` is the number of threads that compute, solver and lattice
+/// builders together: the pool has N threads, the process N + the two that
+/// wait, and on average at most N + 0.15 of them want a core at once — for
+/// a run, and for a sweep (two points open at once, each finished point's
+/// folder written).
+#[cfg(target_os = "linux")]
+#[test]
+fn threads_n_is_the_number_of_threads_that_compute() {
+    let tmp = tempfile::tempdir().unwrap();
+    for n in [1usize, 2] {
+        let threads = n.to_string();
+        let run = tmp.path().join(format!("run{n}"));
+        let mut args = vec!["run", "--threads", &threads];
+        args.extend_from_slice(&REDRAWN);
+        args.extend_from_slice(&["--out", run.to_str().unwrap()]);
+        let sweep = tmp.path().join(format!("sweep{n}"));
+        let sweep_args = [
+            "sweep",
+            "--preset",
+            "refraction",
+            "--values",
+            "50,60,70",
+            "--gravity",
+            "off",
+            "--realizations",
+            "60",
+            "--set",
+            "ensemble.batches=3",
+            "--set",
+            "lattice.redraw_every=1",
+            "--set",
+            "cell.height_cm=3.0",
+            "--keep-points",
+            "--quiet",
+            "--backend",
+            "cpu",
+            "--threads",
+            &threads,
+            "--out",
+            sweep.to_str().unwrap(),
+        ];
+        for (what, args) in [("run", &args[..]), ("sweep", &sweep_args[..])] {
+            let w = watch(args);
+            assert!(w.status.success(), "{}", w.stderr);
+            eprintln!(
+                "{what} --threads {n}: pool threads {}, all threads {} {:?}, runnable {:.3} \
+                 on average, cpu {:.2} s / wall {:.2} s",
+                w.pool_max, w.tasks_max, w.names, w.runnable_mean, w.cpu_s, w.wall_s
+            );
+            assert_eq!(w.pool_max, n, "{what}: pool threads {:?}", w.names);
+            assert!(
+                w.tasks_max <= n + WAITING_THREADS,
+                "{what}: {} threads at once for --threads {n}: {:?}",
+                w.tasks_max,
+                w.names
+            );
+            assert!(
+                w.runnable_mean <= n as f64 + 0.15,
+                "{what}: {:.3} threads want a core on average with --threads {n}",
+                w.runnable_mean
+            );
+        }
+        let s: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(s["threads"], n);
+        assert_eq!(
+            s["thread_budget"],
+            serde_json::json!({"count": n, "source": "--threads"})
+        );
+    }
+}
+
+/// `--threads 1` uses one core: CPU time over wall time at most 1.15 for a
+/// run that draws a new lattice per realization (before the one budget the
+/// builders ran on every core beside the solver: ~1.9 on two idle cores).
+/// Load from other tests only lowers the ratio, so the test also bounds
+/// the threads that want a core (running or runnable), which load does not
+/// change.
+#[cfg(target_os = "linux")]
+#[test]
+fn threads_1_uses_one_core_with_a_lattice_per_realization() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("one");
+    let mut args = vec!["run", "--threads", "1"];
+    args.extend_from_slice(&REDRAWN);
+    args.extend_from_slice(&["--out", out.to_str().unwrap()]);
+    let w = watch(&args);
+    assert!(w.status.success(), "{}", w.stderr);
+    let ratio = w.cpu_s / w.wall_s;
+    eprintln!(
+        "--threads 1: cpu {:.2} s, wall {:.2} s, cpu/wall {ratio:.3}, runnable {:.3} on average",
+        w.cpu_s, w.wall_s, w.runnable_mean
+    );
+    assert!(w.wall_s > 0.5, "too short to measure: {:.2} s", w.wall_s);
+    assert!(ratio <= 1.15, "cpu/wall {ratio:.3} with --threads 1");
+    assert!(
+        w.runnable_mean <= 1.15,
+        "{:.3} threads want a core on average with --threads 1",
+        w.runnable_mean
+    );
+}
+
+/// Without `--threads`, `SLURM_CPUS_PER_TASK` sets the budget (at most the
+/// CPUs this process may use) and `summary.json` says so; a malformed value
+/// exits 2 naming the variable; `--threads` wins over it.
+#[test]
+fn slurm_cpus_per_task_sets_the_default_and_threads_wins() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |name: &str, threads: Option<&str>, slurm: Option<&str>| {
+        let out = tmp.path().join(name);
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_shearzone"));
+        cmd.args([
+            "run",
+            "--preset",
+            "homogeneous",
+            "--quiet",
+            "--backend",
+            "cpu",
+        ])
+        .args([
+            "--set",
+            "ensemble.realizations=40",
+            "--set",
+            "ensemble.batches=2",
+        ])
+        .args([
+            "--set",
+            "cell.height_cm=2.0",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .env_remove(shearzone::threads::SLURM_CPUS_PER_TASK);
+        if let Some(t) = threads {
+            cmd.args(["--threads", t]);
+        }
+        if let Some(s) = slurm {
+            cmd.env(shearzone::threads::SLURM_CPUS_PER_TASK, s);
+        }
+        let o = cmd.output().unwrap();
+        let summary = o.status.success().then(|| {
+            serde_json::from_slice::<serde_json::Value>(
+                &std::fs::read(out.join("summary.json")).unwrap(),
+            )
+            .unwrap()
+        });
+        (o, summary)
+    };
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let (o, s) = run("slurm", None, Some("1"));
+    let s = s.unwrap_or_else(|| panic!("{}", String::from_utf8_lossy(&o.stderr)));
+    assert_eq!(
+        s["thread_budget"],
+        serde_json::json!({"count": 1, "source": "SLURM_CPUS_PER_TASK"})
+    );
+    assert_eq!(s["threads"], 1);
+    let (_, s) = run("many", None, Some("100000"));
+    assert_eq!(
+        s.unwrap()["thread_budget"],
+        serde_json::json!({"count": cores, "source": "available_parallelism"})
+    );
+    let (_, s) = run("flag", Some("2"), Some("1"));
+    assert_eq!(
+        s.unwrap()["thread_budget"],
+        serde_json::json!({"count": 2, "source": "--threads"})
+    );
+    let (o, s) = run("bad", None, Some("eight"));
+    assert!(s.is_none());
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("SLURM_CPUS_PER_TASK") && err.contains("eight"),
+        "{err}"
+    );
+    assert!(!tmp.path().join("bad").exists(), "nothing written");
+}

@@ -66,6 +66,7 @@ fn same(a: &Path, b: &Path) -> Result<(), TestCaseError> {
             "backend_info",
             "threads",
             "lattice_draws_built",
+            "thread_budget",
         ] {
             v.as_object_mut().unwrap().remove(k);
         }

@@ -18,7 +18,7 @@ const EXACT: [&str; 4] = [
 ];
 
 /// summary.json fields that may differ between sessions of one run.
-const TIMING: [&str; 7] = [
+const TIMING: [&str; 8] = [
     "elapsed_s",
     "realizations_per_s",
     "backend",
@@ -26,6 +26,7 @@ const TIMING: [&str; 7] = [
     "backend_info",
     "threads",
     "lattice_draws_built",
+    "thread_budget",
 ];
 
 /// A scenario of a few seconds on one thread.

@@ -1,14 +1,17 @@
-//! Lattices built ahead, on all host threads, handed out in order.
+//! Lattices built ahead, on the run's thread pool, handed out in order.
 //!
-//! Input: a scenario, its grid and a range of lattice draws. Output: the
-//! [`Prepared`] lattices (graph and crossing table) in increasing index
-//! order. Building an isotropic lattice (points, Delaunay, crossings) takes
-//! tens of milliseconds, so one builder thread caps a fast device; here up
-//! to `threads` draws are built at once on a private pool, and at most
-//! `window` draws are held (built or being built) beyond the ones taken,
-//! which bounds the memory ([`crate::budget::lattices_ahead`]). Lattice i
-//! is a pure function of (scenario, i), so building ahead, in any order and
-//! on any thread, changes no result.
+//! Input: a scenario, its grid, a range of lattice draws and the run's
+//! [`Pool`]. Output: the [`Prepared`] lattices (graph and crossing table)
+//! in increasing index order. Building an isotropic lattice (points,
+//! Delaunay, crossings) takes tens of milliseconds, so one builder thread
+//! caps a fast device; here every draw is a task spawned onto the pool the
+//! backend computes on (so builders and solver share one thread budget,
+//! [`crate::threads`]: up to the pool's threads build at once when the
+//! backend leaves them idle), and at most `window` draws are held (built or
+//! being built) beyond the ones taken, which bounds the memory
+//! ([`crate::budget::lattices_ahead`]). Lattice i is a pure function of
+//! (scenario, i), so building ahead, in any order and on any thread,
+//! changes no result.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -20,6 +23,7 @@ use super::{Prepared, prepare};
 use crate::error::{Error, Result};
 use crate::raster::Grid;
 use crate::scenario::Scenario;
+use crate::threads::Pool;
 
 /// A built draw and whether it was built here rather than copied from
 /// the [`DrawCache`], or `None` when its builder panicked.
@@ -29,7 +33,7 @@ type Built = (u64, Option<(Prepared, bool)>);
 pub struct Ahead {
     sc: Arc<Scenario>,
     grid: Grid,
-    pool: rayon::ThreadPool,
+    pool: Pool,
     tx: Sender<Built>,
     rx: Mutex<Receiver<Built>>,
     /// Draws that arrived but were not taken yet.
@@ -48,25 +52,22 @@ pub struct Ahead {
 }
 
 impl Ahead {
-    /// Draws `range` of `sc` on `grid`, on `threads` builder threads (0 =
-    /// one per core), holding at most `window` (≥ 1) draws not yet taken.
+    /// Draws `range` of `sc` on `grid`, built on `pool` (shared: several
+    /// `Ahead`s and a backend may use one pool), holding at most `window`
+    /// (≥ 1) draws not yet taken. [`Ahead::take`] must not be called from
+    /// a thread of `pool` (it waits for the pool's builds).
     pub fn new(
         sc: &Scenario,
         grid: Grid,
         range: std::ops::Range<u64>,
-        threads: usize,
+        pool: &Pool,
         window: usize,
     ) -> Result<Self> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("shearzone-lattice-{i}"))
-            .build()
-            .map_err(|e| Error::Runtime(format!("cannot start lattice builder threads: {e}")))?;
         let (tx, rx) = channel();
         Ok(Ahead {
             sc: Arc::new(sc.clone()),
             grid,
-            pool,
+            pool: pool.clone(),
             tx,
             rx: Mutex::new(rx),
             ready: BTreeMap::new(),
@@ -93,9 +94,9 @@ impl Ahead {
         self.built
     }
 
-    /// Builder threads.
+    /// Threads of the pool the draws are built on.
     pub fn threads(&self) -> usize {
-        self.pool.current_num_threads()
+        self.pool.threads()
     }
 
     /// Draws held at most (built or being built, not yet taken).
@@ -136,7 +137,8 @@ impl Ahead {
         }
     }
 
-    /// The next draw in order (waits for it). `None` after the last one.
+    /// The next draw in order (waits for it: a thread that only waits,
+    /// while the pool builds). `None` after the last one.
     pub fn take(&mut self) -> Result<Option<(u64, Prepared)>> {
         if self.next >= self.end {
             return Ok(None);
@@ -183,7 +185,8 @@ mod tests {
         )
         .unwrap();
         let grid = Grid::new(&sc);
-        let mut a = Ahead::new(&sc, grid, 2..9, 3, 2).unwrap();
+        let pool = Pool::with_threads(3).unwrap();
+        let mut a = Ahead::new(&sc, grid, 2..9, &pool, 2).unwrap();
         assert_eq!((a.threads(), a.window()), (3, 2));
         let mut got = Vec::new();
         while let Some((i, p)) = a.take().unwrap() {

@@ -196,6 +196,7 @@ pub fn analyse(
         threads: s["threads"].as_u64().unwrap_or(0) as usize,
     };
     let mut summary = summarize(&sc, &stored, &m);
+    summary.thread_budget = serde_json::from_value(s["thread_budget"].clone()).ok();
     summary.complete = s["complete"].as_bool().unwrap_or(true);
     summary.error = s["error"].as_str().map(str::to_string);
     summary.completed_ranges = ranges;

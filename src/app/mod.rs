@@ -1,5 +1,6 @@
 //! App: the one place that wires the stages together. A run builds lattices
-//! ahead on all host threads ([`ahead`]) while the current ones are solved,
+//! ahead ([`ahead`]) while the current ones are solved, on the same pool of
+//! threads as the backend (one thread budget per run, [`crate::threads`]),
 //! hands the backend work lists that span as many lattice draws as a piece
 //! of work needs, lets it fill the accumulator, analyses the ensemble and
 //! writes the result directory. The science jobs built from runs live beside it: φ sweeps,
@@ -38,6 +39,7 @@ use crate::output::{
 use crate::raster::{Crossings, Grid};
 use crate::refraction::{InterfaceReport, measure, prediction};
 use crate::scenario::Scenario;
+use crate::threads::{Budget, Pool};
 
 /// Which backend the user asked for.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -56,7 +58,9 @@ pub enum BackendChoice {
 pub struct EngineSpec {
     /// Which backend.
     pub choice: BackendChoice,
-    /// Host threads (0 = all cores).
+    /// Threads that compute, all of them together (0 = the default:
+    /// `SLURM_CPUS_PER_TASK` or the CPUs this process may use;
+    /// [`crate::threads::Budget`]).
     pub threads: usize,
     /// GPU adapter filter: a name substring, or `pci:BUSID` (see
     /// [`crate::backend::gpu::adapter`]).
@@ -115,9 +119,12 @@ pub fn parse_devices(list: &str) -> Result<Vec<Device>> {
 /// Opens the backend the user asked for. `gpu` fails with a clear error when
 /// no adapter can be opened; `auto` takes a hardware GPU (or the adapter named
 /// by `adapter`) when one opens, else the CPU, and tells `obs` which it
-/// chose and why.
+/// chose and why. The run's thread budget is resolved here, once
+/// ([`crate::threads::Budget::from_env`]), and every backend opened (all
+/// devices of `--device` too) computes on its one pool, which the lattice
+/// builders share ([`Backend::pool`]).
 pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Backend>> {
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let cores = crate::threads::available();
     if spec.threads > 4 * cores {
         return Err(Error::scenario(
             "--threads",
@@ -151,21 +158,22 @@ pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Bac
             other => Error::from(other),
         })?;
     }
+    if spec.devices.is_some() && spec.choice == BackendChoice::Cpu {
+        return Err(Error::Usage(
+            "--device applies to the GPU backend (use --backend gpu or auto, and add \
+             `cpu` to the list to use the CPU too)"
+                .into(),
+        ));
+    }
+    let pool = Pool::new(Budget::from_env(spec.threads)?)?;
     if let Some(devices) = &spec.devices {
-        if spec.choice == BackendChoice::Cpu {
-            return Err(Error::Usage(
-                "--device applies to the GPU backend (use --backend gpu or auto, and add \
-                 `cpu` to the list to use the CPU too)"
-                    .into(),
-            ));
-        }
-        return open_devices(spec, devices, obs);
+        return open_devices(spec, devices, &pool, obs);
     }
     match spec.choice {
-        BackendChoice::Cpu => Ok(Box::new(CpuBackend::new(spec.threads)?)),
-        BackendChoice::Gpu => open_gpu(spec),
+        BackendChoice::Cpu => Ok(Box::new(CpuBackend::with_pool(pool))),
+        BackendChoice::Gpu => open_gpu(spec, &pool),
         BackendChoice::Auto => {
-            let tried = gpu_worth_trying(spec).then(|| open_gpu(spec));
+            let tried = gpu_worth_trying(spec).then(|| open_gpu(spec, &pool));
             match tried {
                 Some(Ok(g)) => {
                     obs.notice(Notice::Info(format!(
@@ -175,7 +183,7 @@ pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Bac
                     Ok(g)
                 }
                 other => {
-                    let cpu = CpuBackend::new(spec.threads)?;
+                    let cpu = CpuBackend::with_pool(pool);
                     let why = match other {
                         Some(Err(e)) => format!("the GPU could not be opened: {e}"),
                         _ => "no hardware GPU adapter found".into(),
@@ -191,17 +199,21 @@ pub fn open_backend(spec: &EngineSpec, obs: &dyn Observer) -> Result<Box<dyn Bac
     }
 }
 
-/// Opens every device of `--device` as one [`crate::backend::MultiBackend`].
+/// Opens every device of `--device` as one [`crate::backend::MultiBackend`],
+/// all on `pool`.
 fn open_devices(
     spec: &EngineSpec,
     devices: &[Device],
+    pool: &Pool,
     obs: &dyn Observer,
 ) -> Result<Box<dyn Backend>> {
     let mut backends: Vec<(String, Box<dyn Backend>)> = Vec::new();
     for d in devices {
         match d {
-            Device::Cpu => backends.push(("cpu".into(), Box::new(CpuBackend::new(spec.threads)?))),
-            Device::Adapter(i) => backends.push(open_adapter(spec, *i)?),
+            Device::Cpu => {
+                backends.push(("cpu".into(), Box::new(CpuBackend::with_pool(pool.clone()))))
+            }
+            Device::Adapter(i) => backends.push(open_adapter(spec, *i, pool)?),
             Device::AllHardware => {
                 let hardware = hardware_adapters();
                 if hardware.is_empty() {
@@ -212,7 +224,7 @@ fn open_devices(
                     ));
                 }
                 for i in hardware {
-                    backends.push(open_adapter(spec, i)?);
+                    backends.push(open_adapter(spec, i, pool)?);
                 }
             }
         }
@@ -222,8 +234,8 @@ fn open_devices(
     Ok(Box::new(multi))
 }
 
-/// Adapter number `i` of `shearzone devices`, with its label.
-fn open_adapter(spec: &EngineSpec, i: usize) -> Result<(String, Box<dyn Backend>)> {
+/// Adapter number `i` of `shearzone devices`, with its label, on `pool`.
+fn open_adapter(spec: &EngineSpec, i: usize, pool: &Pool) -> Result<(String, Box<dyn Backend>)> {
     let count = adapter_count();
     if i >= count {
         return Err(Error::scenario(
@@ -240,7 +252,7 @@ fn open_adapter(spec: &EngineSpec, i: usize) -> Result<(String, Box<dyn Backend>
         choice: BackendChoice::Gpu,
         ..spec.clone()
     };
-    Ok((format!("#{i}"), open_gpu(&one)?))
+    Ok((format!("#{i}"), open_gpu(&one, pool)?))
 }
 
 /// The command line recorded in the results this process writes.
@@ -378,19 +390,22 @@ fn gpu_worth_trying(_: &EngineSpec) -> bool {
 }
 
 #[cfg(feature = "gpu")]
-fn open_gpu(spec: &EngineSpec) -> Result<Box<dyn Backend>> {
+fn open_gpu(spec: &EngineSpec, pool: &Pool) -> Result<Box<dyn Backend>> {
     use crate::backend::gpu::{GpuBackend, GpuOptions};
-    let g = GpuBackend::new(&GpuOptions {
-        adapter: spec.adapter.clone(),
-        threads: spec.threads,
-        device_weights: spec.device_weights,
-        ..GpuOptions::default()
-    })?;
+    let g = GpuBackend::with_pool(
+        &GpuOptions {
+            adapter: spec.adapter.clone(),
+            threads: spec.threads,
+            device_weights: spec.device_weights,
+            ..GpuOptions::default()
+        },
+        pool.clone(),
+    )?;
     Ok(Box::new(g))
 }
 
 #[cfg(not(feature = "gpu"))]
-fn open_gpu(_: &EngineSpec) -> Result<Box<dyn Backend>> {
+fn open_gpu(_: &EngineSpec, _: &Pool) -> Result<Box<dyn Backend>> {
     Err(Error::Usage(
         "this build of shearzone has no GPU backend (rebuild with the `gpu` feature)".into(),
     ))
@@ -527,10 +542,30 @@ pub(crate) fn per_lattice(sc: &Scenario) -> u64 {
 /// Most lattice draws held ahead, whatever the memory allows.
 const MAX_AHEAD: usize = 256;
 
+/// The pool a run's lattice builders share with `backend` ([`Backend::pool`]);
+/// for a backend without one, a pool of its [`Backend::threads`] (0 = the
+/// default budget). Refuses to drive a run from a thread of that pool: the
+/// driver waits for draws the pool builds, which with every thread waiting
+/// would never come.
+pub(crate) fn builder_pool(backend: &dyn Backend) -> Result<Pool> {
+    let pool = match backend.pool() {
+        Some(p) => p.clone(),
+        None => Pool::with_threads(backend.threads())?,
+    };
+    if pool.owns_current_thread() {
+        return Err(Error::Runtime(
+            "a run cannot be driven from a thread of its own backend's pool (call it from \
+             outside `Pool::install`)"
+                .into(),
+        ));
+    }
+    Ok(pool)
+}
+
 /// Solves realizations `[start, part.end)` of the scenario into `acc`, in order,
 /// in pieces of about [`PIECE_SECONDS`] of work. A piece is one work list
 /// ([`Backend::run_many`]): as many lattice draws as its realizations span,
-/// built ahead on all host threads ([`ahead::Ahead`]), at least as many as
+/// built ahead on the backend's threads ([`ahead::Ahead`]), at least as many as
 /// the backend wants for one full dispatch ([`Backend::preferred_work`]) and
 /// at most as many as the memory allows ([`crate::budget::lattices_ahead`]).
 /// After each piece it calls `after_piece(acc, done)` (realizations
@@ -583,34 +618,44 @@ fn drive_pieces(
     let lattices = n.div_ceil(per);
     let tick = |k: u64| obs.advance(k);
     let first_lattice = stats.done / per;
-    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
-    // The first draw is built here: its size bounds how many fit ahead.
-    let first = prepare(sc, &grid, first_lattice);
-    // The summary reports lattice 0, also when a resumed run starts later.
-    (stats.nodes, stats.bonds) = if first_lattice == 0 {
-        (first.lattice.nodes(), first.lattice.bonds.len())
-    } else {
-        let l = Lattice::build(sc, 0);
-        (l.nodes(), l.bonds.len())
-    };
+    // The backend's pool builds the draws too: one thread budget.
+    let pool = builder_pool(backend)?;
+    let threads = pool.threads();
+    // The first draw is built first (on the pool; this thread waits): its
+    // size bounds how many fit ahead. The summary reports lattice 0, also
+    // when a resumed run starts later.
+    let (first, size0) = pool.install(|| {
+        let first = prepare(sc, &grid, first_lattice);
+        let size0 = if first_lattice == 0 {
+            (first.lattice.nodes(), first.lattice.bonds.len())
+        } else {
+            let l = Lattice::build(sc, 0);
+            (l.nodes(), l.bonds.len())
+        };
+        (first, size0)
+    });
+    (stats.nodes, stats.bonds) = size0;
     let max_window =
         crate::budget::lattices_ahead_here(sc, first.heap_bytes(), 2, MAX_AHEAD).max(2);
-    // Draws held ahead: enough to keep every core building, and for a full
-    // dispatch of the backend; grown with the piece below.
+    // Draws held ahead: enough to keep every thread building, and for a
+    // full dispatch of the backend; grown with the piece below.
     let window_for = |piece: u64, backend: &dyn Backend| -> usize {
         let draws = piece.max(backend.preferred_work()).div_ceil(per) as usize + 1;
-        draws.max(cores).clamp(1, max_window)
+        draws.max(threads).clamp(1, max_window)
     };
     let mut piece = (backend.threads() as u64 * 2).max(1);
     let mut ahead = ahead::Ahead::new(
         sc,
         grid,
         first_lattice + 1..lattices,
-        cores,
+        &pool,
         window_for(piece, backend),
     )?;
     // The draws the current piece spans, in order: (index, lattice).
     let mut held: std::collections::VecDeque<(u64, Prepared)> = [(first_lattice, first)].into();
+    // From here on this thread waits: for draws (`take`) and for the
+    // backend, which computes on the pool. Besides that it only cuts the
+    // pieces and calls `after_piece` (a checkpoint every minute or so).
     while stats.done < n {
         if obs.cancelled() {
             return Err(Error::Cancelled);
@@ -802,6 +847,7 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
         backend_info: with_draw_waits(backend.details(), stats),
         threads: backend.threads(),
         lattice_draws_built: stats.lattice_draws_built,
+        thread_budget: backend.pool().map(Pool::budget),
         lattice: LatticeSummary {
             kind: sc.lattice.kind.name(),
             nodes: stats.nodes,

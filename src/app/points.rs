@@ -35,6 +35,7 @@ use crate::medium::Medium;
 use crate::observer::Observer;
 use crate::raster::Grid;
 use crate::scenario::Scenario;
+use crate::threads::Pool;
 
 /// One point's run in progress.
 struct Stream {
@@ -53,21 +54,17 @@ struct Stream {
 
 impl Stream {
     /// Pre-flight of point `index` (its memory estimate) and its first
-    /// lattice; the others are built ahead. Draws come from `cache`, shared
-    /// with the other points of the same geometry.
-    fn open(
-        index: usize,
-        sc: &Scenario,
-        cores: usize,
-        threads: usize,
-        cache: &Arc<DrawCache>,
-    ) -> Result<Stream> {
+    /// lattice (built on `pool`; this thread waits); the others are built
+    /// ahead on `pool`, which every open point and the backend share.
+    /// Draws come from `cache`, shared with the other points of the same
+    /// geometry.
+    fn open(index: usize, sc: &Scenario, pool: &Pool, cache: &Arc<DrawCache>) -> Result<Stream> {
         crate::budget::check(sc)?;
         let grid = Grid::new(sc);
         let per = per_lattice(sc);
         let n = sc.ensemble.realizations;
         let lattices = n.div_ceil(per);
-        let (first, first_built) = cache.get(sc, &grid, 0);
+        let (first, first_built) = pool.install(|| cache.get(sc, &grid, 0));
         let stats = RunStats {
             nodes: first.lattice.nodes(),
             bonds: first.lattice.bonds.len(),
@@ -80,8 +77,9 @@ impl Stream {
         };
         let max_window =
             crate::budget::lattices_ahead_here(sc, first.heap_bytes(), 2, super::MAX_AHEAD).max(2);
-        let ahead = ahead::Ahead::new(sc, grid, 1..lattices, threads, cores.clamp(1, max_window))?
-            .with_cache(cache.clone());
+        let window = pool.threads().clamp(1, max_window);
+        let ahead =
+            ahead::Ahead::new(sc, grid, 1..lattices, pool, window)?.with_cache(cache.clone());
         Ok(Stream {
             index,
             medium: Medium::new(sc),
@@ -151,9 +149,63 @@ impl Stream {
 }
 
 /// What is done with each finished point: `(index, accumulator, stats,
-/// backend)`.
+/// backend)`. It runs on the run's pool (its analysis and files count
+/// against the thread budget), so it is `Send`; `backend` is then a
+/// stand-in that reports the backend's facts ([`Facts`]).
 pub(crate) type Finished<'f> =
-    dyn FnMut(usize, Accumulator, RunStats, &dyn Backend) -> Result<()> + 'f;
+    dyn FnMut(usize, Accumulator, RunStats, &dyn Backend) -> Result<()> + Send + 'f;
+
+/// The facts a finished point's `summary.json` reports of the backend
+/// (name, description, details, threads, pool), taken when the point
+/// finished: a `Sync` stand-in for the backend, which computes nothing.
+struct Facts {
+    name: &'static str,
+    detail: String,
+    info: serde_json::Value,
+    threads: usize,
+    pool: Option<Pool>,
+}
+
+impl Facts {
+    fn of(b: &dyn Backend) -> Facts {
+        Facts {
+            name: b.name(),
+            detail: b.describe(),
+            info: b.details(),
+            threads: b.threads(),
+            pool: b.pool().cloned(),
+        }
+    }
+}
+
+impl Backend for Facts {
+    fn describe(&self) -> String {
+        self.detail.clone()
+    }
+    fn name(&self) -> &'static str {
+        self.name
+    }
+    fn threads(&self) -> usize {
+        self.threads
+    }
+    fn pool(&self) -> Option<&Pool> {
+        self.pool.as_ref()
+    }
+    fn details(&self) -> serde_json::Value {
+        self.info.clone()
+    }
+    fn run(
+        &mut self,
+        _: Job<'_>,
+        _: std::ops::Range<u64>,
+        _: &Accumulator,
+        _: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
+        Err(Error::Runtime(
+            "a finished point's backend facts compute nothing".into(),
+        ))
+    }
+}
 
 /// Runs the ensembles of `scs` as one stream (see the module docs) on
 /// `backend`. `labels[i]` is shown as the stage when point i starts.
@@ -169,7 +221,10 @@ pub(crate) fn drive_points(
     obs: &dyn Observer,
     finished: &mut Finished<'_>,
 ) -> Result<()> {
-    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    // One pool for the backend and the builders of every open point: the
+    // run's thread budget holds for all of them together.
+    let pool = super::builder_pool(backend)?;
+    let threads = pool.threads();
     // Points with one geometry share their draws; the kept copies may take
     // an eighth of the memory the run may use.
     let budget = crate::budget::memory_limit_bytes().unwrap_or(16 << 30) / 8;
@@ -185,18 +240,14 @@ pub(crate) fn drive_points(
             s.stats.lattices_drawn = s.n.div_ceil(s.per);
             s.stats.lattice_draws_built += s.ahead.built();
             drop(s.ahead);
-            finished(s.index, s.acc, s.stats, &*backend)?;
+            // On the pool, as all computing: this thread waits.
+            let facts = Facts::of(&*backend);
+            let (index, acc, stats) = (s.index, s.acc, s.stats);
+            pool.install(|| finished(index, acc, stats, &facts))?;
         }
         // Keep the next point open (its draws building) beside the current.
         while streams.len() < 2 && next < scs.len() {
-            // Builder threads shared between the two open points.
-            streams.push_back(Stream::open(
-                next,
-                &scs[next],
-                cores,
-                cores.div_ceil(2),
-                &cache,
-            )?);
+            streams.push_back(Stream::open(next, &scs[next], &pool, &cache)?);
             next += 1;
         }
         if streams.is_empty() {
@@ -214,13 +265,7 @@ pub(crate) fn drive_points(
                 if next >= scs.len() {
                     break;
                 }
-                streams.push_back(Stream::open(
-                    next,
-                    &scs[next],
-                    cores,
-                    cores.div_ceil(2),
-                    &cache,
-                )?);
+                streams.push_back(Stream::open(next, &scs[next], &pool, &cache)?);
                 next += 1;
             }
             let s = &mut streams[at];
@@ -260,7 +305,8 @@ pub(crate) fn drive_points(
         piece = ((rate * PIECE_SECONDS) as u64).clamp(1, piece.saturating_mul(4));
         for s in streams.iter_mut() {
             let draws = piece.max(backend.preferred_work()).div_ceil(s.per) as usize + 1;
-            s.ahead.set_window(draws.max(cores).clamp(1, s.max_window));
+            s.ahead
+                .set_window(draws.max(threads).clamp(1, s.max_window));
         }
     }
 }

@@ -268,7 +268,8 @@ pub fn run_sweep(
 /// [`run_sweep`] of the points `part` (indices into the sweep's points, in
 /// order: all values with gravity, then all without), continuing after the
 /// points in `done` (the first `done.len()` points of `part`); `after_point`
-/// sees all rows so far after each new point (to save a checkpoint). With
+/// sees all rows so far after each new point (to save a checkpoint; it runs
+/// on the backend's pool, as the point's analysis and files do). With
 /// `points_dir`, each new point's full result folder is written under it as
 /// [`point_dir_name`] (a folder left there by an unfinished point is
 /// replaced).
@@ -284,7 +285,7 @@ pub fn run_sweep_from(
     part: std::ops::Range<usize>,
     done: Vec<SweepRow>,
     points_dir: Option<&std::path::Path>,
-    after_point: &mut dyn FnMut(&[SweepRow]) -> Result<()>,
+    after_point: &mut (dyn FnMut(&[SweepRow]) -> Result<()> + Send),
 ) -> Result<Vec<SweepRow>> {
     let first = part.start;
     let laws: &[bool] = match spec.gravity {

@@ -1,7 +1,8 @@
-//! CPU backend: realizations in parallel over a rayon pool, one Dijkstra
-//! (Dial's bucket-queue variant, the fastest here on every lattice) and
-//! one weight buffer per worker. Results are integers merged per chunk, so
-//! they do not depend on the thread count or the scheduling.
+//! CPU backend: realizations in parallel over the run's thread pool
+//! ([`crate::threads::Pool`], shared with the lattice builders), one
+//! Dijkstra (Dial's bucket-queue variant, the fastest here on every
+//! lattice) and one weight buffer per worker. Results are integers merged
+//! per chunk, so they do not depend on the thread count or the scheduling.
 
 use std::ops::Range;
 
@@ -9,9 +10,10 @@ use rayon::prelude::*;
 
 use super::{Backend, Job, Work, WorkFor, check_targets};
 use crate::ensemble::{Accumulator, Tally};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::path::{Path, trace};
 use crate::solver::{Dial, Solver};
+use crate::threads::Pool;
 
 /// Realizations per work item: large enough to amortise merging, small
 /// enough to balance two cores and keep the progress bar moving.
@@ -19,18 +21,19 @@ const CHUNK: u64 = 32;
 
 /// Dijkstra on a thread pool.
 pub struct CpuBackend {
-    pool: rayon::ThreadPool,
+    pool: Pool,
 }
 
 impl CpuBackend {
-    /// A backend with `threads` workers (0 = one per core).
+    /// A backend with `threads` workers on a pool of its own (0 = the
+    /// default budget, [`crate::threads::Budget::from_env`]).
     pub fn new(threads: usize) -> Result<Self> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("shearzone-cpu-{i}"))
-            .build()
-            .map_err(|e| Error::Runtime(format!("cannot start {threads} threads: {e}")))?;
-        Ok(CpuBackend { pool })
+        Ok(CpuBackend::with_pool(Pool::with_threads(threads)?))
+    }
+
+    /// A backend on `pool`, the run's shared pool.
+    pub fn with_pool(pool: Pool) -> Self {
+        CpuBackend { pool }
     }
 }
 
@@ -80,7 +83,11 @@ impl Backend for CpuBackend {
     }
 
     fn threads(&self) -> usize {
-        self.pool.current_num_threads()
+        self.pool.threads()
+    }
+
+    fn pool(&self) -> Option<&Pool> {
+        Some(&self.pool)
     }
 
     fn run(
@@ -117,16 +124,17 @@ impl Backend for CpuBackend {
         progress: &(dyn Fn(u64) + Sync),
     ) -> Result<()> {
         check_targets(work, accs.len())?;
-        // A piece of a run is short: collecting its chunk list is cheap.
-        let chunks: Vec<(&Job<'_>, &Accumulator, Range<u64>)> = work
-            .iter()
-            .flat_map(|w| {
-                let acc = accs[w.acc];
-                acc.chunks(w.work.range.clone(), CHUNK)
-                    .map(move |r| (&w.work.job, acc, r))
-            })
-            .collect();
+        // All of it on the pool: the calling thread only waits.
         self.pool.install(|| {
+            // A piece of a run is short: collecting its chunk list is cheap.
+            let chunks: Vec<(&Job<'_>, &Accumulator, Range<u64>)> = work
+                .iter()
+                .flat_map(|w| {
+                    let acc = accs[w.acc];
+                    acc.chunks(w.work.range.clone(), CHUNK)
+                        .map(move |r| (&w.work.job, acc, r))
+                })
+                .collect();
             chunks.par_iter().for_each_init(
                 || Worker {
                     solver: Dial::new(),

@@ -91,6 +91,14 @@ pub trait Backend: Send {
     /// Host threads used.
     fn threads(&self) -> usize;
 
+    /// The pool this backend computes on ([`crate::threads::Pool`]), which
+    /// the run's lattice builders share so that the run stays within one
+    /// thread budget; `None` for a backend without one (the driver then
+    /// builds its lattices on a pool of [`Backend::threads`] threads).
+    fn pool(&self) -> Option<&crate::threads::Pool> {
+        None
+    }
+
     /// Backend-specific facts for reports (adapter, plan, timing split,
     /// memory); `null` when there are none.
     fn details(&self) -> serde_json::Value {

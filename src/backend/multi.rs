@@ -21,6 +21,7 @@ use std::sync::{Condvar, Mutex};
 use super::{Backend, Job, Work, WorkFor, check_targets};
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
+use crate::threads::Pool;
 
 /// One device's worker.
 struct Worker {
@@ -74,8 +75,28 @@ impl Backend for MultiBackend {
         "multi"
     }
 
+    /// The host threads of all devices: a pool the devices share (as
+    /// `open_backend` opens them, on the run's one pool) counts once.
     fn threads(&self) -> usize {
-        self.workers.iter().map(|w| w.backend.threads()).sum()
+        let mut pools: Vec<&Pool> = Vec::new();
+        let mut n = 0;
+        for w in &self.workers {
+            match w.backend.pool() {
+                Some(p) if pools.iter().any(|q| q.same(p)) => {}
+                Some(p) => {
+                    pools.push(p);
+                    n += p.threads();
+                }
+                None => n += w.backend.threads(),
+            }
+        }
+        n
+    }
+
+    /// The first device's pool (all devices share it when `open_backend`
+    /// opened them).
+    fn pool(&self) -> Option<&Pool> {
+        self.workers.iter().find_map(|w| w.backend.pool())
     }
 
     fn details(&self) -> serde_json::Value {
@@ -154,6 +175,11 @@ impl Backend for MultiBackend {
         let queue = Mutex::new((units, 0usize));
         let changed = Condvar::new();
         let last_error: Mutex<Option<Error>> = Mutex::new(None);
+        let pool = self.pool().cloned();
+        let pool = pool.as_ref();
+        // One thread per device that only deals units and waits: for the
+        // queue, and for its device, whose computing runs on the pool (the
+        // CPU's solving, a GPU's host work); units are absorbed on the pool.
         std::thread::scope(|s| {
             for w in self.workers.iter_mut().filter(|w| w.lost.is_none()) {
                 let (queue, changed, last_error) = (&queue, &changed, &last_error);
@@ -210,8 +236,14 @@ impl Backend for MultiBackend {
                             Ok(()) => {
                                 drop(q);
                                 changed.notify_all();
-                                for (&a, o) in targets.iter().zip(&own) {
-                                    accs[a].absorb(o).expect("same shape by construction");
+                                let absorb = || {
+                                    for (&a, o) in targets.iter().zip(&own) {
+                                        accs[a].absorb(o).expect("same shape by construction");
+                                    }
+                                };
+                                match pool {
+                                    Some(p) => p.install(absorb),
+                                    None => absorb(),
                                 }
                                 w.realizations += n;
                                 progress(n);
@@ -409,5 +441,43 @@ mod tests {
         let per = multi.realizations_per_device();
         assert!(per[0].1 <= 15, "at most three units before the failure");
         assert_eq!(per[0].1 + per[1].1, 50);
+    }
+
+    /// Devices on one shared pool count its threads once (the run's
+    /// budget); devices with pools of their own add up. On one shared pool
+    /// the result is still one CPU's.
+    #[test]
+    fn a_shared_pool_counts_once_and_changes_no_result() {
+        let pool = Pool::with_threads(2).unwrap();
+        let mut shared = MultiBackend::new(vec![
+            (
+                "a".into(),
+                Box::new(CpuBackend::with_pool(pool.clone())) as Box<dyn Backend>,
+            ),
+            ("b".into(), Box::new(CpuBackend::with_pool(pool.clone()))),
+        ])
+        .unwrap();
+        assert_eq!(shared.threads(), 2);
+        assert!(shared.pool().unwrap().same(&pool));
+        let own = MultiBackend::new(vec![
+            (
+                "a".into(),
+                Box::new(CpuBackend::new(2).unwrap()) as Box<dyn Backend>,
+            ),
+            ("b".into(), Box::new(CpuBackend::new(1).unwrap())),
+        ])
+        .unwrap();
+        assert_eq!(own.threads(), 3);
+        let sc = Scenario::preset("homogeneous", &[])
+            .unwrap()
+            .derive(|s| {
+                s.ensemble.realizations = 120;
+                s.lattice.kind = crate::scenario::LatticeKind::Square8;
+                s.lattice.redraw_every = Some(10);
+                s.ensemble.batches = 3;
+            })
+            .unwrap();
+        let reference = run_with(&sc, &mut CpuBackend::new(1).unwrap()).unwrap();
+        assert_eq!(run_with(&sc, &mut shared).unwrap(), reference);
     }
 }

@@ -80,6 +80,11 @@ pub struct Summary {
     /// (an execution fact like `elapsed_s`: a merged or resumed result
     /// reports its own).
     pub lattice_draws_built: u64,
+    /// The run's thread budget: how many threads computed (solver, lattice
+    /// builders, host weights, uploads, all together) and where the number
+    /// came from (`--threads`, `SLURM_CPUS_PER_TASK` or
+    /// `available_parallelism`); `null` for a merge, which computes nothing.
+    pub thread_budget: Option<crate::threads::Budget>,
     /// Lattice facts.
     pub lattice: LatticeSummary,
     /// Evaluation grid: columns, rows, cell size, origin and cell centres (cm).

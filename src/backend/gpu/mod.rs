@@ -47,6 +47,7 @@ use serde::Serialize;
 use super::{Backend, Job, Work, WorkFor, check_targets};
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
+use crate::threads::Pool;
 use shader::{PipelineKey, Pipelines};
 use slot::{SLOTS, Slot, SlotSizes};
 
@@ -63,13 +64,13 @@ pub use shader::{
 /// Where the time of the GPU backend went, summed over all runs.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct GpuTimings {
-    /// Host: generating bond weights (on all cores; wall time of the
+    /// Host: generating bond weights (on the pool's threads; wall time of the
     /// weights section, in the share of its thread time spent generating).
     pub generate_s: f64,
     /// Host: handing params, job tables, lattices and weights to the driver
-    /// (`write_buffer`: a copy into staging memory, for weights on all cores
-    /// and counted as the rest of the weights section's wall time; the DMA
-    /// itself runs on the device queue).
+    /// (`write_buffer`: a copy into staging memory, for weights on the
+    /// pool's threads and counted as the rest of the weights section's wall
+    /// time; the DMA itself runs on the device queue).
     pub upload_s: f64,
     /// Host: encoding and submitting chunks.
     pub submit_s: f64,
@@ -136,26 +137,31 @@ pub struct GpuBackend {
     piece_bytes: u64,
     /// Fault injection for tests: fail once this many chunks were merged.
     fail_after_chunks: Option<u64>,
-    /// Host threads for weight generation.
-    pool: rayon::ThreadPool,
-}
-
-fn host_pool(threads: usize) -> Result<rayon::ThreadPool> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .thread_name(|i| format!("shearzone-gpu-host-{i}"))
-        .build()
-        .map_err(|e| Error::Runtime(format!("cannot start host threads: {e}")))
+    /// The host's computing threads (weights, packing, uploads, planning,
+    /// read-back and merging): the run's shared pool, or one of its own.
+    /// The thread that calls `run_for` only waits, for the pool or for the
+    /// device (`poll`).
+    pool: Pool,
 }
 
 impl GpuBackend {
     /// Opens the adapter chosen by `opts` and creates a device with the
-    /// adapter's own limits. Errors: [`GpuError::InvalidOption`] for a bad
-    /// option, [`GpuError::NoAdapter`] when no adapter qualifies (also one
-    /// with fewer storage buffers per shader stage than the kernel binds),
-    /// [`GpuError::Other`] when the device cannot be created (all as
-    /// [`Error::Gpu`]); [`Error::Runtime`] when the host threads cannot start.
+    /// adapter's own limits, with a pool of `opts.threads` host threads of
+    /// its own ([`Pool::with_threads`]). Errors: [`GpuError::InvalidOption`]
+    /// for a bad option, [`GpuError::NoAdapter`] when no adapter qualifies
+    /// (also one with fewer storage buffers per shader stage than the kernel
+    /// binds), [`GpuError::Other`] when the device cannot be created (all as
+    /// [`Error::Gpu`]); [`Error::Runtime`] when the host threads cannot
+    /// start, [`Error::Option`] for a malformed `SLURM_CPUS_PER_TASK`.
     pub fn new(opts: &GpuOptions) -> Result<Self> {
+        opts.validate()?;
+        let pool = Pool::with_threads(opts.threads)?;
+        GpuBackend::with_pool(opts, pool)
+    }
+
+    /// [`GpuBackend::new`] on `pool`, the run's shared pool (`opts.threads`
+    /// is kept in the options but sizes nothing: the pool is `pool`).
+    pub fn with_pool(opts: &GpuOptions, pool: Pool) -> Result<Self> {
         opts.validate()?;
         let instance = adapter::instance();
         let adapter = adapter::select(&instance, opts)?;
@@ -235,7 +241,7 @@ impl GpuBackend {
             },
             piece_bytes: chunk::HOST_PIECE_BYTES,
             fail_after_chunks: None,
-            pool: host_pool(opts.threads)?,
+            pool,
         })
     }
 
@@ -247,7 +253,8 @@ impl GpuBackend {
     /// lattice afresh; compiled pipelines are kept. Errors as
     /// [`GpuOptions::validate`], [`GpuError::InvalidOption`] for another
     /// adapter, [`Error::Runtime`] when new host threads cannot start; on
-    /// error the backend keeps its old options.
+    /// error the backend keeps its old options. Another `opts.threads`
+    /// gives the backend a pool of its own of that many threads.
     pub fn reconfigure(&mut self, opts: &GpuOptions) -> Result<()> {
         opts.validate()?;
         if (&opts.adapter, opts.software_fallback)
@@ -264,7 +271,7 @@ impl GpuBackend {
             .into());
         }
         if opts.threads != self.opts.threads {
-            self.pool = host_pool(opts.threads)?;
+            self.pool = Pool::with_threads(opts.threads)?;
         }
         if *opts != self.opts {
             self.prepared = None;
@@ -422,7 +429,11 @@ impl Backend for GpuBackend {
     }
 
     fn threads(&self) -> usize {
-        self.pool.current_num_threads()
+        self.pool.threads()
+    }
+
+    fn pool(&self) -> Option<&Pool> {
+        Some(&self.pool)
     }
 
     fn preferred_work(&self) -> u64 {

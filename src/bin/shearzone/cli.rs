@@ -481,7 +481,9 @@ pub struct EngineArgs {
     /// backend as one more worker), e.g. --device 0,1,cpu.
     #[arg(long, value_name = "LIST")]
     pub device: Option<String>,
-    /// Host threads (default: all cores).
+    /// Threads that compute, solver and lattice builders together
+    /// (default: SLURM_CPUS_PER_TASK, at most the CPUs this process may
+    /// use; else those CPUs).
     #[arg(short = 'j', long, default_value_t = 0)]
     pub threads: usize,
     /// GPU: generate the bond weights in the kernel (same Philox, same bits)
