@@ -3,10 +3,19 @@
 //! validation on purpose: whether a scenario is valid must not depend on the
 //! machine that reads it.
 //!
-//! The limit is the smaller of the physical memory (`MemTotal` in
-//! /proc/meminfo) and the cgroup v2 `memory.max` of this process (containers
-//! and Slurm jobs set it). `RLIMIT_AS` is deliberately not used: Vulkan
-//! drivers reserve large virtual ranges that are never resident.
+//! The limit is the smallest of the physical memory (`MemTotal` in
+//! /proc/meminfo) and every cgroup limit on the way from this process's
+//! cgroup up to the root: cgroup v2 `memory.max` at each level, cgroup v1
+//! `memory.limit_in_bytes` at each level and the leaf's
+//! `hierarchical_memory_limit` (a Slurm job's limit often sits on a parent:
+//! `job_N` above `step_M`). A run may plan to use half of it.
+//!
+//! The address-space limits (`RLIMIT_AS`, `RLIMIT_DATA`: `ulimit -v`, PBS
+//! and SGE's `h_vmem`) limit virtual memory, which Vulkan drivers reserve
+//! in large ranges that are never resident, so they get a model of their
+//! own: the process's virtual size (data size) when the check runs — after
+//! the backend was opened, its reservations included — plus the run's
+//! estimate must fit under the soft limit.
 
 use crate::error::{Error, Result};
 use crate::scenario::Scenario;
@@ -14,20 +23,137 @@ use crate::scenario::Scenario;
 /// Fraction of the limit one run may plan to use.
 const SHARE: f64 = 0.5;
 
+/// A memory limit and where it comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Limit {
+    /// Bytes.
+    pub bytes: u64,
+    /// Where the number was read, e.g. `cgroup v1 memory.limit_in_bytes
+    /// of /slurm/uid_0/job_7`.
+    pub source: String,
+}
+
 /// The memory this process may use, in bytes, when it can be read.
 pub fn memory_limit_bytes() -> Option<u64> {
-    let total = std::fs::read_to_string("/proc/meminfo")
-        .ok()
-        .and_then(|s| meminfo_total_bytes(&s));
-    let cgroup = std::fs::read_to_string("/proc/self/cgroup")
-        .ok()
-        .and_then(|c| cgroup_v2_path(&c))
-        .and_then(|p| std::fs::read_to_string(format!("/sys/fs/cgroup{p}/memory.max")).ok())
-        .and_then(|m| parse_memory_max(&m));
-    match (total, cgroup) {
-        (Some(t), Some(c)) => Some(t.min(c)),
-        (t, c) => t.or(c),
+    memory_limit().map(|l| l.bytes)
+}
+
+/// The smallest memory limit of this process (see the module docs).
+pub fn memory_limit() -> Option<Limit> {
+    let read = |p: &str| std::fs::read_to_string(p).ok();
+    let mut limits: Vec<Limit> = Vec::new();
+    if let Some(t) = read("/proc/meminfo").and_then(|s| meminfo_total_bytes(&s)) {
+        limits.push(Limit {
+            bytes: t,
+            source: "the physical memory (MemTotal)".into(),
+        });
     }
+    if let (Some(cg), Some(mi)) = (read("/proc/self/cgroup"), read("/proc/self/mountinfo")) {
+        limits.extend(cgroup_limits(&cg, &mi, &|p| {
+            std::fs::read_to_string(p).ok()
+        }));
+    }
+    limits.into_iter().min_by_key(|l| l.bytes)
+}
+
+/// Every cgroup memory limit on the way up from this process's cgroups
+/// (`/proc/self/cgroup`), under the mounts of `/proc/self/mountinfo`;
+/// `read` reads a file (a parameter, so that tests use a fake tree).
+fn cgroup_limits(
+    cgroup: &str,
+    mountinfo: &str,
+    read: &dyn Fn(&str) -> Option<String>,
+) -> Vec<Limit> {
+    let mut out = Vec::new();
+    for (fstype, opts, root, mount) in cgroup_mounts(mountinfo) {
+        let (v2, path) = if fstype == "cgroup2" {
+            (true, cgroup.lines().find_map(|l| l.strip_prefix("0::")))
+        } else if opts.split(',').any(|o| o == "memory") {
+            let p = cgroup.lines().find_map(|l| {
+                let mut f = l.splitn(3, ':');
+                let (_, ctl, p) = (f.next()?, f.next()?, f.next()?);
+                ctl.split(',').any(|c| c == "memory").then_some(p)
+            });
+            (false, p)
+        } else {
+            continue;
+        };
+        let Some(path) = path.map(str::trim) else {
+            continue;
+        };
+        // The path is relative to the hierarchy's root; the mount shows
+        // the part below `root` (a container sees its own cgroup as /).
+        let below = path
+            .strip_prefix(root.trim_end_matches('/'))
+            .unwrap_or(path);
+        let mut dir = below.trim_end_matches('/').to_owned();
+        loop {
+            let at = format!("{mount}{dir}");
+            let (file, parse): (&str, fn(&str) -> Option<u64>) = if v2 {
+                ("memory.max", parse_memory_max)
+            } else {
+                ("memory.limit_in_bytes", parse_v1_limit)
+            };
+            if let Some(b) = read(&format!("{at}/{file}")).and_then(|t| parse(&t)) {
+                let version = if v2 { "v2" } else { "v1" };
+                let shown = if dir.is_empty() { "/" } else { dir.as_str() };
+                out.push(Limit {
+                    bytes: b,
+                    source: format!("cgroup {version} {file} of {shown}"),
+                });
+            }
+            match dir.rfind('/') {
+                Some(i) => dir.truncate(i),
+                None => break,
+            }
+        }
+        // v1 also states the smallest limit above the leaf (listed after
+        // the levels, so that a tie names the level that sets it).
+        if !v2 {
+            let leaf = below.trim_end_matches('/');
+            let stat = read(&format!("{mount}{leaf}/memory.stat")).unwrap_or_default();
+            if let Some(b) = stat
+                .lines()
+                .find_map(|l| l.strip_prefix("hierarchical_memory_limit "))
+                .and_then(parse_v1_limit)
+            {
+                out.push(Limit {
+                    bytes: b,
+                    source: format!("cgroup v1 hierarchical_memory_limit of {leaf}"),
+                });
+            }
+        }
+    }
+    out
+}
+
+/// The cgroup mounts of a mountinfo text: (fstype, super options, root
+/// within the hierarchy, mount point).
+fn cgroup_mounts(mountinfo: &str) -> Vec<(&str, &str, &str, &str)> {
+    mountinfo
+        .lines()
+        .filter_map(|l| {
+            let (pre, post) = l.split_once(" - ")?;
+            let pre: Vec<&str> = pre.split_whitespace().collect();
+            let mut post = post.split_whitespace();
+            let (fstype, _src, opts) = (post.next()?, post.next()?, post.next()?);
+            (fstype == "cgroup" || fstype == "cgroup2").then_some((
+                fstype,
+                opts,
+                *pre.get(3)?,
+                *pre.get(4)?,
+            ))
+        })
+        .collect()
+}
+
+/// A cgroup v1 limit in bytes; the "unlimited" value (the largest page
+/// multiple below 2⁶³) is no limit.
+fn parse_v1_limit(text: &str) -> Option<u64> {
+    text.trim()
+        .parse::<u64>()
+        .ok()
+        .filter(|&b| b < (1u64 << 62))
 }
 
 /// `MemTotal` of /proc/meminfo, in bytes.
@@ -40,43 +166,111 @@ fn meminfo_total_bytes(meminfo: &str) -> Option<u64> {
         .map(|kib| kib * 1024)
 }
 
-/// The cgroup v2 path of this process (the `0::` line of /proc/self/cgroup).
-fn cgroup_v2_path(cgroup: &str) -> Option<String> {
-    cgroup
-        .lines()
-        .find_map(|l| l.strip_prefix("0::"))
-        .map(|p| p.trim().to_owned())
-}
-
 /// A cgroup `memory.max`: a byte count, or `max` for no limit.
 fn parse_memory_max(text: &str) -> Option<u64> {
     text.trim().parse().ok()
 }
 
+/// The soft limit of one row of /proc/self/limits (`Max address space`,
+/// `Max data size`), in bytes; `None` when unlimited.
+fn rlimit(limits: &str, row: &str) -> Option<u64> {
+    limits
+        .lines()
+        .find_map(|l| l.strip_prefix(row))
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+}
+
+/// A `VmSize:`/`VmData:` line of /proc/self/status, in bytes.
+fn status_bytes(status: &str, key: &str) -> Option<u64> {
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix(key))
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|v| v.parse::<u64>().ok())
+        .map(|kib| kib * 1024)
+}
+
+/// Pre-flight against the address-space limits: the virtual size (data
+/// size) now plus `need` bytes must fit under `RLIMIT_AS` (`RLIMIT_DATA`).
+/// `limits` and `status` are the texts of /proc/self/limits and
+/// /proc/self/status.
+fn check_address_space(sc: &Scenario, need: f64, limits: &str, status: &str) -> Result<()> {
+    for (row, key, name) in [
+        (
+            "Max address space",
+            "VmSize:",
+            "RLIMIT_AS (ulimit -v, h_vmem)",
+        ),
+        ("Max data size", "VmData:", "RLIMIT_DATA (ulimit -d)"),
+    ] {
+        let (Some(limit), Some(now)) = (rlimit(limits, row), status_bytes(status, key)) else {
+            continue;
+        };
+        if now as f64 + need > limit as f64 {
+            return Err(Error::scenario(
+                "lattice.spacing_cm",
+                sc.lattice.spacing_cm,
+                format!(
+                    concat!(
+                        "a spacing (or a coarser grid.cell_cm, fewer ensemble.batches) that fits in memory: ",
+                        "this run needs about {:.2} GiB more, and ",
+                        "{} of {:.2} GiB leaves {:.2} GiB beside the {:.2} GiB this process ",
+                        "has mapped already (its GPU driver's reservations included)"
+                    ),
+                    need / 2f64.powi(30),
+                    name,
+                    limit as f64 / 2f64.powi(30),
+                    (limit as f64 - now as f64).max(0.0) / 2f64.powi(30),
+                    now as f64 / 2f64.powi(30)
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Pre-flight: refuses a scenario whose memory estimate exceeds half of
-/// `limit` bytes, naming the lattice spacing (the knob that sets it).
-pub(crate) fn check_against(sc: &Scenario, limit: u64) -> Result<()> {
+/// `limit`, naming the lattice spacing (the knob that sets it) and where
+/// the limit comes from.
+pub(crate) fn check_against(sc: &Scenario, limit: &Limit) -> Result<()> {
     let need = sc.memory_estimate_bytes();
-    let budget = limit as f64 * SHARE;
+    let budget = limit.bytes as f64 * SHARE;
     if need > budget {
         return Err(Error::scenario(
             "lattice.spacing_cm",
             sc.lattice.spacing_cm,
             format!(
-                "a spacing that fits in memory: this run needs about {:.1} GiB, the budget is \
-                 {:.1} GiB (half of the {:.1} GiB this process may use)",
+                concat!(
+                    "a spacing (or a coarser grid.cell_cm, fewer ensemble.batches) that fits in ",
+                    "memory: this run needs about {:.2} GiB, the budget is {:.2} GiB (half of the ",
+                    "{:.2} GiB this process may use: {})"
+                ),
                 need / 2f64.powi(30),
                 budget / 2f64.powi(30),
-                limit as f64 / 2f64.powi(30)
+                limit.bytes as f64 / 2f64.powi(30),
+                limit.source
             ),
         ));
     }
     Ok(())
 }
 
-/// Pre-flight against this machine's limit (16 GiB when it cannot be read).
+/// Pre-flight against this machine's limits (16 GiB when none can be
+/// read): the smallest memory limit, then the address-space limits.
 pub fn check(sc: &Scenario) -> Result<()> {
-    check_against(sc, memory_limit_bytes().unwrap_or(16 << 30))
+    let limit = memory_limit().unwrap_or(Limit {
+        bytes: 16 << 30,
+        source: "an assumed 16 GiB (no limit could be read)".into(),
+    });
+    check_against(sc, &limit)?;
+    let read = |p: &str| std::fs::read_to_string(p).unwrap_or_default();
+    check_address_space(
+        sc,
+        sc.memory_estimate_bytes(),
+        &read("/proc/self/limits"),
+        &read("/proc/self/status"),
+    )
 }
 
 /// Lattice draws a run may hold ahead (built or being built, besides the
@@ -126,11 +320,6 @@ mod tests {
     fn parses_meminfo_and_cgroup_files() {
         let mi = "MemTotal:       24596828 kB\nMemFree:  1 kB\n";
         assert_eq!(meminfo_total_bytes(mi), Some(24596828 * 1024));
-        assert_eq!(
-            cgroup_v2_path("0::/user.slice/job_7\n").as_deref(),
-            Some("/user.slice/job_7")
-        );
-        assert_eq!(cgroup_v2_path("1:cpu:/x\n"), None);
         assert_eq!(parse_memory_max("max\n"), None);
         assert_eq!(parse_memory_max("4294967296\n"), Some(4 << 30));
     }
@@ -139,9 +328,102 @@ mod tests {
     fn a_fine_lattice_is_refused_by_a_small_limit_only() {
         let sc = Scenario::preset("refraction", &["lattice.spacing_cm=0.01".into()]).unwrap();
         let need = sc.memory_estimate_bytes();
-        assert!(check_against(&sc, (need * 4.0) as u64).is_ok());
-        let e = check_against(&sc, (need * 1.5) as u64).unwrap_err();
+        let limit = |bytes: f64| Limit {
+            bytes: bytes as u64,
+            source: "cgroup v1 memory.limit_in_bytes of /slurm/job_7".into(),
+        };
+        assert!(check_against(&sc, &limit(need * 4.0)).is_ok());
+        let e = check_against(&sc, &limit(need * 1.5)).unwrap_err();
         assert!(e.to_string().contains("lattice.spacing_cm"), "{e}");
+        assert!(e.to_string().contains("/slurm/job_7"), "{e}");
         assert!(e.is_input_error());
+    }
+
+    /// A fake cgroup tree: v1 memory mounted at /sys/fs/cgroup/memory and v2
+    /// at /sys/fs/cgroup/unified; the job's limit sits on the parent.
+    #[test]
+    fn every_cgroup_level_is_read_in_v1_and_v2() {
+        let mountinfo = "\
+32 23 0:29 / /sys/fs/cgroup rw,relatime - tmpfs tmpfs rw,mode=755
+36 32 0:33 / /sys/fs/cgroup/memory rw,relatime - cgroup cgroup rw,memory
+37 32 0:34 / /sys/fs/cgroup/cpu rw,relatime - cgroup cgroup rw,cpu
+40 32 0:37 / /sys/fs/cgroup/unified rw,relatime - cgroup2 cgroup2 rw
+";
+        let cgroup = "4:memory:/slurm/job_7/step_0\n1:cpu:/slurm\n0::/user/job_7/step_0\n";
+        let files: std::collections::HashMap<&str, &str> = [
+            (
+                "/sys/fs/cgroup/memory/slurm/job_7/step_0/memory.limit_in_bytes",
+                "9223372036854771712\n",
+            ),
+            (
+                "/sys/fs/cgroup/memory/slurm/job_7/step_0/memory.stat",
+                "cache 1\nhierarchical_memory_limit 419430400\n",
+            ),
+            (
+                "/sys/fs/cgroup/memory/slurm/job_7/memory.limit_in_bytes",
+                "419430400\n",
+            ),
+            (
+                "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                "9223372036854771712\n",
+            ),
+            (
+                "/sys/fs/cgroup/unified/user/job_7/step_0/memory.max",
+                "max\n",
+            ),
+            (
+                "/sys/fs/cgroup/unified/user/job_7/memory.max",
+                "1073741824\n",
+            ),
+        ]
+        .into();
+        let read = |p: &str| files.get(p).map(|s| s.to_string());
+        let got = cgroup_limits(cgroup, mountinfo, &read);
+        let sources: Vec<&str> = got.iter().map(|l| l.source.as_str()).collect();
+        assert_eq!(
+            sources,
+            [
+                "cgroup v1 memory.limit_in_bytes of /slurm/job_7",
+                "cgroup v1 hierarchical_memory_limit of /slurm/job_7/step_0",
+                "cgroup v2 memory.max of /user/job_7",
+            ],
+            "{got:?}"
+        );
+        assert_eq!(got[0].bytes, 400 << 20);
+        assert_eq!(got[2].bytes, 1 << 30);
+        // A container that sees its own cgroup as the root of the mount.
+        let inside = "36 32 0:33 /slurm/job_7 /sys/fs/cgroup/memory rw - cgroup cgroup rw,memory\n";
+        let files2: std::collections::HashMap<&str, &str> = [(
+            "/sys/fs/cgroup/memory/step_0/memory.limit_in_bytes",
+            "104857600\n",
+        )]
+        .into();
+        let read2 = |p: &str| files2.get(p).map(|s| s.to_string());
+        let got = cgroup_limits(cgroup, inside, &read2);
+        assert_eq!(got.len(), 1, "{got:?}");
+        assert_eq!(got[0].bytes, 100 << 20);
+    }
+
+    #[test]
+    fn address_space_limits_count_what_is_mapped_already() {
+        let sc = Scenario::preset("refraction", &[]).unwrap();
+        let limits = "Limit                     Soft Limit           Hard Limit           Units\n\
+Max data size             unlimited            unlimited            bytes\n\
+Max address space         4294967296           unlimited            bytes\n";
+        let status = |vm_gib: u64| {
+            format!(
+                "VmPeak: 1 kB\nVmSize:\t {} kB\nVmData: 100 kB\n",
+                vm_gib << 20
+            )
+        };
+        let gib = 2f64.powi(30);
+        assert!(check_address_space(&sc, 1.0 * gib, limits, &status(1)).is_ok());
+        let e = check_address_space(&sc, 2.0 * gib, limits, &status(3)).unwrap_err();
+        assert!(e.to_string().contains("RLIMIT_AS"), "{e}");
+        assert!(e.is_input_error());
+        let none = "Max address space         unlimited            unlimited            bytes\n";
+        assert!(check_address_space(&sc, 1e15, none, &status(3)).is_ok());
+        assert_eq!(rlimit(limits, "Max address space"), Some(4 << 30));
+        assert_eq!(rlimit(limits, "Max data size"), None);
     }
 }

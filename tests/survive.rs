@@ -616,3 +616,97 @@ fn an_interrupted_sweep_resumes_point_by_point() {
     }
     assert!(!tmp.path().join(".s.partial").exists());
 }
+
+/// The real limits of a cluster, where this machine can set them: an
+/// address-space limit (prlimit, as `ulimit -v` or h_vmem would) and a
+/// memory limit on a *parent* cgroup (cgroup v1, as root: a Slurm job's
+/// limit sits on `job_N` above the step). A run that does not fit is exit
+/// 2 before any realization, naming the limit; nothing is written. Where
+/// the machine cannot set a limit the test says so on stderr.
+#[test]
+fn limits_that_do_not_fit_are_refused_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_shearzone");
+    // About 1.1 GiB of accumulators: fits the machine, not 1 GiB of address space.
+    let big = |out: &Path| {
+        vec![
+            "run".to_string(),
+            "--preset".into(),
+            "refraction".into(),
+            "--set".into(),
+            "grid.cell_cm=0.002".into(),
+            "-n".into(),
+            "100".into(),
+            "--backend".into(),
+            "cpu".into(),
+            "-o".into(),
+            out.to_str().unwrap().into(),
+        ]
+    };
+    if Command::new("prlimit").arg("--version").output().is_ok() {
+        let out = tmp.path().join("as");
+        let o = Command::new("prlimit")
+            .arg(format!("--as={}", 1u64 << 30))
+            .arg(bin)
+            .args(big(&out))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains("RLIMIT_AS") && err.contains("GiB"), "{err}");
+        assert!(!out.exists(), "nothing is written");
+    } else {
+        eprintln!("limits: no prlimit here, RLIMIT_AS not tried");
+    }
+    // cgroup v1: our memory cgroup, a limited parent below it and an
+    // unlimited step inside that, which the run is moved into.
+    let cg = std::fs::read_to_string("/proc/self/cgroup").unwrap_or_default();
+    let path = cg.lines().find_map(|l| {
+        let mut f = l.splitn(3, ':');
+        let (_, ctl, p) = (f.next()?, f.next()?, f.next()?);
+        ctl.split(',').any(|c| c == "memory").then(|| p.to_owned())
+    });
+    let base = path.map(|p| PathBuf::from(format!("/sys/fs/cgroup/memory{p}")));
+    let Some(base) = base.filter(|b| b.join("memory.limit_in_bytes").is_file()) else {
+        eprintln!("limits: no cgroup v1 memory controller here, the parent-cgroup limit not tried");
+        return;
+    };
+    let job = base.join(format!("shearzone-test-{}", std::process::id()));
+    if std::fs::create_dir(&job).is_err() {
+        eprintln!("limits: cannot create a cgroup under {base:?} (not root?), not tried");
+        return;
+    }
+    let step = job.join("step");
+    std::fs::create_dir(&step).unwrap();
+    std::fs::write(
+        job.join("memory.limit_in_bytes"),
+        (400u64 << 20).to_string(),
+    )
+    .unwrap();
+    // ~360 MiB estimated: over half of the job's 400 MiB.
+    let out = tmp.path().join("cg");
+    let mut args = big(&out);
+    args[4] = "grid.cell_cm=0.005".into();
+    args.extend(["--set".into(), "ensemble.batches=20".into()]);
+    let script = format!(
+        "echo $$ > {}/cgroup.procs && exec \"$0\" \"$@\"",
+        step.display()
+    );
+    let o = Command::new("sh")
+        .arg("-c")
+        .arg(script)
+        .arg(bin)
+        .args(&args)
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_dir(&step);
+    let _ = std::fs::remove_dir(&job);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    let name = job.file_name().unwrap().to_string_lossy().into_owned();
+    assert!(
+        err.contains("cgroup v1 memory.limit_in_bytes") && err.contains(&name),
+        "the parent's limit is named: {err}"
+    );
+    assert!(!out.exists(), "nothing is written");
+}
