@@ -746,11 +746,20 @@ impl Scenario {
         toml::to_string(&self.spec).expect("a validated scenario serialises")
     }
 
-    /// Bytes a run of this scenario needs at its peak: two lattices (the one
-    /// being solved and the next, built ahead) with solver scratch and
-    /// crossing tables, and the accumulators three times over (the integers,
-    /// their prefix sums when the run finishes, and the per-batch count array
-    /// written out), the stored exits likewise. An estimate for the run's
+    /// Bytes a run of this scenario needs at its peak, which is the final
+    /// write: two lattices (the one being solved and the next, built ahead)
+    /// with solver scratch and crossing tables; the per-batch accumulators
+    /// (`acc`) six times over — the integers, their total and prefix sums,
+    /// the checkpoint state and `ensemble.bin`, the per-batch array of
+    /// `result.nc` and its image; per grid cell 128 bytes of the fields
+    /// (displacement, strain and their NetCDF copies); the stored exits three
+    /// times; and 48 MiB for the program itself. The factors are fitted to
+    /// the peak resident size measured on the `refraction` preset with
+    /// 0.76 M and 2.1 M cells, 10 and 20 batches (the fit: 5 × acc,
+    /// 111 B per cell, 25 MiB; the estimate keeps a margin above it, and a
+    /// test holds it between the peak and twice the peak). Lattice draws
+    /// held ahead beyond two are not counted: they fill what the budget
+    /// leaves ([`crate::budget::lattices_ahead`]). An estimate for the run's
     /// pre-flight, independent of the machine.
     pub fn memory_estimate_bytes(&self) -> f64 {
         let (w, h, a) = (
@@ -765,7 +774,12 @@ impl Scenario {
             .realizations
             .min(crate::ensemble::MAX_STORED_EXITS) as f64
             * 4.0;
-        2.0 * lattice_bytes(estimated_nodes(w, h, a), self.lattice.kind) + 3.0 * (acc + exits)
+        let cells = (ny * nz) as f64;
+        2.0 * lattice_bytes(estimated_nodes(w, h, a), self.lattice.kind)
+            + 6.0 * acc
+            + 128.0 * cells
+            + 3.0 * exits
+            + 48.0 * 1048576.0
     }
 
     /// Sign applied to y when the scenario is mirrored (−1) or not (+1).

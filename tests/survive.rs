@@ -710,3 +710,56 @@ fn limits_that_do_not_fit_are_refused_before_any_work() {
     );
     assert!(!out.exists(), "nothing is written");
 }
+
+/// The memory estimate of the pre-flight holds the measured peak: for two
+/// grid sizes and two batch counts the peak resident size of a whole run
+/// (its final write included) lies between half the estimate and the
+/// estimate. The peak is the child's `ru_maxrss`, read by Python's
+/// `resource` module (Rust's std has no getrusage).
+#[test]
+fn the_memory_estimate_holds_the_measured_peak() {
+    let bin = env!("CARGO_BIN_EXE_shearzone");
+    let probe = "import resource, subprocess, sys\n\
+                 subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL)\n\
+                 print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024)";
+    for (cell, batches) in [("0.005", "10"), ("0.003", "20")] {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("r");
+        let sets = [
+            format!("grid.cell_cm={cell}"),
+            format!("ensemble.batches={batches}"),
+        ];
+        let o = match Command::new("python3")
+            .args([
+                "-c",
+                probe,
+                bin,
+                "run",
+                "--preset",
+                "refraction",
+                "-n",
+                "40",
+            ])
+            .args(["--backend", "cpu", "--quiet", "-o", out.to_str().unwrap()])
+            .args(["--set", &sets[0], "--set", &sets[1]])
+            .output()
+        {
+            Ok(o) => o,
+            Err(e) => {
+                eprintln!("memory peak: no python3 to read the child's peak ({e}), not tried");
+                return;
+            }
+        };
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let peak: f64 = String::from_utf8_lossy(&o.stdout).trim().parse().unwrap();
+        let sc = shearzone::scenario::Scenario::preset("refraction", &sets).unwrap();
+        let est = sc.memory_estimate_bytes();
+        eprintln!(
+            "memory peak, cell {cell} cm, {batches} batches: {peak:.3e} B, estimate {est:.3e} B"
+        );
+        assert!(
+            est >= peak && est <= 2.0 * peak,
+            "peak {peak:.3e}, estimate {est:.3e}"
+        );
+    }
+}

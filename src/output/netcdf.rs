@@ -286,7 +286,8 @@ impl Builder {
             }
             w.close().map_err(|e| nc_err("close", e))?;
         }
-        let bytes = buf.0.borrow().get_ref().clone();
+        // Taken, not copied: the image is the largest buffer of a run's end.
+        let bytes = std::mem::take(buf.0.borrow_mut().get_mut());
         Ok(bytes)
     }
 }
