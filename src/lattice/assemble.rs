@@ -118,21 +118,17 @@ pub(super) fn assemble(
     );
     let bonds = bonds.to_vec();
     let base_cost = costs.to_vec();
-    let (offsets, adj) = csr(n, &bonds);
-    let sink_rank = sink_ranks(n, &sinks);
-    Lattice {
-        kind: sc.lattice.kind,
-        spacing: sc.lattice.spacing_cm,
+    let mut lattice = Lattice::from_graph(
+        sc.lattice.kind,
+        sc.lattice.spacing_cm,
         pos,
         bonds,
         base_cost,
-        offsets,
-        adj,
         source,
         sinks,
-        sink_rank,
-        mirrored: sc.cell.mirror,
-    }
+    );
+    lattice.mirrored = sc.cell.mirror;
+    lattice
 }
 
 /// The noise-free cost c0 = μ p ℓ (× the axisymmetric factor) of a bond
