@@ -44,6 +44,12 @@ pub trait Observer: Sync {
         let _ = n;
     }
 
+    /// `n` realizations were restored from a checkpoint: done, but not by
+    /// this process (a progress display counts them without a rate).
+    fn restored(&self, n: u64) {
+        self.advance(n);
+    }
+
     /// The computation that [`Observer::begin`] announced is over.
     fn end(&self) {}
 

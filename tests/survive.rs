@@ -763,3 +763,39 @@ fn the_memory_estimate_holds_the_measured_peak() {
         );
     }
 }
+
+/// In a log (stderr not a terminal) the progress lines come from a timer:
+/// at least one per period while the run lives, however long a piece of
+/// work takes. With a period of 0.3 s a run of a few seconds writes several.
+#[test]
+fn a_log_gets_progress_lines_from_a_timer() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("r");
+    let t = Instant::now();
+    let o = Command::new(env!("CARGO_BIN_EXE_shearzone"))
+        .args([
+            "run",
+            "--preset",
+            "refraction",
+            "-n",
+            "300",
+            "--backend",
+            "cpu",
+        ])
+        .args(["--threads", "1", "--set", "lattice.redraw_every=1"])
+        .args(["-o", out.to_str().unwrap()])
+        .env("SHEARZONE_PROGRESS_EVERY", "0.3")
+        .stdout(Stdio::null())
+        .output()
+        .unwrap();
+    let secs = t.elapsed().as_secs_f64();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let lines = err.lines().filter(|l| l.starts_with("progress: ")).count();
+    // One per 0.3 s, less the start-up before `begin`, and the last one.
+    let want = ((secs - 1.0) / 0.3 * 0.5).floor().max(2.0) as usize;
+    assert!(
+        lines >= want,
+        "{lines} progress lines in {secs:.1} s (want ≥ {want}):\n{err}"
+    );
+}

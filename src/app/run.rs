@@ -272,7 +272,7 @@ fn execute(
     let ckpt = checkpoint_of(&claim);
     let (acc, start) = from.unwrap_or_else(|| (Accumulator::new(sc, Grid::new(sc)), part.start));
     obs.begin(part.end - part.start);
-    obs.advance(start - part.start);
+    obs.restored(start - part.start);
     let mut last = Instant::now();
     let (stats, failure) = drive(
         sc,

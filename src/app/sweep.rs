@@ -322,7 +322,7 @@ pub fn run_sweep_from(
     }
     let total = points.iter().map(|p| p.2.ensemble.realizations).sum();
     obs.begin(total);
-    obs.advance(
+    obs.restored(
         points[..done.len()]
             .iter()
             .map(|p| p.2.ensemble.realizations)

@@ -1,31 +1,50 @@
 //! Terminal: the binary's [`Observer`]. On a terminal it draws a progress
 //! bar that fits the window (80 columns included); when stderr is not a
-//! terminal (a batch log, a Slurm output file) it writes a plain line at most
-//! every 10 s instead, so a log shows progress without control characters.
+//! terminal (a batch log, a Slurm output file) it writes a plain line every
+//! 10 s instead, from a timer, so a log shows progress without control
+//! characters and never stays silent for longer, however long one piece of
+//! work takes (`SHEARZONE_PROGRESS_EVERY`, in seconds, changes the period).
+//! Rates and ETAs count the work done by this process: realizations
+//! restored from a checkpoint are shown as done but not as speed.
 //! Notices go to stderr. `--quiet` silences all of it.
 
 use std::io::{IsTerminal, Write};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use shearzone::observer::{Notice, Observer};
 
-/// Seconds between two plain progress lines in a log.
+/// Seconds between two plain progress lines in a log (the default).
 const LOG_EVERY: Duration = Duration::from_secs(10);
+
+/// The period of the plain progress lines: `SHEARZONE_PROGRESS_EVERY`
+/// seconds (a positive number) or [`LOG_EVERY`].
+fn log_every() -> Duration {
+    std::env::var("SHEARZONE_PROGRESS_EVERY")
+        .ok()
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .map_or(LOG_EVERY, Duration::from_secs_f64)
+}
 
 /// Progress and notices on stderr.
 pub struct Terminal {
     quiet: bool,
     bar: Option<ProgressBar>,
-    log: Option<Log>,
+    log: Option<Arc<Log>>,
 }
 
 /// State of the plain-line mode.
 struct Log {
     total: AtomicU64,
     done: AtomicU64,
+    /// Of `done`, restored from a checkpoint (no part of the rate).
+    restored: AtomicU64,
+    /// Between `begin` and `end`: the timer writes lines.
+    active: AtomicBool,
+    every: Duration,
     started: Mutex<Instant>,
     last: Mutex<Instant>,
     stage: Mutex<String>,
@@ -46,12 +65,25 @@ impl Terminal {
             );
             pb
         });
-        let log = (!quiet && !tty).then(|| Log {
-            total: AtomicU64::new(0),
-            done: AtomicU64::new(0),
-            started: Mutex::new(Instant::now()),
-            last: Mutex::new(Instant::now()),
-            stage: Mutex::new(String::new()),
+        let log = (!quiet && !tty).then(|| {
+            let log = Arc::new(Log {
+                total: AtomicU64::new(0),
+                done: AtomicU64::new(0),
+                restored: AtomicU64::new(0),
+                active: AtomicBool::new(false),
+                every: log_every(),
+                started: Mutex::new(Instant::now()),
+                last: Mutex::new(Instant::now()),
+                stage: Mutex::new(String::new()),
+            });
+            // The timer: it only sleeps and prints (no part of the thread
+            // budget, which counts the threads that compute). A timer that
+            // cannot start leaves the lines written as work advances.
+            let timer = log.clone();
+            let _ = std::thread::Builder::new()
+                .name("progress-timer".into())
+                .spawn(move || timer.tick_forever());
+            log
         });
         Self { quiet, bar, log }
     }
@@ -67,13 +99,40 @@ impl Terminal {
 }
 
 impl Log {
+    /// Writes a line whenever `every` passed without one, while active.
+    fn tick_forever(&self) {
+        loop {
+            let wait = self
+                .last
+                .lock()
+                .map(|l| self.every.saturating_sub(l.elapsed()))
+                .unwrap_or(self.every);
+            std::thread::sleep(wait.max(Duration::from_millis(20)));
+            if self.active.load(Ordering::Relaxed) && self.due() {
+                let _ = writeln!(std::io::stderr().lock(), "{}", self.line());
+            }
+        }
+    }
+
+    /// True (and the clock restarted) when a line is due.
+    fn due(&self) -> bool {
+        self.last.lock().is_ok_and(|mut last| {
+            let due = last.elapsed() >= self.every;
+            if due {
+                *last = Instant::now();
+            }
+            due
+        })
+    }
+
     fn line(&self) -> String {
         let (done, total) = (
             self.done.load(Ordering::Relaxed),
             self.total.load(Ordering::Relaxed),
         );
+        let fresh = done.saturating_sub(self.restored.load(Ordering::Relaxed));
         let secs = self.started.lock().map(|s| s.elapsed()).unwrap_or_default();
-        let rate = done as f64 / secs.as_secs_f64().max(1e-9);
+        let rate = fresh as f64 / secs.as_secs_f64().max(1e-9);
         let eta = if rate > 0.0 && total >= done {
             format!("{:.0} s", (total - done) as f64 / rate)
         } else {
@@ -104,10 +163,24 @@ impl Observer for Terminal {
         if let Some(log) = &self.log {
             log.total.store(total, Ordering::Relaxed);
             log.done.store(0, Ordering::Relaxed);
+            log.restored.store(0, Ordering::Relaxed);
             if let (Ok(mut s), Ok(mut l)) = (log.started.lock(), log.last.lock()) {
                 *s = Instant::now();
                 *l = Instant::now();
             }
+            log.active.store(true, Ordering::Relaxed);
+        }
+    }
+
+    fn restored(&self, n: u64) {
+        if let Some(pb) = &self.bar {
+            // Shown as done; the speed and ETA estimate starts afresh.
+            pb.inc(n);
+            pb.reset_eta();
+        }
+        if let Some(log) = &self.log {
+            log.done.fetch_add(n, Ordering::Relaxed);
+            log.restored.fetch_add(n, Ordering::Relaxed);
         }
     }
 
@@ -128,14 +201,7 @@ impl Observer for Terminal {
         }
         if let Some(log) = &self.log {
             log.done.fetch_add(n, Ordering::Relaxed);
-            let due = log.last.lock().is_ok_and(|mut last| {
-                let due = last.elapsed() >= LOG_EVERY;
-                if due {
-                    *last = Instant::now();
-                }
-                due
-            });
-            if due {
+            if log.due() {
                 self.eprint(&log.line());
             }
         }
@@ -146,6 +212,7 @@ impl Observer for Terminal {
             pb.finish_and_clear();
         }
         if let Some(log) = &self.log {
+            log.active.store(false, Ordering::Relaxed);
             self.eprint(&log.line());
         }
     }
