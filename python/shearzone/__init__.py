@@ -307,7 +307,7 @@ def sweep(
     ``gravity`` (True: hydrostatic, False: uniform pressure, in the order
     run) and ``value``, holding every column of ``sweep.csv`` (``ratio``,
     ``ratio_stderr``, ``alpha_deg``, ``beta_deg``, ``top_center_cm``,
-    ``top_center_stderr_cm``, ``top_width_cm``, ``crossing``,
+    ``top_center_stderr_cm``, ``top_width_cm``, ``top_width_stderr_cm``, ``crossing``,
     ``continuum_top_cm``, ``continuum_crossing``, ``surface_y_cm``,
     ``width_cm``; NaN or "" where a point has none). ``values``: numbers, or
     the command line's ``"A:B:STEP"``. ``realizations`` per point. With
@@ -366,6 +366,7 @@ _SWEEP_FLOATS = (
     "top_center_cm",
     "top_center_stderr_cm",
     "top_width_cm",
+    "top_width_stderr_cm",
     "continuum_top_cm",
     "surface_y_cm",
     "width_cm",
@@ -383,7 +384,8 @@ def _sweep_dataset(j: dict):
     values = [r["value"] for r in rows[:nv]]
 
     def grid(key, fill, dtype):
-        a = np.array([fill if r[key] is None else r[key] for r in rows], dtype=dtype)
+        # .get: a sweep.json of an older version lacks the newer columns.
+        a = np.array([fill if r.get(key) is None else r[key] for r in rows], dtype=dtype)
         return a.reshape(len(laws), nv)
 
     data = {k: (("gravity", "value"), grid(k, np.nan, float)) for k in _SWEEP_FLOATS}

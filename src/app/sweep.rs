@@ -64,6 +64,9 @@ pub struct SweepRow {
     pub top_center_stderr_cm: f64,
     /// Std of the exit position (cm).
     pub top_width_cm: f64,
+    /// Its standard error (cm; batch means, as the centre's).
+    #[serde(default)]
+    pub top_width_stderr_cm: f64,
     /// Measured crossing, when there is an interface.
     pub crossing: Option<Crossing>,
     /// Noise-free exit position (cm).
@@ -373,6 +376,7 @@ pub fn run_sweep_from(
                 top_center_cm: m.analysis.top_center_cm,
                 top_center_stderr_cm: m.analysis.top_center_stderr_cm,
                 top_width_cm: m.analysis.top_width_cm,
+                top_width_stderr_cm: m.analysis.top_width_stderr_cm,
                 crossing: m.interface.as_ref().map(|i| i.crossing),
                 continuum_top_cm: m.prediction.as_ref().map(|p| p.top_cm),
                 continuum_crossing: m.prediction.as_ref().map(|p| p.crossing),
@@ -511,7 +515,7 @@ fn crossing_name(c: Option<Crossing>) -> String {
 }
 
 /// The columns of `sweep.csv`, in order.
-pub const CSV_COLUMNS: [&str; 15] = [
+pub const CSV_COLUMNS: [&str; 16] = [
     "value",
     "gravity",
     "ratio",
@@ -522,6 +526,7 @@ pub const CSV_COLUMNS: [&str; 15] = [
     "top_center_cm",
     "top_center_stderr_cm",
     "top_width_cm",
+    "top_width_stderr_cm",
     "crossing",
     "continuum_top_cm",
     "continuum_crossing",
@@ -546,6 +551,7 @@ fn sweep_csv(rows: &[SweepRow]) -> Result<Vec<u8>> {
             r.top_center_cm.to_string(),
             r.top_center_stderr_cm.to_string(),
             r.top_width_cm.to_string(),
+            r.top_width_stderr_cm.to_string(),
             crossing_name(r.crossing),
             opt(r.continuum_top_cm),
             crossing_name(r.continuum_crossing),
