@@ -799,3 +799,155 @@ fn a_log_gets_progress_lines_from_a_timer() {
         "{lines} progress lines in {secs:.1} s (want ≥ {want}):\n{err}"
     );
 }
+
+/// The disk estimate counts every file: a written result folder takes
+/// between half the estimate and the estimate, for two grid sizes.
+#[test]
+fn the_disk_estimate_counts_every_file() {
+    let _one = serial();
+    for cell in ["0.01", "0.005"] {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("r");
+        let set = format!("grid.cell_cm={cell}");
+        let o = run(&[
+            "run",
+            "--preset",
+            "refraction",
+            "-n",
+            "40",
+            "--backend",
+            "cpu",
+            "--quiet",
+            "--set",
+            &set,
+            "-o",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let size: u64 = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().metadata().unwrap().len())
+            .sum();
+        let sc = shearzone::scenario::Scenario::preset("refraction", &[set]).unwrap();
+        let est = shearzone::output::run_bytes(&sc);
+        assert!(
+            size <= est && 2 * size >= est,
+            "cell {cell}: {size} B written, {est} B estimated"
+        );
+    }
+}
+
+/// A full disk is answered before the work, for `run` and for `resume`:
+/// on a small tmpfs (mounted by the test, as root) both exit 2 naming the
+/// free space, and a resume refused keeps its checkpoint. Where tmpfs
+/// cannot be mounted the test says so.
+#[test]
+fn a_full_disk_is_refused_before_the_work_at_run_and_resume() {
+    let _one = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let small = tmp.path().join("small");
+    std::fs::create_dir(&small).unwrap();
+    let mounted = Command::new("mount")
+        .args([
+            "-t",
+            "tmpfs",
+            "-o",
+            "size=96m",
+            "tmpfs",
+            small.to_str().unwrap(),
+        ])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("disk: cannot mount a tmpfs here (not root?), the full-disk case not tried");
+        return;
+    }
+    struct Unmount(PathBuf);
+    impl Drop for Unmount {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg(&self.0).status();
+        }
+    }
+    let _unmount = Unmount(small.clone());
+    // run: about 210 MB of result and checkpoint do not fit in 96 MiB.
+    let out = small.join("r");
+    let o = run(&[
+        "run",
+        "--preset",
+        "refraction",
+        "-n",
+        "40",
+        "--backend",
+        "cpu",
+        "--quiet",
+        "--set",
+        "grid.cell_cm=0.01",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("MiB free"), "{err}");
+    assert!(!out.exists());
+    // resume: an interrupted run on a big disk, its folder and checkpoint
+    // moved to the small one, where the rest of the result cannot fit.
+    let big = tmp.path().join("big");
+    let args = [
+        "run",
+        "--preset",
+        "refraction",
+        "-n",
+        "100000",
+        "--backend",
+        "cpu",
+        "--threads",
+        "1",
+        "--set",
+        "grid.cell_cm=0.01",
+        "--checkpoint-every",
+        "0.2",
+        "-o",
+        big.to_str().unwrap(),
+    ];
+    let child = spawn_claimed(&args, &big);
+    assert!(
+        wait_for(Duration::from_secs(60), || siblings(&big, "partial")
+            .iter()
+            .any(|p| p.join("manifest.json").is_file())),
+        "no checkpoint"
+    );
+    signal(&child, "-INT");
+    let (o, _) = finish(child, Duration::from_secs(60));
+    assert_eq!(
+        o.status.code(),
+        Some(130),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let moved = small.join("big");
+    let copy = |from: &Path, to: &Path| {
+        assert!(
+            Command::new("cp")
+                .arg("-a")
+                .arg(from)
+                .arg(to)
+                .status()
+                .unwrap()
+                .success()
+        );
+    };
+    copy(&big, &moved);
+    for p in siblings(&big, "partial") {
+        copy(&p, &small.join(p.file_name().unwrap()));
+    }
+    let o = run(&["resume", moved.to_str().unwrap(), "--quiet"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("MiB free"), "{err}");
+    assert!(
+        siblings(&moved, "partial")
+            .iter()
+            .any(|p| p.join("manifest.json").is_file()),
+        "the checkpoint is kept"
+    );
+}

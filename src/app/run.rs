@@ -242,6 +242,10 @@ pub fn resume(
             acc.solved()
         )));
     }
+    // The disk, now that the scenario is known: the whole result (a
+    // partial one at OUT is replaced only after it is written) and one more
+    // checkpoint state beside the one there.
+    claim.require_space(run_bytes(&sc) + checkpoint_bytes(&sc) / 2)?;
     crate::budget::check(&sc)?;
     let mut backend = open_backend(&opts.engine, obs)?;
     let (m, s) = execute(

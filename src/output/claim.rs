@@ -148,10 +148,27 @@ impl Claim {
         })?;
         register(&tmp);
         claim.tmp = tmp;
-        let free = fs4::available_space(&claim.parent).unwrap_or(u64::MAX);
+        claim.require_space(need_bytes)?;
+        Ok(claim)
+    }
+
+    /// Refuses (exit 2) when OUT's file system has less than `need_bytes`
+    /// free, or when its free space cannot be read (an unreadable file
+    /// system is no place for hours of work). `resume` calls it again once
+    /// it knows the scenario.
+    pub fn require_space(&self, need_bytes: u64) -> Result<()> {
+        let free = fs4::available_space(&self.parent).map_err(|e| {
+            usage(
+                &self.out,
+                format!(
+                    "cannot read the free space of {}'s file system: {e}",
+                    self.parent.display()
+                ),
+            )
+        })?;
         if free < need_bytes {
             return Err(usage(
-                &claim.out,
+                &self.out,
                 format!(
                     "{:.1} MiB free on its file system, the run needs about {:.1} MiB",
                     free as f64 / 1048576.0,
@@ -159,7 +176,7 @@ impl Claim {
                 ),
             ));
         }
-        Ok(claim)
+        Ok(())
     }
 
     /// The folder the result goes to (a symlink's target when OUT is one).

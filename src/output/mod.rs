@@ -243,18 +243,23 @@ impl From<&Scenario> for GeometrySummary {
     }
 }
 
-/// Bytes a run's result folder takes, roughly: three float maps and the
-/// per-batch counts (8 bytes per cell each), the stored exits, and a margin
-/// for figures and tables. Used by the pre-flight's free-space check.
+/// Bytes a run's result folder takes, every file counted, per grid cell
+/// and batch b: the npy maps (counts, displacement, strain: 8 B each) and
+/// `batch_counts.npy` (8 B × b), `result.nc` (its maps and per-batch counts
+/// again: 32 B + 8 B × b) and `ensemble.bin` (the accumulator's integers,
+/// 8 B × b); the stored exits twice (npy and NetCDF); 8 MiB for the
+/// figures, tables and JSON. A test holds a written folder between half
+/// this and this. Used by the pre-flight's free-space check.
 pub fn run_bytes(sc: &Scenario) -> u64 {
     let (ny, nz) = sc.grid_shape();
     let cells = (ny * nz) as u64;
+    let b = u64::from(sc.ensemble.batches);
     let exits = sc
         .ensemble
         .realizations
         .min(crate::ensemble::MAX_STORED_EXITS)
         * 4;
-    cells * 8 * (3 + u64::from(sc.ensemble.batches)) + exits + (4 << 20)
+    cells * (56 + 24 * b) + 2 * exits + (8 << 20)
 }
 
 fn npy<A: ndarray_npy::WritableElement, D: ndarray::Dimension>(
