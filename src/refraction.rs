@@ -345,7 +345,74 @@ pub struct InterfaceReport {
     /// With a catenary fit: the straight-line (chord) estimate of the same
     /// ensemble, the one experiments make.
     pub snell_straight: Option<SnellReport>,
+    /// The fraction of realizations whose own zone is deflected
+    /// ([`deflected_fraction`]), with its batch-means standard error (`None`
+    /// with fewer than two batches holding realizations); `None` with a
+    /// fixed exit, where the zone cannot choose.
+    pub deflected: Option<(f64, Option<f64>)>,
 }
+
+/// Realizations (per batch) whose exit lies less than [`DEFLECTED_DEPTH`]
+/// lattice spacings inside the far material, perpendicular to the
+/// interface: the per-realization version of the ensemble's criterion
+/// (docs/model.md), without its width term, which belongs to the ensemble.
+/// Read from each batch's top row of the right-of-path counts: cell k of
+/// the top row counts the realizations that exit left of its centre, so
+/// the threshold is resolved to the nearest cell centre beyond it (±dy/2).
+/// `depth(y)` is the signed depth inside the far material of the top point
+/// at y (grid frame). Returns the fraction over all batches and the
+/// batch-means standard error of the per-batch fractions.
+pub fn deflected_fraction(
+    sc: &Scenario,
+    res: &EnsembleResult,
+    depth: &dyn Fn(f64) -> f64,
+) -> Option<(f64, Option<f64>)> {
+    let g = res.grid;
+    let (ny, nz) = (g.ny, g.nz);
+    if ny == 0 || nz == 0 || res.realizations == 0 {
+        return None;
+    }
+    let limit = DEFLECTED_DEPTH * sc.lattice.spacing_cm;
+    let rising = depth(g.y_center(ny - 1)) > depth(g.y_center(0));
+    // Deflected: left of the first centre beyond the limit (rising depth),
+    // or right of the first centre within it (falling depth).
+    let k = (0..ny)
+        .find(|&k| (depth(g.y_center(k)) > limit) == rising)
+        .unwrap_or(ny);
+    let top = (nz - 1) * ny;
+    let per_batch: Vec<(u64, u64)> = res
+        .right_counts
+        .iter()
+        .zip(&res.batch_exits)
+        .filter(|(_, b)| b.n > 0)
+        .map(|(c, b)| {
+            let left = if k < ny { c[top + k].min(b.n) } else { b.n };
+            (if rising { left } else { b.n - left }, b.n)
+        })
+        .collect();
+    let (d, n) = per_batch
+        .iter()
+        .fold((0u64, 0u64), |(d, n), &(db, nb)| (d + db, n + nb));
+    if n == 0 {
+        return None;
+    }
+    let f = d as f64 / n as f64;
+    let m = per_batch.len();
+    let stderr = (m >= 2).then(|| {
+        let fs: Vec<f64> = per_batch
+            .iter()
+            .map(|&(db, nb)| db as f64 / nb as f64)
+            .collect();
+        let mean = fs.iter().sum::<f64>() / m as f64;
+        let var = fs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (m - 1) as f64;
+        (var / m as f64).sqrt()
+    });
+    Some((f, stderr))
+}
+
+/// Lattice spacings inside the far material below which one realization's
+/// exit counts as deflected ([`deflected_fraction`]).
+pub const DEFLECTED_DEPTH: f64 = 2.0;
 
 /// The Snell measurement of the whole ensemble with its batch error bar.
 fn snell_report(
@@ -520,11 +587,16 @@ pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
         }
         _ => None,
     };
+    let deflected = match sc.cell.exit_cm {
+        None => deflected_fraction(sc, res, &|y| far_sign * g(s * y, h)),
+        Some(_) => None,
+    };
     Some(InterfaceReport {
         crossing,
         exit_depth_far_cm: exit_depth,
         snell,
         snell_unavailable,
         snell_straight,
+        deflected,
     })
 }

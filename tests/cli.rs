@@ -547,7 +547,7 @@ fn sweep_writes_csv_json_and_figure() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next().unwrap(),
-        "value,gravity,ratio,stderr,friction_ratio,alpha_deg,beta_deg,top_center_cm,top_center_stderr_cm,top_width_cm,top_width_stderr_cm,crossing,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm"
+        "value,gravity,ratio,stderr,friction_ratio,alpha_deg,beta_deg,top_center_cm,top_center_stderr_cm,top_width_cm,top_width_stderr_cm,crossing,deflected_fraction,deflected_fraction_stderr,continuum_top_cm,continuum_crossing,surface_y_cm,width_cm"
     );
     let rows: Vec<&str> = lines.collect();
     assert_eq!(rows.len(), 2);

@@ -77,11 +77,43 @@ fn deflection_at_59_degrees_but_refraction_at_30() {
     let rep = measure(&deflect, &res).unwrap();
     assert_eq!(rep.crossing, Crossing::Deflected, "{rep:?}");
     assert!(rep.snell.is_none());
+    // Most realizations are deflected themselves, with an error bar.
+    let (f, se) = rep.deflected.expect("a free exit and an interface");
+    let se = se.expect("ten batches");
+    assert!(f > 0.5 && se > 0.0 && se < 0.1, "{f} ± {se}");
+    // The same fraction realization by realization, from the stored exits:
+    // the top-row counts resolve the threshold to a cell, so the two agree
+    // up to the realizations that exit within a cell (and a row's lean) of
+    // it. The interface meets the surface at y_t = −1.15 cm; the far
+    // (corundum) side is y > y_t, depth (y − y_t) sin φ.
+    let sin = 59f64.to_radians().sin();
+    let depth = |y: f64| (y + 1.15) * sin;
+    let limit = shearzone::refraction::DEFLECTED_DEPTH * 0.05;
+    let exits: Vec<f64> = res
+        .exits
+        .as_ref()
+        .unwrap()
+        .iter()
+        .filter(|e| e.is_finite())
+        .map(|&e| f64::from(e))
+        .collect();
+    let share = |p: &dyn Fn(f64) -> bool| {
+        exits.iter().filter(|&&y| p(y)).count() as f64 / exits.len() as f64
+    };
+    let exact = share(&|y| depth(y) <= limit);
+    let band = (res.grid.dy + res.grid.dz) * sin;
+    let near = share(&|y| (depth(y) - limit).abs() <= band);
+    assert!(
+        (f - exact).abs() <= near + 1e-12,
+        "counts {f}, exits {exact}, near {near}"
+    );
     // Same cell at phi = 30°: below the critical angle 37.8°, the zone crosses.
     let shallow = scenario("deflection", &[n, "layout.regions.0.phi_deg=30"]);
     let res = run_cpu(&shallow, 2);
     let rep = measure(&shallow, &res).unwrap();
     assert_eq!(rep.crossing, Crossing::Refracted, "{rep:?}");
+    let (f, _) = rep.deflected.unwrap();
+    assert!(f < 0.2, "at 30° few realizations are deflected: {f}");
     let pred = shearzone::refraction::prediction(&shallow).unwrap();
     assert_eq!(pred.crossing, Crossing::Refracted);
 }

@@ -308,6 +308,7 @@ def sweep(
     run) and ``value``, holding every column of ``sweep.csv`` (``ratio``,
     ``ratio_stderr``, ``alpha_deg``, ``beta_deg``, ``top_center_cm``,
     ``top_center_stderr_cm``, ``top_width_cm``, ``top_width_stderr_cm``, ``crossing``,
+    ``deflected_fraction``, ``deflected_fraction_stderr``,
     ``continuum_top_cm``, ``continuum_crossing``, ``surface_y_cm``,
     ``width_cm``; NaN or "" where a point has none). ``values``: numbers, or
     the command line's ``"A:B:STEP"``. ``realizations`` per point. With
@@ -367,6 +368,8 @@ _SWEEP_FLOATS = (
     "top_center_stderr_cm",
     "top_width_cm",
     "top_width_stderr_cm",
+    "deflected_fraction",
+    "deflected_fraction_stderr",
     "continuum_top_cm",
     "surface_y_cm",
     "width_cm",

@@ -876,6 +876,8 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
         continuum: m.prediction.as_ref().map(ContinuumSummary::from),
         thresholds: crate::refraction::thresholds(sc),
         crossing: interface.map(|i| i.crossing),
+        deflected_fraction: interface.and_then(|i| i.deflected.map(|d| d.0)),
+        deflected_fraction_stderr: interface.and_then(|i| i.deflected.and_then(|d| d.1)),
         snell: interface.and_then(|i| i.snell.clone()),
         snell_unavailable: interface.and_then(|i| i.snell_unavailable.clone()),
         snell_straight: interface.and_then(|i| i.snell_straight.clone()),

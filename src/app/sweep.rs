@@ -69,6 +69,12 @@ pub struct SweepRow {
     pub top_width_stderr_cm: f64,
     /// Measured crossing, when there is an interface.
     pub crossing: Option<Crossing>,
+    /// The fraction of realizations deflected, with its standard error.
+    #[serde(default)]
+    pub deflected_fraction: Option<f64>,
+    /// See `deflected_fraction`.
+    #[serde(default)]
+    pub deflected_fraction_stderr: Option<f64>,
     /// Noise-free exit position (cm).
     pub continuum_top_cm: Option<f64>,
     /// Noise-free crossing.
@@ -378,6 +384,11 @@ pub fn run_sweep_from(
                 top_width_cm: m.analysis.top_width_cm,
                 top_width_stderr_cm: m.analysis.top_width_stderr_cm,
                 crossing: m.interface.as_ref().map(|i| i.crossing),
+                deflected_fraction: m.interface.as_ref().and_then(|i| i.deflected.map(|d| d.0)),
+                deflected_fraction_stderr: m
+                    .interface
+                    .as_ref()
+                    .and_then(|i| i.deflected.and_then(|d| d.1)),
                 continuum_top_cm: m.prediction.as_ref().map(|p| p.top_cm),
                 continuum_crossing: m.prediction.as_ref().map(|p| p.crossing),
                 surface_y_cm: y_t,
@@ -515,7 +526,7 @@ fn crossing_name(c: Option<Crossing>) -> String {
 }
 
 /// The columns of `sweep.csv`, in order.
-pub const CSV_COLUMNS: [&str; 16] = [
+pub const CSV_COLUMNS: [&str; 18] = [
     "value",
     "gravity",
     "ratio",
@@ -528,6 +539,8 @@ pub const CSV_COLUMNS: [&str; 16] = [
     "top_width_cm",
     "top_width_stderr_cm",
     "crossing",
+    "deflected_fraction",
+    "deflected_fraction_stderr",
     "continuum_top_cm",
     "continuum_crossing",
     "surface_y_cm",
@@ -553,6 +566,8 @@ fn sweep_csv(rows: &[SweepRow]) -> Result<Vec<u8>> {
             r.top_width_cm.to_string(),
             r.top_width_stderr_cm.to_string(),
             crossing_name(r.crossing),
+            opt(r.deflected_fraction),
+            opt(r.deflected_fraction_stderr),
             opt(r.continuum_top_cm),
             crossing_name(r.continuum_crossing),
             opt(r.surface_y_cm),

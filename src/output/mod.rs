@@ -115,6 +115,12 @@ pub struct Summary {
     pub thresholds: Option<crate::refraction::Thresholds>,
     /// `refracted` or `deflected` (measured), when there is an interface.
     pub crossing: Option<crate::continuum::Crossing>,
+    /// The fraction of realizations whose own zone is deflected
+    /// ([`crate::refraction::deflected_fraction`]), when there is an
+    /// interface and the exit is free.
+    pub deflected_fraction: Option<f64>,
+    /// Its batch-means standard error.
+    pub deflected_fraction_stderr: Option<f64>,
     /// Measured angles and sin α / sin β with its batch error bar.
     pub snell: Option<crate::refraction::SnellReport>,
     /// Why `snell` is missing although there is an interface.
