@@ -118,17 +118,20 @@ fn deflection_at_59_degrees_but_refraction_at_30() {
     assert_eq!(pred.crossing, Crossing::Refracted);
 }
 
-/// The reported standard error of the top centre is honest: over 40 seeds,
-/// the observed variance of the top centre matches the mean reported
-/// variance within the two-sided 99.9 % band of χ² with 39 degrees of
-/// freedom (Wilson–Hilferty: 16.2 … 74.8, i.e. a ratio of 0.415 … 1.919).
+/// The reported standard errors are honest: over 40 seeds, the observed
+/// variance of the top centre, of the top width and of the Snell ratio
+/// each matches the mean reported variance within the two-sided 99.9 % band
+/// of χ² with 39 degrees of freedom (Wilson–Hilferty: 16.2 … 74.8, i.e. a
+/// ratio of 0.415 … 1.919).
 /// Batches hold whole lattice draws, so the estimate includes the scatter
 /// between point sets; the i.i.d. std/√N leaves it out and is reported for
 /// comparison.
 #[test]
-fn reported_top_centre_errors_match_the_scatter_over_40_seeds() {
+fn reported_errors_match_the_scatter_over_40_seeds() {
     let seeds = 40;
     let (mut centres, mut reported, mut iid) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut widths, mut width_se) = (Vec::new(), Vec::new());
+    let (mut ratios, mut ratio_se) = (Vec::new(), Vec::new());
     for seed in 1..=seeds {
         let sc = scenario(
             "refraction",
@@ -144,7 +147,29 @@ fn reported_top_centre_errors_match_the_scatter_over_40_seeds() {
         centres.push(a.top_center_cm);
         reported.push(a.top_center_stderr_cm.powi(2));
         iid.push((a.top_width_cm / (res.realizations as f64).sqrt()).powi(2));
+        widths.push(a.top_width_cm);
+        width_se.push(a.top_width_stderr_cm.powi(2));
+        let snell = measure(&sc, &res).and_then(|r| r.snell).expect("refracted");
+        ratios.push(snell.ratio);
+        ratio_se.push(snell.ratio_stderr.expect("five batches").powi(2));
     }
+    // observed / mean reported variance of one quantity over the seeds.
+    let chi = |x: &[f64], se2: &[f64]| {
+        let n = x.len() as f64;
+        let m = x.iter().sum::<f64>() / n;
+        let observed = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0);
+        observed / (se2.iter().sum::<f64>() / n)
+    };
+    let (w, r) = (chi(&widths, &width_se), chi(&ratios, &ratio_se));
+    eprintln!("observed/reported variance: width {w:.2}, Snell ratio {r:.2}");
+    assert!(
+        (0.415..=1.919).contains(&w),
+        "width: {w:.3} outside the chi-square band"
+    );
+    assert!(
+        (0.415..=1.919).contains(&r),
+        "Snell ratio: {r:.3} outside the chi-square band"
+    );
     let s = seeds as f64;
     let mean = centres.iter().sum::<f64>() / s;
     let observed = centres.iter().map(|c| (c - mean).powi(2)).sum::<f64>() / (s - 1.0);
