@@ -86,16 +86,15 @@ fn cgroup_limits(
         let below = path
             .strip_prefix(root.trim_end_matches('/'))
             .unwrap_or(path);
+        let (version, file, parse): (_, _, fn(&str) -> Option<u64>) = if v2 {
+            ("v2", "memory.max", parse_memory_max)
+        } else {
+            ("v1", "memory.limit_in_bytes", parse_v1_limit)
+        };
         let mut dir = below.trim_end_matches('/').to_owned();
         loop {
             let at = format!("{mount}{dir}");
-            let (file, parse): (&str, fn(&str) -> Option<u64>) = if v2 {
-                ("memory.max", parse_memory_max)
-            } else {
-                ("memory.limit_in_bytes", parse_v1_limit)
-            };
             if let Some(b) = read(&format!("{at}/{file}")).and_then(|t| parse(&t)) {
-                let version = if v2 { "v2" } else { "v1" };
                 let shown = if dir.is_empty() { "/" } else { dir.as_str() };
                 out.push(Limit {
                     bytes: b,

@@ -211,8 +211,9 @@ fn crossing_cells(
     cells.clear();
     // Per node, the first row whose line z_j lies at or above it: a bond
     // from z1 to z2 > z1 crosses the rows [row(z1), row(z2)) — the lines
-    // with z1 <= z_j < z2 (half-open), z_j increasing in j. One estimate
-    // per node instead of a search per bond; the exact test decides.
+    // with z1 <= z_j < z2 (half-open), z_j increasing in j. Found once per
+    // node (an estimate, then corrected by the exact comparisons) instead
+    // of a search per bond.
     let row_at = |z: f64| -> usize {
         let mut j = (ceil(z / grid.dz - 0.5).max(0.0) as usize).min(grid.nz);
         while j > 0 && grid.z_center(j - 1) >= z {

@@ -68,6 +68,30 @@ fn spawn(args: &[&str]) -> Child {
         .expect("binary starts")
 }
 
+/// A tmpfs the test mounted (it needs root), unmounted when dropped.
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    /// Mounts a tmpfs of `size` (e.g. "96m") at `dir` (created), or `None`
+    /// where this machine does not let the test mount one.
+    fn mount(dir: &Path, size: &str) -> Option<Tmpfs> {
+        std::fs::create_dir_all(dir).ok()?;
+        let ok = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(dir)
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        ok.then(|| Tmpfs(dir.to_owned()))
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
 /// Waits for `cond` up to `limit`; false on time-out.
 fn wait_for(limit: Duration, mut cond: impl FnMut() -> bool) -> bool {
     let t = Instant::now();
@@ -516,23 +540,10 @@ fn a_full_file_system_is_refused_before_any_work() {
     let _serial = serial();
     let tmp = tempfile::tempdir().unwrap();
     let mnt = tmp.path().join("small");
-    std::fs::create_dir(&mnt).unwrap();
-    let mounted = Command::new("mount")
-        .args([
-            "-t",
-            "tmpfs",
-            "-o",
-            "size=1m",
-            "tmpfs",
-            mnt.to_str().unwrap(),
-        ])
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !mounted {
+    let Some(fs) = Tmpfs::mount(&mnt, "1m") else {
         eprintln!("skipping: cannot mount a 1 MiB tmpfs here (needs root)");
         return;
-    }
+    };
     let out = mnt.join("r");
     let o = run(&[
         "run",
@@ -543,7 +554,7 @@ fn a_full_file_system_is_refused_before_any_work() {
         out.to_str().unwrap(),
     ]);
     let left: Vec<_> = std::fs::read_dir(&mnt).unwrap().flatten().collect();
-    let _ = Command::new("umount").arg(&mnt).status();
+    drop(fs);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("MiB free"), "{err}");
@@ -846,29 +857,10 @@ fn a_full_disk_is_refused_before_the_work_at_run_and_resume() {
     let _one = serial();
     let tmp = tempfile::tempdir().unwrap();
     let small = tmp.path().join("small");
-    std::fs::create_dir(&small).unwrap();
-    let mounted = Command::new("mount")
-        .args([
-            "-t",
-            "tmpfs",
-            "-o",
-            "size=96m",
-            "tmpfs",
-            small.to_str().unwrap(),
-        ])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !mounted {
+    let Some(_fs) = Tmpfs::mount(&small, "96m") else {
         eprintln!("disk: cannot mount a tmpfs here (not root?), the full-disk case not tried");
         return;
-    }
-    struct Unmount(PathBuf);
-    impl Drop for Unmount {
-        fn drop(&mut self) {
-            let _ = Command::new("umount").arg(&self.0).status();
-        }
-    }
-    let _unmount = Unmount(small.clone());
+    };
     // run: about 210 MB of result and checkpoint do not fit in 96 MiB.
     let out = small.join("r");
     let o = run(&[

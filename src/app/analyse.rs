@@ -17,7 +17,6 @@ use std::path::{Path, PathBuf};
 
 use super::{Measured, RunStats, commit_run, summarize};
 use crate::analysis::analyse as analyse_fields;
-use crate::backend::Backend;
 use crate::checkpoint::Checkpoint;
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
@@ -54,39 +53,6 @@ const RUN_FILES: &[&str] = &[
 
 fn refuse(dir: &Path, why: impl std::fmt::Display) -> Error {
     Error::Usage(format!("analyse: {}: {why}", dir.display()))
-}
-
-/// The backend a re-analysed summary reports: the one that computed the
-/// integers, as DIR's `summary.json` names it.
-struct Stored {
-    name: &'static str,
-    detail: String,
-    info: serde_json::Value,
-    threads: usize,
-}
-
-impl Backend for Stored {
-    fn describe(&self) -> String {
-        self.detail.clone()
-    }
-    fn name(&self) -> &'static str {
-        self.name
-    }
-    fn threads(&self) -> usize {
-        self.threads
-    }
-    fn details(&self) -> serde_json::Value {
-        self.info.clone()
-    }
-    fn run(
-        &mut self,
-        _: crate::backend::Job<'_>,
-        _: std::ops::Range<u64>,
-        _: &Accumulator,
-        _: &(dyn Fn(u64) + Sync),
-    ) -> Result<()> {
-        Err(Error::Runtime("analyse computes no realizations".into()))
-    }
 }
 
 /// Checks `--set` keys against [`ANALYSIS_KEYS`] before anything is read.
@@ -189,11 +155,14 @@ pub fn analyse(
         ensemble,
         stats,
     };
-    let stored = Stored {
+    // The backend a re-analysed summary reports: the one that computed the
+    // integers, as DIR's `summary.json` names it.
+    let stored = super::BackendFacts {
         name: backend_name(s["backend"].as_str().unwrap_or("")),
         detail: s["backend_detail"].as_str().unwrap_or("").to_string(),
         info: s["backend_info"].clone(),
         threads: s["threads"].as_u64().unwrap_or(0) as usize,
+        pool: None,
     };
     let mut summary = summarize(&sc, &stored, &m);
     summary.thread_budget = serde_json::from_value(s["thread_budget"].clone()).ok();

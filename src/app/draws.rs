@@ -17,7 +17,7 @@
 //! builder is making is waited for, not built twice.
 
 use std::collections::HashMap;
-use std::sync::{Condvar, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 
 use super::{Prepared, prepare};
 use crate::lattice::Lattice;
@@ -45,7 +45,7 @@ enum Entry {
     /// A builder is making it; wait on `built`.
     Building,
     /// Kept for `left` more points.
-    Ready { draw: Box<Prepared>, left: u64 },
+    Ready { draw: Arc<Prepared>, left: u64 },
 }
 
 /// The cache's name for a scenario's draws.
@@ -83,13 +83,16 @@ impl DrawCache {
         loop {
             match st.entries.get_mut(&id) {
                 Some(Entry::Ready { draw, left }) => {
-                    let mut p = (**draw).clone();
+                    let draw = draw.clone();
                     *left -= 1;
                     if *left == 0 {
-                        st.bytes -= p.heap_bytes();
+                        st.bytes -= draw.heap_bytes();
                         st.entries.remove(&id);
                     }
                     drop(st);
+                    // Copied outside the lock; the last user takes the
+                    // kept copy itself.
+                    let mut p = Arc::try_unwrap(draw).unwrap_or_else(|d| (*d).clone());
                     p.lattice.recost(sc);
                     return (p, false);
                 }
@@ -118,7 +121,7 @@ impl DrawCache {
             let bytes = p.heap_bytes();
             if st.bytes + bytes <= self.budget {
                 st.bytes += bytes;
-                let draw = Box::new(p.clone());
+                let draw = Arc::new(p.clone());
                 st.entries.insert(
                     id,
                     Entry::Ready {

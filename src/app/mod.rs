@@ -482,18 +482,68 @@ impl RunStats {
 /// backend idle until the host had built the next piece's lattice draws,
 /// and `draw_wait_max_s`, the longest such wait before one piece.
 fn with_draw_waits(info: serde_json::Value, stats: &RunStats) -> serde_json::Value {
+    // `Backend::details` is an object, or null for a backend without any.
     let mut map = match info {
         serde_json::Value::Object(m) => m,
-        serde_json::Value::Null => serde_json::Map::new(),
-        other => {
-            let mut m = serde_json::Map::new();
-            m.insert("backend".into(), other);
-            m
-        }
+        _ => serde_json::Map::new(),
     };
     map.insert("draw_wait_s".into(), stats.draw_wait_s.into());
     map.insert("draw_wait_max_s".into(), stats.draw_wait_max_s.into());
     serde_json::Value::Object(map)
+}
+
+/// What a summary reports of a backend, without the backend: taken from a
+/// live one ([`BackendFacts::of`]: a finished sweep point's files are
+/// written on the pool, where the backend cannot go), or read back from a
+/// stored `summary.json` (`analyse`). It computes nothing.
+pub(crate) struct BackendFacts {
+    pub name: &'static str,
+    pub detail: String,
+    pub info: serde_json::Value,
+    pub threads: usize,
+    pub pool: Option<Pool>,
+}
+
+impl BackendFacts {
+    /// The facts of `b` now.
+    pub fn of(b: &dyn Backend) -> BackendFacts {
+        BackendFacts {
+            name: b.name(),
+            detail: b.describe(),
+            info: b.details(),
+            threads: b.threads(),
+            pool: b.pool().cloned(),
+        }
+    }
+}
+
+impl Backend for BackendFacts {
+    fn describe(&self) -> String {
+        self.detail.clone()
+    }
+    fn name(&self) -> &'static str {
+        self.name
+    }
+    fn threads(&self) -> usize {
+        self.threads
+    }
+    fn pool(&self) -> Option<&Pool> {
+        self.pool.as_ref()
+    }
+    fn details(&self) -> serde_json::Value {
+        self.info.clone()
+    }
+    fn run(
+        &mut self,
+        _: Job<'_>,
+        _: std::ops::Range<u64>,
+        _: &Accumulator,
+        _: &(dyn Fn(u64) + Sync),
+    ) -> Result<()> {
+        Err(Error::Runtime(
+            "a backend's recorded facts compute no realizations".into(),
+        ))
+    }
 }
 
 /// Runs the scenario's ensemble on `backend`; a backend failure is an error.

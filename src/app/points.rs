@@ -151,61 +151,9 @@ impl Stream {
 /// What is done with each finished point: `(index, accumulator, stats,
 /// backend)`. It runs on the run's pool (its analysis and files count
 /// against the thread budget), so it is `Send`; `backend` is then a
-/// stand-in that reports the backend's facts ([`Facts`]).
+/// stand-in that reports the backend's facts ([`super::BackendFacts`]).
 pub(crate) type Finished<'f> =
     dyn FnMut(usize, Accumulator, RunStats, &dyn Backend) -> Result<()> + Send + 'f;
-
-/// The facts a finished point's `summary.json` reports of the backend
-/// (name, description, details, threads, pool), taken when the point
-/// finished: a `Sync` stand-in for the backend, which computes nothing.
-struct Facts {
-    name: &'static str,
-    detail: String,
-    info: serde_json::Value,
-    threads: usize,
-    pool: Option<Pool>,
-}
-
-impl Facts {
-    fn of(b: &dyn Backend) -> Facts {
-        Facts {
-            name: b.name(),
-            detail: b.describe(),
-            info: b.details(),
-            threads: b.threads(),
-            pool: b.pool().cloned(),
-        }
-    }
-}
-
-impl Backend for Facts {
-    fn describe(&self) -> String {
-        self.detail.clone()
-    }
-    fn name(&self) -> &'static str {
-        self.name
-    }
-    fn threads(&self) -> usize {
-        self.threads
-    }
-    fn pool(&self) -> Option<&Pool> {
-        self.pool.as_ref()
-    }
-    fn details(&self) -> serde_json::Value {
-        self.info.clone()
-    }
-    fn run(
-        &mut self,
-        _: Job<'_>,
-        _: std::ops::Range<u64>,
-        _: &Accumulator,
-        _: &(dyn Fn(u64) + Sync),
-    ) -> Result<()> {
-        Err(Error::Runtime(
-            "a finished point's backend facts compute nothing".into(),
-        ))
-    }
-}
 
 /// Runs the ensembles of `scs` as one stream (see the module docs) on
 /// `backend`. `labels[i]` is shown as the stage when point i starts.
@@ -241,7 +189,7 @@ pub(crate) fn drive_points(
             s.stats.lattice_draws_built += s.ahead.built();
             drop(s.ahead);
             // On the pool, as all computing: this thread waits.
-            let facts = Facts::of(&*backend);
+            let facts = super::BackendFacts::of(&*backend);
             let (index, acc, stats) = (s.index, s.acc, s.stats);
             pool.install(|| finished(index, acc, stats, &facts))?;
         }

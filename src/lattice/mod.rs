@@ -336,21 +336,20 @@ mod frozen {
                 self.0 = (self.0 ^ u64::from(x)).wrapping_mul(0x0100_0000_01b3);
             }
         }
-        fn u32s(&mut self, v: impl IntoIterator<Item = u32>) {
+        /// The little-endian bytes of each item, then their number.
+        fn items<const N: usize>(&mut self, v: impl IntoIterator<Item = [u8; N]>) {
             let mut n = 0u64;
             for x in v {
-                self.bytes(&x.to_le_bytes());
+                self.bytes(&x);
                 n += 1;
             }
             self.bytes(&n.to_le_bytes());
         }
+        fn u32s(&mut self, v: impl IntoIterator<Item = u32>) {
+            self.items(v.into_iter().map(u32::to_le_bytes));
+        }
         fn u64s(&mut self, v: impl IntoIterator<Item = u64>) {
-            let mut n = 0u64;
-            for x in v {
-                self.bytes(&x.to_le_bytes());
-                n += 1;
-            }
-            self.bytes(&n.to_le_bytes());
+            self.items(v.into_iter().map(u64::to_le_bytes));
         }
     }
 

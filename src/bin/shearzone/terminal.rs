@@ -77,12 +77,13 @@ impl Terminal {
                 stage: Mutex::new(String::new()),
             });
             // The timer: it only sleeps and prints (no part of the thread
-            // budget, which counts the threads that compute). A timer that
-            // cannot start leaves the lines written as work advances.
-            let timer = log.clone();
+            // budget, which counts the threads that compute); it ends with
+            // the Terminal. A timer that cannot start leaves the lines
+            // written as work advances.
+            let timer = Arc::downgrade(&log);
             let _ = std::thread::Builder::new()
                 .name("progress-timer".into())
-                .spawn(move || timer.tick_forever());
+                .spawn(move || Log::tick(&timer));
             log
         });
         Self { quiet, bar, log }
@@ -99,17 +100,19 @@ impl Terminal {
 }
 
 impl Log {
-    /// Writes a line whenever `every` passed without one, while active.
-    fn tick_forever(&self) {
-        loop {
-            let wait = self
-                .last
+    /// Writes a line whenever `every` passed without one, while active,
+    /// until the log (its Terminal) is gone.
+    fn tick(log: &std::sync::Weak<Log>) {
+        while let Some(wait) = log.upgrade().map(|l| {
+            l.last
                 .lock()
-                .map(|l| self.every.saturating_sub(l.elapsed()))
-                .unwrap_or(self.every);
+                .map(|last| l.every.saturating_sub(last.elapsed()))
+                .unwrap_or(l.every)
+        }) {
             std::thread::sleep(wait.max(Duration::from_millis(20)));
-            if self.active.load(Ordering::Relaxed) && self.due() {
-                let _ = writeln!(std::io::stderr().lock(), "{}", self.line());
+            let Some(l) = log.upgrade() else { break };
+            if l.active.load(Ordering::Relaxed) && l.due() {
+                let _ = writeln!(std::io::stderr().lock(), "{}", l.line());
             }
         }
     }
