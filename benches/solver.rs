@@ -6,12 +6,12 @@
 //! backend is timed on chunks of realizations of the same graphs.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use shearzone::bench::lattice_scenario;
-use shearzone::lattice::Lattice;
-use shearzone::medium::Medium;
-use shearzone::path::{Path, trace};
+use shearzone::engine::lattice::Lattice;
+use shearzone::engine::medium::Medium;
+use shearzone::engine::path::{Path, trace};
+use shearzone::engine::solver::{Dial, Dijkstra, Solver};
+use shearzone::scenario::regular::lattice_scenario;
 use shearzone::scenario::{LatticeKind, Scenario};
-use shearzone::solver::{Dial, Dijkstra, Solver};
 
 fn graphs() -> Vec<(&'static str, Scenario)> {
     vec![
@@ -68,7 +68,7 @@ fn stages(c: &mut Criterion) {
 /// the index (points, Delaunay, second neighbours); the regular lattices are
 /// the same for every index, and are built anew only once per run.
 fn lattice_build(c: &mut Criterion) {
-    use shearzone::raster::{Crossings, Grid};
+    use shearzone::engine::raster::{Crossings, Grid};
     let mut g = c.benchmark_group("lattice/build");
     if std::env::var_os("CI").is_some() {
         g.sample_size(10);
@@ -94,9 +94,9 @@ fn lattice_build(c: &mut Criterion) {
 /// N = 10⁶ (the largest N whose exits are stored): divide by the checkpoint
 /// interval for the fraction of a run's time it costs.
 fn checkpoint(c: &mut Criterion) {
-    use shearzone::checkpoint::Checkpoint;
-    use shearzone::ensemble::Accumulator;
-    use shearzone::raster::Grid;
+    use shearzone::engine::ensemble::Accumulator;
+    use shearzone::engine::raster::Grid;
+    use shearzone::study::checkpoint::Checkpoint;
     let mut g = c.benchmark_group("checkpoint");
     g.sample_size(10);
     let dir = std::env::temp_dir().join(format!("shearzone-bench-{}", std::process::id()));
@@ -123,11 +123,11 @@ fn checkpoint(c: &mut Criterion) {
 #[cfg(feature = "gpu")]
 mod gpu_chunks {
     use super::*;
-    use shearzone::app::prepare;
     use shearzone::backend::gpu::adapter;
     use shearzone::backend::{Backend, GpuBackend, GpuOptions, Job};
-    use shearzone::ensemble::Accumulator;
-    use shearzone::raster::Grid;
+    use shearzone::engine::draw::prepare;
+    use shearzone::engine::ensemble::Accumulator;
+    use shearzone::engine::raster::Grid;
 
     /// Realizations per GPU iteration: enough to fill a chunk on a real GPU,
     /// few enough for a software adapter.

@@ -1,6 +1,6 @@
 //! Noise-free zone of the axisymmetric split-bottom cell against H / R_s
 //! (a quick look; the sweep command is the real comparison).
-use shearzone::axisym::{AxisymCell, fenistein_van_hecke, solve};
+use shearzone::exact::axisym::{AxisymCell, fenistein_van_hecke, solve};
 
 fn main() {
     println!("H/R_s  1-Rc/Rs(noise-free)  dome z_d/R_s  FvH (H/R_s)^2.5");

@@ -65,12 +65,12 @@ use serde_json::{Value, json};
 use shearzone::backend::gpu::{
     GpuBackend, GpuError, GpuOptions, LaneWork, MemoryVariant, list_adapters,
 };
+use shearzone::backend::twin::{TwinOptions, model};
 use shearzone::backend::{Backend, CpuBackend, Job, Work};
-use shearzone::ensemble::{Accumulator, EnsembleResult};
-use shearzone::lattice::Lattice;
-use shearzone::medium::Medium;
-use shearzone::raster::{Crossings, Grid};
-use shearzone::twin::{TwinOptions, model};
+use shearzone::engine::ensemble::{Accumulator, EnsembleResult};
+use shearzone::engine::lattice::Lattice;
+use shearzone::engine::medium::Medium;
+use shearzone::engine::raster::{Crossings, Grid};
 use shearzone::{Error, Result, Scenario};
 
 struct Args {
@@ -454,11 +454,11 @@ fn parity(
         let grid = Grid::new(&sc);
         let medium = Medium::new(&sc);
         let draws = n.div_ceil(MIXED_REDRAW);
-        let preps: Vec<shearzone::app::Prepared> = {
+        let preps: Vec<shearzone::engine::draw::Prepared> = {
             use rayon::prelude::*;
             (0..draws)
                 .into_par_iter()
-                .map(|i| shearzone::app::prepare(&sc, &grid, i))
+                .map(|i| shearzone::engine::draw::prepare(&sc, &grid, i))
                 .collect()
         };
         let work: Vec<Work<'_>> = preps
@@ -774,7 +774,7 @@ fn run(args: &Args) -> Result<bool> {
         configs.push(Config::new("paper-isotropic", &[])?);
     }
     for &l in &args.sizes {
-        let mut ov = shearzone::bench::lattice_overrides(
+        let mut ov = shearzone::scenario::regular::lattice_overrides(
             shearzone::scenario::LatticeKind::Square8,
             l,
             l,

@@ -8,16 +8,17 @@
 //! Data flows one way; each stage hands a plain value to the next:
 //!
 //! ```text
-//! scenario → lattice → medium → solver → path → raster → ensemble → analysis → output
-//!                                   (backend: cpu | gpu, drives solver..raster)
+//! scenario → engine (lattice → medium → solver → path → raster → ensemble)
+//!          → measure (analysis, Snell ratio, against exact) → output
+//!            (backend: cpu | gpu | several devices, drives the engine)
 //! ```
 //!
-//! Only [`app`] wires the stages together.
+//! Only [`study`] wires the stages together.
 //!
 //! A whole ensemble in a few lines (what `shearzone run` does, minus files):
 //!
 //! ```
-//! use shearzone::{Scenario, app::measure_run, backend::CpuBackend, observer::Silent};
+//! use shearzone::{Scenario, study::measure_run, backend::CpuBackend, observer::Silent};
 //!
 //! let sc = Scenario::preset("refraction", &[])?.derive(|s| s.ensemble.realizations = 200)?;
 //! let mut cpu = CpuBackend::new(0)?;
@@ -29,33 +30,29 @@
 //! # Ok::<(), shearzone::Error>(())
 //! ```
 
-pub mod analysis;
-pub mod app;
-pub mod axisym;
-pub mod backend;
-pub mod bench;
-pub mod budget;
-pub mod checkpoint;
-pub mod continuum;
-pub mod ensemble;
+// The layers, from the user's input up (docs/ARCHITECTURE.md; a module
+// imports only from its own layer or the ones below, which
+// tests/conventions.rs checks): the foundation (error, observer, threads),
+// scenario, exact, engine, measure, backend, figure, output, study.
 pub mod error;
-pub mod fermat;
-pub mod figure;
-pub mod lattice;
-pub mod lens;
-pub mod medium;
 pub mod observer;
-pub mod output;
-pub mod path;
-pub mod philox;
-pub mod polygon;
-pub mod raster;
-pub mod refraction;
-pub mod scenario;
-pub mod snell;
-pub mod solver;
 pub mod threads;
-pub mod twin;
+
+pub mod scenario;
+
+pub mod exact;
+
+pub mod engine;
+
+pub mod measure;
+
+pub mod backend;
+
+pub mod figure;
+
+pub mod output;
+
+pub mod study;
 
 pub use error::{Error, Result};
 

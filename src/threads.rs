@@ -7,7 +7,7 @@
 //! [`Source`], recorded in `summary.json` → `thread_budget`) and a [`Pool`]
 //! of exactly that many rayon threads, named `shearzone-I`. The backends
 //! solve on it (the CPU's Dijkstra, the GPU's host weights, lattice packing,
-//! uploads and read-back), and the lattice builders ([`crate::app::ahead`])
+//! uploads and read-back), and the lattice builders ([`crate::study::ahead`])
 //! spawn their draws onto it, for every open point of a sweep together; a
 //! thread that is not in the pool only waits (for the pool, a channel, the
 //! device) while the pool computes. So `--threads 1` uses one core, whatever

@@ -10,14 +10,14 @@ mod common {
 
 use common::gpu::{Setup, backend};
 use shearzone::Scenario;
-use shearzone::axisym::{self, AxisymCell};
 use shearzone::backend::gpu::MemoryVariant;
 use shearzone::backend::{Backend, CpuBackend};
-use shearzone::lattice::{Lattice, NOT_SINK};
-use shearzone::medium::Medium;
-use shearzone::path::{Path, trace};
-use shearzone::raster::{Crossings, Grid, prefix_rows};
-use shearzone::solver::{BellmanFord, Dial, Dijkstra, Solver};
+use shearzone::engine::lattice::{Lattice, NOT_SINK};
+use shearzone::engine::medium::Medium;
+use shearzone::engine::path::{Path, trace};
+use shearzone::engine::raster::{Crossings, Grid, prefix_rows};
+use shearzone::engine::solver::{BellmanFord, Dial, Dijkstra, Solver};
+use shearzone::exact::axisym::{self, AxisymCell};
 
 fn couette(overrides: &[&str]) -> shearzone::Result<Scenario> {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
@@ -297,7 +297,7 @@ fn gpu_matches_the_cpu_on_the_couette_cell() {
             want.right_counts, got.right_counts,
             "{kind} H = {h}: counts"
         );
-        let bits = |r: &shearzone::ensemble::EnsembleResult| {
+        let bits = |r: &shearzone::engine::ensemble::EnsembleResult| {
             r.exits
                 .as_ref()
                 .unwrap()

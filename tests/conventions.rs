@@ -645,3 +645,400 @@ fn the_readme_stays_a_front_door() {
     let lines = text.lines().count();
     assert!(lines <= 300, "README.md has {lines} lines (at most 300)");
 }
+
+/// The library's layers import only downward, and no modules import each
+/// other round in a circle. The layer order is the table in
+/// docs/ARCHITECTURE.md ("The layers"); every `crate::…` and `super::…`
+/// path under src/ (outside src/bin/) is an import of the module it names.
+/// Test code (`#[cfg(test)]` items) may import sideways within a layer but
+/// never upward; outside tests, modules at every depth form no cycle
+/// (a module and its own submodules excepted).
+#[test]
+fn imports_go_down_the_layers_and_never_round_in_a_circle() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let doc = std::fs::read_to_string(root.join("docs/ARCHITECTURE.md")).unwrap();
+    let table = doc
+        .split("<!-- layers -->")
+        .nth(1)
+        .expect("docs/ARCHITECTURE.md has no <!-- layers --> table");
+    // `| rank | `module` `module` | … |` rows, lowest layer first.
+    let mut rank = std::collections::BTreeMap::new();
+    for line in table.lines().take_while(|l| !l.starts_with("<!--")) {
+        let cols: Vec<&str> = line.split('|').map(str::trim).collect();
+        let Some(r) = cols.get(1).and_then(|c| c.parse::<usize>().ok()) else {
+            continue;
+        };
+        for m in cols[2].split('`').skip(1).step_by(2) {
+            rank.insert(m.to_string(), r);
+        }
+    }
+    let modules = layers::library_modules(root);
+    let tops: std::collections::BTreeSet<&str> = modules
+        .keys()
+        .map(|m| m.split("::").next().unwrap())
+        .collect();
+    for t in &tops {
+        assert!(
+            rank.contains_key(*t),
+            "module `{t}` is in no layer of docs/ARCHITECTURE.md"
+        );
+    }
+    for m in rank.keys() {
+        assert!(
+            tops.contains(m.as_str()),
+            "docs/ARCHITECTURE.md puts `{m}` in a layer, but src/ has no such module"
+        );
+    }
+    let imports = layers::imports(root, &modules);
+    // A parser that found nothing would pass everything below.
+    assert!(
+        imports.len() > 300 && imports.iter().any(|i| i.test),
+        "only {} imports read from src/",
+        imports.len()
+    );
+    let mut upward = Vec::new();
+    for i in &imports {
+        let (a, b) = (top(&i.from), top(&i.to));
+        if rank[a] < rank[b] {
+            upward.push(format!(
+                "{}:{} `{}` imports `{}`",
+                i.file, i.line, i.from, i.to
+            ));
+        }
+    }
+    assert!(
+        upward.is_empty(),
+        "imports from a lower layer to a higher one:\n{}",
+        upward.join("\n")
+    );
+    let depth = modules.keys().map(|m| m.split("::").count()).max().unwrap();
+    for level in 1..=depth {
+        let cut = |m: &str| m.split("::").take(level).collect::<Vec<_>>().join("::");
+        let mut edges: std::collections::BTreeMap<String, Vec<(String, String)>> =
+            Default::default();
+        for i in imports.iter().filter(|i| !i.test) {
+            let (a, b) = (cut(&i.from), cut(&i.to));
+            let nested = |x: &str, y: &str| x == y || y.starts_with(&format!("{x}::"));
+            if nested(&a, &b) || nested(&b, &a) {
+                continue;
+            }
+            edges
+                .entry(a)
+                .or_default()
+                .push((b, format!("{}:{}", i.file, i.line)));
+        }
+        if let Some(cycle) = layers::find_cycle(&edges) {
+            panic!("an import cycle between modules:\n{}", cycle.join("\n"));
+        }
+    }
+}
+
+fn top(m: &str) -> &str {
+    m.split("::").next().unwrap()
+}
+
+/// Reading the library's module tree and its `crate::`/`super::` paths
+/// from the source text, for the layer test.
+mod layers {
+    use std::collections::BTreeMap;
+    use std::path::{Path, PathBuf};
+
+    /// One path from module `from` (file `file`, line `line`) naming module `to`.
+    pub struct Import {
+        pub from: String,
+        pub to: String,
+        pub file: String,
+        pub line: usize,
+        /// Inside a `#[cfg(test)]` item or a test-only file.
+        pub test: bool,
+    }
+
+    /// Every module of the library (src/ except src/bin/ and lib.rs) by its
+    /// path (`engine::lattice`), with its file.
+    pub fn library_modules(root: &Path) -> BTreeMap<String, PathBuf> {
+        fn walk(dir: &Path, src: &Path, out: &mut BTreeMap<String, PathBuf>) {
+            for e in std::fs::read_dir(dir).unwrap() {
+                let p = e.unwrap().path();
+                let rel = p.strip_prefix(src).unwrap().to_string_lossy().into_owned();
+                if rel == "bin" {
+                    continue;
+                }
+                if p.is_dir() {
+                    walk(&p, src, out);
+                } else if rel.ends_with(".rs") && rel != "lib.rs" {
+                    let mut parts: Vec<&str> = rel.trim_end_matches(".rs").split('/').collect();
+                    if parts.last() == Some(&"mod") {
+                        parts.pop();
+                    }
+                    out.insert(parts.join("::"), p);
+                }
+            }
+        }
+        let src = root.join("src");
+        let mut out = BTreeMap::new();
+        walk(&src, &src, &mut out);
+        out
+    }
+
+    /// The source without comments and string literals (kept as `""`), so
+    /// that a path in prose or in a message is not an import.
+    fn code_of(text: &str) -> String {
+        let b = text.as_bytes();
+        let mut out = String::with_capacity(text.len());
+        let mut i = 0;
+        while i < b.len() {
+            if b[i..].starts_with(b"//") {
+                while i < b.len() && b[i] != b'\n' {
+                    i += 1;
+                }
+            } else if b[i..].starts_with(b"/*") {
+                let end = text[i + 2..].find("*/").map_or(b.len(), |k| i + 2 + k + 2);
+                out.extend(text[i..end].chars().filter(|&c| c == '\n'));
+                i = end;
+            } else if b[i] == b'"' && (i == 0 || b[i - 1] != b'\'') {
+                let raw = i > 0 && (b[i - 1] == b'r' || b[i - 1] == b'#');
+                i += 1;
+                while i < b.len() && b[i] != b'"' {
+                    if b[i] == b'\\' && !raw {
+                        i += 1;
+                    }
+                    if b[i] == b'\n' {
+                        out.push('\n');
+                    }
+                    i += 1;
+                }
+                i += 1;
+                out.push_str("\"\"");
+            } else {
+                let c = text[i..].chars().next().unwrap();
+                out.push(c);
+                i += c.len_utf8();
+            }
+        }
+        out
+    }
+
+    /// Byte ranges of `#[cfg(test)]` items, and the modules they declare
+    /// with `mod name;` (test-only files).
+    fn test_regions(code: &str) -> (Vec<(usize, usize)>, Vec<String>) {
+        let mut regions = Vec::new();
+        let mut files = Vec::new();
+        let mut from = 0;
+        while let Some(k) = code[from..].find("#[cfg(test)]") {
+            let start = from + k;
+            let rest = &code[start..];
+            let semi = rest.find(';').unwrap_or(rest.len());
+            let brace = rest.find('{').unwrap_or(rest.len());
+            let end = if semi < brace {
+                let item = rest[..semi].trim_end();
+                if let Some(name) = item.rsplit_once("mod ").map(|(_, n)| n.trim()) {
+                    files.push(name.to_string());
+                }
+                start + semi
+            } else {
+                let mut depth = 0;
+                let mut end = code.len();
+                for (j, c) in rest.char_indices().skip(brace) {
+                    match c {
+                        '{' => depth += 1,
+                        '}' => {
+                            depth -= 1;
+                            if depth == 0 {
+                                end = start + j;
+                                break;
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+                end
+            };
+            regions.push((start, end));
+            from = end.max(start + 1);
+        }
+        (regions, files)
+    }
+
+    /// The paths each `crate::a::b::{c, d::e}` or `super::x` names, each cut
+    /// to the longest module prefix.
+    fn named_paths(
+        code: &str,
+        module: &str,
+        modules: &BTreeMap<String, PathBuf>,
+    ) -> Vec<(usize, String)> {
+        let mut out = Vec::new();
+        // Expands a use tree at `s` below `base` into full paths.
+        fn expand(s: &str, base: &str, out: &mut Vec<String>) {
+            let s = s.trim_start();
+            if let Some(inner) = s.strip_prefix('{') {
+                let mut depth = 0;
+                let mut item = String::new();
+                for c in inner.chars() {
+                    match c {
+                        '{' => depth += 1,
+                        '}' if depth == 0 => break,
+                        '}' => depth -= 1,
+                        ',' if depth == 0 => {
+                            expand(&item, base, out);
+                            item.clear();
+                            continue;
+                        }
+                        _ => {}
+                    }
+                    item.push(c);
+                }
+                expand(&item, base, out);
+                return;
+            }
+            let n = s
+                .chars()
+                .take_while(|c| c.is_alphanumeric() || *c == '_')
+                .count();
+            if n == 0 {
+                return;
+            }
+            let name = &s[..n];
+            let path = if name == "self" {
+                base.to_string()
+            } else {
+                format!("{base}::{name}")
+            };
+            match s[n..].strip_prefix("::") {
+                Some(rest) => expand(rest, &path, out),
+                None => out.push(path),
+            }
+        }
+        for (at, prefix) in [("crate::", ""), ("super::", "super")] {
+            let mut from = 0;
+            while let Some(k) = code[from..].find(at) {
+                let start = from + k;
+                from = start + at.len();
+                if start > 0 {
+                    let before = code.as_bytes()[start - 1];
+                    if before.is_ascii_alphanumeric() || before == b'_' || before == b'$' {
+                        continue;
+                    }
+                    if prefix == "super" && before == b':' {
+                        continue; // the second `super` of `super::super::`
+                    }
+                }
+                let mut base: Vec<&str> = if prefix.is_empty() {
+                    vec![]
+                } else {
+                    let mut b: Vec<&str> = module.split("::").collect();
+                    b.pop();
+                    b
+                };
+                let mut rest = &code[from..];
+                while let Some(r) = rest.strip_prefix("super::") {
+                    base.pop();
+                    rest = r;
+                }
+                let mut paths = Vec::new();
+                expand(rest, &base.join("::"), &mut paths);
+                for p in paths {
+                    let p = p.trim_start_matches("::").to_string();
+                    let parts: Vec<&str> = p.split("::").collect();
+                    let known = (1..=parts.len())
+                        .rev()
+                        .map(|n| parts[..n].join("::"))
+                        .find(|m| modules.contains_key(m));
+                    let target = known.or_else(|| root_reexport(parts[0]));
+                    if let Some(t) = target {
+                        out.push((start, t));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Names the crate root re-exports (`crate::Error`, `crate::Scenario`),
+    /// as the module they come from.
+    fn root_reexport(name: &str) -> Option<String> {
+        let lib = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/lib.rs"))
+            .unwrap();
+        lib.lines()
+            .filter_map(|l| l.trim().strip_prefix("pub use "))
+            .find(|l| l.contains(name))
+            .map(|l| l.split("::").next().unwrap().to_string())
+    }
+
+    pub fn imports(root: &Path, modules: &BTreeMap<String, PathBuf>) -> Vec<Import> {
+        let mut test_only: Vec<String> = Vec::new();
+        let mut parsed = Vec::new();
+        for (m, file) in modules {
+            let code = code_of(&std::fs::read_to_string(file).unwrap());
+            let (regions, files) = test_regions(&code);
+            test_only.extend(files.into_iter().map(|f| format!("{m}::{f}")));
+            parsed.push((m.clone(), file.clone(), code, regions));
+        }
+        let mut out = Vec::new();
+        for (m, file, code, regions) in parsed {
+            let whole_test = test_only
+                .iter()
+                .any(|t| m == *t || m.starts_with(&format!("{t}::")));
+            for (at, to) in named_paths(&code, &m, modules) {
+                if to == m {
+                    continue;
+                }
+                out.push(Import {
+                    from: m.clone(),
+                    to,
+                    file: file.strip_prefix(root).unwrap().display().to_string(),
+                    line: code[..at].matches('\n').count() + 1,
+                    test: whole_test || regions.iter().any(|&(a, b)| a <= at && at < b),
+                });
+            }
+        }
+        out
+    }
+
+    /// A cycle in `edges` as the list of its imports, if there is one.
+    pub fn find_cycle(edges: &BTreeMap<String, Vec<(String, String)>>) -> Option<Vec<String>> {
+        // Depth-first search with colours; the stack holds (node, via).
+        fn visit(
+            n: &str,
+            edges: &BTreeMap<String, Vec<(String, String)>>,
+            state: &mut BTreeMap<String, u8>,
+            stack: &mut Vec<(String, String)>,
+        ) -> Option<Vec<String>> {
+            state.insert(n.to_string(), 1);
+            for (to, at) in edges.get(n).into_iter().flatten() {
+                stack.push((format!("{n} -> {to}"), at.clone()));
+                match state.get(to.as_str()) {
+                    Some(1) => {
+                        let from = stack
+                            .iter()
+                            .position(|(e, _)| e.starts_with(&format!("{to} -> ")))
+                            .unwrap();
+                        return Some(
+                            stack[from..]
+                                .iter()
+                                .map(|(e, at)| format!("{e} ({at})"))
+                                .collect(),
+                        );
+                    }
+                    Some(_) => {}
+                    None => {
+                        if let Some(c) = visit(to, edges, state, stack) {
+                            return Some(c);
+                        }
+                    }
+                }
+                stack.pop();
+            }
+            state.insert(n.to_string(), 2);
+            None
+        }
+        let mut state = BTreeMap::new();
+        for n in edges.keys() {
+            if !state.contains_key(n)
+                && let Some(c) = visit(n, edges, &mut state, &mut Vec::new())
+            {
+                return Some(c);
+            }
+        }
+        None
+    }
+}

@@ -5,11 +5,11 @@
 mod common;
 
 use common::scenario;
-use shearzone::lattice::Lattice;
-use shearzone::medium::Medium;
-use shearzone::path::{Path, trace};
-use shearzone::refraction::prediction;
-use shearzone::solver::{Dijkstra, Solver};
+use shearzone::engine::lattice::Lattice;
+use shearzone::engine::medium::Medium;
+use shearzone::engine::path::{Path, trace};
+use shearzone::engine::solver::{Dijkstra, Solver};
+use shearzone::measure::refraction::prediction;
 
 /// Paths (route only) of the first `n` realizations.
 fn paths(sc: &shearzone::Scenario, n: u64) -> Vec<Path> {
@@ -127,7 +127,7 @@ fn the_noise_free_lattice_zone_follows_the_density_contrast() {
 fn unsupported_density_layouts_say_why() {
     let defl = scenario("deflection", &["materials.corundum.density=1.6"]);
     assert!(prediction(&defl).is_none());
-    let why = shearzone::refraction::unavailable(&defl).expect("a reason");
+    let why = shearzone::measure::refraction::unavailable(&defl).expect("a reason");
     assert!(why.contains("not an extremal"), "{why}");
     // Equal densities are the density-free solution, with no notice.
     let equal = scenario(
@@ -141,7 +141,7 @@ fn unsupported_density_layouts_say_why() {
         prediction(&equal).unwrap().path,
         prediction(&scenario("deflection", &[])).unwrap().path
     );
-    assert!(shearzone::refraction::unavailable(&equal).is_none());
+    assert!(shearzone::measure::refraction::unavailable(&equal).is_none());
     // Split left of where the interface meets the surface: refused, and the
     // Snell fit falls back to straight lines with a notice.
     let left = scenario(
@@ -152,14 +152,14 @@ fn unsupported_density_layouts_say_why() {
         ],
     );
     assert!(prediction(&left).is_none());
-    let why = shearzone::refraction::unavailable(&left).expect("a reason");
+    let why = shearzone::measure::refraction::unavailable(&left).expect("a reason");
     assert!(why.contains("left of where the interface meets"), "{why}");
-    let note = shearzone::refraction::snell_note(&left).expect("a note");
+    let note = shearzone::measure::refraction::snell_note(&left).expect("a note");
     assert!(note.contains("straight"), "{note}");
     // The paper's cell with denser corundum is solved, and fitted with the
     // rotated catenary (no note).
     let cor = with_densities(1.6, 1.0);
     assert!(prediction(&cor).is_some());
-    assert!(shearzone::refraction::snell_note(&cor).is_none());
-    assert!(shearzone::refraction::unavailable(&cor).is_none());
+    assert!(shearzone::measure::refraction::snell_note(&cor).is_none());
+    assert!(shearzone::measure::refraction::unavailable(&cor).is_none());
 }

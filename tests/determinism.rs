@@ -4,11 +4,11 @@
 mod common;
 
 use common::{run_cpu, scenario};
-use shearzone::analysis::analyse;
-use shearzone::lattice::Lattice;
-use shearzone::medium::Medium;
-use shearzone::path::{Path, trace};
-use shearzone::solver::{Dijkstra, Solver};
+use shearzone::engine::lattice::Lattice;
+use shearzone::engine::medium::Medium;
+use shearzone::engine::path::{Path, trace};
+use shearzone::engine::solver::{Dijkstra, Solver};
+use shearzone::measure::analysis::analyse;
 
 #[test]
 fn thread_count_does_not_change_any_integer() {

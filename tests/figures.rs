@@ -3,9 +3,9 @@
 //! that writes its maps as PDF.
 
 use ndarray::Array2;
+use shearzone::engine::raster::Grid;
 use shearzone::figure::layout::{PX_PER_CM, PX_PER_PT};
 use shearzone::figure::{FigureFormat, MapSpec, MaterialLabel, Overlay, draw_map, format};
-use shearzone::raster::Grid;
 
 /// A 3 cm × 2 cm cell with a tilted interface, two materials and a dashed
 /// path: everything a map can show.
@@ -193,7 +193,7 @@ fn svg_and_pdf_parse_have_the_physical_size_and_8_pt_text() {
 
 #[test]
 fn a_run_writes_its_maps_in_the_format_asked_for() {
-    use shearzone::app::{BackendChoice, EngineSpec, RunOptions, run};
+    use shearzone::study::{BackendChoice, EngineSpec, RunOptions, run};
     let sc = shearzone::Scenario::preset("deflection", &[])
         .unwrap()
         .derive(|s| s.ensemble.realizations = 40)
@@ -219,7 +219,7 @@ fn a_run_writes_its_maps_in_the_format_asked_for() {
 
 #[test]
 fn a_merge_draws_in_the_format_of_its_parts() {
-    use shearzone::app::{BackendChoice, EngineSpec, RunOptions, run};
+    use shearzone::study::{BackendChoice, EngineSpec, RunOptions, run};
     let sc = shearzone::Scenario::preset("deflection", &["lattice.redraw_every=20".into()])
         .unwrap()
         .derive(|s| s.ensemble.realizations = 40)
@@ -242,7 +242,7 @@ fn a_merge_draws_in_the_format_of_its_parts() {
         dirs.push(out);
     }
     let merged = tmp.path().join("all");
-    shearzone::app::merge::merge(&dirs, &merged, false, &shearzone::observer::Silent).unwrap();
+    shearzone::study::merge::merge(&dirs, &merged, false, &shearzone::observer::Silent).unwrap();
     assert!(merged.join("strain.svg").is_file());
     assert!(!merged.join("strain.png").exists());
 }

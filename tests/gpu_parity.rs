@@ -19,9 +19,9 @@ use shearzone::backend::gpu::{
     list_adapters,
 };
 use shearzone::backend::{Backend, CpuBackend};
-use shearzone::ensemble::EnsembleResult;
-use shearzone::lattice::Lattice;
-use shearzone::solver::{Dial, Solver};
+use shearzone::engine::ensemble::EnsembleResult;
+use shearzone::engine::lattice::Lattice;
+use shearzone::engine::solver::{Dial, Solver};
 
 /// Small refraction cells (24 × 20 nodes at a = 0.05 cm), 24 realizations in 5 batches.
 fn small(kind: &str, law: &str) -> Vec<String> {
@@ -258,7 +258,7 @@ fn unreachable_sinks_are_flagged_like_the_cpu() {
         .filter(|&b| {
             l.bonds[b]
                 .iter()
-                .all(|&v| l.sink_rank[v as usize] == shearzone::lattice::NOT_SINK)
+                .all(|&v| l.sink_rank[v as usize] == shearzone::engine::lattice::NOT_SINK)
         })
         .collect();
     assert!(keep.len() < l.bonds.len());
@@ -461,8 +461,8 @@ fn mixed() -> shearzone::Scenario {
 /// The work list of realizations `range` of `sc`: one item per draw.
 fn work_list<'a>(
     sc: &shearzone::Scenario,
-    preps: &'a [shearzone::app::Prepared],
-    medium: &'a shearzone::medium::Medium,
+    preps: &'a [shearzone::engine::draw::Prepared],
+    medium: &'a shearzone::engine::medium::Medium,
     range: Range<u64>,
 ) -> Vec<shearzone::backend::Work<'a>> {
     let per = sc.redraw_every();
@@ -490,15 +490,15 @@ fn work_list<'a>(
 #[test]
 fn mixed_lattice_chunks_match_the_cpu() {
     let sc = mixed();
-    let grid = shearzone::raster::Grid::new(&sc);
-    let medium = shearzone::medium::Medium::new(&sc);
+    let grid = shearzone::engine::raster::Grid::new(&sc);
+    let medium = shearzone::engine::medium::Medium::new(&sc);
     let n = sc.ensemble.realizations;
     let preps: Vec<_> = (0..n.div_ceil(7))
-        .map(|i| shearzone::app::prepare(&sc, &grid, i))
+        .map(|i| shearzone::engine::draw::prepare(&sc, &grid, i))
         .collect();
     assert_ne!(preps[0].lattice.pos, preps[1].lattice.pos);
     let cpu = {
-        let acc = shearzone::ensemble::Accumulator::new(&sc, grid);
+        let acc = shearzone::engine::ensemble::Accumulator::new(&sc, grid);
         CpuBackend::new(2)
             .unwrap()
             .run_many(&work_list(&sc, &preps, &medium, 0..n), &acc, &|_| {})
@@ -528,7 +528,7 @@ fn mixed_lattice_chunks_match_the_cpu() {
         let whole = 0..n;
         let splits: [&[Range<u64>]; 2] = [std::slice::from_ref(&whole), &[0..20, 20..n]];
         for split in splits {
-            let acc = shearzone::ensemble::Accumulator::new(&sc, grid);
+            let acc = shearzone::engine::ensemble::Accumulator::new(&sc, grid);
             let done = std::sync::atomic::AtomicU64::new(0);
             for r in split {
                 gpu.run_many(&work_list(&sc, &preps, &medium, r.clone()), &acc, &|k| {
@@ -555,7 +555,7 @@ fn mixed_lattice_chunks_match_the_cpu() {
 #[test]
 fn mixed_scenario_chunks_match_the_cpu() {
     use shearzone::backend::{Work, WorkFor};
-    use shearzone::ensemble::Accumulator;
+    use shearzone::engine::ensemble::Accumulator;
     let a = mixed();
     let b = a
         .derive(|s| {
@@ -566,15 +566,15 @@ fn mixed_scenario_chunks_match_the_cpu() {
         })
         .unwrap();
     let scs = [a, b];
-    let grids = scs.each_ref().map(shearzone::raster::Grid::new);
+    let grids = scs.each_ref().map(shearzone::engine::raster::Grid::new);
     assert_ne!(grids[0].cells(), grids[1].cells(), "two grids");
-    let media = scs.each_ref().map(shearzone::medium::Medium::new);
+    let media = scs.each_ref().map(shearzone::engine::medium::Medium::new);
     assert_ne!(media[0].delta(), media[1].delta(), "two media");
     let preps: Vec<Vec<_>> = (0..2)
         .map(|p| {
             let n = scs[p].ensemble.realizations;
             (0..n.div_ceil(7))
-                .map(|i| shearzone::app::prepare(&scs[p], &grids[p], i))
+                .map(|i| shearzone::engine::draw::prepare(&scs[p], &grids[p], i))
                 .collect()
         })
         .collect();
@@ -662,9 +662,9 @@ fn a_run_of_many_draws_matches_the_cpu() {
         return;
     };
     let obs = shearzone::observer::Silent;
-    let (g, gs) = shearzone::app::run_ensemble(&sc, &mut gpu, &obs).unwrap();
+    let (g, gs) = shearzone::study::run_ensemble(&sc, &mut gpu, &obs).unwrap();
     let mut cpu = CpuBackend::new(2).unwrap();
-    let (c, cs) = shearzone::app::run_ensemble(&sc, &mut cpu, &obs).unwrap();
+    let (c, cs) = shearzone::study::run_ensemble(&sc, &mut cpu, &obs).unwrap();
     assert_same(&c, &g, "run_ensemble");
     assert_eq!((gs.lattices_drawn, cs.lattices_drawn), (9, 9));
     let t = gpu.timings();
@@ -704,7 +704,7 @@ fn workgroup_sizes_do_not_change_results() {
 #[test]
 fn arc_lanes_match_the_cpu() {
     use MemoryVariant::{Storage, Workgroup};
-    use shearzone::twin::{self, TwinOptions};
+    use shearzone::backend::twin::{self, TwinOptions};
     for (kind, law, memory, device_weights, queue) in [
         ("isotropic", "hydrostatic", Workgroup, false, None),
         ("isotropic", "uniform", Storage, true, None),
@@ -760,7 +760,7 @@ fn arc_lanes_match_the_cpu() {
 /// within a few percent, for both workgroup sizes and both lattice kinds.
 #[test]
 fn the_twin_counts_the_kernels_rounds() {
-    use shearzone::twin::{self, TwinOptions};
+    use shearzone::backend::twin::{self, TwinOptions};
     for (kind, wg) in [("isotropic", 256), ("square8", 64)] {
         let s = small_setup(kind, "hydrostatic");
         let Some(mut gpu) = backend_with(&GpuOptions {
@@ -845,8 +845,8 @@ fn validation_errors_are_caught() {
 }
 
 /// True when two bonds of the path cross each other (not at a shared node).
-fn crosses_itself(lat: &Lattice, path: &shearzone::path::Path) -> bool {
-    let seg = |s: &shearzone::path::Step| {
+fn crosses_itself(lat: &Lattice, path: &shearzone::engine::path::Path) -> bool {
+    let seg = |s: &shearzone::engine::path::Step| {
         let [a, b] = lat.bonds[s.bond as usize];
         (a, b, lat.pos[a as usize], lat.pos[b as usize])
     };
@@ -897,13 +897,13 @@ fn self_crossing_paths_match_the_cpu() {
     let (mut w, mut dial, mut path) = (
         vec![0f32; s.lattice.bonds.len()],
         Dial::new(),
-        shearzone::path::Path::default(),
+        shearzone::engine::path::Path::default(),
     );
     let crossing = (0..n)
         .filter(|&k| {
             s.medium.fill_weights(k, &s.lattice.base_cost, &mut w);
             let d = dial.solve(&s.lattice, &w).to_vec();
-            shearzone::path::trace(&s.lattice, &w, &d, &mut path).is_ok()
+            shearzone::engine::path::trace(&s.lattice, &w, &d, &mut path).is_ok()
                 && crosses_itself(&s.lattice, &path)
         })
         .count();

@@ -6,8 +6,8 @@ mod common;
 
 use common::{run_cpu, scenario};
 use shearzone::Scenario;
-use shearzone::analysis::analyse;
-use shearzone::lens::Lens;
+use shearzone::exact::lens::Lens;
+use shearzone::measure::analysis::analyse;
 use shearzone::scenario::Region;
 
 fn id(sc: &Scenario, name: &str) -> usize {
@@ -263,8 +263,8 @@ fn the_lens_interface_is_its_arc_inside_the_cell_and_the_solver_says_why_not() {
         "{bottom:?}"
     );
     // No noise-free solution for a polygon, and the notice says why.
-    assert!(shearzone::refraction::prediction(&sc).is_none());
-    let why = shearzone::refraction::unavailable(&sc).expect("a notice");
+    assert!(shearzone::measure::refraction::prediction(&sc).is_none());
+    let why = shearzone::measure::refraction::unavailable(&sc).expect("a notice");
     assert!(
         why.contains("1 of them polygon(s)") && why.contains("straight"),
         "{why}"

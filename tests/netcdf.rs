@@ -1,6 +1,6 @@
 //! `result.nc` and `shearzone analyse`: the NetCDF file holds exactly the
 //! numbers of the `.npy`, `.csv` and `summary.json` files (read back with the
-//! `netcdf3` crate, and with xarray + scipy in Python), `app::netcdf_bytes`
+//! `netcdf3` crate, and with xarray + scipy in Python), `study::netcdf_bytes`
 //! gives the file's bytes, and `analyse` recomputes a folder from its
 //! integers alone.
 
@@ -14,9 +14,9 @@ use ndarray::{Array1, Array2, Array3};
 use ndarray_npy::read_npy;
 use netcdf3::FileReader;
 use shearzone::Scenario;
-use shearzone::app::{Provenance, RunOptions, netcdf_bytes, run_on};
 use shearzone::backend::CpuBackend;
 use shearzone::observer::Silent;
+use shearzone::study::{Provenance, RunOptions, netcdf_bytes, run_on};
 
 /// A coarse refraction cell: an interface and a noise-free path, 3 batches.
 fn quick(n: u64) -> Scenario {
@@ -36,7 +36,7 @@ fn run_into(
     sc: &Scenario,
     out: &Path,
     part: Option<std::ops::Range<u64>>,
-) -> (shearzone::app::Measured, shearzone::output::Summary) {
+) -> (shearzone::study::Measured, shearzone::output::Summary) {
     let mut cpu = CpuBackend::new(1).unwrap();
     let opts = RunOptions {
         part,
@@ -288,7 +288,7 @@ fn analyse(
     out: Option<&Path>,
 ) -> shearzone::Result<(Scenario, shearzone::output::Summary)> {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-    shearzone::app::analyse::analyse(dir, &sets, out, false, &Silent).map(|(sc, _, s, _)| (sc, s))
+    shearzone::study::analyse::analyse(dir, &sets, out, false, &Silent).map(|(sc, _, s, _)| (sc, s))
 }
 
 const INTEGERS: [&str; 5] = [
@@ -334,7 +334,7 @@ fn analyse_recomputes_from_the_integers() {
     assert_ne!(a["snell"]["ratio"], b["snell"]["ratio"]);
     assert_eq!(
         s2.snell.as_ref().unwrap().method,
-        shearzone::snell::SnellMethod::Straight
+        shearzone::measure::snell::SnellMethod::Straight
     );
     run_into(
         &sc.derive(|s| s.snell.method = sc2.snell.method).unwrap(),
@@ -424,7 +424,7 @@ fn a_merge_writes_result_nc_of_the_whole() {
     let sc = quick(80);
     run_into(&sc, &d("p0"), Some(0..40));
     run_into(&sc, &d("p1"), Some(40..80));
-    shearzone::app::merge::merge(&[d("p1"), d("p0")], &d("m"), false, &Silent).unwrap();
+    shearzone::study::merge::merge(&[d("p1"), d("p0")], &d("m"), false, &Silent).unwrap();
     let mut r = FileReader::open(d("m").join("result.nc")).unwrap();
     let counts: Array2<u64> = read_npy(d("m").join("counts.npy")).unwrap();
     assert_eq!(
@@ -450,10 +450,13 @@ fn analyse_in_place_keeps_a_checkpoint_resumable() {
     let dir = tmp.path().join("a");
     let sc = quick(60);
     run_into(&sc, &dir, None);
-    let ckpt = shearzone::checkpoint::Checkpoint::at(shearzone::output::claim::sibling_of(
+    let ckpt = shearzone::study::checkpoint::Checkpoint::at(shearzone::output::claim::sibling_of(
         &dir, "partial",
     ));
-    let acc = shearzone::ensemble::Accumulator::new(&sc, shearzone::raster::Grid::new(&sc));
+    let acc = shearzone::engine::ensemble::Accumulator::new(
+        &sc,
+        shearzone::engine::raster::Grid::new(&sc),
+    );
     ckpt.save(&sc, &acc, &(0..60), 0).unwrap();
     let e = analyse(&dir, &["snell.method=straight"], None).unwrap_err();
     assert!(e.to_string().contains("checkpoint"), "{e}");

@@ -1,4 +1,4 @@
-//! Sweep points packed into shared work lists (`app::points`): a sweep's
+//! Sweep points packed into shared work lists (`study::points`): a sweep's
 //! backend calls span several points, and every output equals, byte for
 //! byte, what one run per point gives (the CPU), and the CPU's sweep on
 //! the GPU.
@@ -17,13 +17,13 @@ use std::path::Path;
 use std::sync::Mutex;
 
 use shearzone::Scenario;
-use shearzone::app::sweep::{Gravity, SweepSpec, sweep};
-use shearzone::app::{RunOptions, run_on};
 use shearzone::backend::gpu::MemoryVariant;
 use shearzone::backend::{Backend, CpuBackend, Job, Work, WorkFor};
-use shearzone::ensemble::Accumulator;
+use shearzone::engine::ensemble::Accumulator;
 use shearzone::error::Result;
 use shearzone::observer::Silent;
+use shearzone::study::sweep::{Gravity, SweepSpec, sweep};
+use shearzone::study::{RunOptions, run_on};
 
 /// The files of a run folder that must be byte-identical.
 const EXACT: [&str; 5] = [

@@ -7,10 +7,10 @@ mod common;
 use std::ops::Range;
 
 use common::scenario;
-use shearzone::app::{RunOptions, run_on};
 use shearzone::backend::{Backend, CpuBackend, Job};
-use shearzone::ensemble::Accumulator;
+use shearzone::engine::ensemble::Accumulator;
 use shearzone::observer::{Observer, Silent};
+use shearzone::study::{RunOptions, run_on};
 use shearzone::{Error, Result};
 
 /// The CPU backend, failing on any call that starts at or after realization

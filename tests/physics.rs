@@ -4,7 +4,7 @@
 mod common;
 
 use common::{row_d, run_cpu, scenario};
-use shearzone::analysis::{analyse, strain};
+use shearzone::measure::analysis::{analyse, strain};
 
 /// Homogeneous cell: the zone is centred on the split, D is antisymmetric
 /// about it, and ∫γ dy = ½ across a vertical zone (docs/model.md §2.6).
@@ -91,8 +91,9 @@ fn refraction_goes_to_the_glass_side_and_deflection_follows_the_interface() {
     let n = "ensemble.realizations=2000";
     let refr = run_cpu(&scenario("refraction", &[n]), 2);
     let defl = run_cpu(&scenario("deflection", &[n]), 2);
-    let se =
-        |r: &shearzone::ensemble::EnsembleResult| r.exit.std_cm / (r.realizations as f64).sqrt();
+    let se = |r: &shearzone::engine::ensemble::EnsembleResult| {
+        r.exit.std_cm / (r.realizations as f64).sqrt()
+    };
     // Refraction: the zone exits in glass, y > 0, far beyond its error bar
     // (noise-free prediction 0.864 cm, the paper's simulation 0.85 cm).
     assert!(
@@ -144,5 +145,5 @@ fn a_horizontal_layer_keeps_the_zone_vertical() {
     );
     // No noise-free interface measurement for layers, but a prediction is
     // not claimed either.
-    assert!(shearzone::refraction::prediction(&sc).is_none());
+    assert!(shearzone::measure::refraction::prediction(&sc).is_none());
 }

@@ -6,11 +6,11 @@
 //! here they are skipped, and the mirror test covers them.
 
 use shearzone::Scenario;
-use shearzone::lattice::Lattice;
-use shearzone::medium::Medium;
-use shearzone::path::{Path, trace};
-use shearzone::raster::{Crossings, Grid, prefix_rows};
-use shearzone::solver::{Dial, Solver};
+use shearzone::engine::lattice::Lattice;
+use shearzone::engine::medium::Medium;
+use shearzone::engine::path::{Path, trace};
+use shearzone::engine::raster::{Crossings, Grid, prefix_rows};
+use shearzone::engine::solver::{Dial, Solver};
 
 /// Rasterizes `n` realizations of `preset` with `overrides` and compares
 /// every cell with ray casting against the closed path. Returns the cells

@@ -3,10 +3,10 @@
 //! and the same path under the fixed rule.
 
 use proptest::prelude::*;
-use shearzone::lattice::Lattice;
-use shearzone::path::{Path, trace};
+use shearzone::engine::lattice::Lattice;
+use shearzone::engine::path::{Path, trace};
+use shearzone::engine::solver::{BellmanFord, Dial, Dijkstra, Solver, UNREACHED};
 use shearzone::scenario::LatticeKind;
-use shearzone::solver::{BellmanFord, Dial, Dijkstra, Solver, UNREACHED};
 
 /// A connected random graph: a random spanning tree plus extra bonds.
 fn graph() -> impl Strategy<Value = (Lattice, Vec<f32>)> {
@@ -70,7 +70,7 @@ proptest! {
         let d1 = dij.solve(&lat, &w).to_vec();
         let d2 = bf.solve(&lat, &w).to_vec();
         let d3 = dial.solve(&lat, &w).to_vec();
-        let exit2 = shearzone::path::exit_node(&lat, &d2).expect("connected graph");
+        let exit2 = shearzone::engine::path::exit_node(&lat, &d2).expect("connected graph");
         let dmax = d2[exit2 as usize];
         for v in 0..lat.nodes() {
             prop_assert!(d2[v] != UNREACHED, "graph is connected");
@@ -145,9 +145,9 @@ proptest! {
         .unwrap();
         let lat = Lattice::build(&sc, k);
         let mut w = vec![0f32; lat.bonds.len()];
-        shearzone::medium::Medium::new(&sc).fill_weights(k, &lat.base_cost, &mut w);
+        shearzone::engine::medium::Medium::new(&sc).fill_weights(k, &lat.base_cost, &mut w);
         let d_ref = BellmanFord::default().solve(&lat, &w).to_vec();
-        let exit = shearzone::path::exit_node(&lat, &d_ref).unwrap();
+        let exit = shearzone::engine::path::exit_node(&lat, &d_ref).unwrap();
         let mut p_ref = Path::default();
         prop_assert!(trace(&lat, &w, &d_ref, &mut p_ref).is_ok());
         let mut solvers: [Box<dyn Solver>; 2] = [Box::new(Dijkstra::new()), Box::new(Dial::new())];

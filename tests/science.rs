@@ -5,9 +5,9 @@
 mod common;
 
 use common::{run_cpu, scenario};
-use shearzone::analysis::analyse;
-use shearzone::continuum::{Crossing, surface_y_for_crossing};
-use shearzone::refraction::measure;
+use shearzone::exact::continuum::{Crossing, surface_y_for_crossing};
+use shearzone::measure::analysis::analyse;
+use shearzone::measure::refraction::measure;
 
 /// Interface position that puts the noise-free no-gravity crossing at
 /// mid-height for friction ratio `n` (docs/model.md §5.7).
@@ -88,7 +88,7 @@ fn deflection_at_59_degrees_but_refraction_at_30() {
     // (corundum) side is y > y_t, depth (y − y_t) sin φ.
     let sin = 59f64.to_radians().sin();
     let depth = |y: f64| (y + 1.15) * sin;
-    let limit = shearzone::refraction::DEFLECTED_DEPTH * 0.05;
+    let limit = shearzone::measure::refraction::DEFLECTED_DEPTH * 0.05;
     let exits: Vec<f64> = res
         .exits
         .as_ref()
@@ -114,7 +114,7 @@ fn deflection_at_59_degrees_but_refraction_at_30() {
     assert_eq!(rep.crossing, Crossing::Refracted, "{rep:?}");
     let (f, _) = rep.deflected.unwrap();
     assert!(f < 0.2, "at 30° few realizations are deflected: {f}");
-    let pred = shearzone::refraction::prediction(&shallow).unwrap();
+    let pred = shearzone::measure::refraction::prediction(&shallow).unwrap();
     assert_eq!(pred.crossing, Crossing::Refracted);
 }
 
@@ -143,7 +143,10 @@ fn reported_errors_match_the_scatter_over_40_seeds() {
         );
         let res = run_cpu(&sc, 2);
         let a = analyse(&sc, &res);
-        assert_eq!(a.error_method, shearzone::analysis::ErrorMethod::BatchMeans);
+        assert_eq!(
+            a.error_method,
+            shearzone::measure::analysis::ErrorMethod::BatchMeans
+        );
         centres.push(a.top_center_cm);
         reported.push(a.top_center_stderr_cm.powi(2));
         iid.push((a.top_width_cm / (res.realizations as f64).sqrt()).powi(2));
@@ -192,7 +195,7 @@ fn reported_errors_match_the_scatter_over_40_seeds() {
 /// reported threshold really separates refraction from deflection.
 #[test]
 fn thresholds_are_reported_and_separate_the_regimes() {
-    use shearzone::refraction::{prediction, thresholds};
+    use shearzone::measure::refraction::{prediction, thresholds};
     let exact = (21.9f64.to_radians().tan() / 33.2f64.to_radians().tan())
         .asin()
         .to_degrees();
@@ -239,7 +242,7 @@ fn thresholds_are_reported_and_separate_the_regimes() {
 /// straight-line (chord) estimate beside the catenary one.
 #[test]
 fn the_snell_estimator_and_margin_are_scenario_keys() {
-    use shearzone::snell::SnellMethod;
+    use shearzone::measure::snell::SnellMethod;
     let base = ["ensemble.realizations=1500"];
     let sc = scenario("refraction", &base);
     let res = run_cpu(&sc, 2);
@@ -274,7 +277,7 @@ fn the_snell_estimator_and_margin_are_scenario_keys() {
 fn a_fixed_exit_without_gravity_refracts_with_both_angles_free() {
     let n = 33.2f64.to_radians().tan() / 21.9f64.to_radians().tan();
     let sc = scenario("fermat", &["ensemble.realizations=2000", "ensemble.seed=3"]);
-    let oracle = shearzone::refraction::prediction(&sc).expect("noise-free solution");
+    let oracle = shearzone::measure::refraction::prediction(&sc).expect("noise-free solution");
     let alpha0 = oracle.alpha_deg.unwrap();
     assert!(
         (alpha0 - 74.0).abs() > 8.0,
@@ -316,8 +319,8 @@ fn a_fixed_exit_with_gravity_rides_the_surface() {
             "ensemble.seed=4",
         ],
     );
-    let free = shearzone::refraction::prediction(&scenario("refraction", &[])).unwrap();
-    let fixed = shearzone::refraction::prediction(&sc).unwrap();
+    let free = shearzone::measure::refraction::prediction(&scenario("refraction", &[])).unwrap();
+    let fixed = shearzone::measure::refraction::prediction(&sc).unwrap();
     assert_eq!(fixed.cost, free.cost);
     let rep = measure(&sc, &run_cpu(&sc, 2)).unwrap();
     assert_eq!(rep.crossing, Crossing::Refracted);

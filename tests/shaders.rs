@@ -17,7 +17,7 @@ use shearzone::backend::gpu::{
     LANES_ARC_WGSL, LANES_NODE_WGSL, LaneWork, MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL,
     SOLVE_WGSL, WEIGHTS_DEVICE_WGSL, WEIGHTS_HOST_WGSL, WORKGROUP_SIZE, shader_source,
 };
-use shearzone::twin::ARC_QUEUE_CAP;
+use shearzone::backend::twin::ARC_QUEUE_CAP;
 
 /// Every (in_workgroup, device_weights, lanes) combination the host builds.
 fn variants() -> Vec<(bool, bool, LaneWork)> {

@@ -8,11 +8,11 @@ use std::path::{Path, PathBuf};
 use common::scenario;
 use proptest::prelude::*;
 use shearzone::Scenario;
-use shearzone::app::merge::merge;
-use shearzone::app::run::shard_range;
-use shearzone::app::{RunOptions, run_on};
 use shearzone::backend::CpuBackend;
 use shearzone::observer::Silent;
+use shearzone::study::merge::merge;
+use shearzone::study::run::shard_range;
+use shearzone::study::{RunOptions, run_on};
 
 /// The files that must be byte-identical.
 const EXACT: [&str; 5] = [
@@ -182,7 +182,7 @@ fn merge_refuses_other_scenarios_overlaps_and_gaps() {
 
 #[test]
 fn a_sweep_sharded_by_point_merges_to_the_single_sweep() {
-    use shearzone::app::sweep::{Gravity, SweepSpec, merge_sweeps, shard_points, sweep};
+    use shearzone::study::sweep::{Gravity, SweepSpec, merge_sweeps, shard_points, sweep};
     let tmp = tempfile::tempdir().unwrap();
     let base = scenario("refraction", &["ensemble.realizations=60"]);
     let spec = SweepSpec {

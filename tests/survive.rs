@@ -764,7 +764,7 @@ fn the_memory_estimate_holds_the_measured_peak() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let peak: f64 = String::from_utf8_lossy(&o.stdout).trim().parse().unwrap();
         let sc = shearzone::scenario::Scenario::preset("refraction", &sets).unwrap();
-        let est = sc.memory_estimate_bytes();
+        let est = shearzone::study::budget::memory_estimate_bytes(&sc);
         eprintln!(
             "memory peak, cell {cell} cm, {batches} batches: {peak:.3e} B, estimate {est:.3e} B"
         );

@@ -1,5 +1,5 @@
 //! `shearzone._core`: the compiled half of the Python package. It turns
-//! Python arguments into calls of the engine's library (`shearzone::app`),
+//! Python arguments into calls of the engine's library (`shearzone::study`),
 //! runs every computation on a worker thread with the GIL released, and
 //! polls from the calling thread — every [`POLL`] — for progress (handed to
 //! a Python reporter object) and for Python signals (Ctrl-C in a notebook
@@ -21,8 +21,8 @@ use pyo3::exceptions::PyKeyboardInterrupt;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
-use shearzone::app::sweep::{Gravity, SweepSpec, parse_values};
-use shearzone::app::{self, BackendChoice, EngineSpec, Provenance, RunOptions};
+use shearzone::study::sweep::{Gravity, SweepSpec, parse_values};
+use shearzone::study::{self, BackendChoice, EngineSpec, Provenance, RunOptions};
 use shearzone::observer::{CancelFlag, Notice, Observer};
 use shearzone::scenario::{PRESETS, preset_text as engine_preset_text};
 use shearzone::{Error, Result, Scenario};
@@ -341,7 +341,7 @@ fn scenario_toml(
 fn continuum(py: Python<'_>, source: Source, overrides: Vec<String>) -> PyResult<String> {
     let json = || -> Result<String> {
         let sc = load(&source, &overrides, None, None)?;
-        let sol = shearzone::refraction::prediction(&sc).ok_or_else(|| {
+        let sol = shearzone::measure::refraction::prediction(&sc).ok_or_else(|| {
             Error::Usage(format!(
                 "scenario `{}` has no noise-free solution: it needs a base material and at \
                  most one half-plane region, and a path inside the cell",
@@ -349,7 +349,7 @@ fn continuum(py: Python<'_>, source: Source, overrides: Vec<String>) -> PyResult
             ))
         })?;
         let mut v = serde_json::to_value(&sol).map_err(|e| Error::Runtime(e.to_string()))?;
-        if let (Some(obj), Some(t)) = (v.as_object_mut(), shearzone::refraction::thresholds(&sc)) {
+        if let (Some(obj), Some(t)) = (v.as_object_mut(), shearzone::measure::refraction::thresholds(&sc)) {
             obj.insert("critical_angle_deg".into(), t.critical_angle_deg.into());
             obj.insert(
                 "deflection_threshold_deg".into(),
@@ -414,7 +414,7 @@ fn run<'py>(
                         part: None,
                         ..RunOptions::default()
                     };
-                    app::run(&sc, dir, &opts, obs)?;
+                    study::run(&sc, dir, &opts, obs)?;
                     Ok(None)
                 }
                 None => in_memory(&sc, &spec, obs).map(Some),
@@ -426,12 +426,12 @@ fn run<'py>(
 
 /// A run without files: the result as NetCDF bytes.
 fn in_memory(sc: &Scenario, spec: &EngineSpec, obs: &Shared) -> Result<Vec<u8>> {
-    let mut backend = app::open_backend(spec, obs)?;
+    let mut backend = study::open_backend(spec, obs)?;
     obs.begin(sc.ensemble.realizations);
-    let m = app::measure_run(sc, backend.as_mut(), obs)?;
+    let m = study::measure_run(sc, backend.as_mut(), obs)?;
     obs.end();
-    let summary = app::summarize(sc, backend.as_ref(), &m);
-    app::netcdf_bytes(sc, &m, &summary, &Provenance::now(app::command_line()))
+    let summary = study::summarize(sc, backend.as_ref(), &m);
+    study::netcdf_bytes(sc, &m, &summary, &Provenance::now(study::command_line()))
 }
 
 /// `shearzone sweep`: one ensemble per value (and pressure law). With
@@ -490,15 +490,15 @@ fn sweep(
     finish(
         py,
         compute(py, reporter.as_ref(), |obs| -> Result<Option<String>> {
-            let mut backend = app::open_backend(&engine, obs)?;
+            let mut backend = study::open_backend(&engine, obs)?;
             match &out {
                 Some(dir) => {
-                    app::sweep::sweep(&sc, &spec, None, dir, force, backend.as_mut(), obs)?;
+                    study::sweep::sweep(&sc, &spec, None, dir, force, backend.as_mut(), obs)?;
                     Ok(None)
                 }
                 None => {
-                    let rows = app::sweep::run_sweep(&sc, &spec, backend.as_mut(), obs)?;
-                    let json = app::sweep::sweep_json(&spec, &rows)?;
+                    let rows = study::sweep::run_sweep(&sc, &spec, backend.as_mut(), obs)?;
+                    let json = study::sweep::sweep_json(&spec, &rows)?;
                     serde_json::to_string(&json)
                         .map(Some)
                         .map_err(|e| Error::Runtime(e.to_string()))
@@ -513,7 +513,7 @@ fn sweep(
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // What `result.nc` records as the command (`history`, `command_line`)
     // of every result this process makes, in memory or in a folder.
-    app::set_command_line(format!(
+    study::set_command_line(format!(
         "shearzone Python package {} (shearzone.run)",
         env!("CARGO_PKG_VERSION")
     ));

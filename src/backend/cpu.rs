@@ -9,10 +9,10 @@ use std::ops::Range;
 use rayon::prelude::*;
 
 use super::{Backend, Job, Work, WorkFor, check_targets};
-use crate::ensemble::{Accumulator, Tally};
+use crate::engine::ensemble::{Accumulator, Tally};
+use crate::engine::path::{Path, trace};
+use crate::engine::solver::{Dial, Solver};
 use crate::error::Result;
-use crate::path::{Path, trace};
-use crate::solver::{Dial, Solver};
 use crate::threads::Pool;
 
 /// Realizations per work item: large enough to amortise merging, small

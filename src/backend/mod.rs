@@ -8,14 +8,15 @@ pub mod cpu;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod multi;
+pub mod twin;
 
 use std::ops::Range;
 
-use crate::ensemble::Accumulator;
+use crate::engine::ensemble::Accumulator;
+use crate::engine::lattice::Lattice;
+use crate::engine::medium::Medium;
+use crate::engine::raster::Crossings;
 use crate::error::Result;
-use crate::lattice::Lattice;
-use crate::medium::Medium;
-use crate::raster::Crossings;
 
 pub use cpu::CpuBackend;
 #[cfg(feature = "gpu")]

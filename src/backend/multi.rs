@@ -19,7 +19,7 @@ use std::ops::Range;
 use std::sync::{Condvar, Mutex};
 
 use super::{Backend, Job, Work, WorkFor, check_targets};
-use crate::ensemble::Accumulator;
+use crate::engine::ensemble::Accumulator;
 use crate::error::{Error, Result};
 use crate::threads::Pool;
 
@@ -280,8 +280,8 @@ impl Backend for MultiBackend {
 mod tests {
     use super::*;
     use crate::backend::CpuBackend;
-    use crate::medium::Medium;
-    use crate::raster::Grid;
+    use crate::engine::medium::Medium;
+    use crate::engine::raster::Grid;
     use crate::scenario::Scenario;
 
     /// The CPU backend, failing from its `fail_after`-th unit on.
@@ -322,9 +322,9 @@ mod tests {
     fn run_with(
         sc: &Scenario,
         backend: &mut dyn Backend,
-    ) -> Result<crate::ensemble::EnsembleResult> {
+    ) -> Result<crate::engine::ensemble::EnsembleResult> {
         let grid = Grid::new(sc);
-        let p = crate::app::prepare(sc, &grid, 0);
+        let p = crate::engine::draw::prepare(sc, &grid, 0);
         let medium = Medium::new(sc);
         let job = Job {
             lattice: &p.lattice,
@@ -398,7 +398,7 @@ mod tests {
         let grid = Grid::new(&sc);
         let medium = Medium::new(&sc);
         let preps: Vec<_> = (0..10)
-            .map(|i| crate::app::prepare(&sc, &grid, i))
+            .map(|i| crate::engine::draw::prepare(&sc, &grid, i))
             .collect();
         let work: Vec<Work<'_>> = preps
             .iter()

@@ -17,8 +17,8 @@ use super::{
     Axes, Figure, FigureFormat, LegendEntry, Pen, Sample, Underlay, draw_err, draw_legend,
     draw_styled, legend_size, nice_ticks, tick_label,
 };
+use crate::engine::raster::Grid;
 use crate::error::Result;
-use crate::raster::Grid;
 
 /// The colour of the noise-free path and other overlays.
 const OVERLAY_COLOR: RGBColor = RGBColor(255, 70, 70);

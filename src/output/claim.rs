@@ -5,7 +5,7 @@
 //! last component): the lock `.NAME.lock`, the temporary `.NAME.tmp-PID-…`
 //! the result is written into, `.NAME.old-PID-…` while a replaced result is
 //! being removed, and the checkpoint `.NAME.partial` (see
-//! [`crate::checkpoint`]). Acquiring it checks, before any work:
+//! [`crate::study::checkpoint`]). Acquiring it checks, before any work:
 //!
 //! - OUT is absent, an empty folder, or a shearzone output folder (it holds
 //!   the [`MARKER`] file the program writes); a shearzone folder is replaced

@@ -15,10 +15,10 @@ use ndarray::{Array1, Array3};
 use ndarray_npy::write_npy;
 use serde::Serialize;
 
-use crate::analysis::{Analysis, moving_counts};
-use crate::ensemble::EnsembleResult;
+use crate::engine::ensemble::EnsembleResult;
 use crate::error::{Error, Result};
 use crate::figure::{FigureFormat, MapSpec, MaterialLabel, Overlay, draw_map_labelled};
+use crate::measure::analysis::{Analysis, moving_counts};
 use crate::scenario::Scenario;
 
 /// Lattice facts for the summary.
@@ -103,7 +103,7 @@ pub struct Summary {
     pub top_width_stderr_cm: f64,
     /// How the standard errors are estimated: `batch_means` (batches of
     /// whole lattice draws) or `iid` (fewer than two batches hold data).
-    pub error_method: crate::analysis::ErrorMethod,
+    pub error_method: crate::measure::analysis::ErrorMethod,
     /// Per-batch exit statistics.
     pub batches: Vec<BatchSummary>,
     /// Exit position of the noise-free (continuum) zone (cm), when the layout
@@ -112,22 +112,22 @@ pub struct Summary {
     /// The noise-free solution: crossing, angles, cost and its path.
     pub continuum: Option<ContinuumSummary>,
     /// The critical angle and the deflection thresholds of the interface.
-    pub thresholds: Option<crate::refraction::Thresholds>,
+    pub thresholds: Option<crate::measure::refraction::Thresholds>,
     /// `refracted` or `deflected` (measured), when there is an interface.
-    pub crossing: Option<crate::continuum::Crossing>,
+    pub crossing: Option<crate::exact::continuum::Crossing>,
     /// The fraction of realizations whose own zone is deflected
-    /// ([`crate::refraction::deflected_fraction`]), when there is an
+    /// ([`crate::measure::refraction::deflected_fraction`]), when there is an
     /// interface and the exit is free.
     pub deflected_fraction: Option<f64>,
     /// Its batch-means standard error.
     pub deflected_fraction_stderr: Option<f64>,
     /// Measured angles and sin α / sin β with its batch error bar.
-    pub snell: Option<crate::refraction::SnellReport>,
+    pub snell: Option<crate::measure::refraction::SnellReport>,
     /// Why `snell` is missing although there is an interface.
     pub snell_unavailable: Option<String>,
     /// With a catenary fit (gravity): the straight-line (chord) estimate of
     /// the same ensemble, as experiments measure it.
-    pub snell_straight: Option<crate::refraction::SnellReport>,
+    pub snell_straight: Option<crate::measure::refraction::SnellReport>,
     /// Realizations whose path could not be traced (left out of the counts).
     pub flagged_realizations: Vec<u64>,
     /// False when the backend failed part way; the files then hold the
@@ -152,7 +152,7 @@ pub struct ContinuumSummary {
     /// Exit position (cm).
     pub top_cm: f64,
     /// `refracted`, `deflected` or `none`.
-    pub crossing: crate::continuum::Crossing,
+    pub crossing: crate::exact::continuum::Crossing,
     /// Angle of incidence on the exit side (degrees).
     pub alpha_deg: Option<f64>,
     /// Angle of incidence on the split side (degrees).
@@ -165,8 +165,8 @@ pub struct ContinuumSummary {
     pub path: Vec<[f64; 2]>,
 }
 
-impl From<&crate::continuum::ContinuumSolution> for ContinuumSummary {
-    fn from(s: &crate::continuum::ContinuumSolution) -> Self {
+impl From<&crate::exact::continuum::ContinuumSolution> for ContinuumSummary {
+    fn from(s: &crate::exact::continuum::ContinuumSolution) -> Self {
         ContinuumSummary {
             top_cm: s.top_cm,
             crossing: s.crossing,
@@ -201,8 +201,8 @@ pub struct GridSummary {
     pub z_cm: Vec<f64>,
 }
 
-impl From<&crate::raster::Grid> for GridSummary {
-    fn from(g: &crate::raster::Grid) -> Self {
+impl From<&crate::engine::raster::Grid> for GridSummary {
+    fn from(g: &crate::engine::raster::Grid) -> Self {
         GridSummary {
             ny: g.ny,
             nz: g.nz,
@@ -263,7 +263,7 @@ pub fn run_bytes(sc: &Scenario) -> u64 {
     let exits = sc
         .ensemble
         .realizations
-        .min(crate::ensemble::MAX_STORED_EXITS)
+        .min(crate::engine::ensemble::MAX_STORED_EXITS)
         * 4;
     cells * (56 + 24 * b) + 2 * exits + (8 << 20)
 }
@@ -296,10 +296,10 @@ pub(crate) struct RunFiles<'a> {
     pub materials: &'a [MaterialLabel],
     /// The file format of the maps.
     pub figure_format: FigureFormat,
-    /// The accumulator's integers ([`crate::ensemble::Accumulator::to_bytes`]).
+    /// The accumulator's integers ([`crate::engine::ensemble::Accumulator::to_bytes`]).
     pub state: &'a [u8],
     /// The noise-free solution, when there is one (for `result.nc`).
-    pub prediction: Option<&'a crate::continuum::ContinuumSolution>,
+    pub prediction: Option<&'a crate::exact::continuum::ContinuumSolution>,
     /// Command line and date (for `result.nc`).
     pub provenance: &'a netcdf::Provenance,
 }

@@ -37,10 +37,10 @@ use std::time::SystemTime;
 
 use netcdf3::{DataSet, FileWriter, Version};
 
-use crate::analysis::{Analysis, field_errors, moving_counts};
-use crate::continuum::ContinuumSolution;
-use crate::ensemble::EnsembleResult;
+use crate::engine::ensemble::EnsembleResult;
 use crate::error::{Error, Result};
+use crate::exact::continuum::ContinuumSolution;
+use crate::measure::analysis::{Analysis, field_errors, moving_counts};
 use crate::scenario::Scenario;
 
 use super::Summary;
@@ -352,8 +352,8 @@ pub(crate) fn encode(f: &NetcdfInput<'_>) -> Result<Vec<u8>> {
     )?;
     let err = field_errors(sc, ens);
     let method = match err.error_method {
-        crate::analysis::ErrorMethod::BatchMeans => "batch_means",
-        crate::analysis::ErrorMethod::Iid => "iid",
+        crate::measure::analysis::ErrorMethod::BatchMeans => "batch_means",
+        crate::measure::analysis::ErrorMethod::Iid => "iid",
     };
     b.var(
         "displacement_stderr",

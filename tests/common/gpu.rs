@@ -12,10 +12,10 @@ use std::io::Write;
 
 use shearzone::Scenario;
 use shearzone::backend::gpu::{GpuBackend, GpuOptions, MemoryVariant, adapter};
-use shearzone::ensemble::Accumulator;
-use shearzone::lattice::Lattice;
-use shearzone::medium::Medium;
-use shearzone::raster::{Crossings, Grid};
+use shearzone::engine::ensemble::Accumulator;
+use shearzone::engine::lattice::Lattice;
+use shearzone::engine::medium::Medium;
+use shearzone::engine::raster::{Crossings, Grid};
 
 fn required() -> bool {
     std::env::var("SHEARZONE_REQUIRE_GPU").is_ok_and(|v| v == "1")
@@ -103,7 +103,12 @@ impl Setup {
 
 /// Overrides of an L×L square8 lattice with spacing `a` (cm), uniform pressure.
 pub fn square_overrides(l: usize, a: f64) -> Vec<String> {
-    shearzone::bench::lattice_overrides(shearzone::scenario::LatticeKind::Square8, l, l, a)
+    shearzone::scenario::regular::lattice_overrides(
+        shearzone::scenario::LatticeKind::Square8,
+        l,
+        l,
+        a,
+    )
 }
 
 /// Vulkan validation in the tests (docs/gpu.md §8). With `WGPU_VALIDATION=1

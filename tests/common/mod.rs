@@ -4,10 +4,10 @@
 #![allow(dead_code, reason = "each test binary uses a different subset")]
 
 use shearzone::Scenario;
-use shearzone::app::run_ensemble;
 use shearzone::backend::CpuBackend;
-use shearzone::ensemble::EnsembleResult;
+use shearzone::engine::ensemble::EnsembleResult;
 use shearzone::observer::Silent;
+use shearzone::study::run_ensemble;
 
 /// A preset with extra `--set` style overrides.
 pub fn scenario(preset: &str, overrides: &[&str]) -> Scenario {

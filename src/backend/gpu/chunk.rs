@@ -43,8 +43,8 @@ use super::plan::{GpuPlan, Sizes, mean_cost};
 use super::slot::SLOTS;
 use super::{GpuBackend, Prepared};
 use crate::backend::WorkFor;
-use crate::ensemble::{Accumulator, Tally};
-use crate::lattice::{Lattice, NOT_SINK};
+use crate::engine::ensemble::{Accumulator, Tally};
+use crate::engine::lattice::{Lattice, NOT_SINK};
 use crate::threads::Pool;
 
 /// Most host bytes of weights one pool thread generates before it hands
@@ -699,8 +699,8 @@ mod tests {
     use super::*;
     use crate::Scenario;
     use crate::backend::{Job, Work};
-    use crate::medium::Medium;
-    use crate::raster::Grid;
+    use crate::engine::medium::Medium;
+    use crate::engine::raster::Grid;
 
     /// Pieces tile the realizations in order, start at the running sum of
     /// the words, stay within the cap unless one realization exceeds it,
@@ -744,7 +744,7 @@ mod tests {
             stride: 0,
             acc_slots_wanted: acc_slots,
             workgroup_size: 256,
-            lanes: crate::twin::LaneWork::Node,
+            lanes: crate::backend::twin::LaneWork::Node,
             queue_cap: 0,
             nodes_cap: 256,
             act_cap: 16,
@@ -774,7 +774,9 @@ mod tests {
         let grid = Grid::new(&sc);
         let acc = Accumulator::new(&sc, grid);
         let medium = Medium::new(&sc);
-        let preps: Vec<_> = (0..9).map(|i| crate::app::prepare(&sc, &grid, i)).collect();
+        let preps: Vec<_> = (0..9)
+            .map(|i| crate::engine::draw::prepare(&sc, &grid, i))
+            .collect();
         let work: Vec<WorkFor<'_>> = preps
             .iter()
             .enumerate()
@@ -860,11 +862,11 @@ mod tests {
         let (acc_a, acc_b) = (Accumulator::new(&a, ga), Accumulator::new(&b, gb));
         let (ma, mb) = (Medium::new(&a), Medium::new(&b));
         let (pa, pb) = (
-            crate::app::prepare(&a, &ga, 0),
-            crate::app::prepare(&b, &gb, 0),
+            crate::engine::draw::prepare(&a, &ga, 0),
+            crate::engine::draw::prepare(&b, &gb, 0),
         );
         fn item<'a>(
-            p: &'a crate::app::Prepared,
+            p: &'a crate::engine::draw::Prepared,
             medium: &'a Medium,
             range: Range<u64>,
             acc: usize,

@@ -10,8 +10,8 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::error::GpuError;
-use crate::lattice::Lattice;
-use crate::raster::Crossings;
+use crate::engine::lattice::Lattice;
+use crate::engine::raster::Crossings;
 
 /// Mirror of WGSL `Params` (uniform): what every workgroup of a chunk
 /// shares. Per-lattice sizes are in the [`GraphHeader`]s; per-realization
@@ -319,7 +319,7 @@ mod tests {
     /// as the lattice's own image.
     #[test]
     fn a_pack_holds_each_lattice_behind_its_header() {
-        use crate::raster::Grid;
+        use crate::engine::raster::Grid;
         let sc = crate::Scenario::preset(
             "refraction",
             &["cell.width_cm=1.2".into(), "cell.height_cm=1.0".into()],

@@ -45,7 +45,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::{Backend, Job, Work, WorkFor, check_targets};
-use crate::ensemble::Accumulator;
+use crate::engine::ensemble::Accumulator;
 use crate::error::{Error, Result};
 use crate::threads::Pool;
 use shader::{PipelineKey, Pipelines};
@@ -54,7 +54,8 @@ use slot::{SLOTS, Slot, SlotSizes};
 pub use adapter::{AdapterLimits, AdapterReport, hardware_adapter_available, list_adapters};
 pub use error::GpuError;
 pub use options::{GpuOptions, LaneWork, MemoryVariant};
-pub use plan::{DEFAULT_DELTA_FACTOR, GpuPlan};
+pub use plan::GpuPlan;
+pub use rules::DEFAULT_DELTA_FACTOR;
 pub use rules::{AdapterClass, PlanRule};
 pub use shader::{
     LANES_ARC_WGSL, LANES_NODE_WGSL, MEMORY_STORAGE_WGSL, MEMORY_WORKGROUP_WGSL, SOLVE_WGSL,
@@ -499,9 +500,9 @@ mod tests {
     use super::*;
     use crate::Scenario;
     use crate::backend::CpuBackend;
-    use crate::lattice::Lattice;
-    use crate::medium::Medium;
-    use crate::raster::{Crossings, Grid};
+    use crate::engine::lattice::Lattice;
+    use crate::engine::medium::Medium;
+    use crate::engine::raster::{Crossings, Grid};
 
     /// A GPU backend on the test adapter (the rule of tests/common/gpu.rs:
     /// `SHEARZONE_ADAPTER`, else hardware, else software), or None.
@@ -771,7 +772,9 @@ mod tests {
         let sc = Scenario::preset("refraction", &o).unwrap();
         let grid = Grid::new(&sc);
         let medium = Medium::new(&sc);
-        let preps: Vec<_> = (0..7).map(|i| crate::app::prepare(&sc, &grid, i)).collect();
+        let preps: Vec<_> = (0..7)
+            .map(|i| crate::engine::draw::prepare(&sc, &grid, i))
+            .collect();
         let work = |end: u64| -> Vec<Work<'_>> {
             preps
                 .iter()

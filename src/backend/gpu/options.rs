@@ -11,7 +11,7 @@
 use serde::Serialize;
 
 use super::error::GpuError;
-pub use crate::twin::LaneWork;
+pub use crate::backend::twin::LaneWork;
 
 /// Where a realization's distances and active bitmaps live on the device.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -62,7 +62,7 @@ pub struct GpuOptions {
     /// Lane work `Arc` only: entries of the workgroup arc queue, the near
     /// nodes of a round whose arcs are dealt over lanes (12 bytes of
     /// workgroup memory each; further nodes are relaxed by the lane that
-    /// found them); `None`: [`crate::twin::ARC_QUEUE_CAP`]. A tuning knob:
+    /// found them); `None`: [`crate::backend::twin::ARC_QUEUE_CAP`]. A tuning knob:
     /// memory against spreading, never a change of results.
     pub arc_queue: Option<u32>,
 }
@@ -128,14 +128,14 @@ impl GpuOptions {
 
 /// The largest [`GpuOptions::arc_queue`]: the kernel packs a round's queue
 /// length (11 bits) and arc offset (21 bits, at most this many entries of at
-/// most [`crate::twin::MAX_QUEUED_DEGREE`] arcs) into one word
+/// most [`crate::backend::twin::MAX_QUEUED_DEGREE`] arcs) into one word
 /// (shaders/lanes_arc.wgsl); the plan checks the adapter's workgroup memory.
-pub const MAX_ARC_QUEUE: u32 = crate::twin::ARC_QUEUE_CAP;
+pub const MAX_ARC_QUEUE: u32 = crate::backend::twin::ARC_QUEUE_CAP;
 
 // The packing holds for every allowed capacity.
 const _: () = assert!(
     MAX_ARC_QUEUE < 1 << 11
-        && (MAX_ARC_QUEUE as u64) * (crate::twin::MAX_QUEUED_DEGREE as u64) < 1 << 21
+        && (MAX_ARC_QUEUE as u64) * (crate::backend::twin::MAX_QUEUED_DEGREE as u64) < 1 << 21
 );
 
 #[cfg(test)]

@@ -26,14 +26,9 @@ use super::layout::{
 };
 use super::options::{GpuOptions, LaneWork, MemoryVariant};
 use super::rules::PlanRule;
-use crate::twin::ARC_QUEUE_CAP;
-use crate::twin::model::arc_queue_bytes;
+use crate::backend::twin::ARC_QUEUE_CAP;
+use crate::backend::twin::model::arc_queue_bytes;
 
-/// Δ ≈ this many mean bond costs: one to two is the sweet spot between
-/// too many rounds (small Δ) and wasted relaxations (large Δ); docs/gpu.md
-/// discusses the near–far kernel and the choice of Δ. Every plan rule
-/// ([`super::rules::RULES`]) uses it today; a rule is what the plan reads.
-pub const DEFAULT_DELTA_FACTOR: f64 = 2.0;
 /// Workgroup arrays are sized in steps of this many nodes, so that random
 /// lattices of similar size share one compiled pipeline.
 const NODE_BUCKET: u32 = 256;
@@ -822,8 +817,8 @@ mod tests {
     fn real_paper() -> Sizes {
         use crate::backend::gpu::layout::image_words;
         let sc = crate::scenario::Scenario::preset("refraction", &[]).unwrap();
-        let grid = crate::raster::Grid::new(&sc);
-        let prep = crate::app::prepare(&sc, &grid, 0);
+        let grid = crate::engine::raster::Grid::new(&sc);
+        let prep = crate::engine::draw::prepare(&sc, &grid, 0);
         Sizes {
             nodes: prep.lattice.nodes() as u32,
             bonds: prep.lattice.bonds.len() as u32,

@@ -23,7 +23,12 @@ use serde::Serialize;
 
 use super::adapter::AdapterReport;
 use super::options::LaneWork;
-use super::plan::DEFAULT_DELTA_FACTOR;
+
+/// Δ ≈ this many mean bond costs: one to two is the sweet spot between
+/// too many rounds (small Δ) and wasted relaxations (large Δ); docs/gpu.md
+/// discusses the near–far kernel and the choice of Δ. Every plan rule
+/// ([`RULES`]) uses it today; a rule is what the plan reads.
+pub const DEFAULT_DELTA_FACTOR: f64 = 2.0;
 
 /// PCI vendor ids the rules match.
 const NVIDIA: u32 = 0x10de;
@@ -268,7 +273,7 @@ mod tests {
     /// The device model's `kernel` row models what the NVIDIA rule runs.
     #[test]
     fn the_models_kernel_row_is_the_nvidia_rule() {
-        use crate::twin::{WeightOrder, model::VARIANTS};
+        use crate::backend::twin::{WeightOrder, model::VARIANTS};
         let r = rule_of(AdapterClass::NvidiaDiscrete);
         let (label, factor, wg, order, lanes) = VARIANTS[0];
         assert_eq!(label, "kernel");

@@ -285,7 +285,7 @@ mod tests {
             stride: if in_workgroup { 0 } else { 108 },
             acc_slots_wanted: 3,
             workgroup_size: 256,
-            lanes: crate::twin::LaneWork::Node,
+            lanes: crate::backend::twin::LaneWork::Node,
             queue_cap: 0,
             nodes_cap: 256,
             act_cap: 16,

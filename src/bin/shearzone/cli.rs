@@ -6,8 +6,8 @@
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use shearzone::app::{BackendChoice, EngineSpec, sweep::Gravity};
 use shearzone::figure::FigureFormat;
+use shearzone::study::{BackendChoice, EngineSpec, sweep::Gravity};
 
 /// `shearzone --version`: the package version and the git commit it was
 /// built from (`unknown` outside a git checkout).
@@ -251,7 +251,7 @@ pub struct AnalyseArgs {
 pub struct CheckpointArgs {
     /// Save the in-progress state every SECONDS (0: only when interrupted),
     /// so that `shearzone resume` can continue after a crash.
-    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::app::run::DEFAULT_CHECKPOINT_SECONDS as f64)]
+    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::study::run::DEFAULT_CHECKPOINT_SECONDS as f64)]
     pub checkpoint_every: f64,
 }
 
@@ -506,7 +506,7 @@ impl EngineArgs {
             devices: self
                 .device
                 .as_deref()
-                .map(shearzone::app::parse_devices)
+                .map(shearzone::study::parse_devices)
                 .transpose()?,
         })
     }

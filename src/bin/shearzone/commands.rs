@@ -4,13 +4,13 @@
 
 use std::path::PathBuf;
 
-use shearzone::app::slurm::SlurmOptions;
-use shearzone::app::sweep::{SweepRow, SweepSpec, parse_values};
-use shearzone::app::{self, BackendChoice, RunOptions};
 use shearzone::backend::Backend;
-use shearzone::bench::lattice_scenario;
 use shearzone::output::Summary;
+use shearzone::scenario::regular::lattice_scenario;
 use shearzone::scenario::{LatticeKind, PRESETS, preset_text};
+use shearzone::study::slurm::SlurmOptions;
+use shearzone::study::sweep::{SweepRow, SweepSpec, parse_values};
+use shearzone::study::{self, BackendChoice, RunOptions};
 use shearzone::{Error, Result, Scenario};
 
 use crate::cli::{
@@ -86,7 +86,7 @@ fn with_out<T: serde::Serialize>(value: &T, out: &std::path::Path) -> Result<ser
 }
 
 fn open(engine: &EngineArgs, term: &Terminal) -> Result<Box<dyn Backend>> {
-    app::open_backend(&engine.spec()?, term)
+    study::open_backend(&engine.spec()?, term)
 }
 
 /// The scenario of `run` and `slurm`: the selection, then `--realizations`
@@ -121,7 +121,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     let part = match (&a.shard, &a.range) {
         (Some(s), _) => {
             let (i, k) = parse_pair(s, '/', "--shard", "I/K with 0 <= I < K, e.g. 3/8")?;
-            Some(app::run::shard_range(&sc, i, k)?)
+            Some(study::run::shard_range(&sc, i, k)?)
         }
         (None, Some(r)) => {
             let (x, y) = parse_pair(r, ':', "--range", "A:B with A < B, e.g. 10000:20000")?;
@@ -136,7 +136,7 @@ pub fn run(a: RunArgs) -> Result<()> {
         part,
         figure_format: a.figure_format,
     };
-    let (_, s) = app::run(&sc, &out, &opts, &term)?;
+    let (_, s) = study::run(&sc, &out, &opts, &term)?;
     report_run(&sc, &s, &out, a.json.json)
 }
 
@@ -160,7 +160,7 @@ pub fn slurm(a: SlurmArgs) -> Result<()> {
         checkpoint_every: a.checkpoint_every,
         binary,
     };
-    let study = app::slurm::write_study(&sc, &a.out, &opts, a.force, &term)?;
+    let study = study::slurm::write_study(&sc, &a.out, &opts, a.force, &term)?;
     if a.json.json {
         let v = serde_json::json!({
             "scenario": sc.name,
@@ -182,7 +182,7 @@ pub fn slurm(a: SlurmArgs) -> Result<()> {
     );
     say!(
         "submit: {}",
-        app::slurm::sh_quote(&study.join("submit.sh").display().to_string())
+        study::slurm::sh_quote(&study.join("submit.sh").display().to_string())
     );
     say!(
         "result: {} (after every task and the merge have run)",
@@ -208,17 +208,18 @@ pub fn merge(a: MergeArgs) -> Result<()> {
         .first()
         .is_some_and(|d| d.join("sweep_part.json").is_file())
     {
-        let (spec, rows, out) = app::sweep::merge_sweeps(&a.dirs, &a.out, a.force, &term)?;
+        let (spec, rows, out) = study::sweep::merge_sweeps(&a.dirs, &a.out, a.force, &term)?;
         return report_sweep(&spec, &rows, &out, a.json.json);
     }
-    let (sc, _, s) = app::merge::merge(&a.dirs, &a.out, a.force, &term)?;
+    let (sc, _, s) = study::merge::merge(&a.dirs, &a.out, a.force, &term)?;
     report_run(&sc, &s, &a.out, a.json.json)
 }
 
 /// `shearzone analyse`: the analysis of a result folder, recomputed.
 pub fn analyse(a: AnalyseArgs) -> Result<()> {
     let term = Terminal::new(a.quiet);
-    let (sc, _, s, out) = app::analyse::analyse(&a.dir, &a.set, a.out.as_deref(), a.force, &term)?;
+    let (sc, _, s, out) =
+        study::analyse::analyse(&a.dir, &a.set, a.out.as_deref(), a.force, &term)?;
     report_run(&sc, &s, &out, a.json.json)
 }
 
@@ -237,10 +238,10 @@ fn every(seconds: f64) -> Result<Option<std::time::Duration>> {
 /// `shearzone resume`: a run or a sweep, whichever left the checkpoint.
 pub fn resume(a: ResumeArgs) -> Result<()> {
     let term = Terminal::new(a.engine.quiet);
-    if app::sweep::has_checkpoint(&a.out) {
+    if study::sweep::has_checkpoint(&a.out) {
         let mut backend = open(&a.engine, &term)?;
         let (spec, rows, out) =
-            app::sweep::resume_sweep(&a.out, a.figure_format, backend.as_mut(), &term)?;
+            study::sweep::resume_sweep(&a.out, a.figure_format, backend.as_mut(), &term)?;
         return report_sweep(&spec, &rows, &out, a.json.json);
     }
     let opts = RunOptions {
@@ -250,7 +251,7 @@ pub fn resume(a: ResumeArgs) -> Result<()> {
         part: None,
         figure_format: a.figure_format.unwrap_or_default(),
     };
-    let (sc, _, s) = app::resume(&a.out, &opts, &term)?;
+    let (sc, _, s) = study::resume(&a.out, &opts, &term)?;
     report_run(&sc, &s, &a.out, a.json.json)
 }
 
@@ -289,7 +290,7 @@ fn report_run(sc: &Scenario, s: &Summary, out: &std::path::Path, as_json: bool) 
         if let Some(c) = &s.crossing {
             say!("  crossing {}", name(c));
         }
-        let mu = shearzone::refraction::friction_ratio(sc);
+        let mu = shearzone::measure::refraction::friction_ratio(sc);
         match (&s.snell, &s.snell_unavailable) {
             (Some(r), _) => say!(
                 "  sin α / sin β {:.4}{} ({}), μ ratio {}",
@@ -320,13 +321,13 @@ pub fn continuum(a: ContinuumArgs) -> Result<()> {
     for w in shearzone::scenario::unit_warnings(&sc) {
         shearzone::observer::Observer::notice(&term, shearzone::observer::Notice::Warning(w));
     }
-    let sol = shearzone::refraction::prediction(&sc).ok_or_else(|| {
+    let sol = shearzone::measure::refraction::prediction(&sc).ok_or_else(|| {
         Error::Usage(
-            shearzone::refraction::unavailable(&sc)
+            shearzone::measure::refraction::unavailable(&sc)
                 .unwrap_or_else(|| format!("scenario `{}` has no noise-free solution", sc.name)),
         )
     })?;
-    let th = shearzone::refraction::thresholds(&sc);
+    let th = shearzone::measure::refraction::thresholds(&sc);
     if a.json.json {
         let mut v = serde_json::to_value(&sol).map_err(|e| Error::Runtime(e.to_string()))?;
         if let (Some(obj), Some(t)) = (v.as_object_mut(), &th) {
@@ -383,11 +384,12 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     let part = match &a.shard {
         Some(s) => {
             let (i, k) = parse_pair(s, '/', "--shard", "I/K with 0 <= I < K, e.g. 1/4")?;
-            Some(app::sweep::shard_points(spec.points(), i, k)?)
+            Some(study::sweep::shard_points(spec.points(), i, k)?)
         }
         None => None,
     };
-    let (rows, out) = app::sweep::sweep(&sc, &spec, part, &out, a.force, backend.as_mut(), &term)?;
+    let (rows, out) =
+        study::sweep::sweep(&sc, &spec, part, &out, a.force, backend.as_mut(), &term)?;
     report_sweep(&spec, &rows, &out, a.json.json)
 }
 
@@ -433,7 +435,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     let term = Terminal::new(a.engine.quiet);
     let sc = with_realizations(load(&a.scenario, &[])?, a.realizations)?;
     let mut backend = open(&a.engine, &term)?;
-    let cal = app::calibrate::calibrate(
+    let cal = study::calibrate::calibrate(
         &sc,
         a.target_top_width,
         a.iterations,
@@ -470,7 +472,7 @@ pub fn figure(a: FigureArgs) -> Result<()> {
     let FigureName::Fig5 = a.name;
     let out = a.out.unwrap_or_else(|| PathBuf::from("results/fig5"));
     let mut backend = open(&a.engine, &term)?;
-    let panels = app::fig5::fig5(
+    let panels = study::fig5::fig5(
         &out,
         a.force,
         a.realizations,
@@ -637,15 +639,15 @@ pub fn bench(a: BenchArgs) -> Result<()> {
     for (label, sc) in &configs {
         for &b in backends {
             for &t in &a.threads {
-                let spec = app::EngineSpec {
+                let spec = study::EngineSpec {
                     choice: b,
                     threads: t,
                     adapter: a.adapter.clone(),
                     device_weights: a.device_weights,
                     devices: None,
                 };
-                let mut be = app::open_backend(&spec, &quiet)?;
-                let r = shearzone::bench::bench(label, sc, be.as_mut(), a.realizations)?;
+                let mut be = study::open_backend(&spec, &quiet)?;
+                let r = shearzone::study::bench::bench(label, sc, be.as_mut(), a.realizations)?;
                 if a.json.json {
                     say!(
                         "{}",
@@ -671,7 +673,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
 
 /// `shearzone bench --model`: the twin's counters and the device estimates.
 fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
-    use shearzone::twin::model;
+    use shearzone::backend::twin::model;
     let devices = a
         .devices
         .iter()
@@ -726,7 +728,7 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
         );
         for v in &r.variants {
             let p = &v.profile;
-            let m = |f: fn(&shearzone::twin::Counters) -> u64| p.mean(f);
+            let m = |f: fn(&shearzone::backend::twin::Counters) -> u64| p.mean(f);
             say!(
                 "{:<16} {:>6.4} {:>7.0} {:>9.0} {:>8.0} {:>8.0} {:>8.0} {:>7.1} {:>9.0} {:>8.0} {:>8.0} {:>9.1} {:>9.1}",
                 p.label,

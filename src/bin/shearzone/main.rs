@@ -64,7 +64,7 @@ fn quiet_headless_vulkan() {}
 fn main() -> ExitCode {
     quiet_headless_vulkan();
     let cli = Cli::parse();
-    shearzone::app::set_command_line(
+    shearzone::study::set_command_line(
         std::env::args_os()
             .map(|a| shell_word(std::path::Path::new(&a)))
             .collect::<Vec<_>>()

@@ -1,0 +1,338 @@
+//! Rasterizer: which evaluation-grid cells lie on the moving side of a path.
+//!
+//! A cell centre is right of the path when a ray from it toward −y crosses
+//! the path an odd number of times. Along each row line z_j, the path's
+//! crossings sorted by y therefore alternate: the first one starts the moving
+//! side, the second ends it, the third starts it again. Each crossing becomes
+//! one entry `diff[j][k] += ±1`, where k is the first cell whose centre lies
+//! right of the crossing and the sign alternates +1, −1, +1 … in the sorted
+//! order of the row; a prefix sum over k at the end turns the accumulated
+//! differences into counts. Every realization adds 0 or 1 to every cell.
+//!
+//! The parity rule needs no orientation and holds for any path. For a simple
+//! path (one that does not cross itself) it agrees with the signed rule
+//! (upward +1, downward −1); a path on the isotropic lattice can cross itself
+//! where two of its bonds cross (second-neighbour bonds cross Delaunay
+//! edges), and there the signed rule would give −1 or 2 inside the loop.
+//! Two crossings with the same k cancel, as they must: both lie between the
+//! same two centres.
+//!
+//! A centre exactly on a crossing (common when the grid and a regular lattice
+//! share the spacing: diagonal bonds cross row lines at cell centres) is
+//! judged just above the row line, where the path has moved along the bond:
+//! the centre is right of a bond leaning left and left of one leaning right.
+//! The rule is mirror-symmetric and unbiased; only a vertical bond through a
+//! centre falls back to "right of the path" in the unmirrored frame.
+//!
+//! The crossings of every bond with every row line are computed once per
+//! lattice, in f64, into integer (row, k) pairs. A path is then rasterized with
+//! integer operations only (a sort here, a bitmap of toggled cells in the
+//! kernel, `shaders/solve.wgsl`), so the CPU and the GPU produce identical
+//! counts.
+
+use crate::engine::lattice::Lattice;
+use crate::engine::path::Step;
+use crate::scenario::Scenario;
+
+/// The evaluation grid: ny × nz cells covering the cell, row 0 at the bottom.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Grid {
+    /// Cells across y.
+    pub ny: usize,
+    /// Cells along z.
+    pub nz: usize,
+    /// Cell width (cm).
+    pub dy: f64,
+    /// Cell height (cm).
+    pub dz: f64,
+    /// Left wall: y = −W/2 (planar), the axis r = 0 (axisymmetric).
+    pub y0: f64,
+}
+
+impl Grid {
+    /// The scenario's evaluation grid.
+    pub fn new(sc: &Scenario) -> Self {
+        let (ny, nz) = sc.grid_shape();
+        Grid {
+            ny,
+            nz,
+            dy: sc.cell.width_cm / ny as f64,
+            dz: sc.cell.height_cm / nz as f64,
+            y0: sc.cell.y_range().0,
+        }
+    }
+
+    /// y of the centre of column c.
+    pub fn y_center(&self, c: usize) -> f64 {
+        self.y0 + (c as f64 + 0.5) * self.dy
+    }
+
+    /// z of the centre of row j.
+    pub fn z_center(&self, j: usize) -> f64 {
+        (j as f64 + 0.5) * self.dz
+    }
+
+    /// Exit-histogram bin of an exit at `y`: bins have the width of a column
+    /// and are centred on the column boundaries y0 + c·dy, c = 0..=ny, where
+    /// the top nodes sit whenever the lattice and the grid share the spacing,
+    /// so that no exit falls on a bin edge by construction. An exit exactly on
+    /// an edge goes to the bin nearer the cell's centre line y = 0 (a
+    /// mirror-symmetric rule).
+    pub fn exit_bin(&self, y: f64) -> usize {
+        let t = (y - self.y0) / self.dy;
+        let f = t.floor();
+        let b = if (t - f - 0.5).abs() < TIE {
+            if y > 0.0 { f } else { f + 1.0 }
+        } else {
+            t.round()
+        };
+        b.clamp(0.0, self.ny as f64) as usize
+    }
+
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.ny * self.nz
+    }
+}
+
+/// Per-bond crossings with the row lines, in CSR form.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Crossings {
+    /// Offsets into `cells` per bond (len = bonds + 1).
+    pub offsets: Vec<u32>,
+    /// Flat index `row * ny + k` of the first cell right of each crossing;
+    /// crossings right of every centre (k = ny) are dropped (they come last
+    /// in their row, so they change no other crossing's sign).
+    pub cells: Vec<u32>,
+    /// Per sink rank, the first row of the closure of a path that ends there:
+    /// a path ending on the left wall below the top (an axis sink of the
+    /// axisymmetric cell) is closed along the wall up to the free surface, an
+    /// upward segment at y = y0 that crosses every row line z_j with
+    /// z_exit <= z_j at k = 0. `nz` (no row) for top sinks.
+    pub closure_start: Vec<u32>,
+    /// Cells across y and along z of the grid the table was made for.
+    pub ny: u32,
+    /// Rows.
+    pub nz: u32,
+}
+
+impl Crossings {
+    /// Crossing table of `lattice` against `grid`.
+    pub fn new(lattice: &Lattice, grid: &Grid) -> Self {
+        let mut offsets = Vec::with_capacity(lattice.bonds.len() + 1);
+        offsets.push(0);
+        let cells = CELLS.with(|scratch| match scratch.try_borrow_mut() {
+            Ok(mut cells) => crossing_cells(lattice, grid, &mut cells, &mut offsets),
+            Err(_) => crossing_cells(lattice, grid, &mut Vec::new(), &mut offsets),
+        });
+        let closure_start = lattice
+            .sinks
+            .iter()
+            .map(|&s| {
+                let [y, z] = lattice.pos[s as usize];
+                let start = if y == grid.y0 {
+                    (0..grid.nz).find(|&j| grid.z_center(j) >= z)
+                } else {
+                    None
+                };
+                start.unwrap_or(grid.nz) as u32
+            })
+            .collect();
+        Crossings {
+            offsets,
+            cells,
+            closure_start,
+            ny: grid.ny as u32,
+            nz: grid.nz as u32,
+        }
+    }
+
+    /// Adds the differences of the path `steps` that ends at sink `exit`:
+    /// `add(cell, ±1)`, at most once per cell, signs alternating along each
+    /// row from +1 (the module's parity rule). The path's crossings and its
+    /// closure along the left wall (axis exits) are collected into `buf`
+    /// (scratch, reused between calls) and sorted.
+    pub fn rasterize(
+        &self,
+        lattice: &Lattice,
+        steps: &[Step],
+        exit: u32,
+        buf: &mut Vec<u32>,
+        mut add: impl FnMut(u32, i32),
+    ) {
+        buf.clear();
+        for s in steps {
+            let b = s.bond as usize;
+            buf.extend_from_slice(
+                &self.cells[self.offsets[b] as usize..self.offsets[b + 1] as usize],
+            );
+        }
+        let start = self.closure_start[lattice.sink_rank[exit as usize] as usize];
+        buf.extend((start..self.nz).map(|j| j * self.ny));
+        buf.sort_unstable();
+        let mut row = u32::MAX;
+        let mut inside = false;
+        for run in buf.chunk_by(|a, b| a == b) {
+            // Crossings at the same k: only their number's parity counts.
+            if run.len() % 2 == 0 {
+                continue;
+            }
+            let c = run[0];
+            if c / self.ny != row {
+                row = c / self.ny;
+                inside = false;
+            }
+            add(c, if inside { -1 } else { 1 });
+            inside = !inside;
+        }
+    }
+}
+
+/// Crossing positions closer than this (in cell widths) to a cell centre are
+/// ties: they come from grids aligned with the lattice, and rounding must not
+/// decide them.
+const TIE: f64 = 1e-9;
+
+thread_local! {
+    /// Each thread's crossing cells while a table is built (the table keeps
+    /// a copy of its final length).
+    static CELLS: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The crossing cells of every bond of `lattice`, collected in `cells`
+/// (scratch) and returned at their final length; `offsets` gets each bond's
+/// end.
+fn crossing_cells(
+    lattice: &Lattice,
+    grid: &Grid,
+    cells: &mut Vec<u32>,
+    offsets: &mut Vec<u32>,
+) -> Vec<u32> {
+    cells.clear();
+    // Per node, the first row whose line z_j lies at or above it: a bond
+    // from z1 to z2 > z1 crosses the rows [row(z1), row(z2)) — the lines
+    // with z1 <= z_j < z2 (half-open), z_j increasing in j. Found once per
+    // node (an estimate, then corrected by the exact comparisons) instead
+    // of a search per bond.
+    let row_at = |z: f64| -> usize {
+        let mut j = (ceil(z / grid.dz - 0.5).max(0.0) as usize).min(grid.nz);
+        while j > 0 && grid.z_center(j - 1) >= z {
+            j -= 1;
+        }
+        while j < grid.nz && grid.z_center(j) < z {
+            j += 1;
+        }
+        j
+    };
+    let rows: Vec<u32> = lattice.pos.iter().map(|p| row_at(p[1]) as u32).collect();
+    for &[a, b] in &lattice.bonds {
+        let (p, q) = (lattice.pos[a as usize], lattice.pos[b as usize]);
+        let (z1, z2) = (p[1], q[1]);
+        for j in rows[a as usize]..rows[b as usize] {
+            let zj = grid.z_center(j as usize);
+            let y = p[0] + (zj - z1) * (q[0] - p[0]) / (z2 - z1);
+            let k = first_cell_right(grid, y, q[0] - p[0], lattice.mirrored);
+            if k < grid.ny {
+                cells.push((j as usize * grid.ny + k) as u32);
+            }
+        }
+        offsets.push(cells.len() as u32);
+    }
+    cells.to_vec()
+}
+
+/// `x.ceil()` without a library call (x86-64's baseline has no rounding
+/// instruction): exact for |x| < 2⁵², where the truncation is exact; other
+/// values go to `ceil`. Only the sign of a zero result may differ, and the
+/// callers clamp it away.
+#[inline]
+fn ceil(x: f64) -> f64 {
+    if x.abs() < 4_503_599_627_370_496.0 {
+        // Arithmetic on the comparison, not a branch: it is a coin toss.
+        let t = x as i64 as f64;
+        t + f64::from(u8::from(t < x))
+    } else {
+        x.ceil()
+    }
+}
+
+/// `x.round()` (half away from zero) without a library call, as [`ceil`].
+#[inline]
+fn round(x: f64) -> f64 {
+    if x.abs() < 4_503_599_627_370_496.0 {
+        let t = x as i64 as f64;
+        let d = x - t;
+        t + f64::from(u8::from(d >= 0.5)) - f64::from(u8::from(d <= -0.5))
+    } else {
+        x.round()
+    }
+}
+
+/// Index of the first cell whose centre lies right of a crossing at `y` of a
+/// bond whose upper end is `lean` further along y than its lower end.
+fn first_cell_right(grid: &Grid, y: f64, lean: f64, mirrored: bool) -> usize {
+    let t = (y - grid.y0) / grid.dy - 0.5;
+    let r = round(t);
+    let k = if (t - r).abs() < TIE {
+        // Centre r sits on the crossing: judge it just above the row line.
+        let centre_right = if lean != 0.0 { lean < 0.0 } else { !mirrored };
+        if centre_right { r } else { r + 1.0 }
+    } else {
+        ceil(t)
+    };
+    k.clamp(0.0, grid.ny as f64) as usize
+}
+
+/// Turns accumulated differences (row-major, ny per row) into counts of the
+/// cells right of the path: a prefix sum along each row.
+pub fn prefix_rows(diff: &[i64], ny: usize) -> Vec<u64> {
+    let mut out = Vec::with_capacity(diff.len());
+    for row in diff.chunks(ny) {
+        let mut acc = 0i64;
+        for &d in row {
+            acc += d;
+            debug_assert!(acc >= 0);
+            out.push(acc as u64);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{ceil, round};
+
+    #[test]
+    fn ceil_and_round_agree_with_the_library() {
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+            4503599627370495.5,
+            4503599627370496.0,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+        ];
+        for _ in 0..100_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            values.push((x >> 11) as f64 / (1u64 << 53) as f64 * 400.0 - 200.0);
+            values.push(((x >> 40) as f64 - 8_388_608.0) * 0.5);
+        }
+        for v in values {
+            // Equal as numbers (a zero's sign may differ, see `ceil`).
+            assert_eq!(ceil(v), v.ceil(), "ceil {v:e}");
+            assert_eq!(round(v), v.round(), "round {v:e}");
+        }
+        assert!(ceil(f64::NAN).is_nan() && round(f64::NAN).is_nan());
+    }
+}

@@ -1,0 +1,345 @@
+//! Run: `shearzone run` and `shearzone resume` — one ensemble into one result
+//! folder, surviving interrupts.
+//!
+//! The pre-flight ([`Claim::acquire`]) happens before the first realization.
+//! Realizations are solved in order, in pieces of about half a second
+//! (`study::drive`); every `checkpoint_every` the integer state is saved
+//! beside OUT ([`Checkpoint`]). When the run stops early — the observer
+//! cancels (Ctrl-C, SIGTERM) or the backend fails — the realizations
+//! `[0, done)` are written to OUT as a valid partial result
+//! (`"complete": false`) and the checkpoint is brought up to `done`, so
+//! [`resume`] continues from there. Because every accumulator is an integer
+//! sum, a run resumed any number of times ends with the same bytes as one that
+//! never stopped; only timing and backend fields of `summary.json` differ.
+
+use std::ops::Range;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use super::{EngineSpec, Measured, commit_run, drive, open_backend, summarize};
+use crate::backend::Backend;
+use crate::engine::ensemble::Accumulator;
+use crate::engine::raster::Grid;
+use crate::error::{Error, Result};
+use crate::figure::FigureFormat;
+use crate::measure::analysis::analyse;
+use crate::measure::refraction::{measure, prediction};
+use crate::observer::{Notice, Observer};
+use crate::output::{Claim, OutputKind, Summary, run_bytes};
+use crate::scenario::Scenario;
+use crate::study::checkpoint::Checkpoint;
+
+/// Default seconds between two checkpoints.
+pub const DEFAULT_CHECKPOINT_SECONDS: u64 = 60;
+
+/// Options of `shearzone run` and `shearzone resume`.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Backend to open.
+    pub engine: EngineSpec,
+    /// Replace an existing shearzone output folder (and start over from
+    /// scratch when an interrupted run left a checkpoint).
+    pub force: bool,
+    /// Save the in-progress state this often; `None` never (an interrupt or a
+    /// failure still saves it).
+    pub checkpoint_every: Option<Duration>,
+    /// Compute only the realizations `[a, b)` of the ensemble (a shard, or
+    /// the missing part of a result to be extended); `None` for all of it.
+    /// The folder then holds exactly those realizations, ready for `merge`.
+    pub part: Option<Range<u64>>,
+    /// File format of the maps (`--figure-format`).
+    pub figure_format: FigureFormat,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            part: None,
+            engine: EngineSpec::default(),
+            force: false,
+            checkpoint_every: Some(Duration::from_secs(DEFAULT_CHECKPOINT_SECONDS)),
+            figure_format: FigureFormat::default(),
+        }
+    }
+}
+
+/// The checkpoint folder of a claimed OUT.
+fn checkpoint_of(claim: &Claim) -> Checkpoint {
+    Checkpoint::at(claim.sibling("partial"))
+}
+
+/// Bytes the checkpoint needs at most: two state files while one replaces
+/// the other.
+fn checkpoint_bytes(sc: &Scenario) -> u64 {
+    2 * run_bytes(sc)
+}
+
+/// `shearzone run`: runs the ensemble and writes `out`. If the backend fails
+/// part way or `obs` cancels, the realizations finished before are still
+/// written (`summary.json` says `"complete": false` and why), the checkpoint
+/// is kept for [`resume`], and the error is returned as [`Error::Partial`].
+///
+/// A run writes a result directory; reading it back needs nothing but JSON
+/// (and numpy for the `.npy` arrays):
+///
+/// ```
+/// use shearzone::{Scenario, study::{BackendChoice, EngineSpec, RunOptions, run}, observer::Silent};
+///
+/// let sc = Scenario::preset("deflection", &[])?.derive(|s| s.ensemble.realizations = 100)?;
+/// let dir = tempfile::tempdir().unwrap();
+/// let out = dir.path().join("deflection");
+/// let opts = RunOptions {
+///     engine: EngineSpec { choice: BackendChoice::Cpu, ..EngineSpec::default() },
+///     ..RunOptions::default()
+/// };
+/// let (measured, summary) = run(&sc, &out, &opts, &Silent)?;
+/// assert_eq!(summary.realizations, 100);
+/// // The same numbers, read back from the directory.
+/// let text = std::fs::read_to_string(out.join("summary.json")).unwrap();
+/// let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+/// assert_eq!(json["realizations"], 100);
+/// assert_eq!(json["crossing"], "deflected");
+/// assert_eq!(json["top_center_cm"].as_f64(), Some(measured.analysis.top_center_cm));
+/// assert!(out.join("counts.npy").exists());
+/// # Ok::<(), shearzone::Error>(())
+/// ```
+pub fn run(
+    sc: &Scenario,
+    out: &Path,
+    opts: &RunOptions,
+    obs: &dyn Observer,
+) -> Result<(Measured, Summary)> {
+    let part = part_of(sc, opts.part.as_ref())?;
+    let claim = claim_for_run(sc, out, opts.force, obs)?;
+    let mut backend = open_backend(&opts.engine, obs)?;
+    execute(sc, claim, part, None, backend.as_mut(), opts, obs)
+}
+
+/// The part a run computes: all of `[0, N)`, or a validated `[a, b)` in it.
+fn part_of(sc: &Scenario, part: Option<&Range<u64>>) -> Result<Range<u64>> {
+    let n = sc.ensemble.realizations;
+    match part {
+        None => Ok(0..n),
+        Some(r) if r.start < r.end && r.end <= n => Ok(r.clone()),
+        Some(r) => Err(Error::scenario(
+            "--range",
+            format!("{}:{}", r.start, r.end),
+            format!("A:B with 0 <= A < B <= N = {n} (the scenario's realizations)"),
+        )),
+    }
+}
+
+/// Realizations `[a, b)` of shard `index` of `count` (0-based, like
+/// `SLURM_ARRAY_TASK_ID`): the ensemble's blocks of `lattice.redraw_every`
+/// realizations split into `count` contiguous runs of whole blocks, as even
+/// as blocks allow. At most one shard per block.
+pub fn shard_range(sc: &Scenario, index: u64, count: u64) -> Result<Range<u64>> {
+    let n = sc.ensemble.realizations;
+    let block = sc.redraw_every();
+    let blocks = n.div_ceil(block);
+    if count == 0 || index >= count || count > blocks {
+        return Err(Error::scenario(
+            "--shard",
+            format!("{index}/{count}"),
+            format!(
+                "I/K with 0 <= I < K <= {blocks} (the ensemble has {blocks} blocks of {block} \
+                 realizations; a shard holds whole blocks)"
+            ),
+        ));
+    }
+    let at =
+        |i: u64| ((u128::from(i) * u128::from(blocks) / u128::from(count)) as u64 * block).min(n);
+    Ok(at(index)..at(index + 1))
+}
+
+/// [`run`] on a backend the caller opened.
+pub fn run_on(
+    sc: &Scenario,
+    out: &Path,
+    opts: &RunOptions,
+    backend: &mut dyn Backend,
+    obs: &dyn Observer,
+) -> Result<(Measured, Summary)> {
+    let part = part_of(sc, opts.part.as_ref())?;
+    let claim = claim_for_run(sc, out, opts.force, obs)?;
+    execute(sc, claim, part, None, backend, opts, obs)
+}
+
+/// The pre-flight of a fresh run: claims OUT and deals with a checkpoint an
+/// interrupted run left there (refused without `force`, removed with it).
+fn claim_for_run(sc: &Scenario, out: &Path, force: bool, obs: &dyn Observer) -> Result<Claim> {
+    let claim = Claim::acquire(
+        out,
+        force,
+        OutputKind::Run,
+        run_bytes(sc) + checkpoint_bytes(sc),
+        obs,
+    )?;
+    let ckpt = checkpoint_of(&claim);
+    if ckpt.exists() {
+        if !force {
+            return Err(Error::Usage(format!(
+                "--out {}: an interrupted run left a checkpoint at {}; continue it with \
+                 `shearzone resume {}`, or pass --force to start over",
+                out.display(),
+                ckpt.dir().display(),
+                out.display()
+            )));
+        }
+        obs.notice(Notice::Info(format!(
+            "--force: discarding the checkpoint {} of an interrupted run",
+            ckpt.dir().display()
+        )));
+        ckpt.remove()?;
+    }
+    crate::study::budget::check(sc)?;
+    Ok(claim)
+}
+
+/// `shearzone resume OUT`: continues the run whose checkpoint is beside OUT
+/// (after `kill -9`, a power cut, an interrupt or a lost device) and writes
+/// the complete result. The scenario comes from the checkpoint; `opts.force`
+/// is ignored (the partial result at OUT is replaced). Returns the scenario
+/// with the result.
+pub fn resume(
+    out: &Path,
+    opts: &RunOptions,
+    obs: &dyn Observer,
+) -> Result<(Scenario, Measured, Summary)> {
+    // Claim first: the lock keeps a second resume (or run) away.
+    let claim = Claim::acquire(out, true, OutputKind::Run, 0, obs)?;
+    let ckpt = checkpoint_of(&claim);
+    let (manifest, state) = ckpt.load()?;
+    let sc = Scenario::from_toml(
+        &manifest.scenario_toml,
+        Some(&format!("checkpoint {}", ckpt.dir().display())),
+        &[],
+    )?;
+    let stored = claim.out().join("scenario.toml");
+    if let Ok(text) = std::fs::read_to_string(&stored)
+        && text != manifest.scenario_toml
+    {
+        return Err(Error::Usage(format!(
+            "{}: the partial result's scenario differs from the checkpoint's; \
+             it cannot be resumed (run again with --force to start over)",
+            stored.display()
+        )));
+    }
+    let inconsistent = |why: String| {
+        Error::Usage(format!(
+            "checkpoint {}: {why}; it cannot be resumed (run again with --force to start over)",
+            ckpt.dir().display()
+        ))
+    };
+    let acc = Accumulator::restore(&sc, Grid::new(&sc), &state).map_err(inconsistent)?;
+    let (start, done, end) = (manifest.start, manifest.done, manifest.end);
+    if !(start <= done && done <= end && end <= sc.ensemble.realizations)
+        || acc.solved() != done - start
+    {
+        return Err(inconsistent(format!(
+            "the manifest says realizations [{start}, {done}) of [{start}, {end}) are done, \
+             the state holds {}",
+            acc.solved()
+        )));
+    }
+    // The disk, now that the scenario is known: the whole result (a
+    // partial one at OUT is replaced only after it is written) and one more
+    // checkpoint state beside the one there.
+    claim.require_space(run_bytes(&sc) + checkpoint_bytes(&sc) / 2)?;
+    crate::study::budget::check(&sc)?;
+    let mut backend = open_backend(&opts.engine, obs)?;
+    let (m, s) = execute(
+        &sc,
+        claim,
+        manifest.start..manifest.end,
+        Some((acc, manifest.done)),
+        backend.as_mut(),
+        opts,
+        obs,
+    )?;
+    Ok((sc, m, s))
+}
+
+/// Runs (or continues) the part `part` of the ensemble into a claimed OUT;
+/// `from` is a restored accumulator holding `[part.start, done)`.
+fn execute(
+    sc: &Scenario,
+    claim: Claim,
+    part: Range<u64>,
+    from: Option<(Accumulator, u64)>,
+    backend: &mut dyn Backend,
+    opts: &RunOptions,
+    obs: &dyn Observer,
+) -> Result<(Measured, Summary)> {
+    super::announce(sc, obs);
+    let every = opts.checkpoint_every;
+    let ckpt = checkpoint_of(&claim);
+    let (acc, start) = from.unwrap_or_else(|| (Accumulator::new(sc, Grid::new(sc)), part.start));
+    obs.begin(part.end - part.start);
+    obs.restored(start - part.start);
+    let mut last = Instant::now();
+    let (stats, failure) = drive(
+        sc,
+        backend,
+        obs,
+        &acc,
+        part.clone(),
+        start,
+        &mut |acc, done| {
+            if every.is_some_and(|e| last.elapsed() >= e) && done < part.end {
+                ckpt.save(sc, acc, &part, done)?;
+                last = Instant::now();
+            }
+            Ok(())
+        },
+    );
+    obs.end();
+    let failure = match failure {
+        // Nothing new and nothing before: there is nothing to write.
+        Some(e) if stats.done == part.start => return Err(e),
+        Some(e) => {
+            // Bring the checkpoint up to what is merged, so `resume` loses
+            // nothing; if even that fails, say so but still write the result.
+            if let Err(ce) = ckpt.save(sc, &acc, &part, stats.done) {
+                obs.notice(Notice::Warning(format!(
+                    "could not save the checkpoint {}: {ce}",
+                    ckpt.dir().display()
+                )));
+            }
+            Some(e)
+        }
+        None => None,
+    };
+    let state = acc.to_bytes();
+    let ensemble = acc.finish();
+    let m = Measured {
+        analysis: analyse(sc, &ensemble),
+        prediction: prediction(sc),
+        interface: measure(sc, &ensemble),
+        ensemble,
+        stats,
+    };
+    let mut summary = summarize(sc, backend, &m);
+    summary.error = failure.as_ref().map(ToString::to_string);
+    summary.complete = failure.is_none();
+    summary.completed_ranges = vec![[part.start, m.stats.done]];
+    summary.ensemble_crc32 = crc32fast::hash(&state);
+    if !m.ensemble.flagged.is_empty() {
+        obs.notice(Notice::Warning(format!(
+            "{} realization(s) had no traceable path and were left out (see summary.json)",
+            m.ensemble.flagged.len()
+        )));
+    }
+    let out = commit_run(claim, sc, &m, &summary, &state, opts.figure_format, obs)?;
+    match failure {
+        None => {
+            ckpt.remove()?;
+            Ok((m, summary))
+        }
+        Some(e) => Err(Error::Partial {
+            realizations: m.stats.done - part.start,
+            out,
+            source: Box::new(e),
+        }),
+    }
+}
