@@ -11,7 +11,7 @@ mu2 = tan 21.9 deg). The polygon is the inscribed 128-gon
 with p = b sqrt(1 - e^2) for the lens half-width b = 2 cm (the semi-minor
 axis: exits in [-b, b] all cost K = mu1 p + mu2 H without noise). The part
 below z = 0 lies outside the cell and is clipped. `Lens::vertices` in
-src/lens.rs is the same formula; a unit test compares the two to 1e-12.
+src/exact/lens.rs is the same formula; a unit test compares the two to 1e-12.
 
 Usage: python3 scripts/lens-vertices.py > presets/lens.toml
 """
