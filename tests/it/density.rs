@@ -2,14 +2,14 @@
 //! on the lattice, its invariance under a common density factor, and the
 //! noise-free lattice zone against the exact solution.
 
-mod common;
+use crate::common;
 
 use common::scenario;
 use shearzone::engine::lattice::Lattice;
 use shearzone::engine::medium::Medium;
 use shearzone::engine::path::{Path, trace};
 use shearzone::engine::solver::{Dijkstra, Solver};
-use shearzone::measure::refraction::prediction;
+use shearzone::measure::refraction::Prediction;
 
 /// Paths (route only) of the first `n` realizations.
 fn paths(sc: &shearzone::Scenario, n: u64) -> Vec<Path> {
@@ -102,7 +102,10 @@ fn the_noise_free_lattice_zone_follows_the_density_contrast() {
     let mut tops = Vec::new();
     for (cor, glass) in [(1.0, 1.0), (1.6, 1.0), (1.0, 1.1)] {
         let sc = with_densities(cor, glass);
-        let exact = prediction(&sc).expect("noise-free solution").top_cm;
+        let exact = Prediction::of(&sc)
+            .solution
+            .expect("noise-free solution")
+            .top_cm;
         let lattice = exit(&sc);
         eprintln!("ρ = ({cor}, {glass}): exact {exact:.4}, noise-free lattice {lattice:.4}");
         assert!((lattice - exact).abs() < 0.08, "{lattice} vs {exact}");
@@ -126,8 +129,8 @@ fn the_noise_free_lattice_zone_follows_the_density_contrast() {
 #[test]
 fn unsupported_density_layouts_say_why() {
     let defl = scenario("deflection", &["materials.corundum.density=1.6"]);
-    assert!(prediction(&defl).is_none());
-    let why = shearzone::measure::refraction::unavailable(&defl).expect("a reason");
+    assert!(Prediction::of(&defl).solution.is_none());
+    let why = Prediction::of(&defl).unavailable.expect("a reason");
     assert!(why.contains("not an extremal"), "{why}");
     // Equal densities are the density-free solution, with no notice.
     let equal = scenario(
@@ -138,10 +141,13 @@ fn unsupported_density_layouts_say_why() {
         ],
     );
     assert_eq!(
-        prediction(&equal).unwrap().path,
-        prediction(&scenario("deflection", &[])).unwrap().path
+        Prediction::of(&equal).solution.unwrap().path,
+        Prediction::of(&scenario("deflection", &[]))
+            .solution
+            .unwrap()
+            .path
     );
-    assert!(shearzone::measure::refraction::unavailable(&equal).is_none());
+    assert!(Prediction::of(&equal).unavailable.is_none());
     // Split left of where the interface meets the surface: refused, and the
     // Snell fit falls back to straight lines with a notice.
     let left = scenario(
@@ -151,15 +157,15 @@ fn unsupported_density_layouts_say_why() {
             "layout.regions.0.surface_y_cm=0.3",
         ],
     );
-    assert!(prediction(&left).is_none());
-    let why = shearzone::measure::refraction::unavailable(&left).expect("a reason");
+    assert!(Prediction::of(&left).solution.is_none());
+    let why = Prediction::of(&left).unavailable.expect("a reason");
     assert!(why.contains("left of where the interface meets"), "{why}");
-    let note = shearzone::measure::refraction::snell_note(&left).expect("a note");
+    let note = Prediction::of(&left).snell_note.expect("a note");
     assert!(note.contains("straight"), "{note}");
     // The paper's cell with denser corundum is solved, and fitted with the
     // rotated catenary (no note).
     let cor = with_densities(1.6, 1.0);
-    assert!(prediction(&cor).is_some());
-    assert!(shearzone::measure::refraction::snell_note(&cor).is_none());
-    assert!(shearzone::measure::refraction::unavailable(&cor).is_none());
+    assert!(Prediction::of(&cor).solution.is_some());
+    assert!(Prediction::of(&cor).snell_note.is_none());
+    assert!(Prediction::of(&cor).unavailable.is_none());
 }

@@ -2,7 +2,7 @@
 //! finished: the run writes the realizations merged before the failure,
 //! marks the summary incomplete and still reports the error.
 
-mod common;
+use crate::common;
 
 use std::ops::Range;
 

@@ -1,10 +1,11 @@
 //! Statistical physics checks of CPU ensembles, each with a stated tolerance.
 //! Sized to run in seconds on two cores.
 
-mod common;
+use crate::common;
 
 use common::{row_d, run_cpu, scenario};
 use shearzone::measure::analysis::{analyse, strain};
+use shearzone::measure::refraction::Prediction;
 
 /// Homogeneous cell: the zone is centred on the split, D is antisymmetric
 /// about it, and ∫γ dy = ½ across a vertical zone (docs/model.md §2.6).
@@ -145,5 +146,5 @@ fn a_horizontal_layer_keeps_the_zone_vertical() {
     );
     // No noise-free interface measurement for layers, but a prediction is
     // not claimed either.
-    assert!(shearzone::measure::refraction::prediction(&sc).is_none());
+    assert!(Prediction::of(&sc).solution.is_none());
 }

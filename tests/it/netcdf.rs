@@ -4,7 +4,7 @@
 //! gives the file's bytes, and `analyse` recomputes a folder from its
 //! integers alone.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

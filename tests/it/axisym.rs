@@ -3,10 +3,7 @@
 //! raster closure, CPU solvers and the GPU bit for bit, and the noise-free
 //! solver against a fine noise-free lattice.
 
-#[allow(dead_code, reason = "this binary uses part of the GPU helpers")]
-mod common {
-    pub mod gpu;
-}
+use crate::common;
 
 use common::gpu::{Setup, backend};
 use shearzone::Scenario;

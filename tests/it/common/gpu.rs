@@ -156,7 +156,7 @@ pub mod validation {
             // which naga writes into OpSource when wgpu runs with DEBUG (needed
             // for the messenger): its SPIR-V validator rejects that operand and
             // stops. Only this exact message is forgiven; naga validates the
-            // module itself (tests/shaders.rs).
+            // module itself (tests/it/shaders.rs).
             let text = r.args().to_string();
             // wgpu-hal logs a message's objects, queues and command buffers
             // as separate records starting with a tab; the message itself

@@ -1,7 +1,7 @@
 //! Studies that split and merge: any split into shards, merged in any order,
 //! and any extension of a smaller result, give the bytes of the single run.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 

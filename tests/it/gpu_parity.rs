@@ -3,14 +3,12 @@
 //! exits bit for bit, flagged realizations — on every lattice family, both
 //! pressure laws, both memory variants and chunk sizes that do not divide N.
 //!
-//! Needs an adapter (lavapipe is enough); see tests/common/gpu.rs for the
+//! Needs an adapter (lavapipe is enough); see tests/it/common/gpu.rs for the
 //! skip rule. Sizes are tiny: lavapipe is 100–300× slower than the CPU.
 
 use std::ops::Range;
 
-mod common {
-    pub mod gpu;
-}
+use crate::common;
 
 use common::gpu::{Setup, backend, backend_with, options, square_overrides};
 use shearzone::Error;

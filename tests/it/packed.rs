@@ -4,13 +4,9 @@
 //! the GPU.
 //!
 //! The GPU test needs an adapter (lavapipe is enough); see
-//! tests/common/gpu.rs for the skip rule.
+//! tests/it/common/gpu.rs for the skip rule.
 
-mod common {
-    // Only the backend constructor of the shared GPU helpers is used here.
-    #[allow(dead_code, reason = "only the backend constructor is used here")]
-    pub mod gpu;
-}
+use crate::common;
 
 use std::ops::Range;
 use std::path::Path;

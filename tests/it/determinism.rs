@@ -1,7 +1,7 @@
 //! Determinism and invariances: results depend on the scenario and the seed
 //! only, never on threads, and the symmetries of the model hold exactly.
 
-mod common;
+use crate::common;
 
 use common::{run_cpu, scenario};
 use shearzone::engine::lattice::Lattice;

@@ -2,12 +2,13 @@
 //! through the scenario, refused polygons, the equal-cost property of the
 //! `lens` preset, and the width of its zone against a homogeneous cell.
 
-mod common;
+use crate::common;
 
 use common::{run_cpu, scenario};
 use shearzone::Scenario;
 use shearzone::exact::lens::Lens;
 use shearzone::measure::analysis::analyse;
+use shearzone::measure::refraction::Prediction;
 use shearzone::scenario::Region;
 
 fn id(sc: &Scenario, name: &str) -> usize {
@@ -263,8 +264,8 @@ fn the_lens_interface_is_its_arc_inside_the_cell_and_the_solver_says_why_not() {
         "{bottom:?}"
     );
     // No noise-free solution for a polygon, and the notice says why.
-    assert!(shearzone::measure::refraction::prediction(&sc).is_none());
-    let why = shearzone::measure::refraction::unavailable(&sc).expect("a notice");
+    assert!(Prediction::of(&sc).solution.is_none());
+    let why = Prediction::of(&sc).unavailable.expect("a notice");
     assert!(
         why.contains("1 of them polygon(s)") && why.contains("straight"),
         "{why}"

@@ -1,7 +1,8 @@
 //! Shared helpers of the integration tests: small scenarios and a quiet CPU
 //! ensemble run.
 
-#![allow(dead_code, reason = "each test binary uses a different subset")]
+#[cfg(feature = "gpu")]
+pub mod gpu;
 
 use shearzone::Scenario;
 use shearzone::backend::CpuBackend;

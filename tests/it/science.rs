@@ -2,12 +2,12 @@
 //! refraction measurement against μ_cor/μ_gla, and the deflection threshold.
 //! Each tolerance is derived from the measurement's own batch error bar.
 
-mod common;
+use crate::common;
 
 use common::{run_cpu, scenario};
 use shearzone::exact::continuum::{Crossing, surface_y_for_crossing};
 use shearzone::measure::analysis::analyse;
-use shearzone::measure::refraction::measure;
+use shearzone::measure::refraction::{Prediction, measure};
 
 /// Interface position that puts the noise-free no-gravity crossing at
 /// mid-height for friction ratio `n` (docs/model.md §5.7).
@@ -30,7 +30,7 @@ fn equal_frictions_give_ratio_one() {
         ],
     );
     let res = run_cpu(&sc, 2);
-    let rep = measure(&sc, &res).expect("scenario has an interface");
+    let rep = measure(&sc, &Prediction::of(&sc), &res).expect("scenario has an interface");
     assert_eq!(rep.crossing, Crossing::Refracted);
     let s = rep.snell.expect("measurable");
     let se = s.ratio_stderr.expect("batches");
@@ -54,7 +54,10 @@ fn no_gravity_refraction_obeys_snell_with_the_friction_ratio() {
         ],
     );
     let res = run_cpu(&sc, 2);
-    let s = measure(&sc, &res).unwrap().snell.expect("measurable");
+    let s = measure(&sc, &Prediction::of(&sc), &res)
+        .unwrap()
+        .snell
+        .expect("measurable");
     let se = s.ratio_stderr.unwrap();
     // Tolerance: three batch standard errors for the noise, plus 2 % for the
     // isotropic lattice's residual bias (docs/model.md §6.3: Delaunay + second
@@ -74,7 +77,7 @@ fn deflection_at_59_degrees_but_refraction_at_30() {
     let n = "ensemble.realizations=1000";
     let deflect = scenario("deflection", &[n]);
     let res = run_cpu(&deflect, 2);
-    let rep = measure(&deflect, &res).unwrap();
+    let rep = measure(&deflect, &Prediction::of(&deflect), &res).unwrap();
     assert_eq!(rep.crossing, Crossing::Deflected, "{rep:?}");
     assert!(rep.snell.is_none());
     // Most realizations are deflected themselves, with an error bar.
@@ -110,11 +113,11 @@ fn deflection_at_59_degrees_but_refraction_at_30() {
     // Same cell at phi = 30°: below the critical angle 37.8°, the zone crosses.
     let shallow = scenario("deflection", &[n, "layout.regions.0.phi_deg=30"]);
     let res = run_cpu(&shallow, 2);
-    let rep = measure(&shallow, &res).unwrap();
+    let rep = measure(&shallow, &Prediction::of(&shallow), &res).unwrap();
     assert_eq!(rep.crossing, Crossing::Refracted, "{rep:?}");
     let (f, _) = rep.deflected.unwrap();
     assert!(f < 0.2, "at 30° few realizations are deflected: {f}");
-    let pred = shearzone::measure::refraction::prediction(&shallow).unwrap();
+    let pred = Prediction::of(&shallow).solution.unwrap();
     assert_eq!(pred.crossing, Crossing::Refracted);
 }
 
@@ -152,7 +155,9 @@ fn reported_errors_match_the_scatter_over_40_seeds() {
         iid.push((a.top_width_cm / (res.realizations as f64).sqrt()).powi(2));
         widths.push(a.top_width_cm);
         width_se.push(a.top_width_stderr_cm.powi(2));
-        let snell = measure(&sc, &res).and_then(|r| r.snell).expect("refracted");
+        let snell = measure(&sc, &Prediction::of(&sc), &res)
+            .and_then(|r| r.snell)
+            .expect("refracted");
         ratios.push(snell.ratio);
         ratio_se.push(snell.ratio_stderr.expect("five batches").powi(2));
     }
@@ -195,21 +200,26 @@ fn reported_errors_match_the_scatter_over_40_seeds() {
 /// reported threshold really separates refraction from deflection.
 #[test]
 fn thresholds_are_reported_and_separate_the_regimes() {
-    use shearzone::measure::refraction::{prediction, thresholds};
     let exact = (21.9f64.to_radians().tan() / 33.2f64.to_radians().tan())
         .asin()
         .to_degrees();
     for preset in ["refraction", "deflection"] {
-        let t = thresholds(&scenario(preset, &[])).expect("one interface");
+        let t = Prediction::of(&scenario(preset, &[]))
+            .thresholds(&scenario(preset, &[]))
+            .expect("one interface");
         assert!(
             (t.critical_angle_deg.unwrap() - exact).abs() < 1e-9,
             "{preset}"
         );
     }
     // Split in the high-friction material: the zone never deflects.
-    let r = thresholds(&scenario("refraction", &[])).unwrap();
+    let r = Prediction::of(&scenario("refraction", &[]))
+        .thresholds(&scenario("refraction", &[]))
+        .unwrap();
     assert_eq!(r.deflection_threshold_deg.gravity, None);
-    let d = thresholds(&scenario("deflection", &[])).unwrap();
+    let d = Prediction::of(&scenario("deflection", &[]))
+        .thresholds(&scenario("deflection", &[]))
+        .unwrap();
     let g = d
         .deflection_threshold_deg
         .gravity
@@ -230,7 +240,7 @@ fn thresholds_are_reported_and_separate_the_regimes() {
                     &format!("layout.regions.0.phi_deg={phi}"),
                 ],
             );
-            prediction(&sc).unwrap().crossing
+            Prediction::of(&sc).solution.unwrap().crossing
         };
         assert_eq!(at(phi_t - 0.01), Crossing::Refracted, "{law} below {phi_t}");
         assert_eq!(at(phi_t + 0.01), Crossing::Deflected, "{law} above {phi_t}");
@@ -246,7 +256,7 @@ fn the_snell_estimator_and_margin_are_scenario_keys() {
     let base = ["ensemble.realizations=1500"];
     let sc = scenario("refraction", &base);
     let res = run_cpu(&sc, 2);
-    let auto = measure(&sc, &res).unwrap();
+    let auto = measure(&sc, &Prediction::of(&sc), &res).unwrap();
     let cat = auto.snell.expect("refracted");
     let chord = auto
         .snell_straight
@@ -256,14 +266,18 @@ fn the_snell_estimator_and_margin_are_scenario_keys() {
     assert_ne!(cat.ratio, chord.ratio);
     // The same ensemble measured with straight lines only: the chord value.
     let st = scenario("refraction", &[base[0], "snell.method=\"straight\""]);
-    let only = measure(&st, &res).unwrap();
+    let only = measure(&st, &Prediction::of(&st), &res).unwrap();
     assert_eq!(only.snell.as_ref().unwrap().ratio, chord.ratio);
     assert!(only.snell_straight.is_none());
     // A wider margin leaves rows out, so the fit changes; a margin of half
     // the cell or more is refused with its field.
     let wide = scenario("refraction", &[base[0], "snell.margin_cm=0.6"]);
     assert_ne!(
-        measure(&wide, &res).unwrap().snell.unwrap().ratio,
+        measure(&wide, &Prediction::of(&wide), &res)
+            .unwrap()
+            .snell
+            .unwrap()
+            .ratio,
         cat.ratio
     );
     let e = shearzone::Scenario::preset("refraction", &["snell.margin_cm=3".into()]).unwrap_err();
@@ -277,7 +291,7 @@ fn the_snell_estimator_and_margin_are_scenario_keys() {
 fn a_fixed_exit_without_gravity_refracts_with_both_angles_free() {
     let n = 33.2f64.to_radians().tan() / 21.9f64.to_radians().tan();
     let sc = scenario("fermat", &["ensemble.realizations=2000", "ensemble.seed=3"]);
-    let oracle = shearzone::measure::refraction::prediction(&sc).expect("noise-free solution");
+    let oracle = Prediction::of(&sc).solution.expect("noise-free solution");
     let alpha0 = oracle.alpha_deg.unwrap();
     assert!(
         (alpha0 - 74.0).abs() > 8.0,
@@ -286,7 +300,7 @@ fn a_fixed_exit_without_gravity_refracts_with_both_angles_free() {
     let res = run_cpu(&sc, 2);
     // Every realization ends at the one sink, the top node nearest 1.6 cm.
     assert!((res.exit.mean_cm - 1.6).abs() < 0.026 && res.exit.std_cm < 1e-6);
-    let rep = measure(&sc, &res).unwrap();
+    let rep = measure(&sc, &Prediction::of(&sc), &res).unwrap();
     assert_eq!(rep.crossing, Crossing::Refracted);
     let s = rep.snell.expect("measurable");
     let se = s.ratio_stderr.unwrap();
@@ -319,10 +333,12 @@ fn a_fixed_exit_with_gravity_rides_the_surface() {
             "ensemble.seed=4",
         ],
     );
-    let free = shearzone::measure::refraction::prediction(&scenario("refraction", &[])).unwrap();
-    let fixed = shearzone::measure::refraction::prediction(&sc).unwrap();
+    let free = Prediction::of(&scenario("refraction", &[]))
+        .solution
+        .unwrap();
+    let fixed = Prediction::of(&sc).solution.unwrap();
     assert_eq!(fixed.cost, free.cost);
-    let rep = measure(&sc, &run_cpu(&sc, 2)).unwrap();
+    let rep = measure(&sc, &Prediction::of(&sc), &run_cpu(&sc, 2)).unwrap();
     assert_eq!(rep.crossing, Crossing::Refracted);
     let s = rep.snell.expect("measurable");
     assert!((s.alpha_deg - 74.0).abs() < 5.0, "alpha {}", s.alpha_deg);
@@ -330,6 +346,6 @@ fn a_fixed_exit_with_gravity_rides_the_surface() {
         "deflection",
         &["cell.exit_cm=1.6", "ensemble.realizations=500"],
     );
-    let rep = measure(&deflect, &run_cpu(&deflect, 2)).unwrap();
+    let rep = measure(&deflect, &Prediction::of(&deflect), &run_cpu(&deflect, 2)).unwrap();
     assert_eq!(rep.crossing, Crossing::Deflected, "{rep:?}");
 }
