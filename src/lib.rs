@@ -24,7 +24,7 @@
 //! let mut cpu = CpuBackend::new(0)?;
 //! let m = measure_run(&sc, &mut cpu, &Silent)?;
 //! // The zone refracts toward the glass side, near the noise-free exit.
-//! let noise_free = m.prediction.as_ref().map(|p| p.top_cm).unwrap();
+//! let noise_free = m.prediction.solution.as_ref().map(|p| p.top_cm).unwrap();
 //! assert!((noise_free - 0.863).abs() < 1e-3);
 //! assert!((m.analysis.top_center_cm - noise_free).abs() < 0.15);
 //! # Ok::<(), shearzone::Error>(())
@@ -32,7 +32,7 @@
 
 // The layers, from the user's input up (docs/ARCHITECTURE.md; a module
 // imports only from its own layer or the ones below, which
-// tests/conventions.rs checks): the foundation (error, observer, threads),
+// tests/it/conventions.rs checks): the foundation (error, observer, threads),
 // scenario, exact, engine, measure, backend, figure, output, study.
 pub mod error;
 pub mod observer;

@@ -341,7 +341,9 @@ fn scenario_toml(
 fn continuum(py: Python<'_>, source: Source, overrides: Vec<String>) -> PyResult<String> {
     let json = || -> Result<String> {
         let sc = load(&source, &overrides, None, None)?;
-        let sol = shearzone::measure::refraction::prediction(&sc).ok_or_else(|| {
+        let model = shearzone::measure::refraction::Prediction::of(&sc);
+        let thresholds = model.thresholds(&sc);
+        let sol = model.solution.ok_or_else(|| {
             Error::Usage(format!(
                 "scenario `{}` has no noise-free solution: it needs a base material and at \
                  most one half-plane region, and a path inside the cell",
@@ -349,7 +351,7 @@ fn continuum(py: Python<'_>, source: Source, overrides: Vec<String>) -> PyResult
             ))
         })?;
         let mut v = serde_json::to_value(&sol).map_err(|e| Error::Runtime(e.to_string()))?;
-        if let (Some(obj), Some(t)) = (v.as_object_mut(), shearzone::measure::refraction::thresholds(&sc)) {
+        if let (Some(obj), Some(t)) = (v.as_object_mut(), thresholds) {
             obj.insert("critical_angle_deg".into(), t.critical_angle_deg.into());
             obj.insert(
                 "deflection_threshold_deg".into(),
@@ -430,7 +432,7 @@ fn in_memory(sc: &Scenario, spec: &EngineSpec, obs: &Shared) -> Result<Vec<u8>> 
     obs.begin(sc.ensemble.realizations);
     let m = study::measure_run(sc, backend.as_mut(), obs)?;
     obs.end();
-    let summary = study::summarize(sc, backend.as_ref(), &m);
+    let summary = study::summarize(sc, &study::BackendFacts::of(backend.as_ref()), &m);
     study::netcdf_bytes(sc, &m, &summary, &Provenance::now(study::command_line()))
 }
 

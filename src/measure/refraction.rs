@@ -103,8 +103,11 @@ pub fn densities(sc: &Scenario) -> Option<Densities> {
 
 /// The noise-free solution of the scenario's continuum cell with its
 /// densities, in the unmirrored frame.
-fn solve_scenario(sc: &Scenario, cell: &ContinuumCell) -> Result<ContinuumSolution, DensityError> {
-    let rho = densities(sc).unwrap_or_default();
+fn solve_scenario(
+    sc: &Scenario,
+    cell: &ContinuumCell,
+    rho: Densities,
+) -> Result<ContinuumSolution, DensityError> {
     match sc.cell.exit_cm {
         None => continuum::solve_with_densities(cell, rho),
         // With gravity a fixed exit does not bind (docs/model.md §4.8): the
@@ -128,10 +131,104 @@ fn solve_scenario(sc: &Scenario, cell: &ContinuumCell) -> Result<ContinuumSoluti
     }
 }
 
-/// μ_split / μ_far: the Snell ratio sin α / sin β a refracted zone obeys
-/// (the split's side of the interface over the other side).
-pub fn friction_ratio(sc: &Scenario) -> Option<f64> {
-    let cell = continuum_cell(sc)?;
+/// The noise-free model of one scenario, computed once and handed down:
+/// the two-material cell its layout reduces to, the cell's densities, the
+/// noise-free solution in the scenario's frame (or the sentence saying why
+/// there is none) and the friction ratio a refracted zone obeys. A run
+/// makes it once; measuring the ensemble ([`measure`]), the summary's
+/// thresholds ([`Prediction::thresholds`]), the notices and the files read
+/// it instead of rebuilding the cell from the scenario.
+///
+/// ```
+/// use shearzone::{Scenario, exact::continuum::Crossing, measure::refraction::Prediction};
+///
+/// let sc = Scenario::preset("refraction", &[])?;
+/// let p = Prediction::of(&sc).solution.expect("one half-plane interface");
+/// assert_eq!(p.crossing, Crossing::Refracted);
+/// assert!((p.top_cm - 0.863).abs() < 1e-3); // exit at the free surface (cm)
+/// // Snell's law holds on the noise-free path: sin α / sin β = μ_below / μ_above.
+/// let (a, b) = (p.alpha_deg.unwrap().to_radians(), p.beta_deg.unwrap().to_radians());
+/// assert!((a.sin() / b.sin() - 33.2f64.to_radians().tan() / 21.9f64.to_radians().tan()).abs() < 1e-6);
+/// # Ok::<(), shearzone::Error>(())
+/// ```
+#[derive(Clone, Debug)]
+pub struct Prediction {
+    /// The layout as a two-material continuum cell ([`continuum_cell`],
+    /// unmirrored frame); `None` for the axisymmetric cell and for layouts
+    /// with layers, polygons or several regions.
+    pub cell: Option<ContinuumCell>,
+    /// The bulk densities below and above the interface, with `cell`.
+    pub densities: Option<Densities>,
+    /// The noise-free solution in the scenario's own (possibly mirrored)
+    /// frame, when the layout allows one.
+    pub solution: Option<ContinuumSolution>,
+    /// Why `solution`, the crossing and the Snell fit are missing (a
+    /// sentence for the user), or `None` when they apply. They need a base
+    /// material and at most one half-plane region; the Snell fit also needs
+    /// that region.
+    pub unavailable: Option<String>,
+    /// μ_split / μ_far: the Snell ratio sin α / sin β a refracted zone obeys
+    /// (the split's side of the interface over the other side); `None`
+    /// without an interface.
+    pub friction_ratio: Option<f64>,
+    /// Why `snell.method = "auto"` measures this scenario with straight
+    /// lines although it has gravity (different densities and a split left
+    /// of where the interface meets the surface); `None` otherwise.
+    pub snell_note: Option<String>,
+}
+
+impl Prediction {
+    /// The model of `sc`: the cell is reduced and solved once.
+    pub fn of(sc: &Scenario) -> Prediction {
+        if sc.cell.is_axisymmetric() {
+            return Prediction {
+                cell: None,
+                densities: None,
+                solution: crate::exact::axisym::prediction(sc),
+                unavailable: crate::exact::axisym::unavailable(sc),
+                friction_ratio: None,
+                snell_note: None,
+            };
+        }
+        let cell = continuum_cell(sc);
+        let densities = densities(sc);
+        let (solution, failure) = match &cell {
+            Some(c) => match solve_scenario(sc, c, densities.unwrap_or_default()) {
+                Ok(mut sol) => {
+                    let s = sc.mirror_sign();
+                    sol.top_cm *= s;
+                    if let Some(c) = sol.crossing_cm.as_mut() {
+                        c[0] *= s;
+                    }
+                    for p in &mut sol.path {
+                        p[0] *= s;
+                    }
+                    (Some(sol), None)
+                }
+                Err(e) => (
+                    None,
+                    Some(format!(
+                        "no noise-free solution for scenario `{}`: {e}",
+                        sc.name
+                    )),
+                ),
+            },
+            None => (None, None),
+        };
+        let snell_note = cell.as_ref().and_then(|c| snell_note(sc, c));
+        Prediction {
+            friction_ratio: cell.as_ref().and_then(friction_ratio),
+            unavailable: layout_unavailable(sc).or(failure),
+            cell,
+            densities,
+            solution,
+            snell_note,
+        }
+    }
+}
+
+/// μ_split / μ_far of `cell`, when it has an interface.
+fn friction_ratio(cell: &ContinuumCell) -> Option<f64> {
     let i = cell.interface?;
     let below = half_plane_g(i.phi_deg, i.surface_y, cell.height, cell.split_y, 0.0) < 0.0;
     Some(if below {
@@ -141,46 +238,9 @@ pub fn friction_ratio(sc: &Scenario) -> Option<f64> {
     })
 }
 
-/// The noise-free solution in the scenario's own (possibly mirrored) frame,
-/// when the layout allows one (a base material and at most one half-plane).
-///
-/// ```
-/// use shearzone::{Scenario, exact::continuum::Crossing, measure::refraction::prediction};
-///
-/// let sc = Scenario::preset("refraction", &[])?;
-/// let p = prediction(&sc).expect("one half-plane interface");
-/// assert_eq!(p.crossing, Crossing::Refracted);
-/// assert!((p.top_cm - 0.863).abs() < 1e-3); // exit at the free surface (cm)
-/// // Snell's law holds on the noise-free path: sin α / sin β = μ_below / μ_above.
-/// let (a, b) = (p.alpha_deg.unwrap().to_radians(), p.beta_deg.unwrap().to_radians());
-/// assert!((a.sin() / b.sin() - 33.2f64.to_radians().tan() / 21.9f64.to_radians().tan()).abs() < 1e-6);
-/// # Ok::<(), shearzone::Error>(())
-/// ```
-pub fn prediction(sc: &Scenario) -> Option<ContinuumSolution> {
-    if sc.cell.is_axisymmetric() {
-        return crate::exact::axisym::prediction(sc);
-    }
-    let cell = continuum_cell(sc)?;
-    let mut sol = solve_scenario(sc, &cell).ok()?;
-    let s = sc.mirror_sign();
-    sol.top_cm *= s;
-    if let Some(c) = sol.crossing_cm.as_mut() {
-        c[0] *= s;
-    }
-    for p in &mut sol.path {
-        p[0] *= s;
-    }
-    Some(sol)
-}
-
-/// Why [`prediction`] (the noise-free solution) and [`measure`] (the
-/// crossing and the Snell fit) give nothing for this scenario, or `None`
-/// when they apply. Both need a base material and at most one half-plane
-/// region; the Snell fit also needs that region. A sentence for the user.
-pub fn unavailable(sc: &Scenario) -> Option<String> {
-    if sc.cell.is_axisymmetric() {
-        return crate::exact::axisym::unavailable(sc);
-    }
+/// Why a layout has no continuum cell (layers, polygons, several regions),
+/// a sentence for the user; `None` when it has one.
+fn layout_unavailable(sc: &Scenario) -> Option<String> {
     let regions = &sc.layout.regions;
     let count = |pred: fn(&Region) -> bool| regions.iter().filter(|r| pred(r)).count();
     let layers = count(|r| matches!(r, Region::Layer { .. }));
@@ -209,13 +269,6 @@ pub fn unavailable(sc: &Scenario) -> Option<String> {
                 format!(", {}", kinds.join(", "))
             },
             polygon_note
-        ));
-    }
-    let cell = continuum_cell(sc)?;
-    if let Err(e) = solve_scenario(sc, &cell) {
-        return Some(format!(
-            "no noise-free solution for scenario `{}`: {e}",
-            sc.name
         ));
     }
     None
@@ -284,32 +337,35 @@ fn switch_angle(cell: &ContinuumCell, rho: Densities) -> Option<f64> {
     None
 }
 
-/// The thresholds of a scenario with one half-plane interface and a free
-/// exit (with `cell.exit_cm` the zone cannot choose between crossing and
-/// deflection, so there is no threshold to report).
-pub fn thresholds(sc: &Scenario) -> Option<Thresholds> {
-    if sc.cell.exit_cm.is_some() {
-        return None;
+impl Prediction {
+    /// The thresholds of a scenario with one half-plane interface and a
+    /// free exit (with `cell.exit_cm` the zone cannot choose between
+    /// crossing and deflection, so there is no threshold to report). A scan
+    /// of the noise-free solver over φ, so made only when asked for.
+    pub fn thresholds(&self, sc: &Scenario) -> Option<Thresholds> {
+        if sc.cell.exit_cm.is_some() {
+            return None;
+        }
+        let cell = self.cell?;
+        cell.interface?;
+        let (lo, hi) = (
+            cell.mu_below.min(cell.mu_above),
+            cell.mu_below.max(cell.mu_above),
+        );
+        let rho = self.densities.unwrap_or_default();
+        let with = |hydrostatic: bool| {
+            let mut c = cell;
+            c.hydrostatic = hydrostatic;
+            switch_angle(&c, rho)
+        };
+        Some(Thresholds {
+            critical_angle_deg: (hi > lo).then(|| (lo / hi).asin().to_degrees()),
+            deflection_threshold_deg: DeflectionThreshold {
+                gravity: with(true),
+                no_gravity: with(false),
+            },
+        })
     }
-    let cell = continuum_cell(sc)?;
-    cell.interface?;
-    let (lo, hi) = (
-        cell.mu_below.min(cell.mu_above),
-        cell.mu_below.max(cell.mu_above),
-    );
-    let rho = densities(sc).unwrap_or_default();
-    let with = |hydrostatic: bool| {
-        let mut c = cell;
-        c.hydrostatic = hydrostatic;
-        switch_angle(&c, rho)
-    };
-    Some(Thresholds {
-        critical_angle_deg: (hi > lo).then(|| (lo / hi).asin().to_degrees()),
-        deflection_threshold_deg: DeflectionThreshold {
-            gravity: with(true),
-            no_gravity: with(false),
-        },
-    })
 }
 
 /// Snell measurement of an ensemble, as written to `summary.json`.
@@ -474,16 +530,12 @@ fn density_fallback(sc: &Scenario, cell: &ContinuumCell) -> Option<SnellMethod> 
         .then_some(SnellMethod::Straight)
 }
 
-/// Why `snell.method = "auto"` measures this scenario with straight lines
-/// although it has gravity (different densities and a split left of where
-/// the interface meets the surface); a sentence for the user,
-/// `None` otherwise.
-pub fn snell_note(sc: &Scenario) -> Option<String> {
-    let cell = continuum_cell(sc)?;
+/// [`Prediction::snell_note`] of `sc` with its continuum cell.
+fn snell_note(sc: &Scenario, cell: &ContinuumCell) -> Option<String> {
     if sc.snell.method.method().is_some() {
         return None;
     }
-    density_fallback(sc, &cell)?;
+    density_fallback(sc, cell)?;
     Some(format!(
         "scenario `{}`: the materials' densities differ and the split lies left of where \
          the interface meets the surface, so the pressure on the split's side has a kink \
@@ -516,10 +568,11 @@ fn probe_depth(
         .map(|r| far_sign * g(s * r.y_center_cm, r.z_cm))
 }
 
-/// Measures an ensemble against the scenario's interface; `None` without a
-/// single half-plane interface.
-pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
-    let cell = continuum_cell(sc)?;
+/// Measures an ensemble against the scenario's interface, from its model
+/// `model` ([`Prediction::of`]); `None` without a single half-plane
+/// interface.
+pub fn measure(sc: &Scenario, model: &Prediction, res: &EnsembleResult) -> Option<InterfaceReport> {
+    let cell = model.cell?;
     let iface = cell.interface?;
     let s = sc.mirror_sign();
     let h = cell.height;
@@ -561,7 +614,7 @@ pub fn measure(sc: &Scenario, res: &EnsembleResult) -> Option<InterfaceReport> {
         margin_cm: sc.snell.margin_cm,
         split_side,
         method: sc.snell.method.method().or(density_fallback(sc, &cell)),
-        densities: densities(sc).unwrap_or_default(),
+        densities: model.densities.unwrap_or_default(),
     };
     let refracted = crossing == Crossing::Refracted;
     let (snell, snell_unavailable) = if refracted {

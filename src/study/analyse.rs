@@ -20,7 +20,7 @@ use crate::engine::ensemble::Accumulator;
 use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
 use crate::measure::analysis::analyse as analyse_fields;
-use crate::measure::refraction::{measure, prediction};
+use crate::measure::refraction::{Prediction, measure};
 use crate::observer::Observer;
 use crate::output::{Claim, OutputKind, Summary, is_output, run_bytes};
 use crate::scenario::Scenario;
@@ -148,10 +148,11 @@ pub fn analyse(
         done: ranges.last().map_or(0, |r| r[1]),
         elapsed_s: s["elapsed_s"].as_f64().unwrap_or(0.0),
     };
+    let model = Prediction::of(&sc);
     let m = Measured {
         analysis: analyse_fields(&sc, &ensemble),
-        prediction: prediction(&sc),
-        interface: measure(&sc, &ensemble),
+        interface: measure(&sc, &model, &ensemble),
+        prediction: model,
         ensemble,
         stats,
     };

@@ -80,7 +80,7 @@ pub fn fig5(
             top_center_cm: m.analysis.top_center_cm,
             top_center_stderr_cm: m.analysis.top_center_stderr_cm,
             top_width_cm: m.analysis.top_width_cm,
-            continuum_top_cm: m.prediction.as_ref().map(|p| p.top_cm),
+            continuum_top_cm: m.prediction.solution.as_ref().map(|p| p.top_cm),
             paper_simulation_cm: sim,
             paper_experiment_cm: exp,
         })
@@ -89,7 +89,7 @@ pub fn fig5(
         let interfaces: Vec<_> = scs.iter().map(|s| s.interface_segments()).collect();
         let overlays: Vec<_> = runs
             .iter()
-            .map(|m| prediction_overlay(m.prediction.as_ref()))
+            .map(|m| prediction_overlay(m.prediction.solution.as_ref()))
             .collect();
         let grids: Vec<_> = runs.iter().map(|m| m.ensemble.grid).collect();
         let materials: Vec<_> = scs

@@ -17,13 +17,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use super::{Measured, RunStats, commit_run, per_lattice, summarize};
-use crate::backend::Backend;
 use crate::engine::ensemble::Accumulator;
 use crate::engine::lattice::Lattice;
 use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
 use crate::measure::analysis::analyse;
-use crate::measure::refraction::{measure, prediction};
+use crate::measure::refraction::{Prediction, measure};
 use crate::observer::Observer;
 use crate::output::{Claim, OutputKind, Summary, is_output, run_bytes};
 use crate::scenario::Scenario;
@@ -185,30 +184,6 @@ fn check_coverage(parts: &[Part], n: u64) -> Result<()> {
     Ok(())
 }
 
-/// The backend `merge` reports in `summary.json`: no backend computed.
-struct MergeOnly(usize);
-
-impl Backend for MergeOnly {
-    fn describe(&self) -> String {
-        format!("merge of {} folders", self.0)
-    }
-    fn name(&self) -> &'static str {
-        "merge"
-    }
-    fn threads(&self) -> usize {
-        0
-    }
-    fn run(
-        &mut self,
-        _: crate::backend::Job<'_>,
-        _: Range<u64>,
-        _: &Accumulator,
-        _: &(dyn Fn(u64) + Sync),
-    ) -> Result<()> {
-        Err(Error::Runtime("merge computes no realizations".into()))
-    }
-}
-
 /// `shearzone merge DIR… --out OUT`: see the module documentation. Returns
 /// the merged scenario with the result.
 pub fn merge(
@@ -292,14 +267,23 @@ pub fn merge(
         done: n,
         elapsed_s: clock.elapsed().as_secs_f64(),
     };
+    let model = Prediction::of(&target);
     let m = Measured {
         analysis: analyse(&target, &ensemble),
-        prediction: prediction(&target),
-        interface: measure(&target, &ensemble),
+        interface: measure(&target, &model, &ensemble),
+        prediction: model,
         ensemble,
         stats,
     };
-    let mut summary = summarize(&target, &MergeOnly(parts.len()), &m);
+    // No backend computed: the summary says so.
+    let facts = super::BackendFacts {
+        name: "merge",
+        detail: format!("merge of {} folders", parts.len()),
+        info: serde_json::Value::Null,
+        threads: 0,
+        pool: None,
+    };
+    let mut summary = summarize(&target, &facts, &m);
     summary.completed_ranges = vec![[0, n]];
     summary.ensemble_crc32 = crc32fast::hash(&state);
     commit_run(

@@ -36,7 +36,7 @@ use crate::error::{Error, Result};
 use crate::exact::continuum::ContinuumSolution;
 use crate::figure::{FigureFormat, MaterialLabel, Overlay};
 use crate::measure::analysis::{Analysis, analyse};
-use crate::measure::refraction::{InterfaceReport, measure, prediction};
+use crate::measure::refraction::{InterfaceReport, Prediction, measure};
 use crate::observer::{Notice, Observer};
 use crate::output::{
     BatchSummary, ContinuumSummary, GeometrySummary, GridSummary, LatticeSummary, Summary,
@@ -281,13 +281,13 @@ pub fn command_line() -> Option<String> {
 /// [`summarize`]); `provenance` the command line and date to record.
 ///
 /// ```
-/// use shearzone::{Scenario, study::{Provenance, measure_run, netcdf_bytes, summarize}};
+/// use shearzone::{Scenario, study::{BackendFacts, Provenance, measure_run, netcdf_bytes, summarize}};
 /// use shearzone::{backend::CpuBackend, observer::Silent};
 ///
 /// let sc = Scenario::preset("homogeneous", &[])?.derive(|s| s.ensemble.realizations = 20)?;
 /// let mut cpu = CpuBackend::new(1)?;
 /// let m = measure_run(&sc, &mut cpu, &Silent)?;
-/// let summary = summarize(&sc, &cpu, &m);
+/// let summary = summarize(&sc, &BackendFacts::of(&cpu), &m);
 /// let nc = netcdf_bytes(&sc, &m, &summary, &Provenance::now(Some("doc test".into())))?;
 /// assert_eq!(&nc[..4], b"CDF\x02"); // NetCDF-3, 64-bit offsets
 /// # Ok::<(), shearzone::Error>(())
@@ -303,7 +303,7 @@ pub fn netcdf_bytes(
         ensemble: &m.ensemble,
         analysis: &m.analysis,
         summary,
-        prediction: m.prediction.as_ref(),
+        prediction: m.prediction.solution.as_ref(),
         provenance,
     })
 }
@@ -333,7 +333,7 @@ fn write_files(
     state: &[u8],
     figure_format: FigureFormat,
 ) -> Result<()> {
-    let overlays = prediction_overlay(m.prediction.as_ref());
+    let overlays = prediction_overlay(m.prediction.solution.as_ref());
     let materials = material_labels(sc, &m.ensemble.grid);
     let provenance = Provenance::now(command_line());
     crate::output::write_run_files(
@@ -347,7 +347,7 @@ fn write_files(
             materials: &materials,
             figure_format,
             state,
-            prediction: m.prediction.as_ref(),
+            prediction: m.prediction.solution.as_ref(),
             provenance: &provenance,
         },
     )
@@ -461,15 +461,22 @@ fn with_draw_waits(info: serde_json::Value, stats: &RunStats) -> serde_json::Val
     serde_json::Value::Object(map)
 }
 
-/// What a summary reports of a backend, without the backend: taken from a
-/// live one ([`BackendFacts::of`]: a finished sweep point's files are
-/// written on the pool, where the backend cannot go), or read back from a
-/// stored `summary.json` (`analyse`). It computes nothing.
-pub(crate) struct BackendFacts {
+/// What a summary reports of a backend, as a plain value: taken from a
+/// live one ([`BackendFacts::of`]; a finished sweep point's files are
+/// written on the pool, where the backend cannot go), read back from a
+/// stored `summary.json` (`analyse`), or made up by `merge`, where no
+/// backend computed.
+#[derive(Clone, Debug)]
+pub struct BackendFacts {
+    /// [`Backend::name`]: `cpu`, `gpu`, `multi`, or `merge`.
     pub name: &'static str,
+    /// [`Backend::describe`].
     pub detail: String,
+    /// [`Backend::details`].
     pub info: serde_json::Value,
+    /// [`Backend::threads`].
     pub threads: usize,
+    /// [`Backend::pool`]: its thread budget goes into the summary.
     pub pool: Option<Pool>,
 }
 
@@ -483,35 +490,6 @@ impl BackendFacts {
             threads: b.threads(),
             pool: b.pool().cloned(),
         }
-    }
-}
-
-impl Backend for BackendFacts {
-    fn describe(&self) -> String {
-        self.detail.clone()
-    }
-    fn name(&self) -> &'static str {
-        self.name
-    }
-    fn threads(&self) -> usize {
-        self.threads
-    }
-    fn pool(&self) -> Option<&Pool> {
-        self.pool.as_ref()
-    }
-    fn details(&self) -> serde_json::Value {
-        self.info.clone()
-    }
-    fn run(
-        &mut self,
-        _: Job<'_>,
-        _: std::ops::Range<u64>,
-        _: &Accumulator,
-        _: &(dyn Fn(u64) + Sync),
-    ) -> Result<()> {
-        Err(Error::Runtime(
-            "a backend's recorded facts compute no realizations".into(),
-        ))
     }
 }
 
@@ -743,8 +721,9 @@ pub struct Measured {
     pub ensemble: EnsembleResult,
     /// Fields and zone statistics.
     pub analysis: Analysis,
-    /// The noise-free solution, when the layout allows one.
-    pub prediction: Option<ContinuumSolution>,
+    /// The scenario's noise-free model: its solution, when the layout
+    /// allows one, and why not otherwise.
+    pub prediction: Prediction,
     /// Crossing and Snell measurement, when there is an interface.
     pub interface: Option<InterfaceReport>,
     /// Run facts.
@@ -763,8 +742,8 @@ pub fn measure_run(
 
 fn measured(sc: &Scenario, ensemble: EnsembleResult, stats: RunStats) -> Measured {
     let analysis = analyse(sc, &ensemble);
-    let prediction = prediction(sc);
-    let interface = measure(sc, &ensemble);
+    let prediction = Prediction::of(sc);
+    let interface = measure(sc, &prediction, &ensemble);
     Measured {
         ensemble,
         analysis,
@@ -780,7 +759,7 @@ fn measured(sc: &Scenario, ensemble: EnsembleResult, stats: RunStats) -> Measure
 pub(crate) fn write_run_folder(
     dir: &std::path::Path,
     sc: &Scenario,
-    backend: &dyn Backend,
+    backend: &BackendFacts,
     m: &Measured,
     state: &[u8],
     figure_format: FigureFormat,
@@ -799,15 +778,17 @@ pub(crate) fn write_run_folder(
 
 /// What the user should know about a scenario before it runs: each likely
 /// unit slip ([`crate::scenario::unit_warnings`]) as a warning, and why the
-/// noise-free solution or the Snell fit will be missing
-/// ([`crate::measure::refraction::unavailable`]) as information.
+/// noise-free solution or the Snell fit will be missing, and why the
+/// Snell fit falls back to straight lines ([`Prediction`]), as
+/// information.
 pub fn scenario_notices(sc: &Scenario) -> Vec<Notice> {
     let mut out: Vec<Notice> = crate::scenario::unit_warnings(sc)
         .into_iter()
         .map(Notice::Warning)
         .collect();
-    out.extend(crate::measure::refraction::unavailable(sc).map(Notice::Info));
-    out.extend(crate::measure::refraction::snell_note(sc).map(Notice::Info));
+    let model = Prediction::of(sc);
+    out.extend(model.unavailable.map(Notice::Info));
+    out.extend(model.snell_note.map(Notice::Info));
     out
 }
 
@@ -851,7 +832,7 @@ pub(crate) fn material_labels(sc: &Scenario, g: &Grid) -> Vec<MaterialLabel> {
 /// details come from `backend`; `complete`, `completed_ranges` and
 /// `ensemble_crc32` are those of a whole run of `[0, N)` with the CRC left 0
 /// (a caller that wrote a part sets them).
-pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary {
+pub fn summarize(sc: &Scenario, backend: &BackendFacts, m: &Measured) -> Summary {
     let (ensemble, analysis, stats) = (&m.ensemble, &m.analysis, &m.stats);
     let grid = ensemble.grid;
     let interface = m.interface.as_ref();
@@ -861,12 +842,12 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
         scenario: sc.clone(),
         seed: sc.ensemble.seed,
         realizations: ensemble.realizations,
-        backend: backend.name(),
-        backend_detail: backend.describe(),
-        backend_info: with_draw_waits(backend.details(), stats),
-        threads: backend.threads(),
+        backend: backend.name,
+        backend_detail: backend.detail.clone(),
+        backend_info: with_draw_waits(backend.info.clone(), stats),
+        threads: backend.threads,
         lattice_draws_built: stats.lattice_draws_built,
-        thread_budget: backend.pool().map(Pool::budget),
+        thread_budget: backend.pool.as_ref().map(Pool::budget),
         lattice: LatticeSummary {
             kind: sc.lattice.kind.name(),
             nodes: stats.nodes,
@@ -891,9 +872,9 @@ pub fn summarize(sc: &Scenario, backend: &dyn Backend, m: &Measured) -> Summary 
                 top_width_cm: b.std_cm,
             })
             .collect(),
-        continuum_top_cm: m.prediction.as_ref().map(|p| p.top_cm),
-        continuum: m.prediction.as_ref().map(ContinuumSummary::from),
-        thresholds: crate::measure::refraction::thresholds(sc),
+        continuum_top_cm: m.prediction.solution.as_ref().map(|p| p.top_cm),
+        continuum: m.prediction.solution.as_ref().map(ContinuumSummary::from),
+        thresholds: m.prediction.thresholds(sc),
         crossing: interface.map(|i| i.crossing),
         deflected_fraction: interface.and_then(|i| i.deflected.map(|d| d.0)),
         deflected_fraction_stderr: interface.and_then(|i| i.deflected.and_then(|d| d.1)),

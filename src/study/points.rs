@@ -151,10 +151,10 @@ impl Stream {
 
 /// What is done with each finished point: `(index, accumulator, stats,
 /// backend)`. It runs on the run's pool (its analysis and files count
-/// against the thread budget), so it is `Send`; `backend` is then a
-/// stand-in that reports the backend's facts ([`super::BackendFacts`]).
+/// against the thread budget), so it is `Send`, and sees the backend's
+/// facts ([`super::BackendFacts`]), not the backend.
 pub(crate) type Finished<'f> =
-    dyn FnMut(usize, Accumulator, RunStats, &dyn Backend) -> Result<()> + Send + 'f;
+    dyn FnMut(usize, Accumulator, RunStats, &super::BackendFacts) -> Result<()> + Send + 'f;
 
 /// Runs the ensembles of `scs` as one stream (see the module docs) on
 /// `backend`. `labels[i]` is shown as the stage when point i starts.

@@ -23,7 +23,7 @@ use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
 use crate::figure::FigureFormat;
 use crate::measure::analysis::analyse;
-use crate::measure::refraction::{measure, prediction};
+use crate::measure::refraction::{Prediction, measure};
 use crate::observer::{Notice, Observer};
 use crate::output::{Claim, OutputKind, Summary, run_bytes};
 use crate::scenario::Scenario;
@@ -312,14 +312,15 @@ fn execute(
     };
     let state = acc.to_bytes();
     let ensemble = acc.finish();
+    let model = Prediction::of(sc);
     let m = Measured {
         analysis: analyse(sc, &ensemble),
-        prediction: prediction(sc),
-        interface: measure(sc, &ensemble),
+        interface: measure(sc, &model, &ensemble),
+        prediction: model,
         ensemble,
         stats,
     };
-    let mut summary = summarize(sc, backend, &m);
+    let mut summary = summarize(sc, &super::BackendFacts::of(backend), &m);
     summary.error = failure.as_ref().map(ToString::to_string);
     summary.complete = failure.is_none();
     summary.completed_ranges = vec![[part.start, m.stats.done]];

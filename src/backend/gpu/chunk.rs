@@ -39,10 +39,11 @@ use super::layout::{
     FLAG_NO_EXIT, FLAG_NO_PREDECESSOR, FLAG_OK, FLAG_STEP_CAP, GraphImage, Params,
     RealizationResult, WorkItem, header_table, image_words, pack_words,
 };
-use super::plan::{GpuPlan, Sizes, mean_cost};
+use super::plan::{GpuPlan, Sizes};
 use super::slot::SLOTS;
 use super::{GpuBackend, Prepared};
 use crate::backend::WorkFor;
+use crate::backend::kernel::mean_cost;
 use crate::engine::ensemble::{Accumulator, Tally};
 use crate::engine::lattice::{Lattice, NOT_SINK};
 use crate::threads::Pool;

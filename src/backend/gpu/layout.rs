@@ -4,12 +4,13 @@
 //! Input: a [`Lattice`] and its [`Crossings`]. Output: a `GraphImage`
 //! (the u32 words to upload once per lattice, plus the [`Params`] that locate
 //! each section in them). Every struct here is `#[repr(C)]` + `Pod` and named
-//! like its twin in `shaders/solve.wgsl`; the tests (and `tests/shaders.rs`,
+//! like its twin in `shaders/solve.wgsl`; the tests (and `tests/it/shaders.rs`,
 //! against naga's own layout of the shader) pin sizes and offsets.
 
 use bytemuck::{Pod, Zeroable};
 
 use super::error::GpuError;
+use crate::backend::kernel::bitmap_words;
 use crate::engine::lattice::Lattice;
 use crate::engine::raster::Crossings;
 
@@ -151,12 +152,6 @@ pub(crate) fn scratch_words(nodes: u32) -> u64 {
 /// `cells` cells): the cells its path's crossings toggled.
 pub(crate) fn mark_words(cells: u32) -> u32 {
     cells.div_ceil(32).max(1)
-}
-
-/// Words of one active bitmap: enough for `nodes` bits, a power of two so
-/// that the kernel's interleaved node -> (word, bit) map is a mask and a shift.
-pub(crate) fn bitmap_words(nodes: u32) -> u32 {
-    nodes.div_ceil(32).max(1).next_power_of_two()
 }
 
 /// One lattice packed for the kernel.

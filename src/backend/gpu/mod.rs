@@ -504,7 +504,7 @@ mod tests {
     use crate::engine::medium::Medium;
     use crate::engine::raster::{Crossings, Grid};
 
-    /// A GPU backend on the test adapter (the rule of tests/common/gpu.rs:
+    /// A GPU backend on the test adapter (the rule of tests/it/common/gpu.rs:
     /// `SHEARZONE_ADAPTER`, else hardware, else software), or None.
     fn test_backend(batch: u32) -> Option<GpuBackend> {
         let require = std::env::var("SHEARZONE_REQUIRE_GPU").is_ok_and(|v| v == "1");

@@ -21,11 +21,10 @@ use serde::Serialize;
 
 use super::adapter::AdapterLimits;
 use super::error::GpuError;
-use super::layout::{
-    RealizationResult, WorkItem, bitmap_words, mark_words, pack_words, scratch_words,
-};
+use super::layout::{RealizationResult, WorkItem, mark_words, pack_words, scratch_words};
 use super::options::{GpuOptions, LaneWork, MemoryVariant};
 use super::rules::PlanRule;
+use crate::backend::kernel::{bitmap_words, near_width};
 use crate::backend::twin::ARC_QUEUE_CAP;
 use crate::backend::twin::model::arc_queue_bytes;
 
@@ -163,19 +162,6 @@ impl GpuPlan {
             && sizes.cells <= cells
             && u64::from(self.batch) * u64::from(sizes.nodes.max(1)) <= i32::MAX as u64
     }
-}
-
-/// Mean of the bond costs (0 for no bonds).
-pub(crate) fn mean_cost(base_cost: &[f32]) -> f64 {
-    base_cost.iter().map(|&c| f64::from(c)).sum::<f64>() / base_cost.len().max(1) as f64
-}
-
-/// Δ: a power of two near `factor` mean bond costs. Rounding keeps the
-/// number of distinct pipelines small across random lattices; Δ changes
-/// only the order of relaxations, never the converged distances.
-pub(crate) fn near_width(mean_cost: f64, factor: f64) -> f32 {
-    let target = (factor * mean_cost).max(f64::from(f32::MIN_POSITIVE));
-    2f64.powi(target.log2().round() as i32) as f32
 }
 
 /// Workgroup bytes of the kernel when its arrays hold `nodes` nodes.
@@ -440,15 +426,6 @@ mod tests {
             acc_slots: 10,
             mean_bond_cost: 0.04,
         }
-    }
-
-    #[test]
-    fn near_width_is_a_power_of_two_near_the_target() {
-        let d = near_width(mean_cost(&[0.1, 0.3]), 2.0);
-        assert_eq!(d, 0.5);
-        let d = near_width(mean_cost(&[0.02; 5]), 1.0);
-        assert_eq!(d, 1.0 / 64.0);
-        assert!(near_width(mean_cost(&[]), 2.0) > 0.0);
     }
 
     #[test]
@@ -825,7 +802,7 @@ mod tests {
             cells: grid.cells() as u32,
             graph_words: image_words(&prep.lattice, &prep.crossings),
             acc_slots: 10,
-            mean_bond_cost: mean_cost(&prep.lattice.base_cost),
+            mean_bond_cost: crate::backend::kernel::mean_cost(&prep.lattice.base_cost),
         }
     }
 

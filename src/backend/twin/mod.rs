@@ -33,6 +33,7 @@
 
 pub mod model;
 
+use crate::backend::kernel::{bitmap_words, mean_cost, near_width};
 use serde::Serialize;
 
 use crate::engine::lattice::{Lattice, NOT_SINK};
@@ -117,24 +118,6 @@ impl TwinOptions {
             queue_cap: ARC_QUEUE_CAP,
         }
     }
-}
-
-/// Mean of the bond costs (0 for no bonds); the GPU plan's `mean_cost`.
-pub fn mean_cost(base_cost: &[f32]) -> f64 {
-    base_cost.iter().map(|&c| f64::from(c)).sum::<f64>() / base_cost.len().max(1) as f64
-}
-
-/// Δ as the GPU plan chooses it: the power of two nearest to `factor` mean
-/// bond costs (the plan's `near_width`; a test pins the two together).
-pub fn near_width(mean_cost: f64, factor: f64) -> f32 {
-    let target = (factor * mean_cost).max(f64::from(f32::MIN_POSITIVE));
-    2f64.powi(target.log2().round() as i32) as f32
-}
-
-/// Words of one active bitmap (the layout's `bitmap_words`): enough for
-/// `nodes` bits, a power of two.
-pub fn bitmap_words(nodes: u32) -> u32 {
-    nodes.div_ceil(32).max(1).next_power_of_two()
 }
 
 /// The work of one realization (or, summed, of several).

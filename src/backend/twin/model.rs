@@ -29,7 +29,8 @@
 
 use serde::Serialize;
 
-use super::{Counters, SECTOR_BYTES, TwinOptions, WARP, bitmap_words, solve};
+use super::{Counters, SECTOR_BYTES, TwinOptions, WARP, solve};
+use crate::backend::kernel::bitmap_words;
 use crate::engine::lattice::Lattice;
 use crate::engine::medium::Medium;
 use crate::engine::raster::{Crossings, Grid};

@@ -172,22 +172,3 @@ fn spread_lanes_balance_the_round() {
     let c = solve(&lat, &w, &o).counters;
     assert!(c.busiest_lane <= c.relaxations / 64 + c.rounds);
 }
-
-#[test]
-fn near_width_matches_the_plan_examples() {
-    // The GPU plan's unit test values (src/backend/gpu/plan.rs).
-    assert_eq!(near_width(mean_cost(&[0.1, 0.3]), 2.0), 0.5);
-    assert_eq!(near_width(mean_cost(&[0.02; 5]), 1.0), 2f32.powi(-6));
-    assert!(near_width(mean_cost(&[]), 2.0) > 0.0);
-}
-
-#[cfg(feature = "gpu")]
-#[test]
-fn bitmap_words_match_the_kernel_layout() {
-    for n in [1u32, 31, 32, 33, 7560, 16_384, 65_537] {
-        assert_eq!(
-            bitmap_words(n),
-            crate::backend::gpu::layout::bitmap_words(n)
-        );
-    }
-}

@@ -290,7 +290,7 @@ fn report_run(sc: &Scenario, s: &Summary, out: &std::path::Path, as_json: bool) 
         if let Some(c) = &s.crossing {
             say!("  crossing {}", name(c));
         }
-        let mu = shearzone::measure::refraction::friction_ratio(sc);
+        let mu = shearzone::measure::refraction::Prediction::of(sc).friction_ratio;
         match (&s.snell, &s.snell_unavailable) {
             (Some(r), _) => say!(
                 "  sin α / sin β {:.4}{} ({}), μ ratio {}",
@@ -321,13 +321,15 @@ pub fn continuum(a: ContinuumArgs) -> Result<()> {
     for w in shearzone::scenario::unit_warnings(&sc) {
         shearzone::observer::Observer::notice(&term, shearzone::observer::Notice::Warning(w));
     }
-    let sol = shearzone::measure::refraction::prediction(&sc).ok_or_else(|| {
+    let model = shearzone::measure::refraction::Prediction::of(&sc);
+    let th = model.thresholds(&sc);
+    let sol = model.solution.ok_or_else(|| {
         Error::Usage(
-            shearzone::measure::refraction::unavailable(&sc)
+            model
+                .unavailable
                 .unwrap_or_else(|| format!("scenario `{}` has no noise-free solution", sc.name)),
         )
     })?;
-    let th = shearzone::measure::refraction::thresholds(&sc);
     if a.json.json {
         let mut v = serde_json::to_value(&sol).map_err(|e| Error::Runtime(e.to_string()))?;
         if let (Some(obj), Some(t)) = (v.as_object_mut(), &th) {

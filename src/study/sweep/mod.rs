@@ -52,7 +52,7 @@ pub struct SweepRow {
     /// Its batch standard error.
     pub ratio_stderr: Option<f64>,
     /// The friction ratio μ_split / μ_far of this point's scenario
-    /// ([`crate::measure::refraction::friction_ratio`]): the value `ratio` is
+    /// ([`crate::measure::refraction::Prediction::friction_ratio`]): the value `ratio` is
     /// compared with. It differs between points when a friction is swept.
     #[serde(default)]
     pub friction_ratio: Option<f64>,
@@ -378,7 +378,7 @@ pub fn run_sweep_from(
                 gravity,
                 ratio: snell.map(|s| s.ratio),
                 ratio_stderr: snell.and_then(|s| s.ratio_stderr),
-                friction_ratio: crate::measure::refraction::friction_ratio(sc),
+                friction_ratio: m.prediction.friction_ratio,
                 alpha_deg: snell.map(|s| s.alpha_deg),
                 beta_deg: snell.map(|s| s.beta_deg),
                 top_center_cm: m.analysis.top_center_cm,
@@ -391,8 +391,8 @@ pub fn run_sweep_from(
                     .interface
                     .as_ref()
                     .and_then(|i| i.deflected.and_then(|d| d.1)),
-                continuum_top_cm: m.prediction.as_ref().map(|p| p.top_cm),
-                continuum_crossing: m.prediction.as_ref().map(|p| p.crossing),
+                continuum_top_cm: m.prediction.solution.as_ref().map(|p| p.top_cm),
+                continuum_crossing: m.prediction.solution.as_ref().map(|p| p.crossing),
                 surface_y_cm: y_t,
                 width_cm: sc.cell.width_cm,
                 lattices_drawn,
