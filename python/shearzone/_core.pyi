@@ -24,6 +24,8 @@ def run(
     force: bool,
     checkpoint_every: float | None,
     reporter: Any,
+    part: tuple[int, int] | None = None,
+    shard: bool = False,
 ) -> bytes | None: ...
 def sweep(
     source: Source,
@@ -40,3 +42,30 @@ def sweep(
     force: bool,
     reporter: Any,
 ) -> str | None: ...
+def scenario_notices(
+    source: Source, overrides: list[str], realizations: int | None = None, seed: int | None = None
+) -> list[tuple[str, str]]: ...
+def resume(
+    out: str,
+    backend: str,
+    threads: int,
+    adapter: str | None,
+    checkpoint_every: float | None,
+    reporter: Any,
+) -> str: ...
+def merge(dirs: list[str], out: str, force: bool, reporter: Any) -> str: ...
+def analyse(
+    dir: str, sets: list[str], out: str | None, force: bool, reporter: Any
+) -> str: ...
+def calibrate(
+    source: Source,
+    overrides: list[str],
+    realizations: int | None,
+    target: float,
+    iterations: int,
+    per_step: int,
+    backend: str,
+    threads: int,
+    adapter: str | None,
+    reporter: Any,
+) -> str: ...

@@ -3,27 +3,30 @@
 ``shearzone._core`` calls, from the calling thread (with the GIL held),
 ``update(done, total, stage)``, ``notice(level, message)`` and finally
 ``close()``. With tqdm installed the bar is tqdm's (its notebook widget in
-Jupyter); without it, plain lines on stderr at most every few seconds.
+Jupyter when ipywidgets is installed, its text bar otherwise); without it,
+plain lines on stderr at most every few seconds.
+
+Notices are not the reporters' to show: every call routes them to
+:mod:`warnings` (:class:`~shearzone.ShearzoneWarning`) and :mod:`logging`
+(``shearzone._messages``) and also hands them to a reporter of your own.
 """
 
 from __future__ import annotations
 
 import sys
 import time
-import warnings
 
 __all__ = ["make_reporter", "LineReporter", "QuietReporter"]
 
 
 class QuietReporter:
-    """Shows nothing; warnings still go through :mod:`warnings`."""
+    """Shows nothing (warnings and logging still reach their channels)."""
 
     def update(self, done: int, total: int, stage: str | None) -> None:
         pass
 
     def notice(self, level: str, message: str) -> None:
-        if level == "warning":
-            warnings.warn(message, RuntimeWarning, stacklevel=3)
+        pass
 
     def close(self) -> None:
         pass
@@ -63,21 +66,22 @@ class LineReporter(QuietReporter):
             self.last = now
             self._line()
 
-    def notice(self, level: str, message: str) -> None:
-        if level == "warning":
-            super().notice(level, message)
-        else:
-            print(message, file=self.stream, flush=True)
-
     def close(self) -> None:
         self._line()
 
 
 class TqdmReporter(QuietReporter):
-    """A tqdm bar (``tqdm.auto``: a widget in notebooks)."""
+    """A tqdm bar: ``tqdm.auto`` (a widget in notebooks) when ipywidgets is
+    installed; without it the text bar, which a notebook shows too, instead
+    of ``tqdm.auto``'s "IProgress not found" warning."""
 
     def __init__(self) -> None:
-        from tqdm.auto import tqdm
+        try:
+            import ipywidgets  # noqa: F401
+
+            from tqdm.auto import tqdm
+        except ImportError:
+            from tqdm.std import tqdm
 
         self.tqdm = tqdm
         self.bar = None
@@ -92,12 +96,6 @@ class TqdmReporter(QuietReporter):
             self.stage = stage
             self.bar.set_description(stage or "")
         self.bar.update(done - self.bar.n)
-
-    def notice(self, level: str, message: str) -> None:
-        if level == "warning":
-            super().notice(level, message)
-        else:
-            self.tqdm.write(message, file=sys.stderr)
 
     def close(self) -> None:
         if self.bar is not None:

@@ -22,7 +22,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
 use shearzone::app::sweep::{Gravity, SweepSpec, parse_values};
-use shearzone::app::{self, BackendChoice, EngineSpec, Provenance, RunOptions};
+use shearzone::app::{self, BackendChoice, EngineSpec, Measured, Provenance, RunOptions};
+use shearzone::backend::gpu::GpuError;
 use shearzone::observer::{CancelFlag, Notice, Observer};
 use shearzone::scenario::{PRESETS, preset_text as engine_preset_text};
 use shearzone::{Error, Result, Scenario};
@@ -212,8 +213,28 @@ fn build_error(py: Python<'_>, e: &Error) -> PyResult<PyErr> {
         }
         _ => {}
     }
-    let value = errors.getattr(class)?.call((e.to_string(),), Some(&kw))?;
+    let value = errors
+        .getattr("_from_engine")?
+        .call((class, kind_of(e), e.to_string()), Some(&kw))?;
     Ok(PyErr::from_value(value))
+}
+
+/// The error's kind for `shearzone._errors._from_engine`: which Python
+/// class and which rewording of the CLI's words it gets.
+fn kind_of(e: &Error) -> &'static str {
+    match e {
+        Error::Scenario { .. } => "scenario",
+        Error::Parse { .. } => "parse",
+        Error::Option { .. } => "option",
+        Error::Usage(_) => "usage",
+        Error::OutputExists(_) => "output_exists",
+        Error::Gpu(g) => match g.cause() {
+            GpuError::NoAdapter { .. } => "no_adapter",
+            _ => "gpu",
+        },
+        Error::Partial { source, .. } | Error::SweepPartial { source, .. } => kind_of(source),
+        _ => "other",
+    }
 }
 
 /// The result of [`compute`] as a Python result: an interrupt wins (as
@@ -224,7 +245,19 @@ fn finish<T>(py: Python<'_>, (result, interrupt): (Result<T>, Option<PyErr>)) ->
         (Err(e @ (Error::Partial { .. } | Error::SweepPartial { .. })), Some(i))
             if i.is_instance_of::<PyKeyboardInterrupt>(py) =>
         {
-            Err(PyKeyboardInterrupt::new_err(format!("shearzone: {e}")))
+            let err = PyKeyboardInterrupt::new_err(format!("shearzone: {e}"));
+            let value = err.value(py);
+            match &e {
+                Error::Partial {
+                    realizations, out, ..
+                } => {
+                    value.setattr("out", out)?;
+                    value.setattr("realizations", realizations)?;
+                }
+                Error::SweepPartial { out, .. } => value.setattr("out", out)?,
+                _ => {}
+            }
+            Err(err)
         }
         (_, Some(i)) => Err(i),
         (Err(e), None) => Err(to_py(py, &e)),
@@ -361,11 +394,34 @@ fn continuum(py: Python<'_>, source: Source, overrides: Vec<String>) -> PyResult
     json().map_err(|e| to_py(py, &e))
 }
 
+/// What a run computed: a folder, or the NetCDF bytes of an in-memory
+/// result with the failure (a cancellation) that stopped it part way.
+enum Outcome {
+    Folder,
+    Memory(Vec<u8>, Option<Error>),
+}
+
+/// `checkpoint_every` seconds as the engine's option.
+fn every(checkpoint_every: Option<f64>) -> Result<Option<Duration>> {
+    match checkpoint_every {
+        Some(s) if !(s.is_finite() && s >= 0.0) => Err(Error::scenario(
+            "checkpoint_every",
+            s,
+            "seconds >= 0 (0: only when stopped), or None for never",
+        )),
+        Some(s) => Ok(Some(Duration::from_secs_f64(s))),
+        None => Ok(None),
+    }
+}
+
 /// One ensemble. With `out`, the normal `shearzone run` into that folder
 /// (claim, checkpoints, every file) and returns `None`; without, solves in
-/// memory, writes nothing and returns the result as NetCDF bytes.
+/// memory, writes nothing and returns the result as NetCDF bytes. `part`
+/// is `[a, b)` of the ensemble (`range=`), or `(i, k)` with `shard`.
+/// Stopped part way in memory, the exception carries the finished
+/// realizations as NetCDF bytes in its `partial_nc` attribute.
 #[pyfunction]
-#[pyo3(signature = (source, overrides, realizations, seed, backend, threads, adapter, out, force, checkpoint_every, reporter))]
+#[pyo3(signature = (source, overrides, realizations, seed, backend, threads, adapter, out, force, checkpoint_every, reporter, part=None, shard=false))]
 #[allow(
     clippy::too_many_arguments,
     reason = "one Python keyword argument each"
@@ -383,55 +439,244 @@ fn run<'py>(
     force: bool,
     checkpoint_every: Option<f64>,
     reporter: Option<Bound<'py, PyAny>>,
+    part: Option<(u64, u64)>,
+    shard: bool,
 ) -> PyResult<Option<Bound<'py, PyBytes>>> {
+    let prepared = || -> Result<(Scenario, EngineSpec, Option<std::ops::Range<u64>>)> {
+        let sc = load(&source, &overrides, realizations, seed)?;
+        let part = match part {
+            Some((i, k)) if shard => Some(app::run::shard_range(&sc, i, k)?),
+            Some((a, b)) => Some(a..b),
+            None => None,
+        };
+        Ok((sc, engine(backend, threads, adapter)?, part))
+    };
+    let (sc, spec, part) = prepared().map_err(|e| to_py(py, &e))?;
+    let (result, interrupt) = compute(py, reporter.as_ref(), |obs| -> Result<Outcome> {
+        match &out {
+            Some(dir) => {
+                let opts = RunOptions {
+                    engine: spec,
+                    force,
+                    checkpoint_every: every(checkpoint_every)?,
+                    part,
+                    ..RunOptions::default()
+                };
+                app::run(&sc, dir, &opts, obs)?;
+                Ok(Outcome::Folder)
+            }
+            None => {
+                if part.is_some() {
+                    return Err(Error::scenario(
+                        "range",
+                        "given",
+                        "a part of the ensemble (range= or shard=) only with out= (a folder for merge)",
+                    ));
+                }
+                let (bytes, failure) = in_memory(&sc, &spec, obs)?;
+                Ok(Outcome::Memory(bytes, failure))
+            }
+        }
+    });
+    match result {
+        Ok(Outcome::Memory(bytes, failure)) => {
+            let err = match (interrupt, failure) {
+                (None, None) => return Ok(Some(PyBytes::new(py, &bytes))),
+                (Some(i), _) => i,
+                (None, Some(e)) => to_py(py, &e),
+            };
+            err.value(py)
+                .setattr("partial_nc", PyBytes::new(py, &bytes))?;
+            Err(err)
+        }
+        Ok(Outcome::Folder) => finish(py, (Ok(()), interrupt)).map(|()| None),
+        Err(e) => finish::<()>(py, (Err(e), interrupt)).map(|()| None),
+    }
+}
+
+/// A run without files: the result as NetCDF bytes, and the failure that
+/// stopped it part way (a cancellation, a lost device), when the bytes hold
+/// only the realizations finished before (`complete` false, as a folder's
+/// partial result). Stopped before any realization finished, the failure.
+fn in_memory(sc: &Scenario, spec: &EngineSpec, obs: &Shared) -> Result<(Vec<u8>, Option<Error>)> {
+    let mut backend = app::open_backend(spec, obs)?;
+    obs.begin(sc.ensemble.realizations);
+    let (ensemble, stats, failure) = app::run_ensemble_partial(sc, backend.as_mut(), obs);
+    obs.end();
+    let failure = match failure {
+        Some(e) if stats.done == 0 => return Err(e),
+        other => other,
+    };
+    let m = Measured {
+        analysis: shearzone::analysis::analyse(sc, &ensemble),
+        prediction: shearzone::refraction::prediction(sc),
+        interface: shearzone::refraction::measure(sc, &ensemble),
+        ensemble,
+        stats,
+    };
+    // As a run into a folder says it.
+    if !m.ensemble.flagged.is_empty() {
+        obs.notice(Notice::Warning(format!(
+            "{} realization(s) had no traceable path and were left out (the Dataset's \
+             summary lists them)",
+            m.ensemble.flagged.len()
+        )));
+    }
+    let mut summary = app::summarize(sc, backend.as_ref(), &m);
+    if let Some(e) = &failure {
+        summary.error = Some(e.to_string());
+        summary.complete = false;
+        summary.completed_ranges = vec![[0, m.stats.done]];
+    }
+    let bytes = app::netcdf_bytes(sc, &m, &summary, &Provenance::now(app::command_line()))?;
+    Ok((bytes, failure))
+}
+
+/// What the CLI announces before a run of this scenario, as `(kind,
+/// message)`: `"unit"` for a likely unit slip, `"unavailable"` for why the
+/// noise-free solution is missing, `"note"` for the Snell fit's remarks.
+#[pyfunction]
+#[pyo3(signature = (source, overrides, realizations=None, seed=None))]
+fn scenario_notices(
+    py: Python<'_>,
+    source: Source,
+    overrides: Vec<String>,
+    realizations: Option<u64>,
+    seed: Option<u64>,
+) -> PyResult<Vec<(&'static str, String)>> {
+    let sc = load(&source, &overrides, realizations, seed).map_err(|e| to_py(py, &e))?;
+    let mut out: Vec<(&'static str, String)> = shearzone::scenario::unit_warnings(&sc)
+        .into_iter()
+        .map(|m| ("unit", m))
+        .collect();
+    out.extend(shearzone::refraction::unavailable(&sc).map(|m| ("unavailable", m)));
+    out.extend(shearzone::refraction::snell_note(&sc).map(|m| ("note", m)));
+    Ok(out)
+}
+
+/// `shearzone resume OUT`: a run's or a sweep's checkpoint, continued.
+/// Returns `"run"` or `"sweep"` (which folder `out` now is).
+#[pyfunction]
+#[pyo3(signature = (out, backend, threads, adapter, checkpoint_every, reporter))]
+fn resume(
+    py: Python<'_>,
+    out: PathBuf,
+    backend: &str,
+    threads: usize,
+    adapter: Option<String>,
+    checkpoint_every: Option<f64>,
+    reporter: Option<Bound<'_, PyAny>>,
+) -> PyResult<&'static str> {
+    let spec = engine(backend, threads, adapter).map_err(|e| to_py(py, &e))?;
+    finish(
+        py,
+        compute(py, reporter.as_ref(), |obs| -> Result<&'static str> {
+            if app::sweep::has_checkpoint(&out) {
+                let mut backend = app::open_backend(&spec, obs)?;
+                app::sweep::resume_sweep(&out, None, backend.as_mut(), obs)?;
+                return Ok("sweep");
+            }
+            let opts = RunOptions {
+                engine: spec,
+                force: true,
+                checkpoint_every: every(checkpoint_every)?,
+                ..RunOptions::default()
+            };
+            app::resume(&out, &opts, obs)?;
+            Ok("run")
+        }),
+    )
+}
+
+/// `shearzone merge DIR... --out OUT`: runs, or sweeps when the first
+/// folder is a sweep part. Returns `"run"` or `"sweep"`.
+#[pyfunction]
+fn merge(
+    py: Python<'_>,
+    dirs: Vec<PathBuf>,
+    out: PathBuf,
+    force: bool,
+    reporter: Option<Bound<'_, PyAny>>,
+) -> PyResult<&'static str> {
+    finish(
+        py,
+        compute(py, reporter.as_ref(), |obs| -> Result<&'static str> {
+            if dirs
+                .first()
+                .is_some_and(|d| d.join("sweep_part.json").is_file())
+            {
+                app::sweep::merge_sweeps(&dirs, &out, force, obs)?;
+                return Ok("sweep");
+            }
+            app::merge::merge(&dirs, &out, force, obs)?;
+            Ok("run")
+        }),
+    )
+}
+
+/// `shearzone analyse DIR [--set ...] [--out NEW]`: returns the folder
+/// written.
+#[pyfunction]
+fn analyse(
+    py: Python<'_>,
+    dir: PathBuf,
+    sets: Vec<String>,
+    out: Option<PathBuf>,
+    force: bool,
+    reporter: Option<Bound<'_, PyAny>>,
+) -> PyResult<PathBuf> {
+    finish(
+        py,
+        compute(py, reporter.as_ref(), |obs| -> Result<PathBuf> {
+            let (_, _, _, written) =
+                app::analyse::analyse(&dir, &sets, out.as_deref(), force, obs)?;
+            Ok(written)
+        }),
+    )
+}
+
+/// `shearzone calibrate --json`: Δ for a top width, as JSON text.
+#[pyfunction]
+#[pyo3(signature = (source, overrides, realizations, target, iterations, per_step, backend, threads, adapter, reporter))]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "one Python keyword argument each"
+)]
+fn calibrate(
+    py: Python<'_>,
+    source: Source,
+    overrides: Vec<String>,
+    realizations: Option<u64>,
+    target: f64,
+    iterations: u32,
+    per_step: u32,
+    backend: &str,
+    threads: usize,
+    adapter: Option<String>,
+    reporter: Option<Bound<'_, PyAny>>,
+) -> PyResult<String> {
     let prepared = || -> Result<(Scenario, EngineSpec)> {
         Ok((
-            load(&source, &overrides, realizations, seed)?,
+            load(&source, &overrides, realizations, None)?,
             engine(backend, threads, adapter)?,
         ))
     };
     let (sc, spec) = prepared().map_err(|e| to_py(py, &e))?;
-    let bytes = finish(
+    finish(
         py,
-        compute(py, reporter.as_ref(), |obs| -> Result<Option<Vec<u8>>> {
-            match &out {
-                Some(dir) => {
-                    let checkpoint_every = match checkpoint_every {
-                        Some(s) if !(s.is_finite() && s >= 0.0) => {
-                            return Err(Error::scenario(
-                                "checkpoint_every",
-                                s,
-                                "seconds >= 0 (0: only when stopped), or None for never",
-                            ));
-                        }
-                        Some(s) => Some(Duration::from_secs_f64(s)),
-                        None => None,
-                    };
-                    let opts = RunOptions {
-                        engine: spec,
-                        force,
-                        checkpoint_every,
-                        part: None,
-                        ..RunOptions::default()
-                    };
-                    app::run(&sc, dir, &opts, obs)?;
-                    Ok(None)
-                }
-                None => in_memory(&sc, &spec, obs).map(Some),
-            }
+        compute(py, reporter.as_ref(), |obs| -> Result<String> {
+            let mut backend = app::open_backend(&spec, obs)?;
+            let cal = app::calibrate::calibrate(
+                &sc,
+                target,
+                iterations,
+                per_step,
+                backend.as_mut(),
+                obs,
+            )?;
+            serde_json::to_string(&cal).map_err(|e| Error::Runtime(e.to_string()))
         }),
-    )?;
-    Ok(bytes.map(|b| PyBytes::new(py, &b)))
-}
-
-/// A run without files: the result as NetCDF bytes.
-fn in_memory(sc: &Scenario, spec: &EngineSpec, obs: &Shared) -> Result<Vec<u8>> {
-    let mut backend = app::open_backend(spec, obs)?;
-    obs.begin(sc.ensemble.realizations);
-    let m = app::measure_run(sc, backend.as_mut(), obs)?;
-    obs.end();
-    let summary = app::summarize(sc, backend.as_ref(), &m);
-    app::netcdf_bytes(sc, &m, &summary, &Provenance::now(app::command_line()))
+    )
 }
 
 /// `shearzone sweep`: one ensemble per value (and pressure law). With
@@ -524,5 +769,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(continuum, m)?)?;
     m.add_function(wrap_pyfunction!(run, m)?)?;
     m.add_function(wrap_pyfunction!(sweep, m)?)?;
+    m.add_function(wrap_pyfunction!(scenario_notices, m)?)?;
+    m.add_function(wrap_pyfunction!(resume, m)?)?;
+    m.add_function(wrap_pyfunction!(merge, m)?)?;
+    m.add_function(wrap_pyfunction!(analyse, m)?)?;
+    m.add_function(wrap_pyfunction!(calibrate, m)?)?;
     Ok(())
 }

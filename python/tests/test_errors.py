@@ -27,6 +27,7 @@ def test_a_bad_field_is_named_with_its_value_and_what_is_allowed(tmp_path):
         (dict(preset="nope"), "preset"),
         (dict(backend="tpu"), "backend"),
         (dict(realizations=-1), "realizations"),
+        (dict(realizations=0), "realizations"),
         (dict(seed=2**63), "seed"),
         (dict(seed="one"), "seed"),
         (dict(scenario="no/such/file.toml"), "scenario"),
@@ -71,7 +72,8 @@ def test_continuum_and_sweep_errors_are_scenario_errors():
     assert e.value.field == "cell.width_cm"
     with pytest.raises(ScenarioError) as e:
         shearzone.sweep(preset="refraction", values="70:40:10", progress=False)
-    assert e.value.field == "--values"
+    assert e.value.field == "values"
+    assert "--values" not in str(e.value) and "`values`" in str(e.value)
     with pytest.raises(ScenarioError) as e:
         shearzone.sweep(preset="refraction", values=[50], gravity="sometimes", progress=False)
     assert e.value.field == "gravity"
@@ -80,3 +82,47 @@ def test_continuum_and_sweep_errors_are_scenario_errors():
 def test_load_of_a_folder_that_is_no_result():
     with pytest.raises(ScenarioError, match="result.nc"):
         shearzone.load("/")
+
+
+def test_unknown_keys_name_the_field_with_a_suggestion():
+    with pytest.raises(ScenarioError) as e:
+        shearzone.run(shearzone.preset_text("homogeneous") + "\nfrobnicate = 1\n",
+                      realizations=10, progress=False)
+    assert e.value.field.endswith("frobnicate"), e.value.field
+    with pytest.raises(ScenarioError) as e:
+        shearzone.run(overrides={"noise.delt": 0.3}, realizations=10, progress=False)
+    assert e.value.field is not None and "delt" in e.value.field, str(e.value)
+    assert "did you mean `delta`" in str(e.value)
+
+
+def test_an_override_out_of_range_names_the_key():
+    with pytest.raises(ScenarioError) as e:
+        shearzone.run(overrides={"layout.regions.3.phi_deg": 50}, realizations=10, progress=False)
+    assert e.value.field is not None and "layout.regions.3" in e.value.field, str(e.value)
+    assert "--set" not in str(e.value)
+
+
+def test_numbers_as_typed_and_the_real_ranges():
+    with pytest.raises(ScenarioError) as e:
+        shearzone.run(seed=2**63, progress=False)
+    assert "9223372036854775808" in str(e.value) and "e18" not in str(e.value)
+    assert "2**63 - 1" in e.value.allowed
+    with pytest.raises(ScenarioError) as e:
+        shearzone.run(realizations=-5, progress=False)
+    assert "from 1" in e.value.allowed
+
+
+def test_an_existing_result_says_force_true(tmp_path):
+    out = tmp_path / "r"
+    shearzone.run(preset="homogeneous", realizations=10, out=out, backend="cpu", progress=False)
+    with pytest.raises(ScenarioError) as e:
+        shearzone.run(preset="homogeneous", realizations=10, out=out, backend="cpu",
+                      progress=False)
+    assert "force=True" in str(e.value) and "--force" not in str(e.value)
+
+
+def test_no_gpu_is_a_backend_unavailable_error():
+    with pytest.raises(shearzone.BackendUnavailableError) as e:
+        shearzone.run(preset="homogeneous", realizations=10, backend="gpu",
+                      adapter="no such adapter 7f3a", progress=False)
+    assert isinstance(e.value, ShearzoneError) and not isinstance(e.value, ScenarioError)

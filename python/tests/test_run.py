@@ -58,7 +58,7 @@ def test_load_of_a_folder_holds_the_in_memory_numbers(in_memory, folder):
     for name in in_memory.data_vars:
         np.testing.assert_array_equal(ds[name].values, in_memory[name].values, err_msg=name)
     s = json.loads((out / "summary.json").read_text())
-    mem = json.loads(in_memory.attrs["summary_json"])
+    mem = in_memory.shearzone.summary
     for key in ("top_center_cm", "top_width_cm", "crossing", "realizations", "seed", "snell"):
         assert mem[key] == s[key], key
     np.testing.assert_array_equal(ds["strain"].values, np.load(out / "strain.npy"))
@@ -157,14 +157,17 @@ def test_the_gil_is_released_while_computing():
     assert len(ticks) > 5 * took and gaps.max() < 0.5, (took, len(ticks), gaps.max())
 
 
-def test_default_progress_without_tqdm_is_a_line_on_stderr(capsys):
+def test_default_progress_without_tqdm_is_a_line_on_stderr(capsys, caplog):
     try:
         import tqdm  # noqa: F401
 
         pytest.skip("tqdm is installed: progress=True draws its bar")
     except ImportError:
         pass
-    shearzone.run(preset="homogeneous", realizations=50, backend="auto")
+    with caplog.at_level("INFO", logger="shearzone"):
+        shearzone.run(preset="homogeneous", realizations=50, backend="auto")
     err = capsys.readouterr().err
-    assert "backend auto: using" in err
+    # The backend chosen is information (logging), the line is progress.
+    assert "backend auto: using" not in err
+    assert any("backend auto: using" in r.getMessage() for r in caplog.records)
     assert err.count("progress: 50/50 realizations (100 %)") == 1
