@@ -47,16 +47,13 @@ def test_a_wide_cell_warns():
 
 
 def test_no_noise_free_solution_is_a_warning_of_its_own():
-    # Two half-plane regions: no exact noise-free solution.
-    region = {"kind": "half_plane", "material": "glass", "phi_deg": 60.0,
-              "surface_y_cm": 1.0, "side": "above"}
-    sc = shearzone.scenario_toml(preset="refraction")
-    import tomllib
-
-    spec = tomllib.loads(sc)
-    spec["layout"]["regions"].append(region)
+    # A second half-plane region: no exact noise-free solution.
+    text = shearzone.preset_text("refraction") + (
+        '\n[[layout.regions]]\nkind = "half_plane"\nmaterial = "glass"\nphi_deg = 60.0\n'
+        'surface_y_cm = 1.0\nside = "above"\n'
+    )
     with pytest.warns(NoContinuumWarning, match="noise-free") as rec:
-        shearzone.run(spec, **{k: v for k, v in KW.items() if k != "preset"})
+        shearzone.run(text, **{k: v for k, v in KW.items() if k != "preset"})
     assert rec[0].filename == __file__
     # A scenario with a solution does not warn.
     with warnings.catch_warnings():
