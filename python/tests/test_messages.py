@@ -19,6 +19,14 @@ from shearzone._messages import quiet_headless_vulkan
 KW = dict(preset="refraction", realizations=20, seed=1, backend="cpu", progress=False)
 
 
+def stray(err: str) -> list[str]:
+    """stderr lines but the one a driver prints on its own: Mesa's lavapipe
+    (CI's software Vulkan) announces itself as non-conformant when the
+    `auto` backend enumerates adapters, in the program as in Python."""
+    return [line for line in err.splitlines()
+            if not line.startswith("WARNING: lavapipe is not a conformant")]
+
+
 def slipped(**extra):
     """A run with φ = 1.2 (radians written as degrees), and its warnings."""
     with warnings.catch_warnings(record=True) as w:
@@ -66,7 +74,7 @@ def test_information_goes_to_logging_not_stderr(caplog, capfd):
         shearzone.run(preset="homogeneous", realizations=20, backend="auto", progress=False)
     assert any("backend auto" in r.getMessage() for r in caplog.records)
     out, err = capfd.readouterr()
-    assert out == "" and err == "", (out, err)
+    assert out == "" and stray(err) == [], (out, err)
 
 
 def test_a_headless_process_prints_nothing(tmp_path):
@@ -79,7 +87,7 @@ def test_a_headless_process_prints_nothing(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                        timeout=300, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert r.stderr == "", r.stderr
+    assert stray(r.stderr) == [], r.stderr
     assert r.stdout == "1\n"
 
 
