@@ -102,3 +102,22 @@ def test_the_environment_logic_is_the_programs(tmp_path):
     for configured in ("MESA_VK_DEVICE_SELECT", "NODEVICE_SELECT"):
         env = {configured: "x"}
         assert not quiet_headless_vulkan(env) and env == {configured: "x"}
+
+
+def test_tqdm_without_ipywidgets_is_the_text_bar(monkeypatch):
+    # Stand-ins for tqdm's two front ends: which one the reporter takes.
+    import types
+
+    from shearzone._progress import TqdmReporter
+
+    std, auto = types.ModuleType("tqdm.std"), types.ModuleType("tqdm.auto")
+    std.tqdm, auto.tqdm = type("StdBar", (), {}), type("AutoBar", (), {})
+    pkg = types.ModuleType("tqdm")
+    pkg.std, pkg.auto = std, auto
+    monkeypatch.setitem(sys.modules, "tqdm", pkg)
+    monkeypatch.setitem(sys.modules, "tqdm.std", std)
+    monkeypatch.setitem(sys.modules, "tqdm.auto", auto)
+    monkeypatch.setitem(sys.modules, "ipywidgets", None)  # import fails
+    assert TqdmReporter().tqdm is std.tqdm
+    monkeypatch.setitem(sys.modules, "ipywidgets", types.ModuleType("ipywidgets"))
+    assert TqdmReporter().tqdm is auto.tqdm
