@@ -23,11 +23,11 @@ def whole():
 class SignalOnFirstProgress:
     """Sends this process `sig` once the first realizations are done."""
 
-    def __init__(self, sig=signal.SIGINT):
-        self.sig, self.sent = sig, None
+    def __init__(self, sig=signal.SIGINT, after=0):
+        self.sig, self.sent, self.after = sig, None, after
 
     def update(self, done, total, stage):
-        if done > 0 and self.sent is None:
+        if done > self.after and self.sent is None:
             self.sent = time.monotonic()
             os.kill(os.getpid(), self.sig)
 
@@ -126,3 +126,19 @@ def test_calibrate_is_the_programs(cli):
                "--realizations", "60", "--iterations", "1", "--backend", "cpu", "--json",
                "--quiet")
     assert json.loads(text) == cal
+
+
+def test_an_interrupted_sweep_resumes_from_python(tmp_path):
+    kw = dict(preset="refraction", values=[50, 60, 70], gravity="off", realizations=200,
+              backend="cpu", threads=1)
+    out = tmp_path / "sweep"
+    # Once the first point (200 realizations) is surely done and kept.
+    r = SignalOnFirstProgress(after=300)
+    with pytest.raises(KeyboardInterrupt) as e:
+        shearzone.sweep(out=out, progress=r, **kw)
+    assert r.sent is not None and "sweep points are done" in str(e.value)
+    assert not (out / "sweep.json").exists()
+    done = shearzone.resume(out, progress=False, threads=1)
+    whole = shearzone.sweep(progress=False, **kw)
+    for name in ("ratio", "top_center_cm", "top_width_cm", "friction_ratio"):
+        assert done[name].values.tobytes() == whole[name].values.tobytes(), name
