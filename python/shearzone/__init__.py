@@ -207,24 +207,24 @@ def _call(progress: Any, *, sigterm: bool):
     call: the run stops after the piece in progress and writes its partial
     result. The previous handler is restored afterwards."""
     channel = Channel(make_reporter(progress))
-    previous = None
+    installed, previous = False, None
     main = threading.current_thread() is threading.main_thread()
     if sigterm and main and hasattr(signal, "SIGTERM"):
 
         def on_sigterm(signum, frame):
-            e = KeyboardInterrupt("shearzone: SIGTERM")
-            e.signal = signal.SIGTERM
-            raise e
+            raise KeyboardInterrupt("shearzone: SIGTERM")
 
+        # None: a handler set from C, which Python cannot set back (SIG_DFL).
         previous = signal.signal(signal.SIGTERM, on_sigterm)
+        installed = True
     try:
         yield channel
     finally:
         try:
             channel.close()
         finally:
-            if previous is not None:
-                signal.signal(signal.SIGTERM, previous)
+            if installed:
+                signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
 
 
 def _announce(channel: Channel, source, overrides, realizations=None, seed=None) -> None:
