@@ -141,6 +141,9 @@ def _from_engine(class_name: str, kind: str, message: str, **kw) -> ShearzoneErr
         kw["field"] = field
         if hint:
             message = f"{message.rstrip()} ({hint})"
+    if kind == "output_exists":
+        kw["field"], kw["allowed"] = "out", "a new or empty folder, or force=True"
+        kw["value"] = None if kw.get("out") is None else str(kw["out"])
     if kind == "no_adapter":
         return BackendUnavailableError(message, **kw)
     cls = ScenarioError if class_name == "ScenarioError" else ShearzoneError

@@ -119,6 +119,7 @@ def test_an_existing_result_says_force_true(tmp_path):
         shearzone.run(preset="homogeneous", realizations=10, out=out, backend="cpu",
                       progress=False)
     assert "force=True" in str(e.value) and "--force" not in str(e.value)
+    assert e.value.field == "out" and e.value.value == str(out)
 
 
 def test_no_gpu_is_a_backend_unavailable_error():
