@@ -33,7 +33,8 @@
 // The layers, from the user's input up (docs/ARCHITECTURE.md; a module
 // imports only from its own layer or the ones below, which
 // tests/it/conventions.rs checks): the foundation (error, observer, threads),
-// scenario, exact, engine, measure, backend, figure, output, study.
+// scenario, exact, engine, measure, backend, figure, output, study, and
+// the program on top.
 pub mod error;
 pub mod observer;
 pub mod threads;
@@ -53,6 +54,9 @@ pub mod figure;
 pub mod output;
 
 pub mod study;
+
+#[cfg(feature = "cli")]
+pub mod program;
 
 pub use error::{Error, Result};
 

@@ -110,6 +110,7 @@ where
     T: Send,
     F: FnOnce(&Shared) -> Result<T> + Send,
 {
+    library_command_line();
     let obs = Shared::default();
     let mut interrupt: Option<PyErr> = None;
     let mut told: Told = (u64::MAX, u64::MAX, None);
@@ -757,16 +758,33 @@ fn sweep(
     )
 }
 
-/// The compiled core of the `shearzone` Python package.
-#[pymodule]
-fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    // What `result.nc` records as the command (`history`, `command_line`)
-    // of every result this process makes, in memory or in a folder.
+/// What `result.nc` records as the command (`history`, `command_line`) of
+/// every result the library calls of this process make, in memory or in a
+/// folder. Set by the first computation, not at import, so that the
+/// package's `shearzone` command ([`main`]) records its own command line
+/// as the binary does (the first setting holds).
+fn library_command_line() {
     study::set_command_line(format!(
         "shearzone Python package {} (shearzone.run)",
         env!("CARGO_PKG_VERSION")
     ));
+}
+
+/// The `shearzone` program on the command line `argv` (the program's name
+/// first), returning its exit code: the package's `shearzone` command. The
+/// same code as the binary (`shearzone::program::main`), so it prints what
+/// the binary prints; it takes over SIGINT and SIGTERM for the rest of the
+/// process, so it is for the console script, not for a notebook.
+#[pyfunction]
+fn main(py: Python<'_>, argv: Vec<std::ffi::OsString>) -> u8 {
+    py.detach(move || shearzone::program::main(argv))
+}
+
+/// The compiled core of the `shearzone` Python package.
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_function(wrap_pyfunction!(main, m)?)?;
     m.add_function(wrap_pyfunction!(presets, m)?)?;
     m.add_function(wrap_pyfunction!(preset_text, m)?)?;
     m.add_function(wrap_pyfunction!(scenario_toml, m)?)?;

@@ -23,10 +23,12 @@ def whole():
 class SignalOnFirstProgress:
     """Sends this process `sig` once the first realizations are done."""
 
-    def __init__(self, sig=signal.SIGINT, after=0):
-        self.sig, self.sent, self.after = sig, None, after
+    def __init__(self, sig=signal.SIGINT, after=0, stage=None):
+        self.sig, self.sent, self.after, self.stage = sig, None, after, stage
 
     def update(self, done, total, stage):
+        if self.stage is not None and self.stage not in (stage or ""):
+            return
         if done > self.after and self.sent is None:
             self.sent = time.monotonic()
             os.kill(os.getpid(), self.sig)
@@ -132,8 +134,11 @@ def test_an_interrupted_sweep_resumes_from_python(tmp_path):
     kw = dict(preset="refraction", values=[50, 60, 70], gravity="off", realizations=200,
               backend="cpu", threads=1)
     out = tmp_path / "sweep"
-    # Once the first point (200 realizations) is surely done and kept.
-    r = SignalOnFirstProgress(after=300)
+    # Once the first point is surely done and kept: the third point opens
+    # only after the first was finished (two points are open at a time), and
+    # a count of realizations alone would not say which point they belong
+    # to (the CPU solves the points of a piece side by side).
+    r = SignalOnFirstProgress(stage="= 70")
     with pytest.raises(KeyboardInterrupt) as e:
         shearzone.sweep(out=out, progress=r, **kw)
     assert r.sent is not None and "sweep points are done" in str(e.value)

@@ -1,152 +1,15 @@
-//! The `shearzone` binary: parses the command line, calls the library, prints
-//! results, progress and errors. The library itself never prints. Exit codes:
-//! 0 success, 2 bad scenario or usage, 1 runtime failure.
-
-mod cli;
-mod commands;
-mod format;
-mod signals;
-mod terminal;
+//! The `shearzone` binary: the program of [`shearzone::program`], which
+//! parses the command line, calls the library and prints. Exit codes: 0
+//! success, 2 bad scenario or usage, 1 runtime failure.
 
 use std::process::ExitCode;
 
-use clap::Parser;
-use cli::{Cli, Command};
-
-/// A path as a shell word: quoted when it holds anything but
-/// `A-Za-z0-9/._-+:@%`, so that the printed command can be pasted.
-fn shell_word(p: &std::path::Path) -> String {
-    let s = p.display().to_string();
-    if !s.is_empty()
-        && s.chars()
-            .all(|c| c.is_ascii_alphanumeric() || "/._-+:@%".contains(c))
-    {
-        s
-    } else {
-        format!("'{}'", s.replace('\'', r"'\''"))
-    }
-}
-
-/// Keeps Mesa's Vulkan device-select layer (`VkLayer_MESA_device_select`,
-/// an implicit layer every Mesa install enables) from printing "error:
-/// XDG_RUNTIME_DIR is invalid or not set in the environment." in a headless
-/// shell: the layer connects to Wayland to learn which GPU drives the
-/// display, and libwayland prints that line when there is no session
-/// directory. Without a session there is no display GPU to prefer, so the
-/// layer is switched off (`NODEVICE_SELECT=1`) for this process, unless the
-/// user configured it (`MESA_VK_DEVICE_SELECT`, `NODEVICE_SELECT`) or a
-/// session directory exists. Adapter enumeration is otherwise unchanged,
-/// and real errors (no driver, a failed device) are still reported.
-#[cfg(feature = "gpu")]
 #[allow(
     unsafe_code,
-    reason = "set_var before any thread starts, the one way to quiet the Vulkan loader"
+    reason = "quiet_headless_vulkan sets an environment variable, before any thread starts"
 )]
-fn quiet_headless_vulkan() {
-    use std::env::var_os;
-    let session = var_os("XDG_RUNTIME_DIR").is_some_and(|d| {
-        let p = std::path::Path::new(&d);
-        p.is_absolute() && p.is_dir()
-    });
-    let configured =
-        var_os("MESA_VK_DEVICE_SELECT").is_some() || var_os("NODEVICE_SELECT").is_some();
-    if !session && !configured {
-        // SAFETY: called first thing in `main`, before any other thread
-        // exists (signal watcher, rayon, wgpu), so nothing reads the
-        // environment concurrently.
-        unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
-    }
-}
-
-#[cfg(not(feature = "gpu"))]
-fn quiet_headless_vulkan() {}
-
 fn main() -> ExitCode {
-    quiet_headless_vulkan();
-    let cli = Cli::parse();
-    shearzone::study::set_command_line(
-        std::env::args_os()
-            .map(|a| shell_word(std::path::Path::new(&a)))
-            .collect::<Vec<_>>()
-            .join(" "),
-    );
-    signals::install();
-    commands::set_verbose(cli.verbose);
-    let outcome = match cli.command {
-        Command::Run(a) => commands::run(a),
-        Command::Resume(a) => commands::resume(a),
-        Command::Merge(a) => commands::merge(a),
-        Command::Analyse(a) => commands::analyse(a),
-        Command::Continuum(a) => commands::continuum(a),
-        Command::Sweep(a) => commands::sweep(a),
-        Command::Calibrate(a) => commands::calibrate(a),
-        Command::Figure(a) => commands::figure(a),
-        Command::Devices(a) => commands::devices(a),
-        Command::Presets(a) => commands::presets(a),
-        Command::Bench(a) => commands::bench(a),
-        Command::Slurm(a) => commands::slurm(a),
-        Command::Completions(a) => commands::completions(a),
-        Command::Man(a) => commands::man(a),
-    };
-    match outcome {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(shearzone::Error::Partial {
-            realizations,
-            out,
-            source,
-        }) => {
-            let resume = format!("shearzone resume {}", shell_word(&out));
-            if matches!(*source, shearzone::Error::Cancelled) {
-                eprintln!(
-                    "stopped: the {realizations} realizations finished were written to {} \
-                     (\"complete\": false); to finish the run: {resume}",
-                    out.display()
-                );
-                let sig = signals::received().unwrap_or(2);
-                ExitCode::from(u8::try_from(128 + sig).unwrap_or(130))
-            } else {
-                eprintln!(
-                    "error: {source}; the {realizations} realizations finished before were \
-                     written to {} (\"complete\": false); to finish the run: {resume}",
-                    out.display()
-                );
-                ExitCode::from(1)
-            }
-        }
-        Err(shearzone::Error::SweepPartial {
-            points_done,
-            points,
-            out,
-            source,
-        }) => {
-            let resume = format!("shearzone resume {}", shell_word(&out));
-            let cancelled = matches!(*source, shearzone::Error::Cancelled);
-            if !cancelled {
-                eprintln!("error: {source}");
-            }
-            eprintln!(
-                "stopped: {points_done} of {points} sweep points are done and kept; \
-                 to finish the sweep: {resume}"
-            );
-            if cancelled {
-                let sig = signals::received().unwrap_or(2);
-                ExitCode::from(u8::try_from(128 + sig).unwrap_or(130))
-            } else {
-                ExitCode::from(1)
-            }
-        }
-        Err(shearzone::Error::Cancelled) => {
-            eprintln!("stopped before any realization finished: nothing was written");
-            let sig = signals::received().unwrap_or(2);
-            ExitCode::from(u8::try_from(128 + sig).unwrap_or(130))
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            if e.is_input_error() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::from(1)
-            }
-        }
-    }
+    // SAFETY: first thing in `main`, before any other thread exists.
+    unsafe { shearzone::program::quiet_headless_vulkan() };
+    ExitCode::from(shearzone::program::main(std::env::args_os()))
 }

@@ -5,9 +5,9 @@
 
 use std::path::PathBuf;
 
+use crate::figure::FigureFormat;
+use crate::study::{BackendChoice, EngineSpec, sweep::Gravity};
 use clap::{Parser, Subcommand, ValueEnum};
-use shearzone::figure::FigureFormat;
-use shearzone::study::{BackendChoice, EngineSpec, sweep::Gravity};
 
 /// `shearzone --version`: the package version and the git commit it was
 /// built from (`unknown` outside a git checkout).
@@ -251,7 +251,7 @@ pub struct AnalyseArgs {
 pub struct CheckpointArgs {
     /// Save the in-progress state every SECONDS (0: only when interrupted),
     /// so that `shearzone resume` can continue after a crash.
-    #[arg(long, value_name = "SECONDS", default_value_t = shearzone::study::run::DEFAULT_CHECKPOINT_SECONDS as f64)]
+    #[arg(long, value_name = "SECONDS", default_value_t = crate::study::run::DEFAULT_CHECKPOINT_SECONDS as f64)]
     pub checkpoint_every: f64,
 }
 
@@ -497,7 +497,7 @@ pub struct EngineArgs {
 
 impl EngineArgs {
     /// The backend these flags ask for.
-    pub fn spec(&self) -> shearzone::Result<EngineSpec> {
+    pub fn spec(&self) -> crate::Result<EngineSpec> {
         Ok(EngineSpec {
             choice: self.backend.into(),
             threads: self.threads,
@@ -506,7 +506,7 @@ impl EngineArgs {
             devices: self
                 .device
                 .as_deref()
-                .map(shearzone::study::parse_devices)
+                .map(crate::study::parse_devices)
                 .transpose()?,
         })
     }

@@ -4,22 +4,22 @@
 
 use std::path::PathBuf;
 
-use shearzone::backend::Backend;
-use shearzone::output::Summary;
-use shearzone::scenario::regular::lattice_scenario;
-use shearzone::scenario::{LatticeKind, PRESETS, preset_text};
-use shearzone::study::slurm::SlurmOptions;
-use shearzone::study::sweep::{SweepRow, SweepSpec, parse_values};
-use shearzone::study::{self, BackendChoice, RunOptions};
-use shearzone::{Error, Result, Scenario};
+use crate::backend::Backend;
+use crate::output::Summary;
+use crate::scenario::regular::lattice_scenario;
+use crate::scenario::{LatticeKind, PRESETS, preset_text};
+use crate::study::slurm::SlurmOptions;
+use crate::study::sweep::{SweepRow, SweepSpec, parse_values};
+use crate::study::{self, BackendChoice, RunOptions};
+use crate::{Error, Result, Scenario};
 
-use crate::cli::{
+use crate::program::cli::{
     AnalyseArgs, BenchArgs, BenchBackend, CalibrateArgs, CompletionsArgs, ContinuumArgs,
     DevicesArgs, EngineArgs, FigureArgs, FigureName, ManArgs, MergeArgs, PresetAction, PresetsArgs,
     ResumeArgs, RunArgs, ScenarioArgs, SlurmArgs, SweepArgs,
 };
-use crate::format::{count, grouped, name, rate};
-use crate::terminal::Terminal;
+use crate::program::format::{count, grouped, name, rate};
+use crate::program::terminal::Terminal;
 
 /// `--verbose` (a global flag), set once by `main`.
 static VERBOSE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
@@ -290,7 +290,7 @@ fn report_run(sc: &Scenario, s: &Summary, out: &std::path::Path, as_json: bool) 
         if let Some(c) = &s.crossing {
             say!("  crossing {}", name(c));
         }
-        let mu = shearzone::measure::refraction::Prediction::of(sc).friction_ratio;
+        let mu = crate::measure::refraction::Prediction::of(sc).friction_ratio;
         match (&s.snell, &s.snell_unavailable) {
             (Some(r), _) => say!(
                 "  sin α / sin β {:.4}{} ({}), μ ratio {}",
@@ -318,10 +318,10 @@ fn report_run(sc: &Scenario, s: &Summary, out: &std::path::Path, as_json: bool) 
 pub fn continuum(a: ContinuumArgs) -> Result<()> {
     let sc = load(&a.scenario, &[])?;
     let term = Terminal::new(false);
-    for w in shearzone::scenario::unit_warnings(&sc) {
-        shearzone::observer::Observer::notice(&term, shearzone::observer::Notice::Warning(w));
+    for w in crate::scenario::unit_warnings(&sc) {
+        crate::observer::Observer::notice(&term, crate::observer::Notice::Warning(w));
     }
-    let model = shearzone::measure::refraction::Prediction::of(&sc);
+    let model = crate::measure::refraction::Prediction::of(&sc);
     let th = model.thresholds(&sc);
     let sol = model.solution.ok_or_else(|| {
         Error::Usage(
@@ -520,7 +520,7 @@ pub fn devices(_: DevicesArgs) -> Result<()> {
 /// `shearzone devices`.
 #[cfg(feature = "gpu")]
 pub fn devices(a: DevicesArgs) -> Result<()> {
-    let list = shearzone::backend::gpu::list_adapters();
+    let list = crate::backend::gpu::list_adapters();
     if a.json.json {
         say!("{}", json(&list)?);
     } else if list.is_empty() {
@@ -649,7 +649,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
                     devices: None,
                 };
                 let mut be = study::open_backend(&spec, &quiet)?;
-                let r = shearzone::study::bench::bench(label, sc, be.as_mut(), a.realizations)?;
+                let r = crate::study::bench::bench(label, sc, be.as_mut(), a.realizations)?;
                 if a.json.json {
                     say!(
                         "{}",
@@ -675,7 +675,7 @@ pub fn bench(a: BenchArgs) -> Result<()> {
 
 /// `shearzone bench --model`: the twin's counters and the device estimates.
 fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
-    use shearzone::backend::twin::model;
+    use crate::backend::twin::model;
     let devices = a
         .devices
         .iter()
@@ -730,7 +730,7 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
         );
         for v in &r.variants {
             let p = &v.profile;
-            let m = |f: fn(&shearzone::backend::twin::Counters) -> u64| p.mean(f);
+            let m = |f: fn(&crate::backend::twin::Counters) -> u64| p.mean(f);
             say!(
                 "{:<16} {:>6.4} {:>7.0} {:>9.0} {:>8.0} {:>8.0} {:>8.0} {:>7.1} {:>9.0} {:>8.0} {:>8.0} {:>9.1} {:>9.1}",
                 p.label,
@@ -831,7 +831,7 @@ fn parse_size(s: &str) -> Result<(usize, usize)> {
 /// `shearzone completions SHELL`: the completion script on stdout.
 pub fn completions(a: CompletionsArgs) -> Result<()> {
     use clap::CommandFactory as _;
-    let mut cmd = crate::cli::Cli::command();
+    let mut cmd = crate::program::cli::Cli::command();
     let mut buf = Vec::new();
     clap_complete::generate(a.shell, &mut cmd, "shearzone", &mut buf);
     write_stdout(&buf)
@@ -840,7 +840,7 @@ pub fn completions(a: CompletionsArgs) -> Result<()> {
 /// `shearzone man`: shearzone.1 on stdout, or one page per command in --out.
 pub fn man(a: ManArgs) -> Result<()> {
     use clap::CommandFactory as _;
-    let cmd = crate::cli::Cli::command();
+    let cmd = crate::program::cli::Cli::command();
     match a.out {
         Some(dir) => {
             std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;

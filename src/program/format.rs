@@ -62,10 +62,10 @@ mod tests {
         assert_eq!(count(2, "thread"), "2 threads");
         assert_eq!(count(10000, "realization"), "10 000 realizations");
         assert_eq!(
-            name(&shearzone::exact::continuum::Crossing::Refracted),
+            name(&crate::exact::continuum::Crossing::Refracted),
             "refracted"
         );
-        assert_eq!(name(&shearzone::exact::continuum::Crossing::None), "none");
+        assert_eq!(name(&crate::exact::continuum::Crossing::None), "none");
     }
 
     #[test]

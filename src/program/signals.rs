@@ -32,7 +32,7 @@ pub fn install() {
                     name(sig)
                 );
             } else {
-                shearzone::output::remove_temporaries();
+                crate::output::remove_temporaries();
                 eprintln!("\n{}: aborted", name(sig));
                 std::process::exit(128 + RECEIVED.load(Ordering::SeqCst));
             }

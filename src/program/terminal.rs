@@ -13,8 +13,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use crate::observer::{Notice, Observer};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use shearzone::observer::{Notice, Observer};
 
 /// Seconds between two plain progress lines in a log (the default).
 const LOG_EVERY: Duration = Duration::from_secs(10);
@@ -150,7 +150,7 @@ impl Log {
         format!(
             "progress: {done}/{total} realizations ({:.1} %), {}/s, elapsed {:.0} s, ETA {eta}{stage}",
             100.0 * done as f64 / total.max(1) as f64,
-            crate::format::grouped(rate.round() as u64),
+            crate::program::format::grouped(rate.round() as u64),
             secs.as_secs_f64()
         )
     }
@@ -227,6 +227,6 @@ impl Observer for Terminal {
     }
 
     fn cancelled(&self) -> bool {
-        crate::signals::received().is_some()
+        crate::program::signals::received().is_some()
     }
 }
