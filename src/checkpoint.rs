@@ -98,10 +98,23 @@ impl Checkpoint {
         part: &std::ops::Range<u64>,
         done: u64,
     ) -> Result<()> {
+        self.save_state(sc, &acc.to_bytes(), part, done)
+    }
+
+    /// [`Checkpoint::save`] of a state already serialized
+    /// ([`Accumulator::to_bytes`], the bytes of `ensemble.bin`): what a run
+    /// saves before its final write, so that a stop or a kill during the
+    /// write loses nothing.
+    pub fn save_state(
+        &self,
+        sc: &Scenario,
+        state: &[u8],
+        part: &std::ops::Range<u64>,
+        done: u64,
+    ) -> Result<()> {
         fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
-        let state = acc.to_bytes();
         let state_file = format!("state-{done}.bin");
-        write_synced(&self.dir.join(&state_file), &state)?;
+        write_synced(&self.dir.join(&state_file), state)?;
         let toml = sc.to_toml();
         let manifest = Manifest {
             format: FORMAT,
@@ -112,7 +125,7 @@ impl Checkpoint {
             end: part.end,
             done,
             state_bytes: state.len() as u64,
-            state_crc32: crc32fast::hash(&state),
+            state_crc32: crc32fast::hash(state),
             state_file: state_file.clone(),
         };
         let text = serde_json::to_string_pretty(&manifest)

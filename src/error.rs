@@ -83,6 +83,26 @@ pub enum Error {
         /// Why the run stopped.
         source: Box<Error>,
     },
+    /// A run stopped (a failure, or a cancellation, also one heard during
+    /// its final write) and left `out` as it was — absent, or an earlier
+    /// complete result that only a complete one replaces: the realizations
+    /// finished are kept in the checkpoint beside it, for `resume`.
+    #[error(
+        "{source}; {} was left as it was; the {realizations} realizations finished are kept \
+         in the checkpoint {}",
+        out.display(),
+        checkpoint.display()
+    )]
+    Kept {
+        /// Realizations in the checkpoint.
+        realizations: u64,
+        /// The output folder, unchanged.
+        out: PathBuf,
+        /// The checkpoint folder.
+        checkpoint: PathBuf,
+        /// Why the run stopped.
+        source: Box<Error>,
+    },
     /// A sweep stopped part way (cancelled or failed); the points finished
     /// before are kept in its checkpoint beside `out`.
     #[error(

@@ -175,3 +175,166 @@ fn a_cancelled_run_writes_the_lattices_it_finished() {
         std::fs::read(out2.join("counts.npy")).unwrap()
     );
 }
+
+/// A stop that arrives during the final write: once the computation is
+/// over, the first question (was the run stopped before its write?) is
+/// answered no, every later one yes.
+#[derive(Default)]
+struct StopDuringWrite {
+    ended: std::sync::atomic::AtomicBool,
+    asked: std::sync::atomic::AtomicU64,
+}
+
+impl Observer for StopDuringWrite {
+    fn end(&self) {
+        self.ended.store(true, std::sync::atomic::Ordering::SeqCst);
+    }
+    fn cancelled(&self) -> bool {
+        self.ended.load(std::sync::atomic::Ordering::SeqCst)
+            && self.asked.fetch_add(1, std::sync::atomic::Ordering::SeqCst) > 0
+    }
+}
+
+/// Every file of `dir`, by name, with its bytes.
+fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| {
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// Names beside `out` that belong to it (`.NAME.*`).
+fn beside(out: &std::path::Path) -> Vec<String> {
+    let prefix = format!(".{}.", out.file_name().unwrap().to_string_lossy());
+    let mut v: Vec<_> = std::fs::read_dir(out.parent().unwrap())
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&prefix))
+        .collect();
+    v.sort();
+    v
+}
+
+/// A stop heard during the final write leaves OUT as it was (absent, or
+/// the earlier result `--force` was to replace) and keeps every realization
+/// in the checkpoint; `resume` then only writes, the same bytes as a run
+/// that was never stopped. A `--force` run that fails part way keeps the
+/// earlier complete result too, and its state beside it.
+#[test]
+fn a_stop_during_the_final_write_keeps_the_earlier_result_and_the_checkpoint() {
+    use shearzone::app::{BackendChoice, EngineSpec, resume};
+    let sc = scenario(
+        "refraction",
+        &[
+            "ensemble.realizations=120",
+            "lattice.redraw_every=40",
+            "ensemble.batches=3",
+        ],
+    );
+    let opts = RunOptions {
+        engine: EngineSpec {
+            choice: BackendChoice::Cpu,
+            threads: 1,
+            ..EngineSpec::default()
+        },
+        ..RunOptions::default()
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = tmp.path().join("reference");
+    let mut cpu = CpuBackend::new(1).unwrap();
+    run_on(&sc, &reference, &opts, &mut cpu, &Silent).unwrap();
+    let exact = |a: &std::path::Path, b: &std::path::Path| {
+        for f in [
+            "counts.npy",
+            "batch_counts.npy",
+            "exit_histogram.npy",
+            "exits.npy",
+            "ensemble.bin",
+        ] {
+            assert_eq!(
+                std::fs::read(a.join(f)).unwrap(),
+                std::fs::read(b.join(f)).unwrap(),
+                "{f}"
+            );
+        }
+        let s = |d: &std::path::Path| -> serde_json::Value {
+            serde_json::from_slice(&std::fs::read(d.join("summary.json")).unwrap()).unwrap()
+        };
+        assert_eq!(s(a)["lattice"], s(b)["lattice"]);
+        assert_eq!(s(a)["complete"], true);
+    };
+    let kept = |e: Error, source_cancelled: bool| -> u64 {
+        match e {
+            Error::Kept {
+                realizations,
+                source,
+                ..
+            } => {
+                assert_eq!(
+                    matches!(*source, Error::Cancelled),
+                    source_cancelled,
+                    "{source:?}"
+                );
+                realizations
+            }
+            other => panic!("expected Error::Kept, got {other:?}"),
+        }
+    };
+
+    // A fresh run: nothing at OUT, all 120 in the checkpoint, no temporary.
+    let out = tmp.path().join("fresh");
+    let e = run_on(&sc, &out, &opts, &mut cpu, &StopDuringWrite::default()).unwrap_err();
+    assert_eq!(kept(e, true), 120);
+    assert!(!out.exists());
+    assert_eq!(beside(&out), [".fresh.partial"]);
+    resume(&out, &opts, &Silent).unwrap();
+    exact(&reference, &out);
+    assert!(beside(&out).is_empty(), "{:?}", beside(&out));
+
+    // `--force` over a complete result of another scenario: stopped during
+    // the write, the earlier result stays byte for byte; resumed, the new
+    // one replaces it.
+    let other = scenario("refraction", &["ensemble.realizations=40"]);
+    let out = tmp.path().join("forced");
+    run_on(&other, &out, &opts, &mut cpu, &Silent).unwrap();
+    let before = files(&out);
+    let force = RunOptions {
+        force: true,
+        ..opts.clone()
+    };
+    let e = run_on(&sc, &out, &force, &mut cpu, &StopDuringWrite::default()).unwrap_err();
+    assert_eq!(kept(e, true), 120);
+    assert_eq!(files(&out), before, "the earlier result changed");
+    // A plain run says how to finish the stopped one.
+    let e = run_on(&sc, &out, &opts, &mut cpu, &Silent).unwrap_err();
+    assert!(e.to_string().contains("shearzone resume"), "{e}");
+    resume(&out, &opts, &Silent).unwrap();
+    exact(&reference, &out);
+
+    // `--force` over a complete result, the backend failing part way: the
+    // earlier result stays, the 80 realizations finished wait beside it.
+    let out = tmp.path().join("failed");
+    run_on(&other, &out, &opts, &mut cpu, &Silent).unwrap();
+    let before = files(&out);
+    let mut failing = Failing {
+        cpu: CpuBackend::new(1).unwrap(),
+        fail_at: 80,
+    };
+    let e = run_on(&sc, &out, &force, &mut failing, &Silent).unwrap_err();
+    assert!(e.to_string().contains("device lost (injected)"), "{e}");
+    assert_eq!(kept(e, false), 80);
+    assert_eq!(files(&out), before, "the earlier result changed");
+    assert_eq!(beside(&out), [".failed.partial"]);
+    resume(&out, &opts, &Silent).unwrap();
+    exact(&reference, &out);
+    assert!(beside(&out).is_empty());
+}

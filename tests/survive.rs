@@ -943,3 +943,68 @@ fn a_full_disk_is_refused_before_the_work_at_run_and_resume() {
         "the checkpoint is kept"
     );
 }
+
+/// Every file of `dir`, by name, with its bytes.
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| {
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// `--force` replaces a complete result only with a complete one: a forced
+/// run stopped by SIGINT leaves the earlier result byte for byte and keeps
+/// its own state in the checkpoint beside it; a plain run says how to
+/// finish it, and `resume` does, replacing the earlier result with the
+/// uninterrupted bytes.
+#[test]
+fn an_interrupted_force_run_keeps_the_complete_result() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = reference(tmp.path());
+    let out = tmp.path().join("r");
+    let o = out.to_str().unwrap();
+    // The earlier result: the same scenario with fewer realizations.
+    let mut args = vec!["run", "--quiet", "--out", o];
+    args.extend_from_slice(&SCENARIO);
+    args.extend_from_slice(&["--set", "ensemble.realizations=100"]);
+    let r = run(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let before = files(&out);
+    let mut forced = vec!["run", "--quiet", "--force", "--threads", "1", "--out", o];
+    forced.extend_from_slice(&SCENARIO);
+    let child = spawn_claimed(&forced, &out);
+    std::thread::sleep(Duration::from_millis(1200));
+    signal(&child, "-INT");
+    let (r, took) = finish(child, Duration::from_secs(20));
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(130), "{err}");
+    assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+    assert!(err.contains("keeps what it held before"), "{err}");
+    assert!(err.contains(&format!("shearzone resume {o}")), "{err}");
+    assert!(files(&out) == before, "the earlier result changed");
+    assert!(checkpoint_done(&out).is_some_and(|d| d > 0 && d < 4000));
+    assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
+    // A plain run neither replaces nor discards it, and says so.
+    let mut plain = vec!["run", "--quiet", "--out", o];
+    plain.extend_from_slice(&SCENARIO);
+    let r = run(&plain);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("shearzone resume") && err.contains("--force"),
+        "{err}"
+    );
+    let r = run(&["resume", o, "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_same_result(&reference, &out);
+    assert!(checkpoint_done(&out).is_none());
+}

@@ -175,7 +175,9 @@ pub fn analyse(
     }
     // The maps are redrawn in the format the folder has them in.
     let format = crate::figure::FigureFormat::detect(dir, "strain").unwrap_or_default();
-    let written = commit_run(claim, &sc, &m, &summary, &state, format, obs)?;
+    let written = commit_run(claim, &sc, &m, &summary, &state, format, obs, &|| {
+        obs.cancelled()
+    })?;
     Ok((sc, m, summary, written))
 }
 

@@ -311,6 +311,7 @@ pub fn merge(
         // The maps in the format the (first) part drew them in.
         crate::figure::FigureFormat::detect(&dirs[0], "strain").unwrap_or_default(),
         obs,
+        &|| obs.cancelled(),
     )?;
     Ok((target, m, summary))
 }

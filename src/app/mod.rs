@@ -306,7 +306,12 @@ pub fn netcdf_bytes(
 }
 
 /// Writes a run folder's files through its claim (a run, a resume, a merge,
-/// an `analyse`).
+/// an `analyse`). Once `cancel` says stop the write ends with
+/// [`Error::Cancelled`] and OUT keeps what it held.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the parts of one result folder, all needed, none optional"
+)]
 pub(crate) fn commit_run(
     claim: crate::output::Claim,
     sc: &Scenario,
@@ -315,9 +320,10 @@ pub(crate) fn commit_run(
     state: &[u8],
     figure_format: FigureFormat,
     obs: &dyn Observer,
+    cancel: &dyn Fn() -> bool,
 ) -> Result<std::path::PathBuf> {
     claim.commit(obs, |dir| {
-        write_files(dir, sc, m, summary, state, figure_format)
+        write_files(dir, sc, m, summary, state, figure_format, cancel)
     })
 }
 
@@ -329,6 +335,7 @@ fn write_files(
     summary: &Summary,
     state: &[u8],
     figure_format: FigureFormat,
+    cancel: &dyn Fn() -> bool,
 ) -> Result<()> {
     let overlays = prediction_overlay(m.prediction.as_ref());
     let materials = material_labels(sc, &m.ensemble.grid);
@@ -347,6 +354,7 @@ fn write_files(
             prediction: m.prediction.as_ref(),
             provenance: &provenance,
         },
+        cancel,
     )
 }
 
@@ -661,10 +669,17 @@ fn drive_pieces(
     let grid = *acc.grid();
     let medium = Medium::new(sc);
     let n = part.end.min(sc.ensemble.realizations);
+    let per = per_lattice(sc);
     if stats.done >= n {
+        // Nothing left (a resume of a run whose final write was stopped):
+        // the summary still reports lattice 0 and the draws the part spans.
+        if n > part.start {
+            let l = Lattice::build(sc, 0);
+            (stats.nodes, stats.bonds) = (l.nodes(), l.bonds.len());
+            stats.lattices_drawn = n.div_ceil(per);
+        }
         return Ok(());
     }
-    let per = per_lattice(sc);
     let lattices = n.div_ceil(per);
     let tick = |k: u64| obs.advance(k);
     let first_lattice = stats.done / per;
@@ -819,7 +834,8 @@ pub(crate) fn write_run_folder(
     let mut summary = summarize(sc, backend, m);
     summary.ensemble_crc32 = crc32fast::hash(state);
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    write_files(dir, sc, m, &summary, state, figure_format)?;
+    // Cancellation is the sweep's, between points.
+    write_files(dir, sc, m, &summary, state, figure_format, &|| false)?;
     let marker = dir.join(crate::output::MARKER);
     let body = serde_json::json!({
         "kind": crate::output::OutputKind::Run,

@@ -8,7 +8,12 @@
 //! cancels (Ctrl-C, SIGTERM) or the backend fails — the realizations
 //! `[0, done)` are written to OUT as a valid partial result
 //! (`"complete": false`) and the checkpoint is brought up to `done`, so
-//! [`resume`] continues from there. Because every accumulator is an integer
+//! [`resume`] continues from there — unless OUT holds an earlier complete
+//! result (`--force`): that is replaced only by a complete one, and the
+//! stopped run's state stays in the checkpoint beside it
+//! ([`Error::Kept`]). A stop asked for during the final write (or a write
+//! that fails) leaves OUT as it was and saves every realization finished in
+//! the checkpoint, so `resume` only writes. Because every accumulator is an integer
 //! sum, a run resumed any number of times ends with the same bytes as one that
 //! never stopped; only timing and backend fields of `summary.json` differ.
 
@@ -174,7 +179,23 @@ fn claim_for_run(sc: &Scenario, out: &Path, force: bool, obs: &dyn Observer) -> 
         OutputKind::Run,
         run_bytes(sc) + checkpoint_bytes(sc),
         obs,
-    )?;
+    )
+    .map_err(|e| match e {
+        // An earlier result, and beside it the checkpoint of a `--force`
+        // run that stopped: say how to finish that one.
+        Error::OutputExists(_)
+            if Checkpoint::at(crate::output::claim::sibling_of(out, "partial")).exists() =>
+        {
+            Error::Usage(format!(
+                "--out {}: holds an earlier result, and an interrupted `--force` run into it \
+                 left a checkpoint; continue that run with `shearzone resume {}` (it replaces \
+                 the result once complete), or pass --force to start over",
+                out.display(),
+                out.display()
+            ))
+        }
+        e => e,
+    })?;
     let ckpt = checkpoint_of(&claim);
     if ckpt.exists() {
         if !force {
@@ -199,8 +220,9 @@ fn claim_for_run(sc: &Scenario, out: &Path, force: bool, obs: &dyn Observer) -> 
 /// `shearzone resume OUT`: continues the run whose checkpoint is beside OUT
 /// (after `kill -9`, a power cut, an interrupt or a lost device) and writes
 /// the complete result. The scenario comes from the checkpoint; `opts.force`
-/// is ignored (the partial result at OUT is replaced). Returns the scenario
-/// with the result.
+/// is ignored (the partial result at OUT, or the earlier result an
+/// interrupted `--force` run was to replace, is replaced once the result is
+/// complete). Returns the scenario with the result.
 pub fn resume(
     out: &Path,
     opts: &RunOptions,
@@ -215,8 +237,11 @@ pub fn resume(
         Some(&format!("checkpoint {}", ckpt.dir().display())),
         &[],
     )?;
+    // A partial result at OUT is this run's; a complete one is an earlier
+    // result that an interrupted `--force` run is to replace.
     let stored = claim.out().join("scenario.toml");
-    if let Ok(text) = std::fs::read_to_string(&stored)
+    if !crate::output::holds_complete_result(claim.out())
+        && let Ok(text) = std::fs::read_to_string(&stored)
         && text != manifest.scenario_toml
     {
         return Err(Error::Usage(format!(
@@ -274,7 +299,11 @@ fn execute(
     super::announce(sc, obs);
     let every = opts.checkpoint_every;
     let ckpt = checkpoint_of(&claim);
-    let (acc, start) = from.unwrap_or_else(|| (Accumulator::new(sc, Grid::new(sc)), part.start));
+    let resumed_at = from.as_ref().map(|f| f.1);
+    let (acc, start) = match from {
+        Some(f) => f,
+        None => (Accumulator::new(sc, Grid::new(sc)), part.start),
+    };
     obs.begin(part.end - part.start);
     obs.restored(start - part.start);
     let mut last = Instant::now();
@@ -294,23 +323,37 @@ fn execute(
         },
     );
     obs.end();
+    // A stop asked for from here on is heard during the final write, which
+    // then ends without touching OUT while the checkpoint keeps every
+    // realization. A run already stopped writes its partial result (a
+    // second signal aborts at once).
+    let stopped_before = obs.cancelled();
+    let cancel = || !stopped_before && obs.cancelled();
+    // Whether the checkpoint holds `[part.start, stats.done)`, or why not.
+    let mut saved: Result<()> = if resumed_at == Some(stats.done) {
+        Ok(())
+    } else {
+        Err(Error::Runtime("not saved yet".into()))
+    };
     let failure = match failure {
         // Nothing new and nothing before: there is nothing to write.
         Some(e) if stats.done == part.start => return Err(e),
-        Some(e) => {
-            // Bring the checkpoint up to what is merged, so `resume` loses
-            // nothing; if even that fails, say so but still write the result.
-            if let Err(ce) = ckpt.save(sc, &acc, &part, stats.done) {
-                obs.notice(Notice::Warning(format!(
-                    "could not save the checkpoint {}: {ce}",
-                    ckpt.dir().display()
-                )));
-            }
-            Some(e)
-        }
+        Some(e) => Some(e),
         None => None,
     };
     let state = acc.to_bytes();
+    // Before the final write the checkpoint holds every realization
+    // finished: a stop during the write (or a kill) loses nothing, and is
+    // answered at once, without a state to save first.
+    if saved.is_err() {
+        saved = ckpt.save_state(sc, &state, &part, stats.done);
+        if let Err(ce) = &saved {
+            obs.notice(Notice::Warning(format!(
+                "could not save the checkpoint {}: {ce}",
+                ckpt.dir().display()
+            )));
+        }
+    }
     let ensemble = acc.finish();
     let m = Measured {
         analysis: analyse(sc, &ensemble),
@@ -330,7 +373,45 @@ fn execute(
             m.ensemble.flagged.len()
         )));
     }
-    let out = commit_run(claim, sc, &m, &summary, &state, opts.figure_format, obs)?;
+    let done = m.stats.done;
+    let out = claim.out().to_path_buf();
+    let kept = |source: Error| Error::Kept {
+        realizations: done - part.start,
+        out: out.clone(),
+        checkpoint: ckpt.dir().to_path_buf(),
+        source: Box::new(source),
+    };
+    // `--force` replaces a complete earlier result only with a complete
+    // one: a run that stopped early keeps its state in the checkpoint.
+    let failure = match failure {
+        Some(e) if crate::output::holds_complete_result(&out) => {
+            return Err(match saved {
+                Ok(()) => kept(e),
+                Err(ce) => Error::Runtime(format!(
+                    "{e}; {} keeps its earlier complete result, and the {} realizations \
+                     finished are lost: the checkpoint could not be saved ({ce})",
+                    out.display(),
+                    done - part.start
+                )),
+            });
+        }
+        f => f,
+    };
+    let written = commit_run(
+        claim,
+        sc,
+        &m,
+        &summary,
+        &state,
+        opts.figure_format,
+        obs,
+        &cancel,
+    );
+    if let Err(e) = written {
+        // OUT is as it was; the checkpoint holds the state (unless it could
+        // not be saved, said above), so that `resume` writes the result.
+        return Err(if saved.is_ok() { kept(e) } else { e });
+    }
     match failure {
         None => {
             ckpt.remove()?;

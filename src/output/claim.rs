@@ -336,6 +336,19 @@ pub fn is_output(dir: &Path) -> bool {
         .is_some_and(|v| v["kind"].is_string() && v["version"].is_string())
 }
 
+/// Whether `dir` holds a result that a partial one must not replace: any
+/// non-empty folder except a run's partial result (its `summary.json` says
+/// `"complete": false`). `--force` replaces such a result only with a
+/// complete one; a run stopped early keeps its state in the checkpoint
+/// beside it instead.
+pub fn holds_complete_result(dir: &Path) -> bool {
+    let partial = std::fs::read(dir.join("summary.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .is_some_and(|v| v["complete"] == false);
+    !partial && is_nonempty_dir(dir).unwrap_or(true)
+}
+
 /// OUT may be written: absent, an empty folder, or (with `force`) a
 /// shearzone output that does not contain the working directory.
 fn check_existing(dir: &Path, force: bool) -> Result<()> {

@@ -12,7 +12,6 @@ use std::io::Write;
 use std::path::Path;
 
 use ndarray::{Array1, Array3};
-use ndarray_npy::write_npy;
 use serde::Serialize;
 
 use crate::analysis::{Analysis, moving_counts};
@@ -268,16 +267,88 @@ pub fn run_bytes(sc: &Scenario) -> u64 {
     cells * (56 + 24 * b) + 2 * exits + (8 << 20)
 }
 
+/// Bytes written between two looks at the cancel flag: a stop asked for
+/// during a large write is heard after at most this much more (a few
+/// milliseconds of disk).
+const CANCEL_CHUNK: usize = 8 << 20;
+
+/// A writer that asks `cancel` every [`CANCEL_CHUNK`] bytes and fails
+/// once it says stop, so that a multi-gigabyte file is cancellable.
+struct Cancellable<'a, W> {
+    inner: W,
+    cancel: &'a dyn Fn() -> bool,
+    since: usize,
+}
+
+impl<W: Write> Write for Cancellable<'_, W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.since >= CANCEL_CHUNK {
+            self.since = 0;
+            if (self.cancel)() {
+                return Err(std::io::Error::other("stopped"));
+            }
+        }
+        let n = self.inner.write(&buf[..buf.len().min(CANCEL_CHUNK)])?;
+        self.since += n;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// [`Error::Cancelled`] once `cancel` says stop.
+fn heard(cancel: &dyn Fn() -> bool) -> Result<()> {
+    if cancel() {
+        Err(Error::Cancelled)
+    } else {
+        Ok(())
+    }
+}
+
+/// Creates `path` and runs `body` on a buffered, cancellable writer of it;
+/// a failure after a stop was asked for is [`Error::Cancelled`].
+fn write_file(
+    path: &Path,
+    cancel: &dyn Fn() -> bool,
+    body: impl FnOnce(&mut dyn Write) -> std::result::Result<(), String>,
+) -> Result<()> {
+    heard(cancel)?;
+    let file = fs::File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut w = Cancellable {
+        inner: std::io::BufWriter::with_capacity(1 << 20, file),
+        cancel,
+        since: 0,
+    };
+    body(&mut w)
+        .and_then(|()| w.flush().map_err(|e| e.to_string()))
+        .map_err(|e| {
+            if cancel() {
+                Error::Cancelled
+            } else {
+                Error::Runtime(format!("{}: {e}", path.display()))
+            }
+        })
+}
+
 fn npy<A: ndarray_npy::WritableElement, D: ndarray::Dimension>(
     path: &Path,
     a: &ndarray::Array<A, D>,
+    cancel: &dyn Fn() -> bool,
 ) -> Result<()> {
-    write_npy(path, a).map_err(|e| Error::Runtime(format!("{}: {e}", path.display())))
+    use ndarray_npy::WriteNpyExt;
+    write_file(path, cancel, |w| a.write_npy(w).map_err(|e| e.to_string()))
 }
 
-fn text(path: &Path, body: &str) -> Result<()> {
-    let mut f = fs::File::create(path).map_err(|e| Error::io(path, e))?;
-    f.write_all(body.as_bytes()).map_err(|e| Error::io(path, e))
+fn text(path: &Path, body: &str, cancel: &dyn Fn() -> bool) -> Result<()> {
+    bytes(path, body.as_bytes(), cancel)
+}
+
+fn bytes(path: &Path, body: &[u8], cancel: &dyn Fn() -> bool) -> Result<()> {
+    write_file(path, cancel, |w| {
+        w.write_all(body).map_err(|e| e.to_string())
+    })
 }
 
 /// Everything a run directory holds.
@@ -304,19 +375,25 @@ pub(crate) struct RunFiles<'a> {
     pub provenance: &'a netcdf::Provenance,
 }
 
-/// Writes every file of a run into `dir` (a fresh directory).
-pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
+/// Writes every file of a run into `dir` (a fresh directory). `cancel` is
+/// asked before every file and every [`CANCEL_CHUNK`] bytes within one;
+/// once it says stop the write ends with [`Error::Cancelled`] (the claim
+/// then removes `dir`, so what OUT held before stays).
+pub(crate) fn write_run_files(
+    dir: &Path,
+    f: &RunFiles<'_>,
+    cancel: &dyn Fn() -> bool,
+) -> Result<()> {
     let a = f.analysis;
     let g = f.ensemble.grid;
     let json = serde_json::to_string_pretty(f.summary)
         .map_err(|e| Error::Runtime(format!("summary.json: {e}")))?;
-    text(&dir.join("summary.json"), &(json + "\n"))?;
-    text(&dir.join("scenario.toml"), &f.scenario.to_toml())?;
-    let bin = dir.join("ensemble.bin");
-    fs::write(&bin, f.state).map_err(|e| Error::io(&bin, e))?;
-    npy(&dir.join("counts.npy"), &a.counts)?;
-    npy(&dir.join("displacement.npy"), &a.displacement)?;
-    npy(&dir.join("strain.npy"), &a.strain)?;
+    text(&dir.join("summary.json"), &(json + "\n"), cancel)?;
+    text(&dir.join("scenario.toml"), &f.scenario.to_toml(), cancel)?;
+    bytes(&dir.join("ensemble.bin"), f.state, cancel)?;
+    npy(&dir.join("counts.npy"), &a.counts, cancel)?;
+    npy(&dir.join("displacement.npy"), &a.displacement, cancel)?;
+    npy(&dir.join("strain.npy"), &a.strain, cancel)?;
     let batches = f.ensemble.right_counts.len();
     let mut bc = Array3::<u64>::zeros((batches, g.nz, g.ny));
     for (b, counts) in f.ensemble.right_counts.iter().enumerate() {
@@ -324,19 +401,21 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
         bc.index_axis_mut(ndarray::Axis(0), b)
             .assign(&moving_counts(counts, n, &g, f.scenario.moving()));
     }
-    npy(&dir.join("batch_counts.npy"), &bc)?;
+    npy(&dir.join("batch_counts.npy"), &bc, cancel)?;
+    drop(bc);
     npy(
         &dir.join("exit_histogram.npy"),
         &Array1::from(f.ensemble.exit_histogram.clone()),
+        cancel,
     )?;
     if let Some(ex) = &f.ensemble.exits {
-        npy(&dir.join("exits.npy"), &Array1::from(ex.clone()))?;
+        npy(&dir.join("exits.npy"), &Array1::from(ex.clone()), cancel)?;
     }
     let mut csv = String::from("z_cm,y_center_cm,width_cm\n");
     for r in &a.centerline {
         csv.push_str(&format!("{},{},{}\n", r.z_cm, r.y_center_cm, r.width_cm));
     }
-    text(&dir.join("centerline.csv"), &csv)?;
+    text(&dir.join("centerline.csv"), &csv, cancel)?;
     let mut csv = String::from("y_cm,displacement,strain\n");
     let top = g.nz - 1;
     for c in 0..g.ny {
@@ -347,7 +426,8 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
             a.strain[[top, c]]
         ));
     }
-    text(&dir.join("top_profile.csv"), &csv)?;
+    text(&dir.join("top_profile.csv"), &csv, cancel)?;
+    heard(cancel)?;
     let nc = netcdf::encode(&netcdf::NetcdfInput {
         scenario: f.scenario,
         ensemble: f.ensemble,
@@ -356,8 +436,8 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
         prediction: f.prediction,
         provenance: f.provenance,
     })?;
-    let path = dir.join(netcdf::FILE);
-    fs::write(&path, nc).map_err(|e| Error::io(&path, e))?;
+    bytes(&dir.join(netcdf::FILE), &nc, cancel)?;
+    drop(nc);
     let interfaces = f.scenario.interface_segments();
     let title_d = format!("{} (N = {})", f.scenario.name, a.realizations);
     let title_s = title_d.clone();
@@ -377,6 +457,7 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
             0.99,
         ),
     ] {
+        heard(cancel)?;
         draw_map_labelled(
             &f.figure_format.path(dir, stem),
             f.figure_format,
@@ -394,7 +475,7 @@ pub(crate) fn write_run_files(dir: &Path, f: &RunFiles<'_>) -> Result<()> {
             &format!("{} (cm)", f.scenario.cell.coordinate()),
         )?;
     }
-    Ok(())
+    heard(cancel)
 }
 
-pub use claim::{Claim, MARKER, OutputKind, is_output, remove_temporaries};
+pub use claim::{Claim, MARKER, OutputKind, holds_complete_result, is_output, remove_temporaries};

@@ -113,6 +113,36 @@ fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         }
+        Err(shearzone::Error::Kept {
+            realizations,
+            out,
+            checkpoint,
+            source,
+        }) => {
+            let resume = format!("shearzone resume {}", shell_word(&out));
+            let cancelled = matches!(*source, shearzone::Error::Cancelled);
+            if !cancelled {
+                eprintln!("error: {source}");
+            }
+            let before = if out.exists() {
+                "keeps what it held before"
+            } else {
+                "was not written"
+            };
+            eprintln!(
+                "stopped: {} {before}; the {realizations} realizations finished are kept in \
+                 the checkpoint {}; to finish the run: {resume} (or run again with --force to \
+                 discard them)",
+                out.display(),
+                checkpoint.display()
+            );
+            if cancelled {
+                let sig = signals::received().unwrap_or(2);
+                ExitCode::from(u8::try_from(128 + sig).unwrap_or(130))
+            } else {
+                ExitCode::from(1)
+            }
+        }
         Err(shearzone::Error::SweepPartial {
             points_done,
             points,

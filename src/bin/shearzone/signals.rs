@@ -1,10 +1,14 @@
 //! Signals: SIGINT (Ctrl-C) and SIGTERM (`kill`, Slurm's time limit) ask a
 //! run to stop. The first one is remembered and the terminal observer reports
 //! the run as cancelled: it ends after the piece in progress (about half a
-//! second), writes what it finished as a partial result, keeps the
-//! checkpoint, and the program exits with 128 + the signal number (130 or
-//! 143). A second signal exits at once, after removing the run's temporaries
-//! (the last checkpoint stays, so `resume` still works).
+//! second), writes what it finished as a partial result (unless OUT holds
+//! an earlier complete result, which only a complete one replaces: then the
+//! state stays in the checkpoint beside it), keeps the checkpoint, and the
+//! program exits with 128 + the signal number (130 or 143). One heard during
+//! the final write stops the write within a few milliseconds of disk,
+//! leaves OUT as it was and keeps every realization in the checkpoint. A
+//! second signal exits at once, after removing the run's temporaries (the
+//! last checkpoint stays, so `resume` still works).
 
 use std::sync::atomic::{AtomicI32, Ordering};
 
