@@ -52,12 +52,38 @@ pub struct Manifest {
     pub state_bytes: u64,
     /// Its CRC-32.
     pub state_crc32: u32,
+    /// The settings of the run that saved it, which `resume` keeps unless
+    /// given again (absent in checkpoints of older versions).
+    #[serde(default)]
+    pub settings: Option<RunSettings>,
+}
+
+/// The settings of an interrupted run that `resume` keeps: the backend as
+/// the user asked for it, the device list, threads, figure format and
+/// checkpoint interval.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSettings {
+    /// `--backend`: `auto`, `cpu` or `gpu`.
+    pub backend: String,
+    /// `--adapter`.
+    pub adapter: Option<String>,
+    /// `--device`, as a list (`0,1,cpu`).
+    pub devices: Option<String>,
+    /// `--threads` (0: the default budget).
+    pub threads: usize,
+    /// `--device-weights`.
+    pub device_weights: bool,
+    /// `--figure-format`.
+    pub figure_format: crate::figure::FigureFormat,
+    /// `--checkpoint-every` in seconds (0: only when stopped).
+    pub checkpoint_every_s: f64,
 }
 
 /// A checkpoint folder (it need not exist yet).
 #[derive(Clone, Debug)]
 pub struct Checkpoint {
     dir: PathBuf,
+    settings: Option<RunSettings>,
 }
 
 fn bad(dir: &Path, why: impl std::fmt::Display) -> Error {
@@ -76,7 +102,18 @@ fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
 impl Checkpoint {
     /// The checkpoint kept in `dir`.
     pub fn at(dir: impl Into<PathBuf>) -> Self {
-        Self { dir: dir.into() }
+        Self {
+            dir: dir.into(),
+            settings: None,
+        }
+    }
+
+    /// The same checkpoint, saving `settings` in its manifest.
+    pub fn with_settings(self, settings: RunSettings) -> Self {
+        Self {
+            settings: Some(settings),
+            ..self
+        }
     }
 
     /// Its folder.
@@ -127,6 +164,7 @@ impl Checkpoint {
             state_bytes: state.len() as u64,
             state_crc32: crc32fast::hash(state),
             state_file: state_file.clone(),
+            settings: self.settings.clone(),
         };
         let text = serde_json::to_string_pretty(&manifest)
             .map_err(|e| Error::Runtime(format!("checkpoint manifest: {e}")))?;

@@ -816,6 +816,16 @@ fn several_devices_deal_the_work_and_give_the_same_bytes() {
         serde_json::from_slice(&std::fs::read(multi.join("summary.json")).unwrap()).unwrap();
     let devices = s["backend_info"]["devices"].as_array().unwrap();
     assert_eq!(devices.len(), 3);
+    // Every device of the list solved realizations (a device that wants a
+    // whole dispatch leaves the others their share), and none was lost.
+    for d in devices {
+        assert!(
+            d["realizations"].as_u64().is_some_and(|n| n > 0),
+            "{} solved none: {d}",
+            d["device"]
+        );
+        assert!(d["lost"].is_null(), "{d}");
+    }
     let total: u64 = devices
         .iter()
         .map(|d| d["realizations"].as_u64().unwrap())

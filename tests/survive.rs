@@ -1008,3 +1008,78 @@ fn an_interrupted_force_run_keeps_the_complete_result() {
     assert_same_result(&reference, &out);
     assert!(checkpoint_done(&out).is_none());
 }
+
+/// `resume` keeps the interrupted run's settings: its figure format,
+/// backend, threads and checkpoint interval, unless given again; a device
+/// list this machine does not have falls back to `auto` with a notice.
+#[test]
+fn resume_keeps_the_runs_settings() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("r");
+    let o = out.to_str().unwrap();
+    let mut args = vec![
+        "run",
+        "--quiet",
+        "--backend",
+        "cpu",
+        "--threads",
+        "1",
+        "--figure-format",
+        "svg",
+        "--checkpoint-every",
+        "0.25",
+        "--out",
+        o,
+    ];
+    args.extend_from_slice(&SCENARIO);
+    interrupt(&args, &out, "-INT", 130);
+    let manifest = out.parent().unwrap().join(".r.partial/manifest.json");
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    let s = &m["settings"];
+    assert_eq!(
+        (
+            &s["backend"],
+            &s["threads"],
+            &s["figure_format"],
+            &s["checkpoint_every_s"]
+        ),
+        (
+            &"cpu".into(),
+            &1.into(),
+            &"svg".into(),
+            &serde_json::json!(0.25)
+        ),
+        "{m}"
+    );
+    // Resumed without a flag: svg maps, the CPU on one thread.
+    let r = run(&["resume", o, "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(out.join("strain.svg").is_file() && !out.join("strain.png").exists());
+    let s = summary(&out);
+    assert_eq!(s["backend"], "cpu", "{s}");
+    assert_eq!(s["thread_budget"]["count"], 1, "{s}");
+    // Given again, a flag wins: interrupted once more into a fresh folder,
+    // resumed with --figure-format png.
+    let out2 = tmp.path().join("q");
+    let o2 = out2.to_str().unwrap();
+    let mut args2 = args.clone();
+    let at = args2.iter().position(|a| *a == o).unwrap();
+    args2[at] = o2;
+    interrupt(&args2, &out2, "-INT", 130);
+    // A device list this machine lacks (adapter 97) falls back to auto.
+    let manifest = out2.parent().unwrap().join(".q.partial/manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    m["settings"]["backend"] = "gpu".into();
+    m["settings"]["devices"] = "97,cpu".into();
+    std::fs::write(&manifest, serde_json::to_vec(&m).unwrap()).unwrap();
+    let r = run(&["resume", o2, "--figure-format", "png"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{err}");
+    assert!(
+        err.contains("--device 97,cpu") && err.contains("resuming with --backend auto"),
+        "{err}"
+    );
+    assert!(out2.join("strain.png").is_file() && !out2.join("strain.svg").exists());
+}

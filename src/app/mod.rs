@@ -20,7 +20,7 @@ pub mod slurm;
 pub mod sweep;
 
 pub use crate::output::netcdf::Provenance;
-pub use run::{RunOptions, resume, run, run_on};
+pub use run::{ResumeChoices, RunOptions, resume, resume_options, run, run_on};
 
 use std::time::Instant;
 
@@ -53,6 +53,24 @@ pub enum BackendChoice {
     Gpu,
 }
 
+impl BackendChoice {
+    /// `auto`, `cpu` or `gpu`, as `--backend` spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            BackendChoice::Auto => "auto",
+            BackendChoice::Cpu => "cpu",
+            BackendChoice::Gpu => "gpu",
+        }
+    }
+
+    /// The choice `--backend NAME` makes; `None` for any other name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [BackendChoice::Auto, BackendChoice::Cpu, BackendChoice::Gpu]
+            .into_iter()
+            .find(|c| c.name() == name)
+    }
+}
+
 /// How to open a backend.
 #[derive(Clone, Debug, Default)]
 pub struct EngineSpec {
@@ -81,6 +99,38 @@ pub enum Device {
     AllHardware,
     /// The CPU backend, as one more worker.
     Cpu,
+}
+
+impl std::fmt::Display for Device {
+    /// As `--device` spells it: `N`, `all` or `cpu`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Device::Adapter(i) => write!(f, "{i}"),
+            Device::AllHardware => f.write_str("all"),
+            Device::Cpu => f.write_str("cpu"),
+        }
+    }
+}
+
+/// Why this machine cannot open the devices of a `--device` list (an
+/// adapter number it does not have, `all` without a hardware GPU), or
+/// `None` when it has them all.
+pub fn devices_missing(devices: &[Device]) -> Option<String> {
+    let count = adapter_count();
+    for d in devices {
+        match d {
+            Device::Adapter(i) if *i >= count => {
+                return Some(format!(
+                    "adapter {i} does not exist here (this machine has {count})"
+                ));
+            }
+            Device::AllHardware if hardware_adapters().is_empty() => {
+                return Some("`all`: this machine has no hardware GPU adapter".into());
+            }
+            _ => {}
+        }
+    }
+    None
 }
 
 /// Parses `--device LIST`: comma-separated adapter numbers (as `shearzone
@@ -762,6 +812,9 @@ fn drive_pieces(
         let before = acc.solved();
         let outcome = backend.run_many(&work, acc, &tick);
         drop(work);
+        for notice in backend.notices() {
+            obs.notice(notice);
+        }
         if let Err(e) = outcome {
             // What merged before the failure is a prefix of the piece (for
             // backends that merge in order): the run holds [0, done).

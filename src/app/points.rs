@@ -239,7 +239,11 @@ pub(crate) fn drive_points(
             streams[*i].work(r, local, &mut work);
         }
         let t = Instant::now();
-        backend.run_for(&work, &accs, &|k| obs.advance(k))?;
+        let outcome = backend.run_for(&work, &accs, &|k| obs.advance(k));
+        for notice in backend.notices() {
+            obs.notice(notice);
+        }
+        outcome?;
         drop(work);
         drop(accs);
         let solved: u64 = ranges.iter().map(|(_, r)| r.end - r.start).sum();

@@ -21,10 +21,10 @@ use std::ops::Range;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use super::{EngineSpec, Measured, commit_run, drive, open_backend, summarize};
+use super::{BackendChoice, EngineSpec, Measured, commit_run, drive, open_backend, summarize};
 use crate::analysis::analyse;
 use crate::backend::Backend;
-use crate::checkpoint::Checkpoint;
+use crate::checkpoint::{Checkpoint, RunSettings};
 use crate::ensemble::Accumulator;
 use crate::error::{Error, Result};
 use crate::figure::FigureFormat;
@@ -71,6 +71,121 @@ impl Default for RunOptions {
 /// The checkpoint folder of a claimed OUT.
 fn checkpoint_of(claim: &Claim) -> Checkpoint {
     Checkpoint::at(claim.sibling("partial"))
+}
+
+/// The settings of a run, as its checkpoint keeps them for `resume`.
+fn settings_of(opts: &RunOptions) -> RunSettings {
+    let e = &opts.engine;
+    RunSettings {
+        backend: e.choice.name().into(),
+        adapter: e.adapter.clone(),
+        devices: e.devices.as_ref().map(|d| {
+            d.iter()
+                .map(ToString::to_string)
+                .collect::<Vec<_>>()
+                .join(",")
+        }),
+        threads: e.threads,
+        device_weights: e.device_weights,
+        figure_format: opts.figure_format,
+        checkpoint_every_s: opts.checkpoint_every.map_or(0.0, |d| d.as_secs_f64()),
+    }
+}
+
+/// What `shearzone resume` was given on its command line: `None` (and
+/// `false`) keeps the interrupted run's setting ([`resume_options`]).
+#[derive(Clone, Debug, Default)]
+pub struct ResumeChoices {
+    /// `--backend`.
+    pub backend: Option<BackendChoice>,
+    /// `--adapter`.
+    pub adapter: Option<String>,
+    /// `--device`, as given.
+    pub devices: Option<String>,
+    /// `--threads`.
+    pub threads: Option<usize>,
+    /// `--device-weights`.
+    pub device_weights: bool,
+    /// `--figure-format`.
+    pub figure_format: Option<FigureFormat>,
+    /// `--checkpoint-every` (`Some(None)`: only when stopped).
+    pub checkpoint_every: Option<Option<Duration>>,
+}
+
+/// The options `shearzone resume OUT` runs with: each setting given in
+/// `given`, else the one the interrupted run saved in its checkpoint, else
+/// the default. The backend, adapter and device list go together: giving
+/// any of them replaces all three. A device list of the interrupted run
+/// that this machine does not have falls back to `auto`, with a notice.
+pub fn resume_options(out: &Path, given: &ResumeChoices, obs: &dyn Observer) -> Result<RunOptions> {
+    let stored = Checkpoint::at(crate::output::claim::sibling_of(out, "partial"))
+        .load()
+        .ok()
+        .and_then(|(m, _)| m.settings);
+    let defaults = RunOptions::default();
+    let engine_given =
+        given.backend.is_some() || given.adapter.is_some() || given.devices.is_some();
+    let mut engine = EngineSpec {
+        choice: given.backend.unwrap_or_default(),
+        adapter: given.adapter.clone(),
+        devices: given
+            .devices
+            .as_deref()
+            .map(super::parse_devices)
+            .transpose()?,
+        threads: given.threads.unwrap_or(0),
+        device_weights: given.device_weights,
+    };
+    let Some(s) = stored else {
+        return Ok(RunOptions {
+            engine,
+            force: true,
+            checkpoint_every: given.checkpoint_every.unwrap_or(defaults.checkpoint_every),
+            part: None,
+            figure_format: given.figure_format.unwrap_or_default(),
+        });
+    };
+    if !engine_given {
+        engine.choice = BackendChoice::from_name(&s.backend).unwrap_or_default();
+        engine.adapter = s.adapter.clone();
+        engine.device_weights |= s.device_weights;
+        if let Some(list) = &s.devices {
+            let missing = match super::parse_devices(list) {
+                Ok(d) => super::devices_missing(&d).map_or_else(
+                    || {
+                        engine.devices = Some(d);
+                        None
+                    },
+                    Some,
+                ),
+                Err(e) => Some(e.to_string()),
+            };
+            if let Some(why) = missing {
+                obs.notice(Notice::Info(format!(
+                    "resume: the interrupted run used --device {list}, which this machine \
+                     cannot open ({why}); resuming with --backend auto"
+                )));
+                engine.choice = BackendChoice::Auto;
+                engine.adapter = None;
+                engine.devices = None;
+            }
+        }
+    }
+    engine.threads = given.threads.unwrap_or(s.threads);
+    let kept = if s.checkpoint_every_s == 0.0 {
+        None
+    } else {
+        Duration::try_from_secs_f64(s.checkpoint_every_s)
+            .ok()
+            .or(defaults.checkpoint_every)
+    };
+    Ok(RunOptions {
+        engine,
+        force: true,
+        checkpoint_every: given.checkpoint_every.unwrap_or(kept),
+        part: None,
+        figure_format: given.figure_format.unwrap_or(s.figure_format),
+    })
 }
 
 /// Bytes the checkpoint needs at most: two state files while one replaces
@@ -298,7 +413,7 @@ fn execute(
 ) -> Result<(Measured, Summary)> {
     super::announce(sc, obs);
     let every = opts.checkpoint_every;
-    let ckpt = checkpoint_of(&claim);
+    let ckpt = checkpoint_of(&claim).with_settings(settings_of(opts));
     let resumed_at = from.as_ref().map(|f| f.1);
     let (acc, start) = match from {
         Some(f) => f,

@@ -105,6 +105,13 @@ pub trait Backend: Send {
         serde_json::Value::Null
     }
 
+    /// What the user should hear now that happened during the last calls
+    /// (a device of several lost), each once; the driver passes them to its
+    /// observer after every piece of work.
+    fn notices(&mut self) -> Vec<crate::observer::Notice> {
+        Vec::new()
+    }
+
     /// Forgets accumulated timings (before a timed benchmark run).
     fn reset_timings(&mut self) {}
 

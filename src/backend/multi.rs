@@ -29,6 +29,8 @@ struct Worker {
     backend: Box<dyn Backend>,
     realizations: u64,
     lost: Option<String>,
+    /// Whether the loss was handed to [`Backend::notices`].
+    announced: bool,
 }
 
 /// Several backends dealt work units dynamically.
@@ -51,6 +53,7 @@ impl MultiBackend {
                     backend,
                     realizations: 0,
                     lost: None,
+                    announced: true,
                 })
                 .collect(),
         })
@@ -117,6 +120,33 @@ impl Backend for MultiBackend {
         false
     }
 
+    /// A device lost since the last call, once: which, why, and who
+    /// takes its work.
+    fn notices(&mut self) -> Vec<crate::observer::Notice> {
+        let left = self.workers.iter().filter(|w| w.lost.is_none()).count();
+        let mut out = Vec::new();
+        for w in self.workers.iter_mut().filter(|w| !w.announced) {
+            w.announced = true;
+            out.push(crate::observer::Notice::Warning(format!(
+                "device {} ({}) was lost after {} realizations: {}; {}",
+                w.label,
+                w.backend.describe(),
+                w.realizations,
+                w.lost.as_deref().unwrap_or("unknown error"),
+                if left == 0 {
+                    "no device is left".to_string()
+                } else {
+                    format!(
+                        "its work goes to the {left} other device{} (summary.json: \
+                         backend_info.devices)",
+                        if left == 1 { "" } else { "s" }
+                    )
+                }
+            )));
+        }
+        out
+    }
+
     fn reset_timings(&mut self) {
         for w in &mut self.workers {
             w.backend.reset_timings();
@@ -170,9 +200,13 @@ impl Backend for MultiBackend {
                     .map(move |r| (i, r))
             })
             .collect();
-        // The queue and the number of devices holding units: a device stops
-        // only when the queue is empty and nobody can give units back.
-        let queue = Mutex::new((units, 0usize));
+        // The queue, the number of devices holding units, and the number
+        // that have taken none yet in this call: a device stops only when
+        // the queue is empty and nobody can give units back. Every device
+        // works: one that has taken none takes at most its share of what is
+        // queued, and the others leave it a unit.
+        let live = self.workers.iter().filter(|w| w.lost.is_none()).count();
+        let queue = Mutex::new((units, 0usize, live));
         let changed = Condvar::new();
         let last_error: Mutex<Option<Error>> = Mutex::new(None);
         let pool = self.pool().cloned();
@@ -184,17 +218,28 @@ impl Backend for MultiBackend {
             for w in self.workers.iter_mut().filter(|w| w.lost.is_none()) {
                 let (queue, changed, last_error) = (&queue, &changed, &last_error);
                 s.spawn(move || {
+                    let mut fresh = true;
                     loop {
                         // As many consecutive units as this device wants.
                         let want = w.backend.preferred_work().max(1);
                         let mut taken: Vec<(usize, Range<u64>)> = Vec::new();
                         {
                             let mut q = queue.lock().expect("queue");
-                            while q.0.is_empty() && q.1 > 0 {
+                            // Units left for the devices yet to take any.
+                            let keep = |q: &(VecDeque<_>, usize, usize)| {
+                                if fresh { 0 } else { q.2 }
+                            };
+                            while q.0.len() <= keep(&q) && !(q.0.is_empty() && q.1 == 0) {
                                 q = changed.wait(q).expect("queue");
                             }
+                            let most = if fresh {
+                                q.0.len().div_ceil(q.2.max(1))
+                            } else {
+                                q.0.len().saturating_sub(q.2)
+                            };
                             let mut n = 0;
                             while n < want
+                                && taken.len() < most
                                 && let Some(u) = q.0.pop_front()
                             {
                                 n += u.1.end - u.1.start;
@@ -204,6 +249,12 @@ impl Backend for MultiBackend {
                                 break;
                             }
                             q.1 += 1;
+                            if fresh {
+                                fresh = false;
+                                q.2 -= 1;
+                                drop(q);
+                                changed.notify_all();
+                            }
                         }
                         // A private accumulator per target the units touch.
                         let mut targets: Vec<usize> = Vec::new();
@@ -256,6 +307,7 @@ impl Backend for MultiBackend {
                                 drop(q);
                                 changed.notify_all();
                                 w.lost = Some(e.to_string());
+                                w.announced = false;
                                 *last_error.lock().expect("error") = Some(e);
                                 break;
                             }
@@ -264,7 +316,7 @@ impl Backend for MultiBackend {
                 });
             }
         });
-        let (left, _) = queue.into_inner().expect("queue");
+        let (left, _, _) = queue.into_inner().expect("queue");
         if left.is_empty() {
             return Ok(());
         }
@@ -366,6 +418,16 @@ mod tests {
         assert_eq!(per[0].1, 40, "the flaky device finished two units of 20");
         assert_eq!(per[0].1 + per[1].1, 240);
         assert!(multi.details()["devices"][0]["lost"].is_string());
+        // The loss is told once, naming the device and who takes over.
+        let told = multi.notices();
+        assert_eq!(told.len(), 1, "{told:?}");
+        let text = told[0].to_string();
+        assert!(
+            text.contains("device flaky") && text.contains("after 40 realizations"),
+            "{text}"
+        );
+        assert!(text.contains("the 1 other device "), "{text}");
+        assert!(multi.notices().is_empty());
         // With every device lost, the call fails.
         let mut dead = MultiBackend::new(vec![(
             "flaky".into(),
@@ -377,6 +439,61 @@ mod tests {
         )])
         .unwrap();
         assert!(run_with(&sc, &mut dead).is_err());
+    }
+
+    /// A device that wants every realization at once (a GPU's full
+    /// dispatch) still leaves the others their share: each device of the
+    /// list solves some, and the result is one CPU's.
+    #[test]
+    fn every_device_works_however_much_one_wants() {
+        struct Greedy(CpuBackend);
+        impl Backend for Greedy {
+            fn describe(&self) -> String {
+                "greedy".into()
+            }
+            fn name(&self) -> &'static str {
+                "greedy"
+            }
+            fn threads(&self) -> usize {
+                1
+            }
+            fn preferred_work(&self) -> u64 {
+                u64::MAX
+            }
+            fn run(
+                &mut self,
+                job: Job<'_>,
+                range: Range<u64>,
+                acc: &Accumulator,
+                p: &(dyn Fn(u64) + Sync),
+            ) -> Result<()> {
+                self.0.run(job, range, acc, p)
+            }
+        }
+        let sc = Scenario::preset("homogeneous", &[])
+            .unwrap()
+            .derive(|s| {
+                s.ensemble.realizations = 240;
+                s.lattice.kind = crate::scenario::LatticeKind::Square8;
+                s.lattice.redraw_every = Some(20);
+                s.ensemble.batches = 3;
+            })
+            .unwrap();
+        let reference = run_with(&sc, &mut CpuBackend::new(1).unwrap()).unwrap();
+        let mut multi = MultiBackend::new(vec![
+            (
+                "greedy".into(),
+                Box::new(Greedy(CpuBackend::new(1).unwrap())) as Box<dyn Backend>,
+            ),
+            ("a".into(), Box::new(CpuBackend::new(1).unwrap())),
+            ("b".into(), Box::new(CpuBackend::new(1).unwrap())),
+        ])
+        .unwrap();
+        assert_eq!(run_with(&sc, &mut multi).unwrap(), reference);
+        let per = multi.realizations_per_device();
+        assert!(per.iter().all(|(_, n)| *n > 0), "{per:?}");
+        assert_eq!(per.iter().map(|(_, n)| n).sum::<u64>(), 240);
+        assert!(multi.notices().is_empty());
     }
 
     /// A work list of many draws is dealt over the devices as one queue

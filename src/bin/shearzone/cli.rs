@@ -255,24 +255,75 @@ pub struct CheckpointArgs {
     pub checkpoint_every: f64,
 }
 
-/// Arguments of `shearzone resume`.
+/// Arguments of `shearzone resume`. A run resumes with the settings it was
+/// started with (kept in its checkpoint): each flag given here replaces
+/// one; `--backend`, `--adapter` and `--device` replace all three.
 #[derive(Debug, clap::Args)]
 pub struct ResumeArgs {
     /// The output folder of the interrupted run (its checkpoint is beside it).
     pub out: PathBuf,
-    /// Figure file format: png (300 dpi), svg or pdf (default: png for a
-    /// run, the format the sweep was started with for a sweep).
+    /// Figure file format: png (300 dpi), svg or pdf (default: the format
+    /// the run or sweep was started with).
     #[arg(long, value_name = "FORMAT", value_parser = figure_format())]
     pub figure_format: Option<FigureFormat>,
-    /// Checkpoint interval.
-    #[command(flatten)]
-    pub checkpoint: CheckpointArgs,
+    /// Save the in-progress state every SECONDS, 0: only when interrupted
+    /// (default: the interrupted run's interval).
+    #[arg(long, value_name = "SECONDS")]
+    pub checkpoint_every: Option<f64>,
     /// JSON output: the result's summary.json or sweep.json (with `out`).
     #[command(flatten)]
     pub json: JsonArg,
-    /// Backend, adapter, threads, quiet.
-    #[command(flatten)]
-    pub engine: EngineArgs,
+    /// Backend (default: the interrupted run's; a sweep: auto).
+    #[arg(long, value_enum)]
+    pub backend: Option<BackendArg>,
+    /// GPU adapter filter, as for `run` (default: the interrupted run's).
+    #[arg(long, conflicts_with = "device")]
+    pub adapter: Option<String>,
+    /// Several devices side by side, as for `run` (default: the interrupted
+    /// run's list; one this machine does not have falls back to auto).
+    #[arg(long, value_name = "LIST")]
+    pub device: Option<String>,
+    /// Threads that compute (default: the interrupted run's; 0: all).
+    #[arg(short = 'j', long)]
+    pub threads: Option<usize>,
+    /// GPU: generate the bond weights in the kernel (kept when the
+    /// interrupted run did).
+    #[arg(long)]
+    pub device_weights: bool,
+    /// No progress bar, no notices.
+    #[arg(short, long)]
+    pub quiet: bool,
+}
+
+impl ResumeArgs {
+    /// The flags given, `None` where the interrupted run's setting is kept.
+    pub fn choices(&self) -> shearzone::Result<shearzone::app::ResumeChoices> {
+        Ok(shearzone::app::ResumeChoices {
+            backend: self.backend.map(Into::into),
+            adapter: self.adapter.clone(),
+            devices: self.device.clone(),
+            threads: self.threads,
+            device_weights: self.device_weights,
+            figure_format: self.figure_format,
+            checkpoint_every: self
+                .checkpoint_every
+                .map(crate::commands::every)
+                .transpose()?,
+        })
+    }
+
+    /// The engine flags as `run` reads them, defaults where not given (a
+    /// sweep's resume).
+    pub fn engine(&self) -> EngineArgs {
+        EngineArgs {
+            backend: self.backend.unwrap_or(BackendArg::Auto),
+            adapter: self.adapter.clone(),
+            device: self.device.clone(),
+            threads: self.threads.unwrap_or(0),
+            device_weights: self.device_weights,
+            quiet: self.quiet,
+        }
+    }
 }
 
 /// Arguments of `shearzone continuum`.

@@ -223,7 +223,7 @@ pub fn analyse(a: AnalyseArgs) -> Result<()> {
 }
 
 /// `--checkpoint-every SECONDS`; 0 saves only when interrupted.
-fn every(seconds: f64) -> Result<Option<std::time::Duration>> {
+pub fn every(seconds: f64) -> Result<Option<std::time::Duration>> {
     if !(seconds.is_finite() && (0.0..=1e7).contains(&seconds)) {
         return Err(Error::scenario(
             "--checkpoint-every",
@@ -236,20 +236,16 @@ fn every(seconds: f64) -> Result<Option<std::time::Duration>> {
 
 /// `shearzone resume`: a run or a sweep, whichever left the checkpoint.
 pub fn resume(a: ResumeArgs) -> Result<()> {
-    let term = Terminal::new(a.engine.quiet);
+    let term = Terminal::new(a.quiet);
+    let choices = a.choices()?;
     if app::sweep::has_checkpoint(&a.out) {
-        let mut backend = open(&a.engine, &term)?;
+        let mut backend = open(&a.engine(), &term)?;
         let (spec, rows, out) =
             app::sweep::resume_sweep(&a.out, a.figure_format, backend.as_mut(), &term)?;
         return report_sweep(&spec, &rows, &out, a.json.json);
     }
-    let opts = RunOptions {
-        engine: a.engine.spec()?,
-        force: true,
-        checkpoint_every: every(a.checkpoint.checkpoint_every)?,
-        part: None,
-        figure_format: a.figure_format.unwrap_or_default(),
-    };
+    // The interrupted run's settings, unless given again.
+    let opts = app::resume_options(&a.out, &choices, &term)?;
     let (sc, _, s) = app::resume(&a.out, &opts, &term)?;
     report_run(&sc, &s, &a.out, a.json.json)
 }
