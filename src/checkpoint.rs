@@ -135,7 +135,7 @@ impl Checkpoint {
         part: &std::ops::Range<u64>,
         done: u64,
     ) -> Result<()> {
-        self.save_state(sc, &acc.to_bytes(), part, done)
+        self.save_state(sc, &acc.try_to_bytes()?, part, done)
     }
 
     /// [`Checkpoint::save`] of a state already serialized

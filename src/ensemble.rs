@@ -146,6 +146,33 @@ pub struct EnsembleResult {
 }
 
 impl Accumulator {
+    /// [`Accumulator::new`] with its buffers (the per-batch counts, the
+    /// stored exits) reserved fallibly: [`crate::Error::OutOfMemory`]
+    /// instead of an abort, for a run's one big accumulator.
+    pub fn try_new(sc: &Scenario, grid: Grid) -> crate::Result<Self> {
+        let n = sc.ensemble.realizations;
+        let b = sc.ensemble.batches;
+        Ok(Accumulator {
+            grid,
+            realizations: n,
+            batches: b,
+            block: sc.redraw_every(),
+            inner: Mutex::new(Inner {
+                diff: crate::Error::try_filled(
+                    b as usize * grid.cells(),
+                    0,
+                    "the per-batch accumulators",
+                )?,
+                moments: vec![Moments::default(); b as usize],
+                exits: (n <= MAX_STORED_EXITS)
+                    .then(|| crate::Error::try_filled(n as usize, f32::NAN, "the stored exits"))
+                    .transpose()?,
+                hist: vec![0; grid.ny + 1],
+                flagged: Vec::new(),
+            }),
+        })
+    }
+
     /// An empty accumulator for the scenario's ensemble on `grid`.
     pub fn new(sc: &Scenario, grid: Grid) -> Self {
         let n = sc.ensemble.realizations;
@@ -212,16 +239,40 @@ impl Accumulator {
     pub fn to_bytes(&self) -> Vec<u8> {
         let g = self.inner.lock().expect("accumulator lock");
         let mut out = Vec::with_capacity(64 + g.diff.len() * 8 + g.hist.len() * 8);
+        Self::state_into(&g, self, &mut out);
+        out
+    }
+
+    /// [`Accumulator::to_bytes`] into memory reserved fallibly
+    /// ([`crate::Error::OutOfMemory`]): the state of a large run is as
+    /// large as its accumulators.
+    pub fn try_to_bytes(&self) -> crate::Result<Vec<u8>> {
+        let g = self.inner.lock().expect("accumulator lock");
+        let exits = g.exits.as_ref().map_or(0, Vec::len);
+        let len = 96
+            + g.diff.len() * 8
+            + g.moments.len() * 40
+            + exits * 4
+            + g.hist.len() * 8
+            + g.flagged.len() * 8;
+        let mut out = Vec::new();
+        crate::Error::try_reserve(&mut out, len, "the accumulator's state (ensemble.bin)")?;
+        Self::state_into(&g, self, &mut out);
+        Ok(out)
+    }
+
+    fn state_into(g: &Inner, this: &Accumulator, out: &mut Vec<u8>) {
+        let out = &mut *out;
         out.extend_from_slice(STATE_MAGIC);
-        put(&mut out, self.realizations);
-        put(&mut out, u64::from(self.batches));
-        put(&mut out, self.grid.cells() as u64);
-        put(&mut out, self.grid.ny as u64);
+        put(out, this.realizations);
+        put(out, u64::from(this.batches));
+        put(out, this.grid.cells() as u64);
+        put(out, this.grid.ny as u64);
         for &d in &g.diff {
             out.extend_from_slice(&d.to_le_bytes());
         }
         for m in &g.moments {
-            put(&mut out, m.n);
+            put(out, m.n);
             out.extend_from_slice(&m.sum.to_le_bytes());
             out.extend_from_slice(&m.sum_sq.to_le_bytes());
         }
@@ -229,31 +280,45 @@ impl Accumulator {
         flagged.sort_unstable();
         match &g.exits {
             Some(ex) => {
-                put(&mut out, 1);
-                put(&mut out, ex.len() as u64);
+                put(out, 1);
+                put(out, ex.len() as u64);
                 for &y in ex {
                     out.extend_from_slice(&y.to_bits().to_le_bytes());
                 }
             }
-            None => put(&mut out, 0),
+            None => put(out, 0),
         }
-        put(&mut out, g.hist.len() as u64);
+        put(out, g.hist.len() as u64);
         for &h in &g.hist {
-            put(&mut out, h);
+            put(out, h);
         }
         // Sorted: the bytes must not depend on the order threads finished in.
-        put(&mut out, flagged.len() as u64);
+        put(out, flagged.len() as u64);
         for &f in &flagged {
-            put(&mut out, f);
+            put(out, f);
         }
-        out
     }
 
     /// An accumulator for the scenario's ensemble on `grid` holding the state
     /// that [`Accumulator::to_bytes`] wrote. Refuses bytes of another shape
     /// (another scenario or grid) or a truncated state.
     pub fn restore(sc: &Scenario, grid: Grid, bytes: &[u8]) -> Result<Self, String> {
-        let fresh = Accumulator::new(sc, grid);
+        Self::restore_into(Accumulator::new(sc, grid), bytes)
+    }
+
+    /// [`Accumulator::restore`] into an accumulator reserved fallibly: the
+    /// outer error is [`crate::Error::OutOfMemory`], the inner one says why
+    /// the bytes do not fit.
+    pub fn try_restore(
+        sc: &Scenario,
+        grid: Grid,
+        bytes: &[u8],
+    ) -> crate::Result<Result<Self, String>> {
+        Ok(Self::restore_into(Accumulator::try_new(sc, grid)?, bytes))
+    }
+
+    fn restore_into(fresh: Accumulator, bytes: &[u8]) -> Result<Self, String> {
+        let grid = fresh.grid;
         let mut r = Reader { bytes, at: 0 };
         if r.take(STATE_MAGIC.len())? != STATE_MAGIC {
             return Err("not an accumulator state".into());
@@ -320,20 +385,43 @@ impl Accumulator {
     /// An empty accumulator of the same shape (a private one for a unit of
     /// work that must be added whole or not at all).
     pub fn empty_like(&self) -> Accumulator {
+        self.shaped(
+            |len, v: i64, _| Ok(vec![v; len]),
+            |len, v: f32, _| Ok(vec![v; len]),
+        )
+        .expect("infallible allocation")
+    }
+
+    /// [`Accumulator::empty_like`] reserved fallibly
+    /// ([`crate::Error::OutOfMemory`]): a unit of work of several devices
+    /// holds one beside the run's.
+    pub fn try_empty_like(&self) -> crate::Result<Accumulator> {
+        self.shaped(crate::Error::try_filled, crate::Error::try_filled)
+    }
+
+    fn shaped(
+        &self,
+        counts: impl Fn(usize, i64, &str) -> crate::Result<Vec<i64>>,
+        exits: impl Fn(usize, f32, &str) -> crate::Result<Vec<f32>>,
+    ) -> crate::Result<Accumulator> {
         let g = self.inner.lock().expect("accumulator lock");
-        Accumulator {
+        Ok(Accumulator {
             grid: self.grid,
             realizations: self.realizations,
             batches: self.batches,
             block: self.block,
             inner: Mutex::new(Inner {
-                diff: vec![0; g.diff.len()],
+                diff: counts(g.diff.len(), 0, "a unit's accumulators")?,
                 moments: vec![Moments::default(); g.moments.len()],
-                exits: g.exits.as_ref().map(|e| vec![f32::NAN; e.len()]),
+                exits: g
+                    .exits
+                    .as_ref()
+                    .map(|e| exits(e.len(), f32::NAN, "a unit's stored exits"))
+                    .transpose()?,
                 hist: vec![0; g.hist.len()],
                 flagged: Vec::new(),
             }),
-        }
+        })
     }
 
     /// Adds everything `other` holds (another part of the same ensemble, of
@@ -482,6 +570,26 @@ mod tests {
             })
             .unwrap();
         Accumulator::new(&sc, Grid::new(&sc))
+    }
+
+    /// The fallible twins give the same bytes, and a buffer the allocator
+    /// cannot give is an error naming it instead of an abort.
+    #[test]
+    fn big_buffers_are_reserved_fallibly() {
+        let a = acc(50, 3);
+        assert_eq!(a.try_to_bytes().unwrap(), a.to_bytes());
+        assert_eq!(
+            a.try_empty_like().unwrap().to_bytes(),
+            a.empty_like().to_bytes()
+        );
+        let e = crate::Error::try_filled(usize::MAX / 16, 0u64, "the test's buffer").unwrap_err();
+        assert!(matches!(e, crate::Error::OutOfMemory { .. }), "{e:?}");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("the test's buffer") && msg.contains("out of memory"),
+            "{msg}"
+        );
+        assert!(!e.is_input_error(), "exit 1, a runtime failure");
     }
 
     #[test]

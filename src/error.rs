@@ -120,6 +120,23 @@ pub enum Error {
         /// Why it stopped.
         source: Box<Error>,
     },
+    /// One of a run's big buffers (accumulators, stored exits, its state,
+    /// the NetCDF image) could not be reserved: the memory is exhausted
+    /// below the pre-flight's estimate (a limit it did not see, or other
+    /// processes took it). The run ends like on any runtime failure (exit
+    /// 1): what it finished is kept (partial result, checkpoint).
+    #[error(
+        "cannot reserve {:.1} MiB for {what}: out of memory (a limit the pre-flight did not \
+         see, or memory other processes took); free memory, or use fewer batches or a \
+         coarser grid",
+        *bytes as f64 / 1048576.0
+    )]
+    OutOfMemory {
+        /// The buffer.
+        what: String,
+        /// Its size in bytes.
+        bytes: u64,
+    },
     /// Any other runtime failure (figure rendering, serialisation).
     #[error("{0}")]
     Runtime(String),
@@ -152,6 +169,26 @@ impl Error {
             value,
             allowed: allowed.into(),
         }
+    }
+
+    /// `len` copies of `value` in memory reserved fallibly, for a run's big
+    /// buffers: [`Error::OutOfMemory`] naming `what` where the allocator
+    /// refuses, instead of an abort.
+    pub fn try_filled<T: Clone>(len: usize, value: T, what: &str) -> Result<Vec<T>> {
+        let mut v = Vec::new();
+        Self::try_reserve(&mut v, len, what)?;
+        v.resize(len, value);
+        Ok(v)
+    }
+
+    /// Reserves room for `additional` more elements in `v` fallibly
+    /// ([`Error::OutOfMemory`] naming `what`).
+    pub fn try_reserve<T>(v: &mut Vec<T>, additional: usize, what: &str) -> Result<()> {
+        v.try_reserve_exact(additional)
+            .map_err(|_| Error::OutOfMemory {
+                what: what.to_string(),
+                bytes: (additional as u64).saturating_mul(std::mem::size_of::<T>() as u64),
+            })
     }
 
     /// Wraps an I/O error with the path it concerns.

@@ -371,7 +371,7 @@ pub fn resume(
             ckpt.dir().display()
         ))
     };
-    let acc = Accumulator::restore(&sc, Grid::new(&sc), &state).map_err(inconsistent)?;
+    let acc = Accumulator::try_restore(&sc, Grid::new(&sc), &state)?.map_err(inconsistent)?;
     let (start, done, end) = (manifest.start, manifest.done, manifest.end);
     if !(start <= done && done <= end && end <= sc.ensemble.realizations)
         || acc.solved() != done - start
@@ -417,7 +417,7 @@ fn execute(
     let resumed_at = from.as_ref().map(|f| f.1);
     let (acc, start) = match from {
         Some(f) => f,
-        None => (Accumulator::new(sc, Grid::new(sc)), part.start),
+        None => (Accumulator::try_new(sc, Grid::new(sc))?, part.start),
     };
     obs.begin(part.end - part.start);
     obs.restored(start - part.start);
@@ -456,7 +456,8 @@ fn execute(
         Some(e) => Some(e),
         None => None,
     };
-    let state = acc.to_bytes();
+    // Reserved fallibly: on failure the checkpoint saved last is kept.
+    let state = acc.try_to_bytes()?;
     // Before the final write the checkpoint holds every realization
     // finished: a stop during the write (or a kill) loses nothing, and is
     // answered at once, without a state to save first.

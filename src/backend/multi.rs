@@ -276,15 +276,22 @@ impl Backend for MultiBackend {
                                 }
                             })
                             .collect();
-                        let own: Vec<Accumulator> =
-                            targets.iter().map(|&a| accs[a].empty_like()).collect();
-                        let own_refs: Vec<&Accumulator> = own.iter().collect();
+                        // Reserved fallibly: memory that runs out fails the
+                        // unit like a device error (the units go back).
                         let n: u64 = taken.iter().map(|(_, r)| r.end - r.start).sum();
-                        let outcome = w.backend.run_for(&list, &own_refs, &|_| {});
+                        let outcome = targets
+                            .iter()
+                            .map(|&a| accs[a].try_empty_like())
+                            .collect::<Result<Vec<Accumulator>>>()
+                            .and_then(|own| {
+                                let own_refs: Vec<&Accumulator> = own.iter().collect();
+                                w.backend.run_for(&list, &own_refs, &|_| {})?;
+                                Ok(own)
+                            });
                         let mut q = queue.lock().expect("queue");
                         q.1 -= 1;
                         match outcome {
-                            Ok(()) => {
+                            Ok(own) => {
                                 drop(q);
                                 changed.notify_all();
                                 let absorb = || {

@@ -395,7 +395,11 @@ pub(crate) fn write_run_files(
     npy(&dir.join("displacement.npy"), &a.displacement, cancel)?;
     npy(&dir.join("strain.npy"), &a.strain, cancel)?;
     let batches = f.ensemble.right_counts.len();
-    let mut bc = Array3::<u64>::zeros((batches, g.nz, g.ny));
+    let mut bc = Array3::<u64>::from_shape_vec(
+        (batches, g.nz, g.ny),
+        Error::try_filled(batches * g.cells(), 0, "batch_counts.npy")?,
+    )
+    .map_err(|e| Error::Runtime(format!("batch_counts.npy: {e}")))?;
     for (b, counts) in f.ensemble.right_counts.iter().enumerate() {
         let n = f.ensemble.batch_exits[b].n;
         bc.index_axis_mut(ndarray::Axis(0), b)

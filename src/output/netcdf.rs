@@ -270,7 +270,24 @@ impl Builder {
     }
 
     fn finish(self) -> Result<Vec<u8>> {
-        let buf = Shared::default();
+        // The image reserved fallibly: the data, and room for the header
+        // (names, attributes, `summary_json`) beyond it.
+        let data: usize = self
+            .data
+            .iter()
+            .map(|(_, d)| match d {
+                Data::F64(v) => v.len() * 8,
+                Data::F32(v) => v.len() * 4,
+                Data::I32(v) => v.len() * 4,
+            })
+            .sum();
+        let mut image = Vec::new();
+        Error::try_reserve(
+            &mut image,
+            data + (16 << 20),
+            "the NetCDF image (result.nc)",
+        )?;
+        let buf = Shared(Rc::new(RefCell::new(Cursor::new(image))));
         {
             let mut w = FileWriter::open_seek_write(FILE, Box::new(buf.clone()))
                 .map_err(|e| nc_err("open", e))?;
@@ -389,7 +406,8 @@ pub(crate) fn encode(f: &NetcdfInput<'_>) -> Result<Vec<u8>> {
             "batch index: realization k is in batch floor(k / redraw_every) mod batches",
         )],
     )?;
-    let mut bc = Vec::with_capacity(batches * nz * ny);
+    let mut bc = Vec::new();
+    Error::try_reserve(&mut bc, batches * nz * ny, "result.nc's batch_counts")?;
     for (i, counts) in ens.right_counts.iter().enumerate() {
         let n = ens.batch_exits[i].n;
         bc.extend(exact(
