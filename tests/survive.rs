@@ -1009,6 +1009,71 @@ fn an_interrupted_force_run_keeps_the_complete_result() {
     assert!(checkpoint_done(&out).is_none());
 }
 
+/// SIGINT while a large result is written (a fine grid: 214 MB, written
+/// for about a second here) is answered at once: the write stops, OUT is
+/// not written, the checkpoint holds every realization, and `resume` only
+/// writes, the bytes of a run that was never stopped.
+#[test]
+fn a_signal_during_the_final_write_stops_it_and_keeps_every_realization() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let scenario = [
+        "--preset",
+        "homogeneous",
+        "--backend",
+        "cpu",
+        "-n",
+        "200",
+        "--set",
+        "grid.cell_cm=0.005",
+        "--set",
+        "ensemble.batches=10",
+        "--checkpoint-every",
+        "0",
+    ];
+    let reference = tmp.path().join("reference");
+    let mut args = vec!["run", "--quiet", "--out", reference.to_str().unwrap()];
+    args.extend_from_slice(&scenario);
+    let r = run(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let out = tmp.path().join("r");
+    let o = out.to_str().unwrap();
+    let mut args = vec!["run", "--quiet", "--out", o];
+    args.extend_from_slice(&scenario);
+    let child = spawn_claimed(&args, &out);
+    // The write has begun once the temporary holds its first file.
+    assert!(
+        wait_for(Duration::from_secs(60), || siblings(&out, "tmp-")
+            .iter()
+            .any(|t| t.join("summary.json").is_file())),
+        "the final write never began"
+    );
+    signal(&child, "-INT");
+    let (r, took) = finish(child, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(130), "{err}");
+    assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+    assert!(err.contains("was not written"), "{err}");
+    assert!(!out.exists());
+    assert_eq!(checkpoint_done(&out), Some(200));
+    assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
+    let r = run(&["resume", o, "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    for f in [
+        "ensemble.bin",
+        "counts.npy",
+        "batch_counts.npy",
+        "exits.npy",
+    ] {
+        assert!(
+            std::fs::read(reference.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    assert_eq!(summary(&out)["lattice"], summary(&reference)["lattice"]);
+    assert!(checkpoint_done(&out).is_none());
+}
+
 /// `resume` keeps the interrupted run's settings: its figure format,
 /// backend, threads and checkpoint interval, unless given again; a device
 /// list this machine does not have falls back to `auto` with a notice.
