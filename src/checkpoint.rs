@@ -184,6 +184,13 @@ impl Checkpoint {
         Ok(())
     }
 
+    /// The settings the manifest records, reading nothing else (the state
+    /// may be gigabytes); `None` without a readable manifest or settings.
+    pub fn settings(&self) -> Option<RunSettings> {
+        let text = fs::read_to_string(self.dir.join("manifest.json")).ok()?;
+        serde_json::from_str::<Manifest>(&text).ok()?.settings
+    }
+
     /// Reads and checks the manifest and the state it names.
     pub fn load(&self) -> Result<(Manifest, Vec<u8>)> {
         let path = self.dir.join("manifest.json");

@@ -118,10 +118,7 @@ pub struct ResumeChoices {
 /// any of them replaces all three. A device list of the interrupted run
 /// that this machine does not have falls back to `auto`, with a notice.
 pub fn resume_options(out: &Path, given: &ResumeChoices, obs: &dyn Observer) -> Result<RunOptions> {
-    let stored = Checkpoint::at(crate::output::claim::sibling_of(out, "partial"))
-        .load()
-        .ok()
-        .and_then(|(m, _)| m.settings);
+    let stored = Checkpoint::at(crate::output::claim::sibling_of(out, "partial")).settings();
     let defaults = RunOptions::default();
     let engine_given =
         given.backend.is_some() || given.adapter.is_some() || given.devices.is_some();
