@@ -943,3 +943,208 @@ fn a_full_disk_is_refused_before_the_work_at_run_and_resume() {
         "the checkpoint is kept"
     );
 }
+
+/// Every file of `dir`, by name, with its bytes.
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| {
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// `--force` replaces a complete result only with a complete one: a forced
+/// run stopped by SIGINT leaves the earlier result byte for byte and keeps
+/// its own state in the checkpoint beside it; a plain run says how to
+/// finish it, and `resume` does, replacing the earlier result with the
+/// uninterrupted bytes.
+#[test]
+fn an_interrupted_force_run_keeps_the_complete_result() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = reference(tmp.path());
+    let out = tmp.path().join("r");
+    let o = out.to_str().unwrap();
+    // The earlier result: the same scenario with fewer realizations.
+    let mut args = vec!["run", "--quiet", "--out", o];
+    args.extend_from_slice(&SCENARIO);
+    args.extend_from_slice(&["--set", "ensemble.realizations=100"]);
+    let r = run(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let before = files(&out);
+    let mut forced = vec!["run", "--quiet", "--force", "--threads", "1", "--out", o];
+    forced.extend_from_slice(&SCENARIO);
+    let child = spawn_claimed(&forced, &out);
+    std::thread::sleep(Duration::from_millis(1200));
+    signal(&child, "-INT");
+    let (r, took) = finish(child, Duration::from_secs(20));
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(130), "{err}");
+    assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+    assert!(err.contains("keeps what it held before"), "{err}");
+    assert!(err.contains(&format!("shearzone resume {o}")), "{err}");
+    assert!(files(&out) == before, "the earlier result changed");
+    assert!(checkpoint_done(&out).is_some_and(|d| d > 0 && d < 4000));
+    assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
+    // A plain run neither replaces nor discards it, and says so.
+    let mut plain = vec!["run", "--quiet", "--out", o];
+    plain.extend_from_slice(&SCENARIO);
+    let r = run(&plain);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("shearzone resume") && err.contains("--force"),
+        "{err}"
+    );
+    let r = run(&["resume", o, "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_same_result(&reference, &out);
+    assert!(checkpoint_done(&out).is_none());
+}
+
+/// SIGINT while a large result is written (a fine grid: 214 MB, written
+/// for about a second here) is answered at once: the write stops, OUT is
+/// not written, the checkpoint holds every realization, and `resume` only
+/// writes, the bytes of a run that was never stopped.
+#[test]
+fn a_signal_during_the_final_write_stops_it_and_keeps_every_realization() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let scenario = [
+        "--preset",
+        "homogeneous",
+        "--backend",
+        "cpu",
+        "-n",
+        "200",
+        "--set",
+        "grid.cell_cm=0.005",
+        "--set",
+        "ensemble.batches=10",
+        "--checkpoint-every",
+        "0",
+    ];
+    let reference = tmp.path().join("reference");
+    let mut args = vec!["run", "--quiet", "--out", reference.to_str().unwrap()];
+    args.extend_from_slice(&scenario);
+    let r = run(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let out = tmp.path().join("r");
+    let o = out.to_str().unwrap();
+    let mut args = vec!["run", "--quiet", "--out", o];
+    args.extend_from_slice(&scenario);
+    let child = spawn_claimed(&args, &out);
+    // The write has begun once the temporary holds its first file.
+    assert!(
+        wait_for(Duration::from_secs(60), || siblings(&out, "tmp-")
+            .iter()
+            .any(|t| t.join("summary.json").is_file())),
+        "the final write never began"
+    );
+    signal(&child, "-INT");
+    let (r, took) = finish(child, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(130), "{err}");
+    assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+    assert!(err.contains("was not written"), "{err}");
+    assert!(!out.exists());
+    assert_eq!(checkpoint_done(&out), Some(200));
+    assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
+    let r = run(&["resume", o, "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    for f in [
+        "ensemble.bin",
+        "counts.npy",
+        "batch_counts.npy",
+        "exits.npy",
+    ] {
+        assert!(
+            std::fs::read(reference.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    assert_eq!(summary(&out)["lattice"], summary(&reference)["lattice"]);
+    assert!(checkpoint_done(&out).is_none());
+}
+
+/// `resume` keeps the interrupted run's settings: its figure format,
+/// backend, threads and checkpoint interval, unless given again; a device
+/// list this machine does not have falls back to `auto` with a notice.
+#[test]
+fn resume_keeps_the_runs_settings() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("r");
+    let o = out.to_str().unwrap();
+    let mut args = vec![
+        "run",
+        "--quiet",
+        "--backend",
+        "cpu",
+        "--threads",
+        "1",
+        "--figure-format",
+        "svg",
+        "--checkpoint-every",
+        "0.25",
+        "--out",
+        o,
+    ];
+    args.extend_from_slice(&SCENARIO);
+    interrupt(&args, &out, "-INT", 130);
+    let manifest = out.parent().unwrap().join(".r.partial/manifest.json");
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    let s = &m["settings"];
+    assert_eq!(
+        (
+            &s["backend"],
+            &s["threads"],
+            &s["figure_format"],
+            &s["checkpoint_every_s"]
+        ),
+        (
+            &"cpu".into(),
+            &1.into(),
+            &"svg".into(),
+            &serde_json::json!(0.25)
+        ),
+        "{m}"
+    );
+    // Resumed without a flag: svg maps, the CPU on one thread.
+    let r = run(&["resume", o, "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(out.join("strain.svg").is_file() && !out.join("strain.png").exists());
+    let s = summary(&out);
+    assert_eq!(s["backend"], "cpu", "{s}");
+    assert_eq!(s["thread_budget"]["count"], 1, "{s}");
+    // Given again, a flag wins: interrupted once more into a fresh folder,
+    // resumed with --figure-format png.
+    let out2 = tmp.path().join("q");
+    let o2 = out2.to_str().unwrap();
+    let mut args2 = args.clone();
+    let at = args2.iter().position(|a| *a == o).unwrap();
+    args2[at] = o2;
+    interrupt(&args2, &out2, "-INT", 130);
+    // A device list this machine lacks (adapter 97) falls back to auto.
+    let manifest = out2.parent().unwrap().join(".q.partial/manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    m["settings"]["backend"] = "gpu".into();
+    m["settings"]["devices"] = "97,cpu".into();
+    std::fs::write(&manifest, serde_json::to_vec(&m).unwrap()).unwrap();
+    let r = run(&["resume", o2, "--figure-format", "png"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{err}");
+    assert!(
+        err.contains("--device 97,cpu") && err.contains("resuming with --backend auto"),
+        "{err}"
+    );
+    assert!(out2.join("strain.png").is_file() && !out2.join("strain.svg").exists());
+}

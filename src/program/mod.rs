@@ -70,6 +70,10 @@ pub unsafe fn quiet_headless_vulkan() {
 ///
 /// Nothing to uphold; `unsafe` only to match the GPU build's signature.
 #[cfg(not(feature = "gpu"))]
+#[allow(
+    unsafe_code,
+    reason = "the same signature as the GPU build's, which sets an environment variable"
+)]
 pub unsafe fn quiet_headless_vulkan() {}
 
 /// The program on the command line `args` (the program's name first, as
@@ -139,6 +143,36 @@ where
                      written to {} (\"complete\": false); to finish the run: {resume}",
                     out.display()
                 );
+                1
+            }
+        }
+        Err(crate::Error::Kept {
+            realizations,
+            out,
+            checkpoint,
+            source,
+        }) => {
+            let resume = format!("shearzone resume {}", shell_word(&out));
+            let cancelled = matches!(*source, crate::Error::Cancelled);
+            if !cancelled {
+                eprintln!("error: {source}");
+            }
+            let before = if out.exists() {
+                "keeps what it held before"
+            } else {
+                "was not written"
+            };
+            eprintln!(
+                "stopped: {} {before}; the {realizations} realizations finished are kept in \
+                 the checkpoint {}; to finish the run: {resume} (or run again with --force to \
+                 discard them)",
+                out.display(),
+                checkpoint.display()
+            );
+            if cancelled {
+                let sig = signals::received().unwrap_or(2);
+                u8::try_from(128 + sig).unwrap_or(130)
+            } else {
                 1
             }
         }

@@ -52,12 +52,38 @@ pub struct Manifest {
     pub state_bytes: u64,
     /// Its CRC-32.
     pub state_crc32: u32,
+    /// The settings of the run that saved it, which `resume` keeps unless
+    /// given again (absent in checkpoints of older versions).
+    #[serde(default)]
+    pub settings: Option<RunSettings>,
+}
+
+/// The settings of an interrupted run that `resume` keeps: the backend as
+/// the user asked for it, the device list, threads, figure format and
+/// checkpoint interval.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSettings {
+    /// `--backend`: `auto`, `cpu` or `gpu`.
+    pub backend: String,
+    /// `--adapter`.
+    pub adapter: Option<String>,
+    /// `--device`, as a list (`0,1,cpu`).
+    pub devices: Option<String>,
+    /// `--threads` (0: the default budget).
+    pub threads: usize,
+    /// `--device-weights`.
+    pub device_weights: bool,
+    /// `--figure-format`.
+    pub figure_format: crate::figure::FigureFormat,
+    /// `--checkpoint-every` in seconds (0: only when stopped).
+    pub checkpoint_every_s: f64,
 }
 
 /// A checkpoint folder (it need not exist yet).
 #[derive(Clone, Debug)]
 pub struct Checkpoint {
     dir: PathBuf,
+    settings: Option<RunSettings>,
 }
 
 fn bad(dir: &Path, why: impl std::fmt::Display) -> Error {
@@ -76,7 +102,18 @@ fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
 impl Checkpoint {
     /// The checkpoint kept in `dir`.
     pub fn at(dir: impl Into<PathBuf>) -> Self {
-        Self { dir: dir.into() }
+        Self {
+            dir: dir.into(),
+            settings: None,
+        }
+    }
+
+    /// The same checkpoint, saving `settings` in its manifest.
+    pub fn with_settings(self, settings: RunSettings) -> Self {
+        Self {
+            settings: Some(settings),
+            ..self
+        }
     }
 
     /// Its folder.
@@ -98,10 +135,23 @@ impl Checkpoint {
         part: &std::ops::Range<u64>,
         done: u64,
     ) -> Result<()> {
+        self.save_state(sc, &acc.try_to_bytes()?, part, done)
+    }
+
+    /// [`Checkpoint::save`] of a state already serialized
+    /// ([`Accumulator::to_bytes`], the bytes of `ensemble.bin`): what a run
+    /// saves before its final write, so that a stop or a kill during the
+    /// write loses nothing.
+    pub fn save_state(
+        &self,
+        sc: &Scenario,
+        state: &[u8],
+        part: &std::ops::Range<u64>,
+        done: u64,
+    ) -> Result<()> {
         fs::create_dir_all(&self.dir).map_err(|e| Error::io(&self.dir, e))?;
-        let state = acc.to_bytes();
         let state_file = format!("state-{done}.bin");
-        write_synced(&self.dir.join(&state_file), &state)?;
+        write_synced(&self.dir.join(&state_file), state)?;
         let toml = sc.to_toml();
         let manifest = Manifest {
             format: FORMAT,
@@ -112,8 +162,9 @@ impl Checkpoint {
             end: part.end,
             done,
             state_bytes: state.len() as u64,
-            state_crc32: crc32fast::hash(&state),
+            state_crc32: crc32fast::hash(state),
             state_file: state_file.clone(),
+            settings: self.settings.clone(),
         };
         let text = serde_json::to_string_pretty(&manifest)
             .map_err(|e| Error::Runtime(format!("checkpoint manifest: {e}")))?;
@@ -131,6 +182,13 @@ impl Checkpoint {
             }
         }
         Ok(())
+    }
+
+    /// The settings the manifest records, reading nothing else (the state
+    /// may be gigabytes); `None` without a readable manifest or settings.
+    pub fn settings(&self) -> Option<RunSettings> {
+        let text = fs::read_to_string(self.dir.join("manifest.json")).ok()?;
+        serde_json::from_str::<Manifest>(&text).ok()?.settings
     }
 
     /// Reads and checks the manifest and the state it names.

@@ -22,7 +22,7 @@ pub mod slurm;
 pub mod sweep;
 
 pub use crate::output::netcdf::Provenance;
-pub use run::{RunOptions, resume, run, run_on};
+pub use run::{ResumeChoices, RunOptions, resume, resume_options, run, run_on};
 
 use std::time::Instant;
 
@@ -56,6 +56,24 @@ pub enum BackendChoice {
     Gpu,
 }
 
+impl BackendChoice {
+    /// `auto`, `cpu` or `gpu`, as `--backend` spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            BackendChoice::Auto => "auto",
+            BackendChoice::Cpu => "cpu",
+            BackendChoice::Gpu => "gpu",
+        }
+    }
+
+    /// The choice `--backend NAME` makes; `None` for any other name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [BackendChoice::Auto, BackendChoice::Cpu, BackendChoice::Gpu]
+            .into_iter()
+            .find(|c| c.name() == name)
+    }
+}
+
 /// How to open a backend.
 #[derive(Clone, Debug, Default)]
 pub struct EngineSpec {
@@ -84,6 +102,38 @@ pub enum Device {
     AllHardware,
     /// The CPU backend, as one more worker.
     Cpu,
+}
+
+impl std::fmt::Display for Device {
+    /// As `--device` spells it: `N`, `all` or `cpu`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Device::Adapter(i) => write!(f, "{i}"),
+            Device::AllHardware => f.write_str("all"),
+            Device::Cpu => f.write_str("cpu"),
+        }
+    }
+}
+
+/// Why this machine cannot open the devices of a `--device` list (an
+/// adapter number it does not have, `all` without a hardware GPU), or
+/// `None` when it has them all.
+pub fn devices_missing(devices: &[Device]) -> Option<String> {
+    let count = adapter_count();
+    for d in devices {
+        match d {
+            Device::Adapter(i) if *i >= count => {
+                return Some(format!(
+                    "adapter {i} does not exist here (this machine has {count})"
+                ));
+            }
+            Device::AllHardware if hardware_adapters().is_empty() => {
+                return Some("`all`: this machine has no hardware GPU adapter".into());
+            }
+            _ => {}
+        }
+    }
+    None
 }
 
 /// Parses `--device LIST`: comma-separated adapter numbers (as `shearzone
@@ -309,7 +359,12 @@ pub fn netcdf_bytes(
 }
 
 /// Writes a run folder's files through its claim (a run, a resume, a merge,
-/// an `analyse`).
+/// an `analyse`). Once `cancel` says stop the write ends with
+/// [`Error::Cancelled`] and OUT keeps what it held.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the parts of one result folder, all needed, none optional"
+)]
 pub(crate) fn commit_run(
     claim: crate::output::Claim,
     sc: &Scenario,
@@ -318,9 +373,10 @@ pub(crate) fn commit_run(
     state: &[u8],
     figure_format: FigureFormat,
     obs: &dyn Observer,
+    cancel: &dyn Fn() -> bool,
 ) -> Result<std::path::PathBuf> {
     claim.commit(obs, |dir| {
-        write_files(dir, sc, m, summary, state, figure_format)
+        write_files(dir, sc, m, summary, state, figure_format, cancel)
     })
 }
 
@@ -332,6 +388,7 @@ fn write_files(
     summary: &Summary,
     state: &[u8],
     figure_format: FigureFormat,
+    cancel: &dyn Fn() -> bool,
 ) -> Result<()> {
     let overlays = prediction_overlay(m.prediction.solution.as_ref());
     let materials = material_labels(sc, &m.ensemble.grid);
@@ -350,6 +407,7 @@ fn write_files(
             prediction: m.prediction.solution.as_ref(),
             provenance: &provenance,
         },
+        cancel,
     )
 }
 
@@ -608,10 +666,17 @@ fn drive_pieces(
     let grid = *acc.grid();
     let medium = Medium::new(sc);
     let n = part.end.min(sc.ensemble.realizations);
+    let per = per_lattice(sc);
     if stats.done >= n {
+        // Nothing left (a resume of a run whose final write was stopped):
+        // the summary still reports lattice 0 and the draws the part spans.
+        if n > part.start {
+            let l = Lattice::build(sc, 0);
+            (stats.nodes, stats.bonds) = (l.nodes(), l.bonds.len());
+            stats.lattices_drawn = n.div_ceil(per);
+        }
         return Ok(());
     }
-    let per = per_lattice(sc);
     let lattices = n.div_ceil(per);
     let tick = |k: u64| obs.advance(k);
     let first_lattice = stats.done / per;
@@ -694,6 +759,9 @@ fn drive_pieces(
         let before = acc.solved();
         let outcome = backend.run_many(&work, acc, &tick);
         drop(work);
+        for notice in backend.notices() {
+            obs.notice(notice);
+        }
         if let Err(e) = outcome {
             // What merged before the failure is a prefix of the piece (for
             // backends that merge in order): the run holds [0, done).
@@ -767,7 +835,8 @@ pub(crate) fn write_run_folder(
     let mut summary = summarize(sc, backend, m);
     summary.ensemble_crc32 = crc32fast::hash(state);
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    write_files(dir, sc, m, &summary, state, figure_format)?;
+    // Cancellation is the sweep's, between points.
+    write_files(dir, sc, m, &summary, state, figure_format, &|| false)?;
     let marker = dir.join(crate::output::MARKER);
     let body = serde_json::json!({
         "kind": crate::output::OutputKind::Run,
