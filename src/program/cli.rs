@@ -305,10 +305,7 @@ impl ResumeArgs {
             threads: self.threads,
             device_weights: self.device_weights,
             figure_format: self.figure_format,
-            checkpoint_every: self
-                .checkpoint_every
-                .map(crate::program::commands::every)
-                .transpose()?,
+            checkpoint_every: self.checkpoint_every.map(every).transpose()?,
         })
     }
 
@@ -639,4 +636,16 @@ fn figure_format() -> impl clap::builder::TypedValueParser<Value = FigureFormat>
     use clap::builder::TypedValueParser as _;
     clap::builder::PossibleValuesParser::new(["png", "svg", "pdf"])
         .try_map(|s: String| FigureFormat::parse(&s))
+}
+
+/// `--checkpoint-every SECONDS`; 0 saves only when interrupted.
+pub fn every(seconds: f64) -> crate::Result<Option<std::time::Duration>> {
+    if !(seconds.is_finite() && (0.0..=1e7).contains(&seconds)) {
+        return Err(crate::Error::scenario(
+            "--checkpoint-every",
+            seconds,
+            "seconds between checkpoints, 0 (only when interrupted) to 1e7",
+        ));
+    }
+    Ok((seconds > 0.0).then(|| std::time::Duration::from_secs_f64(seconds)))
 }

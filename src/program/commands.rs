@@ -132,7 +132,7 @@ pub fn run(a: RunArgs) -> Result<()> {
     let opts = RunOptions {
         engine: a.engine.spec()?,
         force: a.force,
-        checkpoint_every: every(a.checkpoint.checkpoint_every)?,
+        checkpoint_every: crate::program::cli::every(a.checkpoint.checkpoint_every)?,
         part,
         figure_format: a.figure_format,
     };
@@ -221,18 +221,6 @@ pub fn analyse(a: AnalyseArgs) -> Result<()> {
     let (sc, _, s, out) =
         study::analyse::analyse(&a.dir, &a.set, a.out.as_deref(), a.force, &term)?;
     report_run(&sc, &s, &out, a.json.json)
-}
-
-/// `--checkpoint-every SECONDS`; 0 saves only when interrupted.
-pub fn every(seconds: f64) -> Result<Option<std::time::Duration>> {
-    if !(seconds.is_finite() && (0.0..=1e7).contains(&seconds)) {
-        return Err(Error::scenario(
-            "--checkpoint-every",
-            seconds,
-            "seconds between checkpoints, 0 (only when interrupted) to 1e7",
-        ));
-    }
-    Ok((seconds > 0.0).then(|| std::time::Duration::from_secs_f64(seconds)))
 }
 
 /// `shearzone resume`: a run or a sweep, whichever left the checkpoint.
