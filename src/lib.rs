@@ -15,9 +15,12 @@
 //!
 //! Only [`study`] wires the stages together.
 //!
-//! A whole ensemble in a few lines (what `shearzone run` does, minus files):
+//! A whole ensemble in a few lines (what `shearzone run` does, minus files;
+//! the `study` feature, on by default):
 //!
 //! ```
+//! # #[cfg(feature = "study")]
+//! # fn main() -> Result<(), shearzone::Error> {
 //! use shearzone::{Scenario, study::measure_run, backend::CpuBackend, observer::Silent};
 //!
 //! let sc = Scenario::preset("refraction", &[])?.derive(|s| s.ensemble.realizations = 200)?;
@@ -27,7 +30,10 @@
 //! let noise_free = m.prediction.solution.as_ref().map(|p| p.top_cm).unwrap();
 //! assert!((noise_free - 0.863).abs() < 1e-3);
 //! assert!((m.analysis.top_center_cm - noise_free).abs() < 0.15);
-//! # Ok::<(), shearzone::Error>(())
+//! # Ok(())
+//! # }
+//! # #[cfg(not(feature = "study"))]
+//! # fn main() {}
 //! ```
 
 // The layers, from the user's input up (docs/ARCHITECTURE.md; a module
@@ -49,10 +55,13 @@ pub mod measure;
 
 pub mod backend;
 
+#[cfg(feature = "study")]
 pub mod figure;
 
+#[cfg(feature = "study")]
 pub mod output;
 
+#[cfg(feature = "study")]
 pub mod study;
 
 #[cfg(feature = "cli")]

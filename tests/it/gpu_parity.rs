@@ -653,6 +653,7 @@ fn mixed_scenario_chunks_match_the_cpu() {
 
 /// Through the run driver: pieces span draws built ahead, the GPU packs
 /// them, and the whole ensemble equals the CPU's.
+#[cfg(feature = "study")]
 #[test]
 fn a_run_of_many_draws_matches_the_cpu() {
     let sc = mixed().derive(|s| s.ensemble.realizations = 61).unwrap();

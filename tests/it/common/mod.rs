@@ -5,9 +5,13 @@
 pub mod gpu;
 
 use shearzone::Scenario;
+#[cfg(feature = "study")]
 use shearzone::backend::CpuBackend;
+#[cfg(feature = "study")]
 use shearzone::engine::ensemble::EnsembleResult;
+#[cfg(feature = "study")]
 use shearzone::observer::Silent;
+#[cfg(feature = "study")]
 use shearzone::study::run_ensemble;
 
 /// A preset with extra `--set` style overrides.
@@ -17,6 +21,7 @@ pub fn scenario(preset: &str, overrides: &[&str]) -> Scenario {
 }
 
 /// Runs the ensemble on the CPU with `threads` threads, no progress bar.
+#[cfg(feature = "study")]
 pub fn run_cpu(sc: &Scenario, threads: usize) -> EnsembleResult {
     let mut b = CpuBackend::new(threads).expect("thread pool");
     run_ensemble(sc, &mut b, &Silent)
@@ -25,6 +30,7 @@ pub fn run_cpu(sc: &Scenario, threads: usize) -> EnsembleResult {
 }
 
 /// Moving-side displacement D of row `j` (right slider moving).
+#[cfg(feature = "study")]
 pub fn row_d(res: &EnsembleResult, j: usize) -> Vec<f64> {
     let g = res.grid;
     let tot = res.total_right_counts();
