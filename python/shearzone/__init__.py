@@ -51,6 +51,7 @@ from . import _core  # noqa: E402
 from ._errors import (  # noqa: E402
     BackendUnavailableError,
     NoContinuumWarning,
+    OutOfMemoryError,
     ScenarioError,
     ShearzoneError,
     ShearzoneWarning,
@@ -63,6 +64,7 @@ __version__ = _core.__version__
 __all__ = [
     "BackendUnavailableError",
     "NoContinuumWarning",
+    "OutOfMemoryError",
     "ScenarioError",
     "ShearzoneError",
     "ShearzoneWarning",

@@ -21,8 +21,10 @@ class ShearzoneError(Exception):
     Attributes (``None`` where they do not apply): ``field``, ``value`` and
     ``allowed`` of a bad input; ``out``, the folder a run that stopped part
     way wrote its partial result to, and ``realizations``, how many it holds;
-    ``partial``, the Dataset of the realizations an in-memory run finished
-    before it failed.
+    ``checkpoint``, where a run that may not replace ``out`` (``force=True``
+    over a complete result) keeps them instead (``shearzone.resume(out)``
+    finishes it); ``partial``, the Dataset of the realizations an in-memory
+    run finished before it failed.
     """
 
     def __init__(
@@ -34,6 +36,7 @@ class ShearzoneError(Exception):
         allowed: str | None = None,
         out: str | None = None,
         realizations: int | None = None,
+        checkpoint: str | None = None,
     ) -> None:
         super().__init__(message)
         self.field = field
@@ -41,6 +44,7 @@ class ShearzoneError(Exception):
         self.allowed = allowed
         self.out = out
         self.realizations = realizations
+        self.checkpoint = checkpoint
         self.partial = None
 
 
@@ -55,6 +59,12 @@ class BackendUnavailableError(ShearzoneError, RuntimeError):
     """The requested backend cannot be opened: ``backend="gpu"`` (or an
     ``adapter=`` filter) and no GPU adapter qualifies. ``backend="cpu"`` or
     ``"auto"`` run anyway."""
+
+
+class OutOfMemoryError(ShearzoneError, MemoryError):
+    """A buffer of the run could not be reserved (the engine reserves its
+    big buffers fallibly instead of aborting): what finished is kept, as for
+    any other failure part way (``out``, ``realizations``)."""
 
 
 class ShearzoneWarning(UserWarning):
@@ -146,5 +156,7 @@ def _from_engine(class_name: str, kind: str, message: str, **kw) -> ShearzoneErr
         kw["value"] = None if kw.get("out") is None else str(kw["out"])
     if kind == "no_adapter":
         return BackendUnavailableError(message, **kw)
+    if kind == "out_of_memory":
+        return OutOfMemoryError(message, **kw)
     cls = ScenarioError if class_name == "ScenarioError" else ShearzoneError
     return cls(message, **kw)

@@ -209,6 +209,16 @@ fn build_error(py: Python<'_>, e: &Error) -> PyResult<PyErr> {
             kw.set_item("out", out)?;
             kw.set_item("realizations", realizations)?;
         }
+        Error::Kept {
+            realizations,
+            out,
+            checkpoint,
+            ..
+        } => {
+            kw.set_item("out", out)?;
+            kw.set_item("realizations", realizations)?;
+            kw.set_item("checkpoint", checkpoint)?;
+        }
         Error::SweepPartial { out, .. } | Error::OutputExists(out) => {
             kw.set_item("out", out)?;
         }
@@ -233,7 +243,10 @@ fn kind_of(e: &Error) -> &'static str {
             GpuError::NoAdapter { .. } => "no_adapter",
             _ => "gpu",
         },
-        Error::Partial { source, .. } | Error::SweepPartial { source, .. } => kind_of(source),
+        Error::Partial { source, .. }
+        | Error::SweepPartial { source, .. }
+        | Error::Kept { source, .. } => kind_of(source),
+        Error::OutOfMemory { .. } => "out_of_memory",
         _ => "other",
     }
 }
@@ -243,9 +256,10 @@ fn kind_of(e: &Error) -> &'static str {
 /// was written), then the engine's error.
 fn finish<T>(py: Python<'_>, (result, interrupt): (Result<T>, Option<PyErr>)) -> PyResult<T> {
     match (result, interrupt) {
-        (Err(e @ (Error::Partial { .. } | Error::SweepPartial { .. })), Some(i))
-            if i.is_instance_of::<PyKeyboardInterrupt>(py) =>
-        {
+        (
+            Err(e @ (Error::Partial { .. } | Error::SweepPartial { .. } | Error::Kept { .. })),
+            Some(i),
+        ) if i.is_instance_of::<PyKeyboardInterrupt>(py) => {
             let err = PyKeyboardInterrupt::new_err(format!("shearzone: {e}"));
             let value = err.value(py);
             match &e {
@@ -254,6 +268,16 @@ fn finish<T>(py: Python<'_>, (result, interrupt): (Result<T>, Option<PyErr>)) ->
                 } => {
                     value.setattr("out", out)?;
                     value.setattr("realizations", realizations)?;
+                }
+                Error::Kept {
+                    realizations,
+                    out,
+                    checkpoint,
+                    ..
+                } => {
+                    value.setattr("out", out)?;
+                    value.setattr("realizations", realizations)?;
+                    value.setattr("checkpoint", checkpoint)?;
                 }
                 Error::SweepPartial { out, .. } => value.setattr("out", out)?,
                 _ => {}

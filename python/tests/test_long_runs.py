@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import time
+from pathlib import Path
 
 import pytest
 
@@ -23,11 +24,11 @@ def whole():
 class SignalOnFirstProgress:
     """Sends this process `sig` once the first realizations are done."""
 
-    def __init__(self, sig=signal.SIGINT, after=0, stage=None):
-        self.sig, self.sent, self.after, self.stage = sig, None, after, stage
+    def __init__(self, sig=signal.SIGINT, after=0, when=None):
+        self.sig, self.sent, self.after, self.when = sig, None, after, when
 
     def update(self, done, total, stage):
-        if self.stage is not None and self.stage not in (stage or ""):
+        if self.when is not None and not self.when():
             return
         if done > self.after and self.sent is None:
             self.sent = time.monotonic()
@@ -131,14 +132,18 @@ def test_calibrate_is_the_programs(cli):
 
 
 def test_an_interrupted_sweep_resumes_from_python(tmp_path):
-    kw = dict(preset="refraction", values=[50, 60, 70], gravity="off", realizations=200,
-              backend="cpu", threads=1)
+    kw = dict(preset="refraction", values=[50, 53, 56, 59, 62, 65, 68, 71], gravity="off",
+              realizations=200, backend="cpu", threads=1)
     out = tmp_path / "sweep"
-    # Once the first point is surely done and kept: the third point opens
-    # only after the first was finished (two points are open at a time), and
-    # a count of realizations alone would not say which point they belong
-    # to (the CPU solves the points of a piece side by side).
-    r = SignalOnFirstProgress(stage="= 70")
+    # Once finished points are surely kept: the sweep's checkpoint
+    # (.sweep.partial/sweep.json) exists. A count of realizations alone would
+    # not say which point they belong to (the CPU solves the points of a
+    # piece side by side), and the stage label is seen only at polls. Most
+    # points are still to come then, so the signal reaches the sweep before
+    # its last piece of work (a stop is heard between pieces; one that comes
+    # during the last piece finds the sweep complete).
+    state = tmp_path / ".sweep.partial" / "sweep.json"
+    r = SignalOnFirstProgress(when=state.exists)
     with pytest.raises(KeyboardInterrupt) as e:
         shearzone.sweep(out=out, progress=r, **kw)
     assert r.sent is not None and "sweep points are done" in str(e.value)
@@ -147,3 +152,19 @@ def test_an_interrupted_sweep_resumes_from_python(tmp_path):
     whole = shearzone.sweep(progress=False, **kw)
     for name in ("ratio", "top_center_cm", "top_width_cm", "friction_ratio"):
         assert done[name].values.tobytes() == whole[name].values.tobytes(), name
+
+
+def test_an_interrupted_force_run_keeps_the_complete_result(tmp_path, whole):
+    out = tmp_path / "job"
+    shearzone.run(out=out, progress=False, **KW)
+    before = (out / "counts.npy").read_bytes()
+    r = SignalOnFirstProgress()
+    with pytest.raises(KeyboardInterrupt) as e:
+        shearzone.run(out=out, force=True, progress=r, **dict(KW, seed=5))
+    # The complete result stays; the stopped run's state waits beside it.
+    assert (out / "counts.npy").read_bytes() == before
+    assert json.loads((out / "summary.json").read_text())["complete"] is True
+    assert e.value.checkpoint is not None and Path(e.value.checkpoint).is_dir()
+    assert e.value.realizations is not None and e.value.realizations < KW["realizations"]
+    assert "kept in the checkpoint" in str(e.value)
+    assert leftovers(tmp_path) == []
