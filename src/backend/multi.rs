@@ -395,9 +395,9 @@ mod tests {
         Ok(acc.finish())
     }
 
-    #[test]
-    fn a_lost_device_hands_its_units_to_the_others_and_the_result_is_unchanged() {
-        let sc = Scenario::preset("homogeneous", &[])
+    /// 240 realizations on square8 lattices redrawn every 20, in 3 batches.
+    fn square_cell() -> Scenario {
+        Scenario::preset("homogeneous", &[])
             .unwrap()
             .derive(|s| {
                 s.ensemble.realizations = 240;
@@ -405,7 +405,12 @@ mod tests {
                 s.lattice.redraw_every = Some(20);
                 s.ensemble.batches = 3;
             })
-            .unwrap();
+            .unwrap()
+    }
+
+    #[test]
+    fn a_lost_device_hands_its_units_to_the_others_and_the_result_is_unchanged() {
+        let sc = square_cell();
         let reference = run_with(&sc, &mut CpuBackend::new(1).unwrap()).unwrap();
         let mut multi = MultiBackend::new(vec![
             (
@@ -477,15 +482,7 @@ mod tests {
                 self.0.run(job, range, acc, p)
             }
         }
-        let sc = Scenario::preset("homogeneous", &[])
-            .unwrap()
-            .derive(|s| {
-                s.ensemble.realizations = 240;
-                s.lattice.kind = crate::scenario::LatticeKind::Square8;
-                s.lattice.redraw_every = Some(20);
-                s.ensemble.batches = 3;
-            })
-            .unwrap();
+        let sc = square_cell();
         let reference = run_with(&sc, &mut CpuBackend::new(1).unwrap()).unwrap();
         let mut multi = MultiBackend::new(vec![
             (
