@@ -76,6 +76,13 @@ pub unsafe fn quiet_headless_vulkan() {
 )]
 pub unsafe fn quiet_headless_vulkan() {}
 
+/// The exit code of a run stopped by a signal: 128 + the signal (130 for
+/// SIGINT, 143 for SIGTERM), as a shell reports a process it killed.
+fn stopped_code() -> u8 {
+    let sig = signals::received().unwrap_or(2);
+    u8::try_from(128 + sig).unwrap_or(130)
+}
+
 /// The program on the command line `args` (the program's name first, as
 /// `std::env::args_os` gives it): parses it, runs the command, prints, and
 /// returns the exit code — 0 success, 2 bad scenario or usage, 1 runtime
@@ -135,8 +142,7 @@ where
                      (\"complete\": false); to finish the run: {resume}",
                     out.display()
                 );
-                let sig = signals::received().unwrap_or(2);
-                u8::try_from(128 + sig).unwrap_or(130)
+                stopped_code()
             } else {
                 eprintln!(
                     "error: {source}; the {realizations} realizations finished before were \
@@ -169,12 +175,7 @@ where
                 out.display(),
                 checkpoint.display()
             );
-            if cancelled {
-                let sig = signals::received().unwrap_or(2);
-                u8::try_from(128 + sig).unwrap_or(130)
-            } else {
-                1
-            }
+            if cancelled { stopped_code() } else { 1 }
         }
         Err(crate::Error::SweepPartial {
             points_done,
@@ -191,17 +192,11 @@ where
                 "stopped: {points_done} of {points} sweep points are done and kept; \
                  to finish the sweep: {resume}"
             );
-            if cancelled {
-                let sig = signals::received().unwrap_or(2);
-                u8::try_from(128 + sig).unwrap_or(130)
-            } else {
-                1
-            }
+            if cancelled { stopped_code() } else { 1 }
         }
         Err(crate::Error::Cancelled) => {
             eprintln!("stopped before any realization finished: nothing was written");
-            let sig = signals::received().unwrap_or(2);
-            u8::try_from(128 + sig).unwrap_or(130)
+            stopped_code()
         }
         Err(e) => {
             eprintln!("error: {e}");

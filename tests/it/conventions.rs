@@ -860,11 +860,13 @@ mod layers {
     }
 
     /// The paths each `crate::a::b::{c, d::e}` or `super::x` names, each cut
-    /// to the longest module prefix.
+    /// to the longest module prefix; a name the crate root re-exports
+    /// (`crate::Error`) counts as its module (`reexports`).
     fn named_paths(
         code: &str,
         module: &str,
         modules: &BTreeMap<String, PathBuf>,
+        reexports: &BTreeMap<String, String>,
     ) -> Vec<(usize, String)> {
         let mut out = Vec::new();
         // Expands a use tree at `s` below `base` into full paths.
@@ -943,7 +945,7 @@ mod layers {
                         .rev()
                         .map(|n| parts[..n].join("::"))
                         .find(|m| modules.contains_key(m));
-                    let target = known.or_else(|| root_reexport(parts[0]));
+                    let target = known.or_else(|| reexports.get(parts[0]).cloned());
                     if let Some(t) = target {
                         out.push((start, t));
                     }
@@ -953,15 +955,28 @@ mod layers {
         out
     }
 
-    /// Names the crate root re-exports (`crate::Error`, `crate::Scenario`),
-    /// as the module they come from.
-    fn root_reexport(name: &str) -> Option<String> {
-        let lib = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/lib.rs"))
-            .unwrap();
-        lib.lines()
+    /// The names the crate root re-exports (`pub use error::{Error,
+    /// Result};` in src/lib.rs), each with the module it comes from.
+    fn root_reexports(root: &Path) -> BTreeMap<String, String> {
+        let lib = std::fs::read_to_string(root.join("src/lib.rs")).unwrap();
+        let mut out = BTreeMap::new();
+        for l in lib
+            .lines()
             .filter_map(|l| l.trim().strip_prefix("pub use "))
-            .find(|l| l.contains(name))
-            .map(|l| l.split("::").next().unwrap().to_string())
+        {
+            let (module, names) = l.split_once("::").unwrap_or((l, ""));
+            for name in names
+                .trim_end_matches(';')
+                .trim_matches(['{', '}'])
+                .split(',')
+            {
+                let name = name.rsplit("::").next().unwrap_or("").trim();
+                if !name.is_empty() {
+                    out.insert(name.to_string(), module.to_string());
+                }
+            }
+        }
+        out
     }
 
     pub fn imports(root: &Path, modules: &BTreeMap<String, PathBuf>) -> Vec<Import> {
@@ -973,12 +988,13 @@ mod layers {
             test_only.extend(files.into_iter().map(|f| format!("{m}::{f}")));
             parsed.push((m.clone(), file.clone(), code, regions));
         }
+        let reexports = root_reexports(root);
         let mut out = Vec::new();
         for (m, file, code, regions) in parsed {
             let whole_test = test_only
                 .iter()
                 .any(|t| m == *t || m.starts_with(&format!("{t}::")));
-            for (at, to) in named_paths(&code, &m, modules) {
+            for (at, to) in named_paths(&code, &m, modules, &reexports) {
                 if to == m {
                     continue;
                 }
