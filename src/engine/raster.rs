@@ -119,11 +119,9 @@ pub struct Crossings {
 impl Crossings {
     /// Crossing table of `lattice` against `grid`.
     pub fn new(lattice: &Lattice, grid: &Grid) -> Self {
-        let mut offsets = Vec::with_capacity(lattice.bonds.len() + 1);
-        offsets.push(0);
-        let cells = CELLS.with(|scratch| match scratch.try_borrow_mut() {
-            Ok(mut cells) => crossing_cells(lattice, grid, &mut cells, &mut offsets),
-            Err(_) => crossing_cells(lattice, grid, &mut Vec::new(), &mut offsets),
+        let (offsets, cells) = SCRATCH.with(|scratch| match scratch.try_borrow_mut() {
+            Ok(mut s) => crossing_cells(lattice, grid, &mut s),
+            Err(_) => crossing_cells(lattice, grid, &mut Scratch::default()),
         });
         let closure_start = lattice
             .sinks
@@ -194,21 +192,39 @@ impl Crossings {
 const TIE: f64 = 1e-9;
 
 thread_local! {
-    /// Each thread's crossing cells while a table is built (the table keeps
-    /// a copy of its final length).
-    static CELLS: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
+    /// Each thread's working arrays while a table is built (the table keeps
+    /// copies of the final length).
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
 }
 
-/// The crossing cells of every bond of `lattice`, collected in `cells`
-/// (scratch) and returned at their final length; `offsets` gets each bond's
-/// end.
-fn crossing_cells(
-    lattice: &Lattice,
-    grid: &Grid,
-    cells: &mut Vec<u32>,
-    offsets: &mut Vec<u32>,
-) -> Vec<u32> {
-    cells.clear();
+/// The working arrays of [`crossing_cells`], kept between tables.
+#[derive(Default)]
+struct Scratch {
+    /// Per node, its first row line at or above it.
+    rows: Vec<u32>,
+    /// Per bond, the index of its first crossing.
+    starts: Vec<u32>,
+    /// Per crossing, its bond.
+    owner: Vec<u32>,
+    /// Per crossing, its cell, or [`DROPPED`].
+    cells: Vec<u32>,
+}
+
+/// A crossing right of every cell centre (k = ny): not stored.
+const DROPPED: u32 = u32::MAX;
+
+/// The crossing table of `lattice` against `grid`: per bond offsets (len
+/// bonds + 1) and the cells of its crossings, in bond order and along each
+/// bond upward.
+///
+/// In flat passes, so that no loop has a branch that depends on the data:
+/// a bond's crossings are few (0 to 3 on the paper lattice) and a loop per
+/// bond mispredicts its exit about every other bond, which also throws away
+/// the two divisions in flight per crossing. The passes: each node's first
+/// row line, each bond's first crossing (a prefix sum of their counts),
+/// each crossing's bond (a scan), then every crossing's cell, and last the
+/// dropped crossings squeezed out and the offsets moved down by them.
+fn crossing_cells(lattice: &Lattice, grid: &Grid, s: &mut Scratch) -> (Vec<u32>, Vec<u32>) {
     // Per node, the first row whose line z_j lies at or above it: a bond
     // from z1 to z2 > z1 crosses the rows [row(z1), row(z2)) — the lines
     // with z1 <= z_j < z2 (half-open), z_j increasing in j. Found once per
@@ -224,21 +240,67 @@ fn crossing_cells(
         }
         j
     };
-    let rows: Vec<u32> = lattice.pos.iter().map(|p| row_at(p[1]) as u32).collect();
-    for &[a, b] in &lattice.bonds {
-        let (p, q) = (lattice.pos[a as usize], lattice.pos[b as usize]);
-        let (z1, z2) = (p[1], q[1]);
-        for j in rows[a as usize]..rows[b as usize] {
+    let (pos, bonds) = (&lattice.pos, &lattice.bonds);
+    s.rows.clear();
+    s.rows.extend(pos.iter().map(|p| row_at(p[1]) as u32));
+    let rows = &s.rows;
+    // Each bond's first crossing; `total` crossings in all.
+    s.starts.clear();
+    let mut total = 0u32;
+    s.starts.extend(bonds.iter().map(|&[a, b]| {
+        let first = total;
+        total += rows[b as usize] - rows[a as usize];
+        first
+    }));
+    let total = total as usize;
+    // Each crossing's bond: the last bond that starts at or before it
+    // (bonds without crossings share their start with the next bond, and
+    // the count of bonds starting at or before a crossing, less one, skips
+    // them).
+    s.owner.clear();
+    s.owner.resize(total + 1, 0);
+    for &first in &s.starts {
+        s.owner[first as usize] += 1;
+    }
+    let mut count = 0u32;
+    for o in &mut s.owner {
+        count += *o;
+        *o = count.wrapping_sub(1);
+    }
+    // Every crossing's cell.
+    let mirrored = lattice.mirrored;
+    s.cells.clear();
+    s.cells
+        .extend(s.owner[..total].iter().enumerate().map(|(i, &b)| {
+            let [a, c] = bonds[b as usize];
+            let (p, q) = (pos[a as usize], pos[c as usize]);
+            let j = rows[a as usize] + (i as u32 - s.starts[b as usize]);
+            let (z1, z2) = (p[1], q[1]);
             let zj = grid.z_center(j as usize);
             let y = p[0] + (zj - z1) * (q[0] - p[0]) / (z2 - z1);
-            let k = first_cell_right(grid, y, q[0] - p[0], lattice.mirrored);
+            let k = first_cell_right(grid, y, q[0] - p[0], mirrored);
             if k < grid.ny {
-                cells.push((j as usize * grid.ny + k) as u32);
+                (j as usize * grid.ny + k) as u32
+            } else {
+                DROPPED
             }
-        }
-        offsets.push(cells.len() as u32);
+        }));
+    // The dropped crossings squeezed out; each bond's offset moves down by
+    // the number dropped before it.
+    // (`owner` is done with and holds the counts.)
+    let dropped_before = &mut s.owner;
+    let mut dropped = 0u32;
+    for (d, &c) in dropped_before.iter_mut().zip(&s.cells) {
+        *d = dropped;
+        dropped += u32::from(c == DROPPED);
     }
-    cells.to_vec()
+    dropped_before[total] = dropped;
+    let cells: Vec<u32> = s.cells.iter().copied().filter(|&c| c != DROPPED).collect();
+    let offsets = (s.starts.iter().copied())
+        .chain([total as u32])
+        .map(|f| f - dropped_before[f as usize])
+        .collect();
+    (offsets, cells)
 }
 
 /// `x.ceil()` without a library call (x86-64's baseline has no rounding

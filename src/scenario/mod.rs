@@ -200,6 +200,7 @@ impl Cell {
     /// (the bond midpoint): 1 for a planar cell, (r / R_s)² for an
     /// axisymmetric one (a surface of revolution of radius r dissipates
     /// ∝ μ p r per unit area, and the slip velocity grows ∝ r).
+    #[inline]
     pub fn geometric_factor(&self, y: f64) -> f64 {
         match self.geometry {
             Geometry::Planar => 1.0,
@@ -768,6 +769,7 @@ impl Scenario {
     }
 
     /// Material id at (y, z), in the (possibly mirrored) frame.
+    #[inline]
     pub fn material_at(&self, y: f64, z: f64) -> usize {
         let y = self.mirror_sign() * y;
         let mut id = self.base_id;
@@ -804,6 +806,7 @@ impl Scenario {
     }
 
     /// Friction coefficient at (y, z).
+    #[inline]
     pub fn friction_at(&self, y: f64, z: f64) -> f64 {
         self.resolved[self.material_at(y, z)].friction
     }
@@ -818,6 +821,7 @@ impl Scenario {
     /// every crossing with a region boundary (half-plane lines, layer
     /// boundaries, polygon edges) and each piece adds ρ of the material at its
     /// midpoint times its length: exact for piecewise-constant densities.
+    #[inline]
     pub fn pressure_at(&self, y: f64, z: f64) -> f64 {
         let p = match self.pressure.law {
             PressureLaw::Uniform => 1.0,

@@ -1,12 +1,19 @@
 //! Assembly: a family's nodes and candidate bonds become the graph the
-//! solvers read. One pass over the candidates drops the bonds the module
-//! conventions remove, orients the rest lower endpoint first and computes
-//! their noise-free costs; the CSR adjacency follows from the kept bonds.
-//! Candidates that arrive in increasing (lower index, higher index) order
-//! (the Delaunay family) give CSR rows that are sorted by construction; a
-//! stencil's rows are sorted afterwards.
+//! solvers read, in the conventions of the module above: the removed bonds
+//! dropped, each bond lower endpoint first, bonds numbered in increasing
+//! (lower index, higher index) order, CSR rows sorted by neighbour, and the
+//! noise-free costs.
+//!
+//! A stencil's listed candidates are filtered in one pass and the CSR
+//! follows from the kept bonds ([`csr`]). The Delaunay family's candidates
+//! (first and second neighbours) are found without sorting: each node's
+//! kept neighbours are collected unsorted with a marker array, and since
+//! the relation is symmetric, scattering every row into the rows of its
+//! entries (a transpose, visiting the nodes in increasing order) gives the
+//! same rows sorted. The bond numbers follow in one more pass over the
+//! upper half of each row ([`second_neighbours`]).
 
-use super::families::{PointSet, Scratch as FamilyScratch};
+use super::families::{self, Candidates, PointSet, Scratch as FamilyScratch};
 use super::{Adj, Lattice, NOT_SINK};
 use crate::scenario::Scenario;
 
@@ -23,7 +30,16 @@ const DEAD: u8 = 4;
 pub(super) struct Scratch {
     flags: Vec<u8>,
     bonds: Vec<[u32; 2]>,
-    cost: Vec<f32>,
+    /// `mark[w] == u` while the neighbours of `u` are collected and `w` has
+    /// been seen: a marker instead of sorting a list with repeats.
+    mark: Vec<u32>,
+    /// Each node's kept neighbours, unsorted, and their row offsets.
+    rows: Vec<u32>,
+    row_offsets: Vec<u32>,
+    /// Per node, the next free entry of its lower (neighbour < node) part.
+    low: Vec<u32>,
+    /// Per bond its midpoint and length (see [`costs`]).
+    bond_geometry: Vec<[f64; 3]>,
 }
 
 pub(super) fn assemble(
@@ -87,62 +103,173 @@ pub(super) fn assemble(
             p[0] = -p[0];
         }
     }
-    let Scratch {
-        flags,
-        bonds,
-        cost: costs,
-    } = scratch;
-    bonds.clear();
-    costs.clear();
-    let flags = &*flags;
     let pos_ref = &pos;
-    let dead = |u: u32| flags[u as usize] & DEAD != 0;
-    ps.candidates.for_each(n, fam, dead, |u, v| {
-        let (fu, fv) = (flags[u as usize], flags[v as usize]);
-        if fu & fv & (TOP | AXIS) != 0 || (fu | fv) & DEAD != 0 {
-            return;
+    let (bonds, offsets, adj) = match ps.candidates {
+        Candidates::Listed(list) => {
+            let (flags, kept) = (&scratch.flags, &mut scratch.bonds);
+            kept.clear();
+            for [u, v] in list {
+                let (fu, fv) = (flags[u as usize], flags[v as usize]);
+                if fu & fv & (TOP | AXIS) != 0 || (fu | fv) & DEAD != 0 {
+                    continue;
+                }
+                let (zu, zv) = (pos_ref[u as usize][1], pos_ref[v as usize][1]);
+                kept.push(if zu <= zv { [u, v] } else { [v, u] });
+            }
+            let bonds = kept.to_vec();
+            let (offsets, adj) = csr(n, &bonds);
+            (bonds, offsets, adj)
         }
-        let (zu, zv) = (pos_ref[u as usize][1], pos_ref[v as usize][1]);
-        // Lower end first; a select, since either order is as likely.
-        let up = zu <= zv;
-        bonds.push([if up { u } else { v }, if up { v } else { u }]);
-    });
-    // The costs in a loop of their own: a square root and a division per
-    // bond, independent between bonds, which the processor overlaps only
-    // where no mispredicted branch (the candidates' loops above) flushes
-    // them. `cost` is symmetric in its ends, so the order does not matter.
-    costs.extend(
-        bonds
-            .iter()
-            .map(|&[a, b]| cost(sc, pos_ref[a as usize], pos_ref[b as usize])),
+        Candidates::SecondNeighbours => second_neighbours(pos_ref, fam, scratch),
+    };
+    let mut base_cost = Vec::new();
+    costs(
+        sc,
+        pos_ref,
+        &bonds,
+        &mut scratch.bond_geometry,
+        &mut base_cost,
     );
-    let bonds = bonds.to_vec();
-    let base_cost = costs.to_vec();
-    let mut lattice = Lattice::from_graph(
-        sc.lattice.kind,
-        sc.lattice.spacing_cm,
+    let sink_rank = sink_ranks(n, &sinks);
+    Lattice {
+        kind: sc.lattice.kind,
+        spacing: sc.lattice.spacing_cm,
         pos,
         bonds,
         base_cost,
+        offsets,
+        adj,
         source,
         sinks,
-    );
-    lattice.mirrored = sc.cell.mirror;
-    lattice
+        sink_rank,
+        mirrored: sc.cell.mirror,
+    }
 }
 
-/// The noise-free cost c0 = μ p ℓ (× the axisymmetric factor) of a bond
-/// between `pu` and `pv`, evaluated at its midpoint. Symmetric in its ends
-/// bit for bit (IEEE addition commutes, `hypot` takes magnitudes), so the
-/// stored orientation does not matter.
-#[inline]
-pub(super) fn cost(sc: &Scenario, pu: [f64; 2], pv: [f64; 2]) -> f32 {
-    let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
-    let len = hypot(pv[0] - pu[0], pv[1] - pu[1]);
-    let c0 = (sc.friction_at(my, mz) * sc.pressure_at(my, mz) * len * sc.cell.geometric_factor(my))
-        as f32;
-    debug_assert!(c0 > 0.0, "bond cost must be positive");
-    c0
+/// The bonds and the CSR of the Delaunay family: every pair of nodes within
+/// two Delaunay edges of each other, less the removed ones, numbered in
+/// increasing (lower index, higher index) order; each bond lower end first.
+fn second_neighbours(
+    pos: &[[f64; 2]],
+    fam: &FamilyScratch,
+    scratch: &mut Scratch,
+) -> (Vec<[u32; 2]>, Vec<u32>, Vec<Adj>) {
+    let (d_off, d_nb) = families::delaunay_graph(fam);
+    let n = pos.len();
+    let nb = |v: u32| &d_nb[d_off[v as usize] as usize..d_off[v as usize + 1] as usize];
+    let Scratch {
+        flags,
+        mark,
+        rows,
+        row_offsets,
+        low,
+        ..
+    } = scratch;
+    mark.clear();
+    mark.resize(n, u32::MAX);
+    // Room for every visit of step 1 (each kept once at most), zeroed only
+    // when a draw needs more than any before it on this thread.
+    let visits: usize = (0..n as u32).map(|v| nb(v).len() * (1 + nb(v).len())).sum();
+    if rows.len() < visits {
+        rows.resize(visits, 0);
+    }
+    row_offsets.clear();
+    row_offsets.push(0);
+    let mut len = 0;
+    // 1. Each node's kept neighbours, unsorted. A dead node keeps none, but
+    //    still joins its neighbours as second neighbours of each other.
+    for u in 0..n as u32 {
+        let fu = flags[u as usize];
+        if fu & DEAD == 0 {
+            // The marker keeps the first visit of each node, and the flags
+            // drop the removed pairs, without a branch per visit (which
+            // would mispredict about half the time).
+            mark[u as usize] = u;
+            let mut visit = |w: u32| {
+                let fw = flags[w as usize];
+                let m = &mut mark[w as usize];
+                let keep = (*m != u) & ((fu & fw & (TOP | AXIS)) | (fw & DEAD) == 0);
+                *m = u;
+                rows[len] = w;
+                len += usize::from(keep);
+            };
+            for &v in nb(u) {
+                visit(v);
+                for &w in nb(v) {
+                    visit(w);
+                }
+            }
+        }
+        row_offsets.push(len as u32);
+    }
+    let rows = &rows[..len];
+    // 2. The transpose: node u, visited in increasing order, is appended to
+    //    the row of each of its neighbours. The relation is symmetric, so
+    //    the rows keep their lengths and come out sorted.
+    let offsets = row_offsets.clone();
+    let mut adj = vec![Adj { node: 0, bond: 0 }; len];
+    low.clear();
+    low.extend_from_slice(&offsets[..n]);
+    for u in 0..n {
+        for &w in &rows[offsets[u] as usize..offsets[u + 1] as usize] {
+            let at = &mut low[w as usize];
+            adj[*at as usize].node = u as u32;
+            *at += 1;
+        }
+    }
+    // 3. Bond numbers, in increasing (u, w) order with u < w: visiting u
+    //    in increasing order, the entries of row u below u have been
+    //    numbered by then, and `low[u]` has come to its first entry above u.
+    low.clear();
+    low.extend_from_slice(&offsets[..n]);
+    let mut bonds = Vec::with_capacity(len / 2);
+    for u in 0..n {
+        for j in low[u] as usize..offsets[u + 1] as usize {
+            let w = adj[j].node;
+            let b = bonds.len() as u32;
+            adj[j].bond = b;
+            let at = &mut low[w as usize];
+            adj[*at as usize].bond = b;
+            *at += 1;
+            // Lower end first; a select, since either order is as likely.
+            let up = pos[u][1] <= pos[w as usize][1];
+            let u = u as u32;
+            bonds.push([if up { u } else { w }, if up { w } else { u }]);
+        }
+    }
+    (bonds, offsets, adj)
+}
+
+/// The noise-free costs of `bonds` into `out` (cleared first), each
+/// c0 = μ p ℓ (× the axisymmetric factor) evaluated at the bond's midpoint,
+/// in two loops: the first computes each bond's midpoint and length (a
+/// square root and a division, independent between bonds, which the
+/// processor overlaps only in a short loop without unpredictable
+/// branches), the second the material, the pressure and the product. The
+/// cost is symmetric in the bond's ends bit for bit (IEEE addition
+/// commutes, `hypot` takes magnitudes), so the stored orientation does not
+/// matter.
+pub(super) fn costs(
+    sc: &Scenario,
+    pos: &[[f64; 2]],
+    bonds: &[[u32; 2]],
+    geometry: &mut Vec<[f64; 3]>,
+    out: &mut Vec<f32>,
+) {
+    geometry.clear();
+    geometry.extend(bonds.iter().map(|&[a, b]| {
+        let (pu, pv) = (pos[a as usize], pos[b as usize]);
+        let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
+        [my, mz, hypot(pv[0] - pu[0], pv[1] - pu[1])]
+    }));
+    out.clear();
+    out.extend(geometry.iter().map(|&[my, mz, len]| {
+        let c0 =
+            (sc.friction_at(my, mz) * sc.pressure_at(my, mz) * len * sc.cell.geometric_factor(my))
+                as f32;
+        debug_assert!(c0 > 0.0, "bond cost must be positive");
+        c0
+    }));
 }
 
 /// The CSR adjacency of `bonds` over `n` nodes, each row sorted by

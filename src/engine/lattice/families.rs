@@ -1,12 +1,10 @@
 //! The lattice families: where the nodes are, and which pairs of nodes are
 //! candidate bonds. The regular families (square stencils, triangular-12)
 //! list their candidates; the isotropic family hands over its Delaunay graph,
-//! whose first and second neighbours are the candidates, generated in
-//! increasing (lower index, higher index) order by [`Candidates::for_each`].
+//! whose first and second neighbours are the candidates.
 //! [`super::assemble`] decides which candidates stay and what they cost.
 
 use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
-use spade::{DelaunayTriangulation, HasPosition, Point2, Triangulation};
 
 use crate::engine::philox::lattice_key;
 use crate::scenario::{LatticeKind, Scenario};
@@ -26,8 +24,8 @@ pub(super) struct PointSet {
 pub(super) enum Candidates {
     /// A stencil's list, in construction order.
     Listed(Vec<[u32; 2]>),
-    /// The Delaunay graph held in [`Scratch`]: every pair of nodes within
-    /// two Delaunay edges of each other.
+    /// The Delaunay graph held in [`Scratch`] ([`delaunay_graph`]): every
+    /// pair of nodes within two Delaunay edges of each other.
     SecondNeighbours,
 }
 
@@ -36,14 +34,11 @@ pub(super) enum Candidates {
 pub(super) struct Scratch {
     /// Delaunay edges as the triangulation lists them.
     edges: Vec<[u32; 2]>,
+    /// The points as delaunator reads them.
+    points: Vec<delaunator::Point>,
     /// The Delaunay graph as CSR (rows unsorted).
     offsets: Vec<u32>,
     neighbours: Vec<u32>,
-    /// `mark[v] == u` while the candidates of `u` are collected and `v` is
-    /// one of them: a marker instead of sorting a list with repeats.
-    mark: Vec<u32>,
-    /// The candidates of one node.
-    row: Vec<u32>,
 }
 
 /// Point set `index` of the scenario's lattice family.
@@ -60,71 +55,10 @@ pub(super) fn points(sc: &Scenario, index: u64, scratch: &mut Scratch) -> PointS
     }
 }
 
-impl Candidates {
-    /// Calls `bond(u, v)` for every candidate bond among `n` nodes, in the
-    /// family's order (the order decides the bond indices). Nodes for which
-    /// `dead(u)` holds lose all their bonds: for the Delaunay candidates
-    /// their rows are skipped (they still connect their neighbours as second
-    /// neighbours); listed candidates are all offered and `bond` drops them
-    /// itself.
-    pub fn for_each(
-        &self,
-        n: usize,
-        scratch: &mut Scratch,
-        dead: impl Fn(u32) -> bool,
-        mut bond: impl FnMut(u32, u32),
-    ) {
-        match self {
-            Candidates::Listed(list) => list.iter().for_each(|&[u, v]| bond(u, v)),
-            Candidates::SecondNeighbours => {
-                let Scratch {
-                    offsets,
-                    neighbours,
-                    mark,
-                    row,
-                    ..
-                } = scratch;
-                mark.clear();
-                mark.resize(n, u32::MAX);
-                let nb = |v: u32| {
-                    &neighbours[offsets[v as usize] as usize..offsets[v as usize + 1] as usize]
-                };
-                for u in 0..n as u32 {
-                    if dead(u) {
-                        continue;
-                    }
-                    // Room for every visit; the marker keeps the first of
-                    // each node above u, without a branch per visit (half
-                    // the visits are fresh, so a branch would mispredict).
-                    let visits: usize = nb(u).iter().map(|&v| 1 + nb(v).len()).sum();
-                    if row.len() < visits {
-                        row.resize(visits, 0);
-                    }
-                    let mut len = 0;
-                    let mut visit = |w: u32| {
-                        let m = &mut mark[w as usize];
-                        let above = w > u;
-                        let fresh = above & (*m != u);
-                        *m = if above { u } else { *m };
-                        row[len] = w;
-                        len += usize::from(fresh);
-                    };
-                    for &v in nb(u) {
-                        visit(v);
-                        for &w in nb(v) {
-                            visit(w);
-                        }
-                    }
-                    let row = &mut row[..len];
-                    // Distinct, about nine: an insertion sort.
-                    row.sort_unstable();
-                    for &v in row.iter() {
-                        bond(u, v);
-                    }
-                }
-            }
-        }
-    }
+/// The Delaunay graph of the last isotropic point set: CSR offsets and
+/// neighbours, rows unsorted.
+pub(super) fn delaunay_graph(scratch: &Scratch) -> (&[u32], &[u32]) {
+    (&scratch.offsets, &scratch.neighbours)
 }
 
 /// y positions split + i·a inside [lo, hi] (with a tolerance for rounding).
@@ -241,19 +175,6 @@ fn triangular12((y_lo, y_hi): (f64, f64), h: f64, split: f64, a: f64) -> PointSe
     }
 }
 
-#[derive(Clone, Copy)]
-struct Vertex {
-    p: Point2<f64>,
-    id: u32,
-}
-
-impl HasPosition for Vertex {
-    type Scalar = f64;
-    fn position(&self) -> Point2<f64> {
-        self.p
-    }
-}
-
 /// Statistically isotropic lattice: uniform random points of density 1/a²,
 /// plus exact rows of nodes (spacing a) along the bottom, the top and both
 /// walls; bonds are the Delaunay edges and the second neighbours.
@@ -330,32 +251,18 @@ fn isotropic(
     }
 }
 
-/// The Delaunay graph of `pos` into the scratch CSR. spade triangulates with
-/// exact predicates, so the graph is the unique Delaunay graph of the points
-/// (uniform random points are in general position with probability one).
+/// The Delaunay graph of `pos` into the scratch CSR (the unique Delaunay
+/// graph: uniform random points are in general position with probability
+/// one, and [`super::delaunay`] gives spade's graph where they are not).
 fn delaunay(pos: &[[f64; 2]], scratch: &mut Scratch) {
-    let verts: Vec<Vertex> = pos
-        .iter()
-        .enumerate()
-        .map(|(i, p)| Vertex {
-            p: Point2::new(p[0], p[1]),
-            id: i as u32,
-        })
-        .collect();
-    let tri: DelaunayTriangulation<Vertex> =
-        DelaunayTriangulation::bulk_load(verts).expect("finite, distinct points triangulate");
     let Scratch {
         edges,
+        points,
         offsets,
         neighbours,
         ..
     } = scratch;
-    edges.clear();
-    edges.extend(tri.undirected_edges().map(|e| {
-        let [p, q] = e.vertices();
-        [p.data().id, q.data().id]
-    }));
-    drop(tri);
+    super::delaunay::edges(pos, edges, points);
     let n = pos.len();
     offsets.clear();
     offsets.resize(n + 1, 0);

@@ -32,6 +32,7 @@
 //! tables of draws 0–7 of every preset and every family.
 
 mod assemble;
+mod delaunay;
 mod families;
 
 use std::cell::RefCell;
@@ -111,9 +112,14 @@ impl Lattice {
     /// that the materials, the layout and the pressure decide. Equal bit for
     /// bit to `Lattice::build(sc, index)`.
     pub fn recost(&mut self, sc: &Scenario) {
-        for (c, &[u, v]) in self.base_cost.iter_mut().zip(&self.bonds) {
-            *c = assemble::cost(sc, self.pos[u as usize], self.pos[v as usize]);
-        }
+        let mut geometry = Vec::new();
+        assemble::costs(
+            sc,
+            &self.pos,
+            &self.bonds,
+            &mut geometry,
+            &mut self.base_cost,
+        );
     }
 
     /// What decides the geometry of a scenario's draws (everything of a
