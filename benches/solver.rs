@@ -67,8 +67,13 @@ fn stages(c: &mut Criterion) {
 /// what a builder thread makes per draw. The isotropic draw changes with
 /// the index (points, Delaunay, second neighbours); the regular lattices are
 /// the same for every index, and are built anew only once per run.
+///
+/// With the program's allocator settings (`program::tune_allocator`), as a
+/// builder thread of `shearzone` runs.
 fn lattice_build(c: &mut Criterion) {
     use shearzone::engine::raster::{Crossings, Grid};
+    #[cfg(feature = "cli")]
+    shearzone::program::tune_allocator();
     let mut g = c.benchmark_group("lattice/build");
     if std::env::var_os("CI").is_some() {
         g.sample_size(10);

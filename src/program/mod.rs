@@ -76,6 +76,35 @@ pub unsafe fn quiet_headless_vulkan() {
 )]
 pub unsafe fn quiet_headless_vulkan() {}
 
+/// Fixes glibc's heap thresholds for the process: allocations from 32 MiB
+/// up are mapped on their own (and given back when freed), and freed memory
+/// at the top of a heap is given back to the kernel only beyond 128 MiB.
+///
+/// glibc's default adapts both thresholds to the largest block freed so far
+/// (~1 MiB for a paper-size lattice, so ~2 MiB of trim), while a lattice
+/// builder allocates and frees ~4 MiB per draw (the triangulation's working
+/// arrays, the lattice and its crossing table): the heap then shrinks and
+/// grows again on every draw, and the kernel's page faults on the new pages
+/// cost ~15 % of the build (measured: 635 minor faults per draw, 0.35 s of
+/// system time in 2.3 s). With the thresholds fixed the builders reuse
+/// their memory. Peak memory does not grow: only memory already used stays
+/// mapped. The program calls it first thing; the library does not touch
+/// the allocator of a process it is loaded into (the Python package). A
+/// no-op off glibc.
+pub fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    #[allow(
+        unsafe_code,
+        reason = "mallopt is glibc's documented way to set the heap thresholds"
+    )]
+    // SAFETY: mallopt takes glibc's arena locks; any thread may call it at
+    // any time, and both parameters are valid with these values.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 128 << 20);
+    }
+}
+
 /// The exit code of a run stopped by a signal: 128 + the signal (130 for
 /// SIGINT, 143 for SIGTERM), as a shell reports a process it killed.
 fn stopped_code() -> u8 {
@@ -95,6 +124,7 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
+    tune_allocator();
     let args: Vec<std::ffi::OsString> = args.into_iter().map(Into::into).collect();
     let cli = match Cli::try_parse_from(&args) {
         Ok(c) => c,
