@@ -585,6 +585,35 @@ pub fn run_ensemble_partial(
 /// interrupt or a checkpoint.
 const PIECE_SECONDS: f64 = 0.5;
 
+/// The next piece's realizations: about [`PIECE_SECONDS`] at `rate` (the
+/// realizations per second measured on the last piece; infinite before
+/// any), growing at most fourfold from `piece`.
+pub(crate) fn next_piece(rate: f64, piece: u64) -> u64 {
+    ((rate * PIECE_SECONDS) as u64).clamp(1, piece.saturating_mul(4))
+}
+
+/// Lattice draws to hold ahead (built or being built) while `piece` runs:
+/// the draws of the piece after it, as [`next_piece`] will size it if the
+/// rate holds — so that the builders build during this piece everything the
+/// next one takes, also while the pieces still grow fourfold per step —
+/// and at least one per pool thread and a full dispatch of the backend
+/// (`preferred` realizations); at most `max_window` (the memory's bound).
+/// Sized from the measured rate, a device faster than the builders waits
+/// only for draws no builder had room to start.
+pub(crate) fn draws_ahead(
+    rate: f64,
+    piece: u64,
+    preferred: u64,
+    per: u64,
+    threads: usize,
+    max_window: usize,
+) -> usize {
+    let coming = next_piece(rate, piece).max(preferred);
+    (coming.div_ceil(per.max(1)) as usize + 1)
+        .max(threads)
+        .clamp(1, max_window.max(1))
+}
+
 /// Realizations per lattice draw.
 pub(crate) fn per_lattice(sc: &Scenario) -> u64 {
     if Lattice::is_fixed(sc.lattice.kind) {
@@ -699,19 +728,25 @@ fn drive_pieces(
     (stats.nodes, stats.bonds) = size0;
     let max_window =
         crate::study::budget::lattices_ahead_here(sc, first.heap_bytes(), 2, MAX_AHEAD).max(2);
-    // Draws held ahead: enough to keep every thread building, and for a
-    // full dispatch of the backend; grown with the piece below.
-    let window_for = |piece: u64, backend: &dyn Backend| -> usize {
-        let draws = piece.max(backend.preferred_work()).div_ceil(per) as usize + 1;
-        draws.max(threads).clamp(1, max_window)
-    };
     let mut piece = (backend.threads() as u64 * 2).max(1);
+    // Draws held ahead (`draws_ahead`): before any rate is measured, for a
+    // next piece four times this one.
+    let window = |rate: f64, piece: u64, backend: &dyn Backend| {
+        draws_ahead(
+            rate,
+            piece,
+            backend.preferred_work(),
+            per,
+            threads,
+            max_window,
+        )
+    };
     let mut ahead = ahead::Ahead::new(
         sc,
         grid,
         first_lattice + 1..lattices,
         &pool,
-        window_for(piece, backend),
+        window(f64::INFINITY, piece, backend),
     )?;
     // The draws the current piece spans, in order: (index, lattice).
     let mut held: std::collections::VecDeque<(u64, Prepared)> = [(first_lattice, first)].into();
@@ -772,12 +807,10 @@ fn drive_pieces(
         }
         stats.done = range.end;
         after_piece(acc, stats.done)?;
-        // Size the next piece to take about PIECE_SECONDS, growing at most
-        // fourfold per step.
         let secs = t.elapsed().as_secs_f64().max(1e-6);
         let rate = (range.end - range.start) as f64 / secs;
-        piece = ((rate * PIECE_SECONDS) as u64).clamp(1, piece.saturating_mul(4));
-        ahead.set_window(window_for(piece, backend));
+        piece = next_piece(rate, piece);
+        ahead.set_window(window(rate, piece, backend));
     }
     Ok(())
 }
@@ -957,5 +990,28 @@ pub fn summarize(sc: &Scenario, backend: &BackendFacts, m: &Measured) -> Summary
         ensemble_crc32: 0,
         elapsed_s: stats.elapsed_s,
         realizations_per_s: ensemble.realizations as f64 / stats.elapsed_s.max(1e-9),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn draws_ahead_cover_the_piece_after_the_next_one() {
+        // Steady state: 0.5 s at 400 realizations/s is a piece of 200,
+        // 50 draws of 4, plus one being started.
+        assert_eq!(next_piece(400.0, 200), 200);
+        assert_eq!(draws_ahead(400.0, 200, 1, 4, 2, 256), 51);
+        // Still growing: the next piece will be four times this one, and
+        // its draws are built while this one runs (before any rate, too).
+        assert_eq!(next_piece(1e9, 8), 32);
+        assert_eq!(draws_ahead(1e9, 32, 1, 4, 2, 256), 128 / 4 + 1);
+        assert_eq!(draws_ahead(f64::INFINITY, 8, 1, 4, 2, 256), 32 / 4 + 1);
+        // At least one per thread and a full dispatch; never past the
+        // memory's bound.
+        assert_eq!(draws_ahead(10.0, 5, 1, 200, 16, 256), 16);
+        assert_eq!(draws_ahead(10.0, 5, 4000, 200, 2, 256), 21);
+        assert_eq!(draws_ahead(1e9, 1 << 20, 1, 4, 2, 40), 40);
     }
 }

@@ -27,7 +27,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use super::draws::DrawCache;
-use super::{PIECE_SECONDS, Prepared, RunStats, ahead, per_lattice};
+use super::{Prepared, RunStats, ahead, draws_ahead, next_piece, per_lattice};
 use crate::backend::{Backend, Job, Work, WorkFor};
 use crate::engine::ensemble::Accumulator;
 use crate::engine::medium::Medium;
@@ -251,15 +251,20 @@ pub(crate) fn drive_points(
         for (i, r) in ranges {
             streams[i].stats.done = r.end;
         }
-        // Size the next piece to take about PIECE_SECONDS, growing at most
-        // fourfold per step (as a single run's pieces).
+        // The next piece and the draws held for the one after it, from the
+        // measured rate (as a single run's pieces).
         let secs = t.elapsed().as_secs_f64().max(1e-6);
         let rate = solved as f64 / secs;
-        piece = ((rate * PIECE_SECONDS) as u64).clamp(1, piece.saturating_mul(4));
+        piece = next_piece(rate, piece);
         for s in streams.iter_mut() {
-            let draws = piece.max(backend.preferred_work()).div_ceil(s.per) as usize + 1;
-            s.ahead
-                .set_window(draws.max(threads).clamp(1, s.max_window));
+            s.ahead.set_window(draws_ahead(
+                rate,
+                piece,
+                backend.preferred_work(),
+                s.per,
+                threads,
+                s.max_window,
+            ));
         }
     }
 }
