@@ -39,7 +39,7 @@ pub(super) struct Scratch {
     /// Per node, the next free entry of its lower (neighbour < node) part.
     low: Vec<u32>,
     /// Per bond its midpoint and length (see [`costs`]).
-    bond_geometry: Vec<[f64; 3]>,
+    bond_geometry: Geometry,
 }
 
 pub(super) fn assemble(
@@ -217,6 +217,10 @@ fn second_neighbours(
             *at += 1;
         }
     }
+    debug_assert!(
+        (0..n).all(|w| low[w] == offsets[w + 1]),
+        "the kept-neighbour relation is symmetric, so every row is filled exactly"
+    );
     // 3. Bond numbers, in increasing (u, w) order with u < w: visiting u
     //    in increasing order, the entries of row u below u have been
     //    numbered by then, and `low[u]` has come to its first entry above u.
@@ -253,23 +257,66 @@ pub(super) fn costs(
     sc: &Scenario,
     pos: &[[f64; 2]],
     bonds: &[[u32; 2]],
-    geometry: &mut Vec<[f64; 3]>,
+    geometry: &mut Geometry,
     out: &mut Vec<f32>,
 ) {
-    geometry.clear();
-    geometry.extend(bonds.iter().map(|&[a, b]| {
+    let Geometry { mid, dy, dz, len } = geometry;
+    mid.clear();
+    dy.clear();
+    dz.clear();
+    for &[a, b] in bonds {
         let (pu, pv) = (pos[a as usize], pos[b as usize]);
-        let (my, mz) = (0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]));
-        [my, mz, hypot(pv[0] - pu[0], pv[1] - pu[1])]
-    }));
+        mid.push([0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1])]);
+        dy.push(pv[0] - pu[0]);
+        dz.push(pv[1] - pu[1]);
+    }
+    len.clear();
+    len.resize(bonds.len(), 0.0);
+    hypot_lanes(dy, dz, len);
     out.clear();
-    out.extend(geometry.iter().map(|&[my, mz, len]| {
+    out.extend(mid.iter().zip(len.iter()).map(|(&[my, mz], &len)| {
         let c0 =
             (sc.friction_at(my, mz) * sc.pressure_at(my, mz) * len * sc.cell.geometric_factor(my))
                 as f32;
         debug_assert!(c0 > 0.0, "bond cost must be positive");
         c0
     }));
+}
+
+/// The per-bond working arrays of [`costs`]: midpoints, the components of
+/// each bond and its length, in separate arrays so that the lengths are
+/// one loop over contiguous numbers.
+#[derive(Default)]
+pub(super) struct Geometry {
+    mid: Vec<[f64; 2]>,
+    dy: Vec<f64>,
+    dz: Vec<f64>,
+    len: Vec<f64>,
+}
+
+/// `out[i] = hypot(x[i], y[i])`, bit for bit, for whole arrays: [`hypot`]'s
+/// arithmetic with its branches turned into selects, so that the compiler
+/// computes two lanes per instruction (`sqrtpd`, `divpd`); the rare values
+/// outside the kernel's range go to [`hypot`] afterwards.
+fn hypot_lanes(x: &[f64], y: &[f64], out: &mut [f64]) {
+    let mut outside = false;
+    for ((o, &x), &y) in out.iter_mut().zip(x).zip(y) {
+        let (x, y) = (x.abs(), y.abs());
+        let (ax, ay) = if x < y { (y, x) } else { (x, y) };
+        outside |= !(ax < 1e150 && (ay > 1e-150 || ay == 0.0));
+        let h = (ax * ax + ay * ay).sqrt();
+        let (da, db) = (h - ay, h - ax);
+        let near = (ax * (2.0 * da - ax)) + ((da - 2.0 * (ax - ay)) * da);
+        let far = (2.0 * db * (ax - 2.0 * ay)) + ((4.0 * db - ay) * ay + db * db);
+        let t = if h <= 2.0 * ay { near } else { far };
+        let r = h - t / (2.0 * h);
+        *o = if ay <= ax * f64::EPSILON { ax + ay } else { r };
+    }
+    if outside {
+        for ((o, &x), &y) in out.iter_mut().zip(x).zip(y) {
+            *o = hypot(x, y);
+        }
+    }
 }
 
 /// The CSR adjacency of `bonds` over `n` nodes, each row sorted by
@@ -363,6 +410,45 @@ mod tests {
             let (x, y): (f64, f64) = (rng.random_range(-s..s), rng.random_range(-s..s));
             assert_eq!(hypot(x, y).to_bits(), x.hypot(y).to_bits(), "{x:e} {y:e}");
         }
+    }
+
+    #[test]
+    fn hypot_lanes_give_hypots_bits() {
+        use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        for i in 0..200_000u32 {
+            let s = [1e-3, 0.05, 1.0, 30.0][i as usize % 4];
+            let (a, b): (f64, f64) = (rng.random_range(-s..s), rng.random_range(-s..s));
+            // Equal, zero and very unequal components, and both signs.
+            let (a, b) = match i % 7 {
+                0 => (a, a),
+                1 => (a, 0.0),
+                2 => (0.0, -b),
+                3 => (a, a * 1e-17),
+                _ => (a, b),
+            };
+            x.push(a);
+            y.push(b);
+        }
+        x.extend([0.0, -0.0, 3.0]);
+        y.extend([0.0, 0.0, 4.0]);
+        let mut out = vec![0.0; x.len()];
+        hypot_lanes(&x, &y, &mut out);
+        for i in 0..x.len() {
+            assert_eq!(
+                out[i].to_bits(),
+                hypot(x[i], y[i]).to_bits(),
+                "{:e} {:e}",
+                x[i],
+                y[i]
+            );
+        }
+        // One value outside the kernel's range sends the array to `hypot`.
+        let (x, y) = ([1e200, 3.0], [1e200, 4.0]);
+        let mut out = [0.0; 2];
+        hypot_lanes(&x, &y, &mut out);
+        assert_eq!(out, [hypot(1e200, 1e200), 5.0]);
     }
 
     #[test]

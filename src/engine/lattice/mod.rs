@@ -112,7 +112,7 @@ impl Lattice {
     /// that the materials, the layout and the pressure decide. Equal bit for
     /// bit to `Lattice::build(sc, index)`.
     pub fn recost(&mut self, sc: &Scenario) {
-        let mut geometry = Vec::new();
+        let mut geometry = assemble::Geometry::default();
         assemble::costs(
             sc,
             &self.pos,
