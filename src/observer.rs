@@ -25,6 +25,29 @@ impl std::fmt::Display for Notice {
     }
 }
 
+/// What a job is doing, so that whoever asks it to stop can say what a
+/// stop does now ([`Observer::phase`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Phase {
+    /// Computing realizations (a run, a sweep's points, a calibration): a
+    /// stop ends after the piece in progress and keeps what is finished.
+    Computing,
+    /// Writing a run's result while its checkpoint holds every realization
+    /// finished: a stop ends the write and leaves OUT as it was.
+    WritingRun,
+    /// Writing a sweep's files (`sweep.csv`, `sweep.json`, the figures,
+    /// the kept point folders) while its checkpoint holds every point: a
+    /// stop ends the write and leaves OUT as it was.
+    WritingSweep,
+    /// Merging parts into one folder: a stop writes nothing and changes no
+    /// part.
+    Merging,
+    /// Re-analysing a result folder: a stop writes nothing and leaves the
+    /// folder as it was.
+    Analysing,
+}
+
 /// Receives progress, notices and is asked about cancellation. Every method
 /// has a do-nothing default. Called from the computing threads, so it is
 /// `Sync`; calls are cheap and frequent (once per finished chunk).
@@ -52,6 +75,12 @@ pub trait Observer: Sync {
 
     /// The computation that [`Observer::begin`] announced is over.
     fn end(&self) {}
+
+    /// The job now does `phase` (what a stop asked for from now on does);
+    /// a job starts in [`Phase::Computing`].
+    fn phase(&self, phase: Phase) {
+        let _ = phase;
+    }
 
     /// Something the user should know.
     fn notice(&self, notice: Notice) {
@@ -114,6 +143,7 @@ mod tests {
         s.begin(10);
         s.advance(3);
         s.notice(Notice::Info("x".into()));
+        s.phase(Phase::WritingRun);
         assert!(!s.cancelled());
         let c = Counting(Default::default(), CancelFlag::new());
         c.advance(2);

@@ -1054,6 +1054,11 @@ fn a_signal_during_the_final_write_stops_it_and_keeps_every_realization() {
     assert_eq!(r.status.code(), Some(130), "{err}");
     assert!(took < Duration::from_secs(4), "stopping took {took:?}");
     assert!(err.contains("was not written"), "{err}");
+    // The first signal's message says what it does in this phase.
+    assert!(
+        err.contains("stopping the write of the result") && !err.contains("keeping what is"),
+        "{err}"
+    );
     assert!(!out.exists());
     assert_eq!(checkpoint_done(&out), Some(200));
     assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
@@ -1147,4 +1152,70 @@ fn resume_keeps_the_runs_settings() {
         "{err}"
     );
     assert!(out2.join("strain.png").is_file() && !out2.join("strain.svg").exists());
+}
+
+/// The fine grid of the final-write tests: 214 MB of result for 200
+/// realizations, written for about a second here.
+const FINE: [&str; 11] = [
+    "--preset",
+    "homogeneous",
+    "--backend",
+    "cpu",
+    "-n",
+    "200",
+    "--set",
+    "grid.cell_cm=0.005",
+    "--set",
+    "ensemble.batches=10",
+    "--quiet",
+];
+
+/// Waits until a temporary beside `out` holds `file` (the write began).
+fn writing(out: &Path, file: &str) -> bool {
+    wait_for(Duration::from_secs(60), || {
+        siblings(out, "tmp-").iter().any(|t| t.join(file).is_file())
+    })
+}
+
+/// A merge and an analysis stopped during their write say so — not
+/// "stopped before any realization finished" — write nothing and exit
+/// 130; the first signal's message says what a stop of each does.
+#[test]
+fn a_stopped_merge_or_analysis_says_what_it_stopped() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let part = tmp.path().join("part");
+    let mut args = vec!["run", "--out", part.to_str().unwrap()];
+    args.extend_from_slice(&FINE);
+    let r = run(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    for (what, says, stopped) in [
+        ("merge", "stopping the merge", "the merge was not written"),
+        (
+            "analyse",
+            "stopping the analysis",
+            "the analysis was not written",
+        ),
+    ] {
+        let out = tmp.path().join(what);
+        let (p, o) = (part.to_str().unwrap(), out.to_str().unwrap());
+        let args = match what {
+            "merge" => vec!["merge", p, "--out", o, "--quiet"],
+            _ => vec!["analyse", p, "--out", o, "--quiet"],
+        };
+        let child = spawn(&args);
+        assert!(
+            writing(&out, "summary.json"),
+            "the {what} never began to write"
+        );
+        signal(&child, "-INT");
+        let (r, took) = finish(child, Duration::from_secs(30));
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(130), "{err}");
+        assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+        assert!(err.contains(says) && err.contains(stopped), "{err}");
+        assert!(!err.contains("realization finished"), "{err}");
+        assert!(!out.exists(), "{what} wrote {}", out.display());
+        assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
+    }
 }

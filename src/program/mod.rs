@@ -83,6 +83,24 @@ fn stopped_code() -> u8 {
     u8::try_from(128 + sig).unwrap_or(130)
 }
 
+/// What a job stopped in `phase` before it wrote anything left behind.
+fn stopped_message(phase: crate::observer::Phase) -> &'static str {
+    use crate::observer::Phase;
+    match phase {
+        Phase::Merging => {
+            "the merge was not written; the output folder and the parts are as they were \
+             (merge again to finish it)"
+        }
+        Phase::Analysing => {
+            "the analysis was not written; the folder is as it was (analyse again to finish it)"
+        }
+        Phase::WritingRun | Phase::WritingSweep => {
+            "the write was stopped; the output folder is as it was"
+        }
+        _ => "before any realization finished: nothing was written",
+    }
+}
+
 /// The program on the command line `args` (the program's name first, as
 /// `std::env::args_os` gives it): parses it, runs the command, prints, and
 /// returns the exit code — 0 success, 2 bad scenario or usage, 1 runtime
@@ -188,14 +206,32 @@ where
             if !cancelled {
                 eprintln!("error: {source}");
             }
-            eprintln!(
-                "stopped: {points_done} of {points} sweep points are done and kept; \
-                 to finish the sweep: {resume}"
-            );
+            if signals::phase() == crate::observer::Phase::WritingSweep {
+                let before = if out.exists() {
+                    "keeps what it held before"
+                } else {
+                    "was not written"
+                };
+                eprintln!(
+                    "stopped during the write: {} {before}; all {points_done} sweep points are \
+                     done and kept in the checkpoint; to write the sweep: {resume}",
+                    out.display()
+                );
+            } else if points_done == 0 && !crate::study::sweep::has_checkpoint(&out) {
+                eprintln!(
+                    "stopped before the first sweep point finished: nothing was kept; run the \
+                     sweep again to start it"
+                );
+            } else {
+                eprintln!(
+                    "stopped: {points_done} of {points} sweep points are done and kept; \
+                     to finish the sweep: {resume}"
+                );
+            }
             if cancelled { stopped_code() } else { 1 }
         }
         Err(crate::Error::Cancelled) => {
-            eprintln!("stopped before any realization finished: nothing was written");
+            eprintln!("stopped: {}", stopped_message(signals::phase()));
             stopped_code()
         }
         Err(e) => {

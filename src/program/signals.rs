@@ -9,14 +9,67 @@
 //! leaves OUT as it was and keeps every realization in the checkpoint. A
 //! second signal exits at once, after removing the run's temporaries (the
 //! last checkpoint stays, so `resume` still works).
+//!
+//! What the first signal's message says follows the job's [`Phase`], which
+//! the library reports through the observer ([`set_phase`]): a stop while
+//! computing keeps what is finished, one during the final write stops the
+//! write, one during a merge or an analysis writes nothing.
 
-use std::sync::atomic::{AtomicI32, Ordering};
+use std::sync::atomic::{AtomicI32, AtomicU8, Ordering};
+
+use crate::observer::Phase;
 
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
 
 /// The first stop signal received, 0 before any.
 static RECEIVED: AtomicI32 = AtomicI32::new(0);
+
+/// What the job does now, as [`Phase`]'s position in [`PHASES`].
+static PHASE: AtomicU8 = AtomicU8::new(0);
+
+/// The phases in the order [`PHASE`] numbers them.
+const PHASES: [Phase; 5] = [
+    Phase::Computing,
+    Phase::WritingRun,
+    Phase::WritingSweep,
+    Phase::Merging,
+    Phase::Analysing,
+];
+
+/// Records what the job does now (the terminal observer's
+/// [`crate::observer::Observer::phase`]).
+pub fn set_phase(phase: Phase) {
+    let i = PHASES.iter().position(|p| *p == phase).unwrap_or(0);
+    PHASE.store(i as u8, Ordering::SeqCst);
+}
+
+/// What the job does now.
+pub fn phase() -> Phase {
+    PHASES
+        .get(usize::from(PHASE.load(Ordering::SeqCst)))
+        .copied()
+        .unwrap_or(Phase::Computing)
+}
+
+/// What a first stop signal does in `phase`, as its message says it.
+pub fn stopping(phase: Phase) -> &'static str {
+    match phase {
+        Phase::WritingRun => {
+            "stopping the write of the result; the output folder stays as it was and the \
+             checkpoint keeps every realization finished"
+        }
+        Phase::WritingSweep => {
+            "stopping the write of the sweep's files; the output folder stays as it was and \
+             the sweep's checkpoint keeps every point finished"
+        }
+        Phase::Merging => "stopping the merge; nothing is written and the parts stay as they are",
+        Phase::Analysing => {
+            "stopping the analysis; nothing is written and the folder stays as it was"
+        }
+        _ => "stopping after the work in progress and keeping what is finished",
+    }
+}
 
 /// Starts the thread that watches for SIGINT and SIGTERM.
 pub fn install() {
@@ -31,9 +84,9 @@ pub fn install() {
                 .is_ok()
             {
                 eprintln!(
-                    "\n{}: stopping after the work in progress and writing what is finished \
-                     (send it again to abort at once)",
-                    name(sig)
+                    "\n{}: {} (send it again to abort at once)",
+                    name(sig),
+                    stopping(phase())
                 );
             } else {
                 crate::output::remove_temporaries();

@@ -226,6 +226,10 @@ impl Observer for Terminal {
         }
     }
 
+    fn phase(&self, phase: crate::observer::Phase) {
+        crate::program::signals::set_phase(phase);
+    }
+
     fn cancelled(&self) -> bool {
         crate::program::signals::received().is_some()
     }

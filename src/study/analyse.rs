@@ -21,7 +21,7 @@ use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
 use crate::measure::analysis::analyse as analyse_fields;
 use crate::measure::refraction::{Prediction, measure};
-use crate::observer::Observer;
+use crate::observer::{Observer, Phase};
 use crate::output::{Claim, OutputKind, Summary, is_output, run_bytes};
 use crate::scenario::Scenario;
 use crate::study::checkpoint::Checkpoint;
@@ -85,6 +85,7 @@ pub fn analyse(
     force: bool,
     obs: &dyn Observer,
 ) -> Result<(Scenario, Measured, Summary, PathBuf)> {
+    obs.phase(Phase::Analysing);
     check_keys(sets)?;
     if !is_output(dir) || !dir.join("ensemble.bin").is_file() {
         return Err(refuse(dir, "not a shearzone run result folder"));

@@ -23,7 +23,7 @@ use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
 use crate::measure::analysis::analyse;
 use crate::measure::refraction::{Prediction, measure};
-use crate::observer::Observer;
+use crate::observer::{Observer, Phase};
 use crate::output::{Claim, OutputKind, Summary, is_output, run_bytes};
 use crate::scenario::Scenario;
 
@@ -193,6 +193,7 @@ pub fn merge(
     obs: &dyn Observer,
 ) -> Result<(Scenario, Measured, Summary)> {
     let clock = Instant::now();
+    obs.phase(Phase::Merging);
     if dirs.is_empty() {
         return Err(Error::Usage("merge: no folders given".into()));
     }
@@ -238,6 +239,10 @@ pub fn merge(
     let grid = Grid::new(&target);
     let acc = Accumulator::new(&target, grid);
     for p in &parts {
+        // Read and added part by part: a stop is heard between parts.
+        if obs.cancelled() {
+            return Err(Error::Cancelled);
+        }
         let a = Accumulator::restore(&p.scenario, Grid::new(&p.scenario), &p.state)
             .map_err(|why| refuse(&p.dir, format!("ensemble.bin: {why}")))?;
         let claimed: u64 = p.ranges.iter().map(|r| r.end - r.start).sum();

@@ -29,7 +29,7 @@ use crate::error::{Error, Result};
 use crate::figure::FigureFormat;
 use crate::measure::analysis::analyse;
 use crate::measure::refraction::{Prediction, measure};
-use crate::observer::{Notice, Observer};
+use crate::observer::{Notice, Observer, Phase};
 use crate::output::{Claim, OutputKind, Summary, run_bytes};
 use crate::scenario::Scenario;
 use crate::study::checkpoint::{Checkpoint, RunSettings};
@@ -438,7 +438,10 @@ fn execute(
     // A stop asked for from here on is heard during the final write, which
     // then ends without touching OUT while the checkpoint keeps every
     // realization. A run already stopped writes its partial result (a
-    // second signal aborts at once).
+    // second signal aborts at once). The phase is announced first, so that
+    // a stop's message never says "keeping what is finished" for a stop
+    // that cancels the write.
+    obs.phase(Phase::WritingRun);
     let stopped_before = obs.cancelled();
     let cancel = || !stopped_before && obs.cancelled();
     // Whether the checkpoint holds `[part.start, stats.done)`, or why not.

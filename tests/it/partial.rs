@@ -338,3 +338,60 @@ fn a_stop_during_the_final_write_keeps_the_earlier_result_and_the_checkpoint() {
     exact(&reference, &out);
     assert!(beside(&out).is_empty());
 }
+
+/// Asks to stop once the job announces `at` (and from then on); records
+/// every phase announced.
+struct StopAtPhase {
+    at: shearzone::observer::Phase,
+    seen: std::sync::Mutex<Vec<shearzone::observer::Phase>>,
+}
+
+impl StopAtPhase {
+    fn new(at: shearzone::observer::Phase) -> Self {
+        Self {
+            at,
+            seen: std::sync::Mutex::new(Vec::new()),
+        }
+    }
+}
+
+impl Observer for StopAtPhase {
+    fn phase(&self, phase: shearzone::observer::Phase) {
+        self.seen.lock().unwrap().push(phase);
+    }
+    fn cancelled(&self) -> bool {
+        self.seen.lock().unwrap().contains(&self.at)
+    }
+}
+
+/// A merge stopped part way writes nothing (a stop is heard between the
+/// parts and during the write) and announces itself as a merge, so that
+/// the stop's message says what a stop of a merge does.
+#[test]
+fn a_stopped_merge_writes_nothing_and_says_it_merges() {
+    use shearzone::observer::Phase;
+    let sc = scenario("refraction", &["ensemble.realizations=40"]);
+    let tmp = tempfile::tempdir().unwrap();
+    let part = tmp.path().join("part");
+    let mut cpu = CpuBackend::new(1).unwrap();
+    run_on(&sc, &part, &RunOptions::default(), &mut cpu, &Silent).unwrap();
+    let out = tmp.path().join("merged");
+    let obs = StopAtPhase::new(Phase::Merging);
+    let e =
+        shearzone::study::merge::merge(std::slice::from_ref(&part), &out, false, &obs).unwrap_err();
+    assert!(matches!(e, Error::Cancelled), "{e:?}");
+    assert_eq!(*obs.seen.lock().unwrap(), [Phase::Merging]);
+    assert!(
+        !out.exists() && beside(&out).is_empty(),
+        "{:?}",
+        beside(&out)
+    );
+    let obs = StopAtPhase::new(Phase::Analysing);
+    let e = shearzone::study::analyse::analyse(&part, &[], Some(&out), false, &obs).unwrap_err();
+    assert!(matches!(e, Error::Cancelled), "{e:?}");
+    assert!(
+        !out.exists() && beside(&out).is_empty(),
+        "{:?}",
+        beside(&out)
+    );
+}

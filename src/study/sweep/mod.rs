@@ -19,8 +19,7 @@ use crate::error::{Error, Result};
 use crate::exact::continuum::{self, Crossing};
 use crate::figure::{FigureFormat, SnellPoint, draw_snell};
 use crate::measure::refraction::continuum_cell;
-use crate::observer::Notice;
-use crate::observer::Observer;
+use crate::observer::{Notice, Observer, Phase};
 use crate::output::{Claim, OutputKind};
 use crate::scenario::{PressureLaw, Region, Scenario};
 
@@ -701,6 +700,7 @@ pub fn merge_sweeps(
     force: bool,
     obs: &dyn Observer,
 ) -> Result<(SweepSpec, Vec<SweepRow>, std::path::PathBuf)> {
+    obs.phase(Phase::Merging);
     let refuse =
         |d: &std::path::Path, why: String| Error::Usage(format!("merge: {}: {why}", d.display()));
     let mut parts = Vec::new();
