@@ -1219,3 +1219,58 @@ fn a_stopped_merge_or_analysis_says_what_it_stopped() {
         assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
     }
 }
+
+/// Out of memory for the big buffers is an error, never an abort
+/// (`SHEARZONE_REFUSE_RESERVE` refuses a named buffer as the allocator
+/// would): with the final counts refused, OUT is not written, exit 1, the
+/// checkpoint holds every realization; with a lattice draw refused part
+/// way, the partial result and the checkpoint are kept. Both resume to the
+/// uninterrupted bytes.
+#[test]
+fn out_of_memory_keeps_the_checkpoint() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = reference(tmp.path());
+    let refused = |out: &Path, what: &str| -> Output {
+        let mut args = vec!["run", "--quiet", "--backend", "cpu", "--out"];
+        args.push(out.to_str().unwrap());
+        args.extend_from_slice(&SCENARIO);
+        bin()
+            .args(&args)
+            .env("SHEARZONE_REFUSE_RESERVE", what)
+            .output()
+            .unwrap()
+    };
+    // The counts of the finished ensemble.
+    let out = tmp.path().join("counts");
+    let r = refused(&out, "the ensemble's counts");
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("cannot reserve") && err.contains("for the ensemble's counts"),
+        "{err}"
+    );
+    assert!(err.contains("shearzone resume"), "{err}");
+    assert!(!out.exists());
+    assert_eq!(checkpoint_done(&out), Some(4000));
+    let r = run(&["resume", out.to_str().unwrap(), "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_same_result(&reference, &out);
+    // A lattice draw built ahead, part way: the draws before it are kept.
+    let out = tmp.path().join("draw");
+    let r = refused(&out, "lattice draw");
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("cannot reserve") && err.contains("lattice draw"),
+        "{err}"
+    );
+    let s = summary(&out);
+    assert_eq!(s["complete"], false, "{s}");
+    let done = s["completed_ranges"][0][1].as_u64().unwrap();
+    assert!(done > 0 && done < 4000, "{s}");
+    assert_eq!(checkpoint_done(&out), Some(done));
+    let r = run(&["resume", out.to_str().unwrap(), "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_same_result(&reference, &out);
+}

@@ -8,7 +8,7 @@
 use std::ops::Range;
 use std::sync::Mutex;
 
-use crate::engine::raster::{Grid, prefix_rows};
+use crate::engine::raster::{Grid, prefix_rows_into};
 use crate::scenario::Scenario;
 
 /// Keep per-realization exits up to this many realizations.
@@ -498,14 +498,28 @@ impl Accumulator {
 
     /// Finishes the run.
     pub fn finish(self) -> EnsembleResult {
+        crate::Error::or_abort(self.try_finish())
+    }
+
+    /// [`Accumulator::finish`] with the counts (as large as the per-batch
+    /// accumulators, which they sit beside) reserved fallibly:
+    /// [`crate::Error::OutOfMemory`] instead of an abort.
+    pub fn try_finish(self) -> crate::Result<EnsembleResult> {
         let grid = self.grid;
         let mut g = self.inner.into_inner().expect("accumulator lock");
         g.flagged.sort_unstable();
-        let right_counts: Vec<Vec<u64>> = g
-            .diff
-            .chunks(grid.cells())
-            .map(|d| prefix_rows(d, grid.ny))
-            .collect();
+        let mut right_counts: Vec<Vec<u64>> = Vec::new();
+        crate::Error::try_reserve(
+            &mut right_counts,
+            self.batches as usize,
+            "the ensemble's counts",
+        )?;
+        for d in g.diff.chunks(grid.cells()) {
+            let mut counts = Vec::new();
+            crate::Error::try_reserve(&mut counts, d.len(), "the ensemble's counts")?;
+            prefix_rows_into(d, grid.ny, &mut counts);
+            right_counts.push(counts);
+        }
         let stats = |m: Moments| {
             let n = m.n as f64;
             let mean = m.sum as f64 / n / EXIT_SCALE;
@@ -528,7 +542,7 @@ impl Accumulator {
             sum: a.sum + m.sum,
             sum_sq: a.sum_sq + m.sum_sq,
         });
-        EnsembleResult {
+        Ok(EnsembleResult {
             grid,
             realizations: total.n,
             right_counts,
@@ -537,20 +551,26 @@ impl Accumulator {
             batch_exits: g.moments.iter().map(|&m| stats(m)).collect(),
             exit: stats(total),
             flagged: g.flagged,
-        }
+        })
     }
 }
 
 impl EnsembleResult {
     /// Counts summed over batches, `[row][col]` flattened.
     pub fn total_right_counts(&self) -> Vec<u64> {
-        let mut tot = vec![0u64; self.grid.cells()];
+        crate::Error::or_abort(self.try_total_right_counts())
+    }
+
+    /// [`EnsembleResult::total_right_counts`] reserved fallibly
+    /// ([`crate::Error::OutOfMemory`]).
+    pub fn try_total_right_counts(&self) -> crate::Result<Vec<u64>> {
+        let mut tot = crate::Error::try_filled(self.grid.cells(), 0u64, "the summed counts")?;
         for b in &self.right_counts {
             for (t, &c) in tot.iter_mut().zip(b) {
                 *t += c;
             }
         }
-        tot
+        Ok(tot)
     }
 }
 

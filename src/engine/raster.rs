@@ -287,6 +287,12 @@ fn first_cell_right(grid: &Grid, y: f64, lean: f64, mirrored: bool) -> usize {
 /// cells right of the path: a prefix sum along each row.
 pub fn prefix_rows(diff: &[i64], ny: usize) -> Vec<u64> {
     let mut out = Vec::with_capacity(diff.len());
+    prefix_rows_into(diff, ny, &mut out);
+    out
+}
+
+/// [`prefix_rows`] appended to `out` (reserved by the caller).
+pub fn prefix_rows_into(diff: &[i64], ny: usize, out: &mut Vec<u64>) {
     for row in diff.chunks(ny) {
         let mut acc = 0i64;
         for &d in row {
@@ -295,7 +301,6 @@ pub fn prefix_rows(diff: &[i64], ny: usize) -> Vec<u64> {
             out.push(acc as u64);
         }
     }
-    out
 }
 
 #[cfg(test)]

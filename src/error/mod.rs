@@ -144,6 +144,23 @@ pub enum Error {
     Runtime(String),
 }
 
+/// Environment variable for tests: every fallible reservation
+/// ([`Error::try_reserve`]) whose buffer name contains its text is refused
+/// as out of memory, e.g. `SHEARZONE_REFUSE_RESERVE="the ensemble's counts"`.
+pub const REFUSE_RESERVE_ENV: &str = "SHEARZONE_REFUSE_RESERVE";
+
+/// Whether [`REFUSE_RESERVE_ENV`] refuses the buffer `what` (read once).
+fn refused_for_test(what: &str) -> bool {
+    static TEXT: std::sync::OnceLock<Option<String>> = std::sync::OnceLock::new();
+    TEXT.get_or_init(|| {
+        std::env::var(REFUSE_RESERVE_ENV)
+            .ok()
+            .filter(|t| !t.is_empty())
+    })
+    .as_deref()
+    .is_some_and(|t| what.contains(t))
+}
+
 impl Error {
     /// Shorthand for a [`Error::Scenario`], or an [`Error::Option`] when the
     /// field is a command-line flag (`--threads`).
@@ -184,13 +201,35 @@ impl Error {
     }
 
     /// Reserves room for `additional` more elements in `v` fallibly
-    /// ([`Error::OutOfMemory`] naming `what`).
+    /// ([`Error::OutOfMemory`] naming `what`). A reservation whose `what`
+    /// contains the text of [`REFUSE_RESERVE_ENV`] is refused as if the
+    /// allocator had no memory left (for the tests of what a run does
+    /// then, which the pre-flight makes hard to reach for real).
     pub fn try_reserve<T>(v: &mut Vec<T>, additional: usize, what: &str) -> Result<()> {
-        v.try_reserve_exact(additional)
-            .map_err(|_| Error::OutOfMemory {
+        let refused = refused_for_test(what) || v.try_reserve_exact(additional).is_err();
+        if refused {
+            Err(Error::OutOfMemory {
                 what: what.to_string(),
                 bytes: (additional as u64).saturating_mul(std::mem::size_of::<T>() as u64),
             })
+        } else {
+            Ok(())
+        }
+    }
+
+    /// The value of a reservation made fallibly, for a caller that cannot
+    /// fail: out of memory aborts the process, as an infallible `Vec`
+    /// allocation does (the one implementation serves both kinds of
+    /// caller).
+    pub fn or_abort<T>(r: Result<T>) -> T {
+        match r {
+            Ok(v) => v,
+            Err(Error::OutOfMemory { bytes, .. }) => std::alloc::handle_alloc_error(
+                std::alloc::Layout::from_size_align(usize::try_from(bytes).unwrap_or(0), 1)
+                    .unwrap_or(std::alloc::Layout::new::<u8>()),
+            ),
+            Err(_) => std::process::abort(),
+        }
     }
 
     /// Wraps an I/O error with the path it concerns.

@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use crate::engine::ensemble::EnsembleResult;
 use crate::engine::raster::Grid;
+use crate::error::{Error, Result};
 use crate::scenario::{Moving, Scenario};
 
 /// Zone centre and width in one grid row.
@@ -86,18 +87,46 @@ fn batch_errors(res: &EnsembleResult) -> Option<(f64, f64)> {
     Some((var_m.sqrt(), var_s.sqrt()))
 }
 
+/// The array `f(row, col)` of shape `(nz, ny)`, as `Array2::from_shape_fn`
+/// makes it, in memory reserved fallibly ([`Error::OutOfMemory`] naming
+/// `what`): the analysis holds several fields of the grid's size.
+fn try_field<T>(
+    (nz, ny): (usize, usize),
+    what: &str,
+    mut f: impl FnMut((usize, usize)) -> T,
+) -> Result<Array2<T>> {
+    let mut v = Vec::new();
+    Error::try_reserve(&mut v, nz * ny, what)?;
+    for j in 0..nz {
+        for c in 0..ny {
+            v.push(f((j, c)));
+        }
+    }
+    Array2::from_shape_vec((nz, ny), v).map_err(|e| Error::Runtime(format!("{what}: {e}")))
+}
+
 /// Right-of-path fraction D_right(row, col) of a count array of `n`
 /// realizations (row-major, `nz` × `ny`).
 pub(crate) fn fractions(counts: &[u64], n: u64, grid: &Grid) -> Array2<f64> {
+    Error::or_abort(try_fractions(counts, n, grid))
+}
+
+/// [`fractions`] reserved fallibly.
+fn try_fractions(counts: &[u64], n: u64, grid: &Grid) -> Result<Array2<f64>> {
     let nf = n.max(1) as f64;
-    Array2::from_shape_fn((grid.nz, grid.ny), |(j, c)| {
+    try_field((grid.nz, grid.ny), "the analysis' fractions", |(j, c)| {
         counts[j * grid.ny + c] as f64 / nf
     })
 }
 
 /// Moving-side counts [nz, ny] from right-of-path counts of `n` realizations.
 pub(crate) fn moving_counts(right: &[u64], n: u64, grid: &Grid, moving: Moving) -> Array2<u64> {
-    Array2::from_shape_fn((grid.nz, grid.ny), |(j, c)| {
+    Error::or_abort(try_moving_counts(right, n, grid, moving))
+}
+
+/// [`moving_counts`] reserved fallibly.
+fn try_moving_counts(right: &[u64], n: u64, grid: &Grid, moving: Moving) -> Result<Array2<u64>> {
+    try_field((grid.nz, grid.ny), "the analysis' counts", |(j, c)| {
         let r = right[j * grid.ny + c];
         match moving {
             Moving::Right => r,
@@ -136,9 +165,14 @@ pub fn centerline(d_right: &Array2<f64>, grid: &Grid) -> Vec<CenterRow> {
 
 /// γ = ½ |∇D| with central differences inside and one-sided ones at the edges.
 pub fn strain(d: &Array2<f64>, grid: &Grid) -> Array2<f64> {
+    Error::or_abort(try_strain(d, grid))
+}
+
+/// [`strain`] reserved fallibly.
+fn try_strain(d: &Array2<f64>, grid: &Grid) -> Result<Array2<f64>> {
     let (nz, ny) = d.dim();
     let deriv = |a: f64, b: f64, span: f64| (b - a) / span;
-    Array2::from_shape_fn((nz, ny), |(j, c)| {
+    try_field((nz, ny), "the analysis' strain", |(j, c)| {
         let gy = if ny == 1 {
             0.0
         } else if c == 0 {
@@ -163,14 +197,24 @@ pub fn strain(d: &Array2<f64>, grid: &Grid) -> Array2<f64> {
 
 /// Analyses a finished ensemble.
 pub fn analyse(sc: &Scenario, res: &EnsembleResult) -> Analysis {
+    Error::or_abort(try_analyse(sc, res))
+}
+
+/// [`analyse`] with its fields (each of the grid's size) reserved
+/// fallibly: [`Error::OutOfMemory`] instead of an abort, for a run that
+/// must keep its checkpoint when the memory runs out.
+pub fn try_analyse(sc: &Scenario, res: &EnsembleResult) -> Result<Analysis> {
     let grid = res.grid;
     let n = res.realizations;
-    let right = res.total_right_counts();
-    let d_right = fractions(&right, n, &grid);
-    let counts = moving_counts(&right, n, &grid, sc.moving());
+    let right = res.try_total_right_counts()?;
+    let d_right = try_fractions(&right, n, &grid)?;
+    let counts = try_moving_counts(&right, n, &grid, sc.moving())?;
+    drop(right);
     let nf = n.max(1) as f64;
-    let displacement = counts.mapv(|c| c as f64 / nf);
-    let strain = strain(&displacement, &grid);
+    let displacement = try_field(counts.dim(), "the analysis' displacement", |at| {
+        counts[at] as f64 / nf
+    })?;
+    let strain = try_strain(&displacement, &grid)?;
     let ex = res.exit;
     let (top_center_stderr_cm, top_width_stderr_cm, error_method) = match batch_errors(res) {
         Some((m, s)) => (m, s, ErrorMethod::BatchMeans),
@@ -180,7 +224,7 @@ pub fn analyse(sc: &Scenario, res: &EnsembleResult) -> Analysis {
             ErrorMethod::Iid,
         ),
     };
-    Analysis {
+    Ok(Analysis {
         realizations: n,
         centerline: centerline(&d_right, &grid),
         counts,
@@ -191,7 +235,7 @@ pub fn analyse(sc: &Scenario, res: &EnsembleResult) -> Analysis {
         top_width_cm: ex.std_cm,
         top_width_stderr_cm,
         error_method,
-    }
+    })
 }
 
 /// Error bars of the fields: the standard error of D in every cell and of

@@ -49,19 +49,27 @@ pub struct Ahead {
     cache: Option<Arc<DrawCache>>,
     /// Draws taken so far that were built for this range (not copied).
     built: u64,
+    /// Heap bytes of one draw, reserved fallibly before each is started.
+    draw_bytes: u64,
 }
 
 impl Ahead {
     /// Draws `range` of `sc` on `grid`, built on `pool` (shared: several
     /// `Ahead`s and a backend may use one pool), holding at most `window`
     /// (≥ 1) draws not yet taken. [`Ahead::take`] must not be called from
-    /// a thread of `pool` (it waits for the pool's builds).
+    /// a thread of `pool` (it waits for the pool's builds). `draw_bytes`
+    /// (the heap bytes of one draw, [`Prepared::heap_bytes`]) is reserved
+    /// fallibly before each build starts, since the lattice builder's own
+    /// allocations cannot fail softly: a draw ahead that does not fit is
+    /// not started yet (fewer draws are held), and the draw needed next
+    /// that does not fit is [`Error::OutOfMemory`] instead of an abort.
     pub fn new(
         sc: &Scenario,
         grid: Grid,
         range: std::ops::Range<u64>,
         pool: &Pool,
         window: usize,
+        draw_bytes: u64,
     ) -> Result<Self> {
         let (tx, rx) = channel();
         Ok(Ahead {
@@ -78,6 +86,7 @@ impl Ahead {
             stop: Arc::new(AtomicBool::new(false)),
             cache: None,
             built: 0,
+            draw_bytes,
         })
     }
 
@@ -110,9 +119,23 @@ impl Ahead {
         self.window = window.max(1);
     }
 
-    /// Starts builds until `window` draws are held or all are started.
-    fn fill(&mut self) {
+    /// Starts builds until `window` draws are held or all are started, or
+    /// until one's memory cannot be reserved: an error only when that is
+    /// the draw needed next (nothing of it is held or being built).
+    fn fill(&mut self) -> Result<()> {
         while self.spawned < self.end && (self.spawned - self.next) < self.window as u64 {
+            let mut room: Vec<u8> = Vec::new();
+            if let Err(e) = Error::try_reserve(
+                &mut room,
+                usize::try_from(self.draw_bytes).unwrap_or(usize::MAX),
+                &format!("lattice draw {} (built ahead)", self.spawned),
+            ) {
+                if self.spawned == self.next {
+                    return Err(e);
+                }
+                break;
+            }
+            drop(room);
             let (sc, grid, tx, stop, cache) = (
                 self.sc.clone(),
                 self.grid,
@@ -135,6 +158,7 @@ impl Ahead {
             });
             self.spawned += 1;
         }
+        Ok(())
     }
 
     /// The next draw in order (waits for it: a thread that only waits,
@@ -143,7 +167,7 @@ impl Ahead {
         if self.next >= self.end {
             return Ok(None);
         }
-        self.fill();
+        self.fill()?;
         let want = self.next;
         while !self.ready.contains_key(&want) {
             let rx = self.rx.get_mut().expect("receiver lock");
@@ -157,7 +181,8 @@ impl Ahead {
         let (p, built) = self.ready.remove(&want).expect("present");
         self.built += u64::from(built);
         self.next += 1;
-        self.fill();
+        // The draw after it is asked for again at the next take.
+        let _ = self.fill();
         Ok(Some((want, p)))
     }
 }
@@ -186,7 +211,7 @@ mod tests {
         .unwrap();
         let grid = Grid::new(&sc);
         let pool = Pool::with_threads(3).unwrap();
-        let mut a = Ahead::new(&sc, grid, 2..9, &pool, 2).unwrap();
+        let mut a = Ahead::new(&sc, grid, 2..9, &pool, 2, 1 << 20).unwrap();
         assert_eq!((a.threads(), a.window()), (3, 2));
         let mut got = Vec::new();
         while let Some((i, p)) = a.take().unwrap() {
@@ -199,5 +224,20 @@ mod tests {
         }
         assert_eq!(got, (2..9).collect::<Vec<_>>());
         assert!(a.take().unwrap().is_none());
+    }
+
+    /// A draw whose memory the allocator cannot give is an error naming
+    /// it, not an abort (half the address space cannot be reserved).
+    #[test]
+    fn a_draw_that_does_not_fit_is_an_error() {
+        let sc = Scenario::preset("homogeneous", &["lattice.redraw_every=3".into()]).unwrap();
+        let pool = Pool::with_threads(1).unwrap();
+        let mut a = Ahead::new(&sc, Grid::new(&sc), 1..4, &pool, 2, u64::MAX >> 2).unwrap();
+        let e = a.take().err().expect("refused");
+        assert!(matches!(e, Error::OutOfMemory { .. }), "{e:?}");
+        assert!(
+            e.to_string().contains("lattice draw 1 (built ahead)"),
+            "{e}"
+        );
     }
 }

@@ -19,8 +19,6 @@ use super::{Measured, RunStats, commit_run, summarize};
 use crate::engine::ensemble::Accumulator;
 use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
-use crate::measure::analysis::analyse as analyse_fields;
-use crate::measure::refraction::{Prediction, measure};
 use crate::observer::{Observer, Phase};
 use crate::output::{Claim, OutputKind, Summary, is_output, run_bytes};
 use crate::scenario::Scenario;
@@ -110,7 +108,7 @@ pub fn analyse(
             ),
         ));
     }
-    let acc = Accumulator::restore(&sc, Grid::new(&sc), &state)
+    let acc = Accumulator::try_restore(&sc, Grid::new(&sc), &state)?
         .map_err(|why| refuse(dir, format!("ensemble.bin: {why}")))?;
     let ranges: Vec<[u64; 2]> = serde_json::from_value(s["completed_ranges"].clone())
         .map_err(|e| refuse(dir, format!("summary.json: completed_ranges: {e}")))?;
@@ -137,7 +135,7 @@ pub fn analyse(
         2 * run_bytes(&sc),
         obs,
     )?;
-    let ensemble = acc.finish();
+    let ensemble = acc.try_finish()?;
     let lattice = &s["lattice"];
     let stats = RunStats {
         nodes: lattice["nodes"].as_u64().unwrap_or(0) as usize,
@@ -149,14 +147,7 @@ pub fn analyse(
         done: ranges.last().map_or(0, |r| r[1]),
         elapsed_s: s["elapsed_s"].as_f64().unwrap_or(0.0),
     };
-    let model = Prediction::of(&sc);
-    let m = Measured {
-        analysis: analyse_fields(&sc, &ensemble),
-        interface: measure(&sc, &model, &ensemble),
-        prediction: model,
-        ensemble,
-        stats,
-    };
+    let m = super::measured(&sc, ensemble, stats)?;
     // The backend a re-analysed summary reports: the one that computed the
     // integers, as DIR's `summary.json` names it.
     let stored = super::BackendFacts {

@@ -76,7 +76,7 @@ fn evaluate(
     let labels: Vec<String> = deltas.iter().map(|d| format!("Δ = {d:.4}")).collect();
     let mut evals = Vec::with_capacity(deltas.len());
     super::points::drive_points(&scs, &labels, backend, obs, &mut |i, acc, stats, _| {
-        let m = super::measured(&scs[i], acc.finish(), stats);
+        let m = super::measured(&scs[i], acc.try_finish()?, stats)?;
         evals.push(Evaluation {
             delta: deltas[i],
             top_width_cm: m.analysis.top_width_cm,

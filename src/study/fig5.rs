@@ -66,7 +66,7 @@ pub fn fig5(
     let labels: Vec<String> = scs.iter().map(|s| s.name.clone()).collect();
     let mut runs: Vec<Measured> = Vec::new();
     super::points::drive_points(&scs, &labels, backend, obs, &mut |i, acc, stats, _| {
-        runs.push(super::measured(&scs[i], acc.finish(), stats));
+        runs.push(super::measured(&scs[i], acc.try_finish()?, stats)?);
         Ok(())
     })?;
     obs.end();

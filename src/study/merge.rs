@@ -21,8 +21,6 @@ use crate::engine::ensemble::Accumulator;
 use crate::engine::lattice::Lattice;
 use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
-use crate::measure::analysis::analyse;
-use crate::measure::refraction::{Prediction, measure};
 use crate::observer::{Observer, Phase};
 use crate::output::{Claim, OutputKind, Summary, is_output, run_bytes};
 use crate::scenario::Scenario;
@@ -237,13 +235,13 @@ pub fn merge(
     check_coverage(&parts, n)?;
     let claim = Claim::acquire(out, force, OutputKind::Run, 2 * run_bytes(&target), obs)?;
     let grid = Grid::new(&target);
-    let acc = Accumulator::new(&target, grid);
+    let acc = Accumulator::try_new(&target, grid)?;
     for p in &parts {
         // Read and added part by part: a stop is heard between parts.
         if obs.cancelled() {
             return Err(Error::Cancelled);
         }
-        let a = Accumulator::restore(&p.scenario, Grid::new(&p.scenario), &p.state)
+        let a = Accumulator::try_restore(&p.scenario, Grid::new(&p.scenario), &p.state)?
             .map_err(|why| refuse(&p.dir, format!("ensemble.bin: {why}")))?;
         let claimed: u64 = p.ranges.iter().map(|r| r.end - r.start).sum();
         let part_n = p.scenario.ensemble.realizations;
@@ -259,8 +257,8 @@ pub fn merge(
         }
         acc.absorb(&a).map_err(|why| refuse(&p.dir, why))?;
     }
-    let state = acc.to_bytes();
-    let ensemble = acc.finish();
+    let state = acc.try_to_bytes()?;
+    let ensemble = acc.try_finish()?;
     let lattice0 = Lattice::build(&target, 0);
     let stats = RunStats {
         nodes: lattice0.nodes(),
@@ -272,14 +270,7 @@ pub fn merge(
         done: n,
         elapsed_s: clock.elapsed().as_secs_f64(),
     };
-    let model = Prediction::of(&target);
-    let m = Measured {
-        analysis: analyse(&target, &ensemble),
-        interface: measure(&target, &model, &ensemble),
-        prediction: model,
-        ensemble,
-        stats,
-    };
+    let m = super::measured(&target, ensemble, stats)?;
     // No backend computed: the summary says so.
     let facts = super::BackendFacts {
         name: "merge",

@@ -35,7 +35,7 @@ use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
 use crate::exact::continuum::ContinuumSolution;
 use crate::figure::{FigureFormat, MaterialLabel, Overlay};
-use crate::measure::analysis::{Analysis, analyse};
+use crate::measure::analysis::{Analysis, try_analyse};
 use crate::measure::refraction::{InterfaceReport, Prediction, measure};
 use crate::observer::{Notice, Observer};
 use crate::output::{
@@ -712,6 +712,7 @@ fn drive_pieces(
         first_lattice + 1..lattices,
         &pool,
         window_for(piece, backend),
+        first.heap_bytes(),
     )?;
     // The draws the current piece spans, in order: (index, lattice).
     let mut held: std::collections::VecDeque<(u64, Prepared)> = [(first_lattice, first)].into();
@@ -805,20 +806,22 @@ pub fn measure_run(
     obs: &dyn Observer,
 ) -> Result<Measured> {
     let (ensemble, stats) = run_ensemble(sc, backend, obs)?;
-    Ok(measured(sc, ensemble, stats))
+    measured(sc, ensemble, stats)
 }
 
-fn measured(sc: &Scenario, ensemble: EnsembleResult, stats: RunStats) -> Measured {
-    let analysis = analyse(sc, &ensemble);
+/// The measurement of a finished ensemble, its analysis' fields reserved
+/// fallibly ([`Error::OutOfMemory`] instead of an abort).
+fn measured(sc: &Scenario, ensemble: EnsembleResult, stats: RunStats) -> Result<Measured> {
+    let analysis = try_analyse(sc, &ensemble)?;
     let prediction = Prediction::of(sc);
     let interface = measure(sc, &prediction, &ensemble);
-    Measured {
+    Ok(Measured {
         ensemble,
         analysis,
         prediction,
         interface,
         stats,
-    }
+    })
 }
 
 /// Writes a complete run folder of a measured ensemble into `dir` (which

@@ -79,14 +79,14 @@ impl Stream {
             crate::study::budget::lattices_ahead_here(sc, first.heap_bytes(), 2, super::MAX_AHEAD)
                 .max(2);
         let window = pool.threads().clamp(1, max_window);
-        let ahead =
-            ahead::Ahead::new(sc, grid, 1..lattices, pool, window)?.with_cache(cache.clone());
+        let ahead = ahead::Ahead::new(sc, grid, 1..lattices, pool, window, first.heap_bytes())?
+            .with_cache(cache.clone());
         Ok(Stream {
             index,
             medium: Medium::new(sc),
             per,
             n,
-            acc: Accumulator::new(sc, grid),
+            acc: Accumulator::try_new(sc, grid)?,
             ahead,
             max_window,
             held: [(0, first)].into(),

@@ -27,8 +27,6 @@ use crate::engine::ensemble::Accumulator;
 use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
 use crate::figure::FigureFormat;
-use crate::measure::analysis::analyse;
-use crate::measure::refraction::{Prediction, measure};
 use crate::observer::{Notice, Observer, Phase};
 use crate::output::{Claim, OutputKind, Summary, run_bytes};
 use crate::scenario::Scenario;
@@ -470,14 +468,24 @@ fn execute(
             )));
         }
     }
-    let ensemble = acc.finish();
-    let model = Prediction::of(sc);
-    let m = Measured {
-        analysis: analyse(sc, &ensemble),
-        interface: measure(sc, &model, &ensemble),
-        prediction: model,
-        ensemble,
-        stats,
+    let done = stats.done;
+    let out = claim.out().to_path_buf();
+    let kept = |source: Error| Error::Kept {
+        realizations: done - part.start,
+        out: out.clone(),
+        checkpoint: ckpt.dir().to_path_buf(),
+        source: Box::new(source),
+    };
+    // The counts and the analysis' fields, reserved fallibly: out of
+    // memory here ends the run with OUT as it was and every realization in
+    // the checkpoint, like a stop during the write.
+    let m = match acc
+        .try_finish()
+        .and_then(|ensemble| super::measured(sc, ensemble, stats))
+    {
+        Ok(m) => m,
+        Err(e) if saved.is_ok() => return Err(kept(e)),
+        Err(e) => return Err(e),
     };
     let mut summary = summarize(sc, &super::BackendFacts::of(backend), &m);
     summary.error = failure.as_ref().map(ToString::to_string);
@@ -490,14 +498,6 @@ fn execute(
             m.ensemble.flagged.len()
         )));
     }
-    let done = m.stats.done;
-    let out = claim.out().to_path_buf();
-    let kept = |source: Error| Error::Kept {
-        realizations: done - part.start,
-        out: out.clone(),
-        checkpoint: ckpt.dir().to_path_buf(),
-        source: Box::new(source),
-    };
     // `--force` replaces a complete earlier result only with a complete
     // one: a run that stopped early keeps its state in the checkpoint.
     let failure = match failure {

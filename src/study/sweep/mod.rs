@@ -360,8 +360,8 @@ pub fn run_sweep_from(
             let lattices_drawn = stats.lattices_drawn;
             let m = match points_dir {
                 Some(dir) => {
-                    let state = acc.to_bytes();
-                    let m = super::measured(sc, acc.finish(), stats);
+                    let state = acc.try_to_bytes()?;
+                    let m = super::measured(sc, acc.try_finish()?, stats)?;
                     let d = dir.join(point_dir_name(first + skip + i, value));
                     if d.exists() {
                         std::fs::remove_dir_all(&d).map_err(|e| Error::io(&d, e))?;
@@ -369,7 +369,7 @@ pub fn run_sweep_from(
                     super::write_run_folder(&d, sc, backend, &m, &state, spec.figure_format)?;
                     m
                 }
-                None => super::measured(sc, acc.finish(), stats),
+                None => super::measured(sc, acc.try_finish()?, stats)?,
             };
             let snell = m.interface.as_ref().and_then(|i| i.snell.as_ref());
             rows.push(SweepRow {
