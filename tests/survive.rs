@@ -1220,6 +1220,76 @@ fn a_stopped_merge_or_analysis_says_what_it_stopped() {
     }
 }
 
+/// A signal while a sweep writes a kept point folder (--keep-points, a
+/// fine grid) stops that write at once, like a run's final write: the
+/// point is not recorded (the one before it is), the half-written folder
+/// has no marker, and `resume` runs the point again to the bytes of a
+/// sweep never stopped.
+#[test]
+fn a_signal_during_a_sweeps_point_folder_stops_the_write() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let sweep = |out: &Path| -> Vec<String> {
+        let mut a: Vec<String> = [
+            "sweep",
+            "--param",
+            "noise.delta",
+            "--values",
+            "0.4,0.5",
+            "--gravity",
+            "on",
+            "--keep-points",
+            "--out",
+            out.to_str().unwrap(),
+        ]
+        .map(String::from)
+        .to_vec();
+        a.extend(FINE.iter().map(|s| s.to_string()));
+        a
+    };
+    let reference = tmp.path().join("reference");
+    let a = sweep(&reference);
+    let o = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = tmp.path().join("s");
+    let a = sweep(&out);
+    let child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    // The second point's folder: the first point is in the checkpoint.
+    let point = tmp.path().join(".s.partial/points/1-0.5");
+    assert!(
+        wait_for(Duration::from_secs(60), || point
+            .join("summary.json")
+            .is_file()),
+        "the second point's folder was never written"
+    );
+    signal(&child, "-INT");
+    let (o, took) = finish(child, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{err}");
+    assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+    assert!(err.contains("1 of 2 sweep points"), "{err}");
+    assert!(
+        !point.join(".shearzone-output").exists(),
+        "the point folder's write ran to its end"
+    );
+    assert!(!out.exists());
+    let r = run(&["resume", out.to_str().unwrap(), "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    for f in [
+        "sweep.csv",
+        "sweep.json",
+        "points/0-0.4/counts.npy",
+        "points/0-0.4/ensemble.bin",
+        "points/1-0.5/batch_counts.npy",
+    ] {
+        assert!(
+            std::fs::read(reference.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    assert!(!tmp.path().join(".s.partial").exists());
+}
+
 /// Out of memory for the big buffers is an error, never an abort
 /// (`SHEARZONE_REFUSE_RESERVE` refuses a named buffer as the allocator
 /// would): with the final counts refused, OUT is not written, exit 1, the

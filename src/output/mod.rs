@@ -299,7 +299,7 @@ impl<W: Write> Write for Cancellable<'_, W> {
 }
 
 /// [`Error::Cancelled`] once `cancel` says stop.
-fn heard(cancel: &dyn Fn() -> bool) -> Result<()> {
+pub(crate) fn heard(cancel: &dyn Fn() -> bool) -> Result<()> {
     if cancel() {
         Err(Error::Cancelled)
     } else {
@@ -341,11 +341,14 @@ fn npy<A: ndarray_npy::WritableElement, D: ndarray::Dimension>(
     write_file(path, cancel, |w| a.write_npy(w).map_err(|e| e.to_string()))
 }
 
-fn text(path: &Path, body: &str, cancel: &dyn Fn() -> bool) -> Result<()> {
+/// Writes `body` to `path` in pieces of [`CANCEL_CHUNK`], asking `cancel`
+/// before the file and between pieces ([`Error::Cancelled`]).
+pub(crate) fn text(path: &Path, body: &str, cancel: &dyn Fn() -> bool) -> Result<()> {
     bytes(path, body.as_bytes(), cancel)
 }
 
-fn bytes(path: &Path, body: &[u8], cancel: &dyn Fn() -> bool) -> Result<()> {
+/// [`text`] of bytes.
+pub(crate) fn bytes(path: &Path, body: &[u8], cancel: &dyn Fn() -> bool) -> Result<()> {
     write_file(path, cancel, |w| {
         w.write_all(body).map_err(|e| e.to_string())
     })

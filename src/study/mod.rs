@@ -826,7 +826,10 @@ fn measured(sc: &Scenario, ensemble: EnsembleResult, stats: RunStats) -> Result<
 
 /// Writes a complete run folder of a measured ensemble into `dir` (which
 /// must not exist yet) with its marker, outside any claim: for the point
-/// folders of a sweep, which the sweep's own claim makes atomic.
+/// folders of a sweep, which the sweep's own claim makes atomic. `cancel`
+/// is asked as in a run's final write ([`Error::Cancelled`]; the folder
+/// is then incomplete and has no marker, and the sweep replaces it when it
+/// runs the point again).
 pub(crate) fn write_run_folder(
     dir: &std::path::Path,
     sc: &Scenario,
@@ -834,12 +837,12 @@ pub(crate) fn write_run_folder(
     m: &Measured,
     state: &[u8],
     figure_format: FigureFormat,
+    cancel: &dyn Fn() -> bool,
 ) -> Result<()> {
     let mut summary = summarize(sc, backend, m);
     summary.ensemble_crc32 = crc32fast::hash(state);
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    // Cancellation is the sweep's, between points.
-    write_files(dir, sc, m, &summary, state, figure_format, &|| false)?;
+    write_files(dir, sc, m, &summary, state, figure_format, cancel)?;
     let marker = dir.join(crate::output::MARKER);
     let body = serde_json::json!({
         "kind": crate::output::OutputKind::Run,

@@ -339,6 +339,21 @@ fn a_stop_during_the_final_write_keeps_the_earlier_result_and_the_checkpoint() {
     assert!(beside(&out).is_empty());
 }
 
+/// Every file under `dir`, by path, with its bytes.
+fn tree(dir: &std::path::Path) -> Vec<(std::path::PathBuf, Vec<u8>)> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            v.extend(tree(&p));
+        } else {
+            v.push((p.clone(), std::fs::read(&p).unwrap()));
+        }
+    }
+    v.sort();
+    v
+}
+
 /// Asks to stop once the job announces `at` (and from then on); records
 /// every phase announced.
 struct StopAtPhase {
@@ -361,6 +376,89 @@ impl Observer for StopAtPhase {
     }
     fn cancelled(&self) -> bool {
         self.seen.lock().unwrap().contains(&self.at)
+    }
+}
+
+/// A stop heard while a sweep writes its files (every point computed and
+/// in its checkpoint) ends the write: OUT stays as it was — absent, or the
+/// earlier complete sweep that `--force` was to replace —, the checkpoint
+/// keeps every point and the kept point folders, and `resume` only writes,
+/// the bytes of a sweep that was never stopped.
+#[test]
+fn a_stop_during_a_sweeps_write_keeps_its_checkpoint_and_resumes_exactly() {
+    use shearzone::observer::Phase;
+    use shearzone::study::sweep::{Gravity, SweepSpec, resume_sweep, sweep};
+    let base = scenario("refraction", &["ensemble.realizations=60"]);
+    let spec = SweepSpec {
+        param: "layout.regions.0.phi_deg".into(),
+        values: vec![50.0, 70.0],
+        gravity: Gravity::Off,
+        auto_geometry: true,
+        figure_format: Default::default(),
+        keep_points: true,
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cpu = CpuBackend::new(1).unwrap();
+    let reference = tmp.path().join("reference");
+    sweep(&base, &spec, None, &reference, false, &mut cpu, &Silent).unwrap();
+    let same = |a: &std::path::Path, b: &std::path::Path| {
+        for f in ["sweep.csv", "sweep.json", "sweep_part.json"] {
+            assert_eq!(
+                std::fs::read(a.join(f)).unwrap(),
+                std::fs::read(b.join(f)).unwrap(),
+                "{f}"
+            );
+        }
+        for p in ["0-50", "1-70"] {
+            for f in ["counts.npy", "ensemble.bin", "batch_counts.npy"] {
+                let f = format!("points/{p}/{f}");
+                assert_eq!(
+                    std::fs::read(a.join(&f)).unwrap(),
+                    std::fs::read(b.join(&f)).unwrap(),
+                    "{f}"
+                );
+            }
+        }
+    };
+    let stopped = |e: Error| match e {
+        Error::SweepPartial {
+            points_done,
+            points,
+            source,
+            ..
+        } => {
+            assert!(matches!(*source, Error::Cancelled), "{source:?}");
+            (points_done, points)
+        }
+        other => panic!("expected Error::SweepPartial, got {other:?}"),
+    };
+    for force in [false, true] {
+        let out = tmp.path().join(format!("s{force}"));
+        if force {
+            // An earlier complete sweep of other values at OUT.
+            let other = SweepSpec {
+                values: vec![60.0],
+                ..spec.clone()
+            };
+            sweep(&base, &other, None, &out, false, &mut cpu, &Silent).unwrap();
+        }
+        let before = force.then(|| tree(&out));
+        let obs = StopAtPhase::new(Phase::WritingSweep);
+        let e = sweep(&base, &spec, None, &out, force, &mut cpu, &obs).unwrap_err();
+        assert_eq!(stopped(e), (2, 2));
+        assert_eq!(*obs.seen.lock().unwrap(), [Phase::WritingSweep]);
+        match &before {
+            Some(b) => assert!(&tree(&out) == b, "the earlier sweep changed"),
+            None => assert!(!out.exists()),
+        }
+        let partial = tmp.path().join(format!(".s{force}.partial"));
+        assert!(partial.join("sweep.json").is_file());
+        assert!(partial.join("points/1-70/counts.npy").is_file());
+        assert_eq!(beside(&out), [format!(".s{force}.partial")]);
+        let (_, rows, _) = resume_sweep(&out, None, &mut cpu, &Silent).unwrap();
+        assert_eq!(rows.len(), 2);
+        same(&reference, &out);
+        assert!(beside(&out).is_empty(), "{:?}", beside(&out));
     }
 }
 

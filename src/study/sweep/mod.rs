@@ -366,7 +366,17 @@ pub fn run_sweep_from(
                     if d.exists() {
                         std::fs::remove_dir_all(&d).map_err(|e| Error::io(&d, e))?;
                     }
-                    super::write_run_folder(&d, sc, backend, &m, &state, spec.figure_format)?;
+                    // A stop is heard during the folder's write too: the
+                    // point is then run again on resume.
+                    super::write_run_folder(
+                        &d,
+                        sc,
+                        backend,
+                        &m,
+                        &state,
+                        spec.figure_format,
+                        &|| obs.cancelled(),
+                    )?;
                     m
                 }
                 None => super::measured(sc, acc.try_finish()?, stats)?,
@@ -592,7 +602,12 @@ fn common_friction_ratio(rows: &[SweepRow]) -> Option<f64> {
 /// Writes `sweep.csv`, `sweep.json` and `snell.png` (when a point has a
 /// Snell ratio or a friction ratio) into the claimed folder
 /// (atomically), with the point folders of `--keep-points` moved in from
-/// `points` (the checkpoint's); returns where they went.
+/// `points` (the checkpoint's); returns where they went. `cancel` is
+/// asked as in a run's final write (before every file and every 8 MiB):
+/// once it says stop the write ends with [`Error::Cancelled`], the
+/// temporary goes and OUT and the checkpoint (its point folders
+/// included: they are moved in last, after the last look) stay as they
+/// were.
 fn write_sweep(
     claim: Claim,
     obs: &dyn Observer,
@@ -600,19 +615,26 @@ fn write_sweep(
     rows: &[SweepRow],
     record: &SweepPart,
     points: Option<&std::path::Path>,
+    cancel: &dyn Fn() -> bool,
 ) -> Result<std::path::PathBuf> {
+    use crate::output::{bytes, heard, text};
+    fn json(what: &str, v: &impl Serialize) -> Result<String> {
+        serde_json::to_string_pretty(v)
+            .map(|t| t + "\n")
+            .map_err(|e| Error::Runtime(format!("{what}: {e}")))
+    }
     claim.commit(obs, |tmp| {
-        let p = tmp.join("sweep_part.json");
-        let text = serde_json::to_string_pretty(record)
-            .map_err(|e| Error::Runtime(format!("sweep_part.json: {e}")))?;
-        std::fs::write(&p, text + "\n").map_err(|e| Error::io(&p, e))?;
-        let p = tmp.join("sweep.csv");
-        std::fs::write(&p, sweep_csv(rows)?).map_err(|e| Error::io(&p, e))?;
-        let json = sweep_json(spec, rows)?;
-        let p = tmp.join("sweep.json");
-        let text = serde_json::to_string_pretty(&json)
-            .map_err(|e| Error::Runtime(format!("sweep.json: {e}")))?;
-        std::fs::write(&p, text + "\n").map_err(|e| Error::io(&p, e))?;
+        text(
+            &tmp.join("sweep_part.json"),
+            &json("sweep_part.json", record)?,
+            cancel,
+        )?;
+        bytes(&tmp.join("sweep.csv"), &sweep_csv(rows)?, cancel)?;
+        text(
+            &tmp.join("sweep.json"),
+            &json("sweep.json", &sweep_json(spec, rows)?)?,
+            cancel,
+        )?;
         let pts: Vec<SnellPoint> = rows
             .iter()
             .filter_map(|r| {
@@ -631,6 +653,7 @@ fn write_sweep(
         // No interface, no Snell ratio (a homogeneous or Couette sweep):
         // no empty figure either.
         if !pts.is_empty() || !reference.is_empty() {
+            heard(cancel)?;
             draw_snell(
                 &spec.figure_format.path(tmp, "snell"),
                 spec.figure_format,
@@ -639,7 +662,11 @@ fn write_sweep(
                 &reference,
             )?;
         }
+        heard(cancel)?;
         couette::write_couette(tmp, &record.scenario_toml, spec, rows)?;
+        // The last look: after it the point folders move in and the
+        // folder is renamed into place.
+        heard(cancel)?;
         if let Some(src) = points.filter(|p| p.is_dir()) {
             let dst = tmp.join("points");
             std::fs::rename(src, &dst).map_err(|e| Error::io(&dst, e))?;
@@ -786,7 +813,7 @@ pub fn merge_sweeps(
                 .into(),
         ));
     }
-    let dir = write_sweep(claim, obs, &spec, &rows, &record, None)?;
+    let dir = write_sweep(claim, obs, &spec, &rows, &record, None, &|| obs.cancelled())?;
     Ok((spec, rows, dir))
 }
 
@@ -946,14 +973,39 @@ pub fn sweep(
         part: [part.start, part.end],
         points: spec.points(),
     };
-    let dir = write_sweep(claim, obs, spec, &rows, &record, points_dir.as_deref())?;
+    // Every point is in the checkpoint: a stop from here on ends the write
+    // and leaves OUT as it was (announced before the first look, so that
+    // the stop's message says so).
+    obs.phase(Phase::WritingSweep);
+    let written = write_sweep(
+        claim,
+        obs,
+        spec,
+        &rows,
+        &record,
+        points_dir.as_deref(),
+        &|| obs.cancelled(),
+    );
+    let dir = match written {
+        Ok(dir) => dir,
+        Err(e) if e.is_input_error() => return Err(e),
+        Err(e) => {
+            return Err(Error::SweepPartial {
+                points_done: rows.len(),
+                points,
+                out: out.to_path_buf(),
+                source: Box::new(e),
+            });
+        }
+    };
     crate::study::checkpoint::Checkpoint::at(crate::output::claim::sibling_of(&dir, "partial"))
         .remove()?;
     Ok((rows, dir))
 }
 
 /// `shearzone resume OUT` for a sweep: reads the sweep and its finished
-/// points from the checkpoint and completes it. Returns the sweep with the
+/// points from the checkpoint and completes it (replacing an earlier
+/// complete result at OUT, which an interrupted `--force` sweep left). Returns the sweep with the
 /// rows and the folder written.
 pub fn resume_sweep(
     out: &std::path::Path,
@@ -984,7 +1036,10 @@ pub fn resume_sweep(
     if let Some(f) = figure_format {
         spec.figure_format = f;
     }
-    let (rows, dir) = sweep(&base, &spec, Some(part), out, false, backend, obs)?;
+    // OUT may hold the earlier complete result that an interrupted
+    // `--force` sweep was to replace: it is replaced once this one is
+    // written (as a run's `resume` does), never by less.
+    let (rows, dir) = sweep(&base, &spec, Some(part), out, true, backend, obs)?;
     Ok((spec, rows, dir))
 }
 
