@@ -1295,9 +1295,11 @@ fn a_signal_during_a_sweeps_point_folder_stops_the_write() {
 /// would): with the final counts refused, OUT is not written, exit 1, the
 /// checkpoint holds every realization; with a lattice draw refused part
 /// way, the partial result and the checkpoint are kept. Both resume to the
-/// uninterrupted bytes.
+/// uninterrupted bytes — the first on a machine that lacks the adapter the
+/// run named (its `--adapter` is edited into the checkpoint), which falls
+/// back to `auto` with a notice.
 #[test]
-fn out_of_memory_keeps_the_checkpoint() {
+fn out_of_memory_keeps_the_checkpoint_and_a_missing_adapter_resumes_on_auto() {
     let _serial = serial();
     let tmp = tempfile::tempdir().unwrap();
     let reference = reference(tmp.path());
@@ -1323,8 +1325,20 @@ fn out_of_memory_keeps_the_checkpoint() {
     assert!(err.contains("shearzone resume"), "{err}");
     assert!(!out.exists());
     assert_eq!(checkpoint_done(&out), Some(4000));
-    let r = run(&["resume", out.to_str().unwrap(), "--quiet"]);
-    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let manifest = tmp.path().join(".counts.partial/manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    m["settings"]["backend"] = "gpu".into();
+    m["settings"]["adapter"] = "no-such-adapter-anywhere".into();
+    std::fs::write(&manifest, serde_json::to_vec(&m).unwrap()).unwrap();
+    let r = run(&["resume", out.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{err}");
+    assert!(
+        err.contains("--adapter no-such-adapter-anywhere, which matches no adapter here")
+            && err.contains("resuming with --backend auto"),
+        "{err}"
+    );
     assert_same_result(&reference, &out);
     // A lattice draw built ahead, part way: the draws before it are kept.
     let out = tmp.path().join("draw");

@@ -136,6 +136,26 @@ pub fn devices_missing(devices: &[Device]) -> Option<String> {
     None
 }
 
+/// Why this machine has no adapter that the filter `adapter` (`--adapter`:
+/// a name substring, `#N` or `pci:BUSID`) selects, or `None` when it has
+/// one (the rule and the reason of [`crate::backend::gpu::adapter`]).
+#[cfg(feature = "gpu")]
+pub fn adapter_missing(adapter: &str) -> Option<String> {
+    use crate::backend::gpu::{GpuOptions, adapter::preferred};
+    preferred(&GpuOptions {
+        adapter: Some(adapter.to_string()),
+        ..GpuOptions::default()
+    })
+    .err()
+    .map(|e| e.to_string())
+}
+
+/// Without the GPU backend no adapter can be opened.
+#[cfg(not(feature = "gpu"))]
+pub fn adapter_missing(_: &str) -> Option<String> {
+    Some("this build of shearzone has no GPU backend".into())
+}
+
 /// Parses `--device LIST`: comma-separated adapter numbers (as `shearzone
 /// devices` lists them), `all` (every hardware adapter) and `cpu`.
 pub fn parse_devices(list: &str) -> Result<Vec<Device>> {

@@ -113,8 +113,9 @@ pub struct ResumeChoices {
 /// The options `shearzone resume OUT` runs with: each setting given in
 /// `given`, else the one the interrupted run saved in its checkpoint, else
 /// the default. The backend, adapter and device list go together: giving
-/// any of them replaces all three. A device list of the interrupted run
-/// that this machine does not have falls back to `auto`, with a notice.
+/// any of them replaces all three. A device list or an adapter filter of
+/// the interrupted run that this machine does not have falls back to
+/// `auto`, with a notice.
 pub fn resume_options(out: &Path, given: &ResumeChoices, obs: &dyn Observer) -> Result<RunOptions> {
     let stored = Checkpoint::at(crate::output::claim::sibling_of(out, "partial")).settings();
     let defaults = RunOptions::default();
@@ -144,26 +145,37 @@ pub fn resume_options(out: &Path, given: &ResumeChoices, obs: &dyn Observer) -> 
         engine.choice = BackendChoice::from_name(&s.backend).unwrap_or_default();
         engine.adapter = s.adapter.clone();
         engine.device_weights |= s.device_weights;
-        if let Some(list) = &s.devices {
-            let missing = match super::parse_devices(list) {
+        // The devices the run named, unless this machine lacks them: a
+        // device list, else an adapter filter (a list deals to its own
+        // adapters and ignores the filter).
+        let missing = match (&s.devices, &s.adapter) {
+            (Some(list), _) => match super::parse_devices(list) {
                 Ok(d) => super::devices_missing(&d).map_or_else(
                     || {
                         engine.devices = Some(d);
                         None
                     },
-                    Some,
+                    |why| {
+                        Some(format!(
+                            "--device {list}, which this machine cannot open ({why})"
+                        ))
+                    },
                 ),
-                Err(e) => Some(e.to_string()),
-            };
-            if let Some(why) = missing {
-                obs.notice(Notice::Info(format!(
-                    "resume: the interrupted run used --device {list}, which this machine \
-                     cannot open ({why}); resuming with --backend auto"
-                )));
-                engine.choice = BackendChoice::Auto;
-                engine.adapter = None;
-                engine.devices = None;
-            }
+                Err(e) => Some(format!(
+                    "--device {list}, which this machine cannot open ({e})"
+                )),
+            },
+            (None, Some(a)) if engine.choice != BackendChoice::Cpu => super::adapter_missing(a)
+                .map(|why| format!("--adapter {a}, which matches no adapter here ({why})")),
+            _ => None,
+        };
+        if let Some(what) = missing {
+            obs.notice(Notice::Info(format!(
+                "resume: the interrupted run used {what}; resuming with --backend auto"
+            )));
+            engine.choice = BackendChoice::Auto;
+            engine.adapter = None;
+            engine.devices = None;
         }
     }
     engine.threads = given.threads.unwrap_or(s.threads);
