@@ -561,6 +561,22 @@ fn a_full_file_system_is_refused_before_any_work() {
     assert!(left.is_empty(), "{left:?}");
 }
 
+/// Runs the sweep `args_for(DIR/reference)` to its end, then starts the
+/// same sweep into `DIR/s`: the reference, the folder and the process.
+fn reference_and_started(
+    dir: &Path,
+    args_for: impl Fn(&Path) -> Vec<String>,
+) -> (PathBuf, PathBuf, Child) {
+    let reference = dir.join("reference");
+    let a = args_for(&reference);
+    let o = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = dir.join("s");
+    let a = args_for(&out);
+    let child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    (reference, out, child)
+}
+
 #[test]
 fn an_interrupted_sweep_resumes_point_by_point() {
     let _serial = serial();
@@ -586,13 +602,7 @@ fn an_interrupted_sweep_resumes_point_by_point() {
         .map(String::from)
         .to_vec()
     };
-    let reference = tmp.path().join("reference");
-    let a = sweep(&reference);
-    let o = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let out = tmp.path().join("s");
-    let a = sweep(&out);
-    let child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let (reference, out, child) = reference_and_started(tmp.path(), sweep);
     let cp = tmp.path().join(".s.partial/sweep.json");
     assert!(
         wait_for(Duration::from_secs(120), || cp.is_file()),
@@ -1017,42 +1027,21 @@ fn an_interrupted_force_run_keeps_the_complete_result() {
 fn a_signal_during_the_final_write_stops_it_and_keeps_every_realization() {
     let _serial = serial();
     let tmp = tempfile::tempdir().unwrap();
-    let scenario = [
-        "--preset",
-        "homogeneous",
-        "--backend",
-        "cpu",
-        "-n",
-        "200",
-        "--set",
-        "grid.cell_cm=0.005",
-        "--set",
-        "ensemble.batches=10",
-        "--checkpoint-every",
-        "0",
-    ];
+    let mut scenario = FINE.to_vec();
+    scenario.extend_from_slice(&["--checkpoint-every", "0"]);
     let reference = tmp.path().join("reference");
-    let mut args = vec!["run", "--quiet", "--out", reference.to_str().unwrap()];
+    let mut args = vec!["run", "--out", reference.to_str().unwrap()];
     args.extend_from_slice(&scenario);
     let r = run(&args);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let out = tmp.path().join("r");
     let o = out.to_str().unwrap();
-    let mut args = vec!["run", "--quiet", "--out", o];
+    let mut args = vec!["run", "--out", o];
     args.extend_from_slice(&scenario);
     let child = spawn_claimed(&args, &out);
     // The write has begun once the temporary holds its first file.
-    assert!(
-        wait_for(Duration::from_secs(60), || siblings(&out, "tmp-")
-            .iter()
-            .any(|t| t.join("summary.json").is_file())),
-        "the final write never began"
-    );
-    signal(&child, "-INT");
-    let (r, took) = finish(child, Duration::from_secs(30));
-    let err = String::from_utf8_lossy(&r.stderr);
-    assert_eq!(r.status.code(), Some(130), "{err}");
-    assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+    assert!(writing(&out, "summary.json"), "the final write never began");
+    let err = stop(child, "-INT", 130);
     assert!(err.contains("was not written"), "{err}");
     // The first signal's message says what it does in this phase.
     assert!(
@@ -1062,21 +1051,31 @@ fn a_signal_during_the_final_write_stops_it_and_keeps_every_realization() {
     assert!(!out.exists());
     assert_eq!(checkpoint_done(&out), Some(200));
     assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
-    let r = run(&["resume", o, "--quiet"]);
+    resumes_to(
+        &out,
+        &reference,
+        &[
+            "ensemble.bin",
+            "counts.npy",
+            "batch_counts.npy",
+            "exits.npy",
+        ],
+    );
+    assert_eq!(summary(&out)["lattice"], summary(&reference)["lattice"]);
+    assert!(checkpoint_done(&out).is_none());
+}
+
+/// `shearzone resume OUT` succeeds and gives `files` byte for byte as in
+/// `reference`.
+fn resumes_to(out: &Path, reference: &Path, files: &[&str]) {
+    let r = run(&["resume", out.to_str().unwrap(), "--quiet"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    for f in [
-        "ensemble.bin",
-        "counts.npy",
-        "batch_counts.npy",
-        "exits.npy",
-    ] {
+    for f in files {
         assert!(
             std::fs::read(reference.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(),
             "{f} differs"
         );
     }
-    assert_eq!(summary(&out)["lattice"], summary(&reference)["lattice"]);
-    assert!(checkpoint_done(&out).is_none());
 }
 
 /// `resume` keeps the interrupted run's settings: its figure format,
@@ -1170,6 +1169,17 @@ const FINE: [&str; 11] = [
     "--quiet",
 ];
 
+/// Sends `sig` to `child` and waits for it: it must exit with `code`
+/// within 4 s (a loaded 2-core machine); returns its stderr.
+fn stop(child: Child, sig: &str, code: i32) -> String {
+    signal(&child, sig);
+    let (o, took) = finish(child, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(code), "{err}");
+    assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+    err
+}
+
 /// Waits until a temporary beside `out` holds `file` (the write began).
 fn writing(out: &Path, file: &str) -> bool {
     wait_for(Duration::from_secs(60), || {
@@ -1208,11 +1218,7 @@ fn a_stopped_merge_or_analysis_says_what_it_stopped() {
             writing(&out, "summary.json"),
             "the {what} never began to write"
         );
-        signal(&child, "-INT");
-        let (r, took) = finish(child, Duration::from_secs(30));
-        let err = String::from_utf8_lossy(&r.stderr);
-        assert_eq!(r.status.code(), Some(130), "{err}");
-        assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+        let err = stop(child, "-INT", 130);
         assert!(err.contains(says) && err.contains(stopped), "{err}");
         assert!(!err.contains("realization finished"), "{err}");
         assert!(!out.exists(), "{what} wrote {}", out.display());
@@ -1247,13 +1253,7 @@ fn a_signal_during_a_sweeps_point_folder_stops_the_write() {
         a.extend(FINE.iter().map(|s| s.to_string()));
         a
     };
-    let reference = tmp.path().join("reference");
-    let a = sweep(&reference);
-    let o = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let out = tmp.path().join("s");
-    let a = sweep(&out);
-    let child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let (reference, out, child) = reference_and_started(tmp.path(), sweep);
     // The second point's folder: the first point is in the checkpoint.
     let point = tmp.path().join(".s.partial/points/1-0.5");
     assert!(
@@ -1262,31 +1262,24 @@ fn a_signal_during_a_sweeps_point_folder_stops_the_write() {
             .is_file()),
         "the second point's folder was never written"
     );
-    signal(&child, "-INT");
-    let (o, took) = finish(child, Duration::from_secs(30));
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(130), "{err}");
-    assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+    let err = stop(child, "-INT", 130);
     assert!(err.contains("1 of 2 sweep points"), "{err}");
     assert!(
         !point.join(".shearzone-output").exists(),
         "the point folder's write ran to its end"
     );
     assert!(!out.exists());
-    let r = run(&["resume", out.to_str().unwrap(), "--quiet"]);
-    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    for f in [
-        "sweep.csv",
-        "sweep.json",
-        "points/0-0.4/counts.npy",
-        "points/0-0.4/ensemble.bin",
-        "points/1-0.5/batch_counts.npy",
-    ] {
-        assert!(
-            std::fs::read(reference.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(),
-            "{f} differs"
-        );
-    }
+    resumes_to(
+        &out,
+        &reference,
+        &[
+            "sweep.csv",
+            "sweep.json",
+            "points/0-0.4/counts.npy",
+            "points/0-0.4/ensemble.bin",
+            "points/1-0.5/batch_counts.npy",
+        ],
+    );
     assert!(!tmp.path().join(".s.partial").exists());
 }
 
