@@ -273,14 +273,37 @@ fn killed_twice_and_resumed_gives_the_same_bytes() {
 fn interrupt(args: &[&str], out: &Path, sig: &str, code: i32) {
     let child = spawn_claimed(args, out);
     std::thread::sleep(Duration::from_millis(1200));
-    signal(&child, sig);
-    let (o, took) = finish(child, Duration::from_secs(20));
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(code), "{err}");
+    stopped_with_partial_result(child, out, sig, code);
+}
+
+/// [`interrupt`], but the signal is sent once the run's checkpoint holds
+/// realizations (`args` must checkpoint often, e.g. `--checkpoint-every
+/// 0.1`), not after a fixed second: a GPU backend that is slow to open
+/// under load (a software adapter compiling its pipelines) would otherwise
+/// be stopped before its first realization, with nothing to write. The
+/// checkpoint is saved only while realizations remain, so the signal
+/// lands while the run computes.
+fn interrupt_computing(args: &[&str], out: &Path, sig: &str, code: i32) {
+    let mut child = spawn_claimed(args, out);
+    let mut exited = false;
     assert!(
-        took < Duration::from_secs(4),
-        "stopping took {took:?} (the partial result included)"
+        wait_for(Duration::from_secs(120), || {
+            exited = child.try_wait().ok().flatten().is_some();
+            exited || checkpoint_done(out).is_some_and(|d| d > 0)
+        }),
+        "no realization finished in 120 s"
     );
+    assert!(
+        !exited,
+        "the run ended before it could be stopped (too small for this device?)"
+    );
+    stopped_with_partial_result(child, out, sig, code);
+}
+
+/// Stops `child` with `sig` (see [`stop`]) and checks the partial result
+/// it wrote into `out` and its checkpoint.
+fn stopped_with_partial_result(child: Child, out: &Path, sig: &str, code: i32) {
+    let err = stop(child, sig, code);
     assert!(
         err.contains(&format!("shearzone resume {}", out.display())),
         "{err}"
@@ -349,9 +372,10 @@ fn sigterm_stops_a_gpu_run_and_the_cpu_finishes_it() {
     assert!(run(&args).status.success());
     let out = tmp.path().join("gpu");
     let mut args = vec!["run", "--quiet", "--backend", "gpu", "--adapter", &adapter];
+    args.extend_from_slice(&["--checkpoint-every", "0.1"]);
     args.extend_from_slice(&["--out", out.to_str().unwrap()]);
     args.extend_from_slice(&scenario);
-    interrupt(&args, &out, "-TERM", 143);
+    interrupt_computing(&args, &out, "-TERM", 143);
     assert_eq!(summary(&out)["backend"], "gpu");
     let r = run(&[
         "resume",
@@ -403,11 +427,11 @@ fn a_gpu_run_of_many_draws_resumes_exactly() {
     assert!(run(&args).status.success());
     let out = tmp.path().join("gpu");
     let gpu_args = ["--backend", "gpu", "--adapter", &adapter];
-    let mut args = vec!["run", "--quiet"];
+    let mut args = vec!["run", "--quiet", "--checkpoint-every", "0.1"];
     args.extend_from_slice(&gpu_args);
     args.extend_from_slice(&["--out", out.to_str().unwrap()]);
     args.extend_from_slice(&scenario);
-    interrupt(&args, &out, "-TERM", 143);
+    interrupt_computing(&args, &out, "-TERM", 143);
     let s = summary(&out);
     let timings = &s["backend_info"]["timings"];
     assert!(
