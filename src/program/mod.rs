@@ -88,16 +88,17 @@ fn stopped_message(phase: crate::observer::Phase) -> &'static str {
     use crate::observer::Phase;
     match phase {
         Phase::Merging => {
-            "the merge was not written; the output folder and the parts are as they were \
+            "stopped: the merge was not written; the output folder and the parts are as they were \
              (merge again to finish it)"
         }
         Phase::Analysing => {
-            "the analysis was not written; the folder is as it was (analyse again to finish it)"
+            "stopped: the analysis was not written; the folder is as it was (analyse again to \
+             finish it)"
         }
         Phase::WritingRun | Phase::WritingSweep => {
-            "the write was stopped; the output folder is as it was"
+            "stopped during the write: the output folder is as it was"
         }
-        _ => "before any realization finished: nothing was written",
+        _ => "stopped before any realization finished: nothing was written",
     }
 }
 
@@ -231,7 +232,7 @@ where
             if cancelled { stopped_code() } else { 1 }
         }
         Err(crate::Error::Cancelled) => {
-            eprintln!("stopped: {}", stopped_message(signals::phase()));
+            eprintln!("{}", stopped_message(signals::phase()));
             stopped_code()
         }
         Err(e) => {

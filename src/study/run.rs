@@ -445,6 +445,11 @@ fn execute(
         },
     );
     obs.end();
+    let failure = match failure {
+        // Nothing new and nothing before: there is nothing to write.
+        Some(e) if stats.done == part.start => return Err(e),
+        f => f,
+    };
     // A stop asked for from here on is heard during the final write, which
     // then ends without touching OUT while the checkpoint keeps every
     // realization. A run already stopped writes its partial result (a
@@ -459,12 +464,6 @@ fn execute(
         Ok(())
     } else {
         Err(Error::Runtime("not saved yet".into()))
-    };
-    let failure = match failure {
-        // Nothing new and nothing before: there is nothing to write.
-        Some(e) if stats.done == part.start => return Err(e),
-        Some(e) => Some(e),
-        None => None,
     };
     // Reserved fallibly: on failure the checkpoint saved last is kept.
     let state = acc.try_to_bytes()?;
