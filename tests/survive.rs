@@ -273,14 +273,37 @@ fn killed_twice_and_resumed_gives_the_same_bytes() {
 fn interrupt(args: &[&str], out: &Path, sig: &str, code: i32) {
     let child = spawn_claimed(args, out);
     std::thread::sleep(Duration::from_millis(1200));
-    signal(&child, sig);
-    let (o, took) = finish(child, Duration::from_secs(20));
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(code), "{err}");
+    stopped_with_partial_result(child, out, sig, code);
+}
+
+/// [`interrupt`], but the signal is sent once the run's checkpoint holds
+/// realizations (`args` must checkpoint often, e.g. `--checkpoint-every
+/// 0.1`), not after a fixed second: a GPU backend that is slow to open
+/// under load (a software adapter compiling its pipelines) would otherwise
+/// be stopped before its first realization, with nothing to write. The
+/// checkpoint is saved only while realizations remain, so the signal
+/// lands while the run computes.
+fn interrupt_computing(args: &[&str], out: &Path, sig: &str, code: i32) {
+    let mut child = spawn_claimed(args, out);
+    let mut exited = false;
     assert!(
-        took < Duration::from_secs(4),
-        "stopping took {took:?} (the partial result included)"
+        wait_for(Duration::from_secs(120), || {
+            exited = child.try_wait().ok().flatten().is_some();
+            exited || checkpoint_done(out).is_some_and(|d| d > 0)
+        }),
+        "no realization finished in 120 s"
     );
+    assert!(
+        !exited,
+        "the run ended before it could be stopped (too small for this device?)"
+    );
+    stopped_with_partial_result(child, out, sig, code);
+}
+
+/// Stops `child` with `sig` (see [`stop`]) and checks the partial result
+/// it wrote into `out` and its checkpoint.
+fn stopped_with_partial_result(child: Child, out: &Path, sig: &str, code: i32) {
+    let err = stop(child, sig, code);
     assert!(
         err.contains(&format!("shearzone resume {}", out.display())),
         "{err}"
@@ -349,9 +372,10 @@ fn sigterm_stops_a_gpu_run_and_the_cpu_finishes_it() {
     assert!(run(&args).status.success());
     let out = tmp.path().join("gpu");
     let mut args = vec!["run", "--quiet", "--backend", "gpu", "--adapter", &adapter];
+    args.extend_from_slice(&["--checkpoint-every", "0.1"]);
     args.extend_from_slice(&["--out", out.to_str().unwrap()]);
     args.extend_from_slice(&scenario);
-    interrupt(&args, &out, "-TERM", 143);
+    interrupt_computing(&args, &out, "-TERM", 143);
     assert_eq!(summary(&out)["backend"], "gpu");
     let r = run(&[
         "resume",
@@ -403,11 +427,11 @@ fn a_gpu_run_of_many_draws_resumes_exactly() {
     assert!(run(&args).status.success());
     let out = tmp.path().join("gpu");
     let gpu_args = ["--backend", "gpu", "--adapter", &adapter];
-    let mut args = vec!["run", "--quiet"];
+    let mut args = vec!["run", "--quiet", "--checkpoint-every", "0.1"];
     args.extend_from_slice(&gpu_args);
     args.extend_from_slice(&["--out", out.to_str().unwrap()]);
     args.extend_from_slice(&scenario);
-    interrupt(&args, &out, "-TERM", 143);
+    interrupt_computing(&args, &out, "-TERM", 143);
     let s = summary(&out);
     let timings = &s["backend_info"]["timings"];
     assert!(
@@ -561,6 +585,22 @@ fn a_full_file_system_is_refused_before_any_work() {
     assert!(left.is_empty(), "{left:?}");
 }
 
+/// Runs the sweep `args_for(DIR/reference)` to its end, then starts the
+/// same sweep into `DIR/s`: the reference, the folder and the process.
+fn reference_and_started(
+    dir: &Path,
+    args_for: impl Fn(&Path) -> Vec<String>,
+) -> (PathBuf, PathBuf, Child) {
+    let reference = dir.join("reference");
+    let a = args_for(&reference);
+    let o = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = dir.join("s");
+    let a = args_for(&out);
+    let child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    (reference, out, child)
+}
+
 #[test]
 fn an_interrupted_sweep_resumes_point_by_point() {
     let _serial = serial();
@@ -586,13 +626,7 @@ fn an_interrupted_sweep_resumes_point_by_point() {
         .map(String::from)
         .to_vec()
     };
-    let reference = tmp.path().join("reference");
-    let a = sweep(&reference);
-    let o = run(&a.iter().map(String::as_str).collect::<Vec<_>>());
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let out = tmp.path().join("s");
-    let a = sweep(&out);
-    let child = spawn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    let (reference, out, child) = reference_and_started(tmp.path(), sweep);
     let cp = tmp.path().join(".s.partial/sweep.json");
     assert!(
         wait_for(Duration::from_secs(120), || cp.is_file()),
@@ -1017,61 +1051,55 @@ fn an_interrupted_force_run_keeps_the_complete_result() {
 fn a_signal_during_the_final_write_stops_it_and_keeps_every_realization() {
     let _serial = serial();
     let tmp = tempfile::tempdir().unwrap();
-    let scenario = [
-        "--preset",
-        "homogeneous",
-        "--backend",
-        "cpu",
-        "-n",
-        "200",
-        "--set",
-        "grid.cell_cm=0.005",
-        "--set",
-        "ensemble.batches=10",
-        "--checkpoint-every",
-        "0",
-    ];
+    let mut scenario = FINE.to_vec();
+    scenario.extend_from_slice(&["--checkpoint-every", "0"]);
     let reference = tmp.path().join("reference");
-    let mut args = vec!["run", "--quiet", "--out", reference.to_str().unwrap()];
+    let mut args = vec!["run", "--out", reference.to_str().unwrap()];
     args.extend_from_slice(&scenario);
     let r = run(&args);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let out = tmp.path().join("r");
     let o = out.to_str().unwrap();
-    let mut args = vec!["run", "--quiet", "--out", o];
+    let mut args = vec!["run", "--out", o];
     args.extend_from_slice(&scenario);
     let child = spawn_claimed(&args, &out);
     // The write has begun once the temporary holds its first file.
-    assert!(
-        wait_for(Duration::from_secs(60), || siblings(&out, "tmp-")
-            .iter()
-            .any(|t| t.join("summary.json").is_file())),
-        "the final write never began"
-    );
-    signal(&child, "-INT");
-    let (r, took) = finish(child, Duration::from_secs(30));
-    let err = String::from_utf8_lossy(&r.stderr);
-    assert_eq!(r.status.code(), Some(130), "{err}");
-    assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+    assert!(writing(&out, "summary.json"), "the final write never began");
+    let err = stop(child, "-INT", 130);
     assert!(err.contains("was not written"), "{err}");
+    // The first signal's message says what it does in this phase.
+    assert!(
+        err.contains("stopping the write of the result") && !err.contains("keeping what is"),
+        "{err}"
+    );
     assert!(!out.exists());
     assert_eq!(checkpoint_done(&out), Some(200));
     assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
-    let r = run(&["resume", o, "--quiet"]);
+    resumes_to(
+        &out,
+        &reference,
+        &[
+            "ensemble.bin",
+            "counts.npy",
+            "batch_counts.npy",
+            "exits.npy",
+        ],
+    );
+    assert_eq!(summary(&out)["lattice"], summary(&reference)["lattice"]);
+    assert!(checkpoint_done(&out).is_none());
+}
+
+/// `shearzone resume OUT` succeeds and gives `files` byte for byte as in
+/// `reference`.
+fn resumes_to(out: &Path, reference: &Path, files: &[&str]) {
+    let r = run(&["resume", out.to_str().unwrap(), "--quiet"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    for f in [
-        "ensemble.bin",
-        "counts.npy",
-        "batch_counts.npy",
-        "exits.npy",
-    ] {
+    for f in files {
         assert!(
             std::fs::read(reference.join(f)).unwrap() == std::fs::read(out.join(f)).unwrap(),
             "{f} differs"
         );
     }
-    assert_eq!(summary(&out)["lattice"], summary(&reference)["lattice"]);
-    assert!(checkpoint_done(&out).is_none());
 }
 
 /// `resume` keeps the interrupted run's settings: its figure format,
@@ -1147,4 +1175,203 @@ fn resume_keeps_the_runs_settings() {
         "{err}"
     );
     assert!(out2.join("strain.png").is_file() && !out2.join("strain.svg").exists());
+}
+
+/// The fine grid of the final-write tests: 214 MB of result for 200
+/// realizations, written for about a second here.
+const FINE: [&str; 11] = [
+    "--preset",
+    "homogeneous",
+    "--backend",
+    "cpu",
+    "-n",
+    "200",
+    "--set",
+    "grid.cell_cm=0.005",
+    "--set",
+    "ensemble.batches=10",
+    "--quiet",
+];
+
+/// Sends `sig` to `child` and waits for it: it must exit with `code`
+/// within 4 s (a loaded 2-core machine); returns its stderr.
+fn stop(child: Child, sig: &str, code: i32) -> String {
+    signal(&child, sig);
+    let (o, took) = finish(child, Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(code), "{err}");
+    assert!(took < Duration::from_secs(4), "stopping took {took:?}");
+    err
+}
+
+/// Waits until a temporary beside `out` holds `file` (the write began).
+fn writing(out: &Path, file: &str) -> bool {
+    wait_for(Duration::from_secs(60), || {
+        siblings(out, "tmp-").iter().any(|t| t.join(file).is_file())
+    })
+}
+
+/// A merge and an analysis stopped during their write say so — not
+/// "stopped before any realization finished" — write nothing and exit
+/// 130; the first signal's message says what a stop of each does.
+#[test]
+fn a_stopped_merge_or_analysis_says_what_it_stopped() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let part = tmp.path().join("part");
+    let mut args = vec!["run", "--out", part.to_str().unwrap()];
+    args.extend_from_slice(&FINE);
+    let r = run(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    for (what, says, stopped) in [
+        ("merge", "stopping the merge", "the merge was not written"),
+        (
+            "analyse",
+            "stopping the analysis",
+            "the analysis was not written",
+        ),
+    ] {
+        let out = tmp.path().join(what);
+        let (p, o) = (part.to_str().unwrap(), out.to_str().unwrap());
+        let args = match what {
+            "merge" => vec!["merge", p, "--out", o, "--quiet"],
+            _ => vec!["analyse", p, "--out", o, "--quiet"],
+        };
+        let child = spawn(&args);
+        assert!(
+            writing(&out, "summary.json"),
+            "the {what} never began to write"
+        );
+        let err = stop(child, "-INT", 130);
+        assert!(err.contains(says) && err.contains(stopped), "{err}");
+        assert!(!err.contains("realization finished"), "{err}");
+        assert!(!out.exists(), "{what} wrote {}", out.display());
+        assert!(siblings(&out, "tmp-").is_empty() && siblings(&out, "lock").is_empty());
+    }
+}
+
+/// A signal while a sweep writes a kept point folder (--keep-points, a
+/// fine grid) stops that write at once, like a run's final write: the
+/// point is not recorded (the one before it is), the half-written folder
+/// has no marker, and `resume` runs the point again to the bytes of a
+/// sweep never stopped.
+#[test]
+fn a_signal_during_a_sweeps_point_folder_stops_the_write() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let sweep = |out: &Path| -> Vec<String> {
+        let mut a: Vec<String> = [
+            "sweep",
+            "--param",
+            "noise.delta",
+            "--values",
+            "0.4,0.5",
+            "--gravity",
+            "on",
+            "--keep-points",
+            "--out",
+            out.to_str().unwrap(),
+        ]
+        .map(String::from)
+        .to_vec();
+        a.extend(FINE.iter().map(|s| s.to_string()));
+        a
+    };
+    let (reference, out, child) = reference_and_started(tmp.path(), sweep);
+    // The second point's folder: the first point is in the checkpoint.
+    let point = tmp.path().join(".s.partial/points/1-0.5");
+    assert!(
+        wait_for(Duration::from_secs(60), || point
+            .join("summary.json")
+            .is_file()),
+        "the second point's folder was never written"
+    );
+    let err = stop(child, "-INT", 130);
+    assert!(err.contains("1 of 2 sweep points"), "{err}");
+    assert!(
+        !point.join(".shearzone-output").exists(),
+        "the point folder's write ran to its end"
+    );
+    assert!(!out.exists());
+    resumes_to(
+        &out,
+        &reference,
+        &[
+            "sweep.csv",
+            "sweep.json",
+            "points/0-0.4/counts.npy",
+            "points/0-0.4/ensemble.bin",
+            "points/1-0.5/batch_counts.npy",
+        ],
+    );
+    assert!(!tmp.path().join(".s.partial").exists());
+}
+
+/// Out of memory for the big buffers is an error, never an abort
+/// (`SHEARZONE_REFUSE_RESERVE` refuses a named buffer as the allocator
+/// would): with the final counts refused, OUT is not written, exit 1, the
+/// checkpoint holds every realization; with a lattice draw refused part
+/// way, the partial result and the checkpoint are kept. Both resume to the
+/// uninterrupted bytes — the first on a machine that lacks the adapter the
+/// run named (its `--adapter` is edited into the checkpoint), which falls
+/// back to `auto` with a notice.
+#[test]
+fn out_of_memory_keeps_the_checkpoint_and_a_missing_adapter_resumes_on_auto() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let reference = reference(tmp.path());
+    let refused = |out: &Path, what: &str| -> Output {
+        let mut args = vec!["run", "--quiet", "--backend", "cpu", "--out"];
+        args.push(out.to_str().unwrap());
+        args.extend_from_slice(&SCENARIO);
+        bin()
+            .args(&args)
+            .env("SHEARZONE_REFUSE_RESERVE", what)
+            .output()
+            .unwrap()
+    };
+    // The counts of the finished ensemble.
+    let out = tmp.path().join("counts");
+    let r = refused(&out, "the ensemble's counts");
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("cannot reserve") && err.contains("for the ensemble's counts"),
+        "{err}"
+    );
+    assert!(err.contains("shearzone resume"), "{err}");
+    assert!(!out.exists());
+    assert_eq!(checkpoint_done(&out), Some(4000));
+    let manifest = tmp.path().join(".counts.partial/manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    m["settings"]["backend"] = "gpu".into();
+    m["settings"]["adapter"] = "no-such-adapter-anywhere".into();
+    std::fs::write(&manifest, serde_json::to_vec(&m).unwrap()).unwrap();
+    let r = run(&["resume", out.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{err}");
+    assert!(
+        err.contains("--adapter no-such-adapter-anywhere, which matches no adapter here")
+            && err.contains("resuming with --backend auto"),
+        "{err}"
+    );
+    assert_same_result(&reference, &out);
+    // A lattice draw built ahead, part way: the draws before it are kept.
+    let out = tmp.path().join("draw");
+    let r = refused(&out, "lattice draw");
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("cannot reserve") && err.contains("lattice draw"),
+        "{err}"
+    );
+    let s = summary(&out);
+    assert_eq!(s["complete"], false, "{s}");
+    let done = s["completed_ranges"][0][1].as_u64().unwrap();
+    assert!(done > 0 && done < 4000, "{s}");
+    assert_eq!(checkpoint_done(&out), Some(done));
+    let r = run(&["resume", out.to_str().unwrap(), "--quiet"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_same_result(&reference, &out);
 }

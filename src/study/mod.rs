@@ -35,7 +35,7 @@ use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
 use crate::exact::continuum::ContinuumSolution;
 use crate::figure::{FigureFormat, MaterialLabel, Overlay};
-use crate::measure::analysis::{Analysis, analyse};
+use crate::measure::analysis::{Analysis, try_analyse};
 use crate::measure::refraction::{InterfaceReport, Prediction, measure};
 use crate::observer::{Notice, Observer};
 use crate::output::{
@@ -134,6 +134,26 @@ pub fn devices_missing(devices: &[Device]) -> Option<String> {
         }
     }
     None
+}
+
+/// Why this machine has no adapter that the filter `adapter` (`--adapter`:
+/// a name substring, `#N` or `pci:BUSID`) selects, or `None` when it has
+/// one (the rule and the reason of [`crate::backend::gpu::adapter`]).
+#[cfg(feature = "gpu")]
+pub fn adapter_missing(adapter: &str) -> Option<String> {
+    use crate::backend::gpu::{GpuOptions, adapter::preferred};
+    preferred(&GpuOptions {
+        adapter: Some(adapter.to_string()),
+        ..GpuOptions::default()
+    })
+    .err()
+    .map(|e| e.to_string())
+}
+
+/// Without the GPU backend no adapter can be opened.
+#[cfg(not(feature = "gpu"))]
+pub fn adapter_missing(_: &str) -> Option<String> {
+    Some("this build of shearzone has no GPU backend".into())
 }
 
 /// Parses `--device LIST`: comma-separated adapter numbers (as `shearzone
@@ -747,6 +767,7 @@ fn drive_pieces(
         first_lattice + 1..lattices,
         &pool,
         window(f64::INFINITY, piece, backend),
+        first.heap_bytes(),
     )?;
     // The draws the current piece spans, in order: (index, lattice).
     let mut held: std::collections::VecDeque<(u64, Prepared)> = [(first_lattice, first)].into();
@@ -838,25 +859,30 @@ pub fn measure_run(
     obs: &dyn Observer,
 ) -> Result<Measured> {
     let (ensemble, stats) = run_ensemble(sc, backend, obs)?;
-    Ok(measured(sc, ensemble, stats))
+    measured(sc, ensemble, stats)
 }
 
-fn measured(sc: &Scenario, ensemble: EnsembleResult, stats: RunStats) -> Measured {
-    let analysis = analyse(sc, &ensemble);
+/// The measurement of a finished ensemble, its analysis' fields reserved
+/// fallibly ([`Error::OutOfMemory`] instead of an abort).
+fn measured(sc: &Scenario, ensemble: EnsembleResult, stats: RunStats) -> Result<Measured> {
+    let analysis = try_analyse(sc, &ensemble)?;
     let prediction = Prediction::of(sc);
     let interface = measure(sc, &prediction, &ensemble);
-    Measured {
+    Ok(Measured {
         ensemble,
         analysis,
         prediction,
         interface,
         stats,
-    }
+    })
 }
 
 /// Writes a complete run folder of a measured ensemble into `dir` (which
 /// must not exist yet) with its marker, outside any claim: for the point
-/// folders of a sweep, which the sweep's own claim makes atomic.
+/// folders of a sweep, which the sweep's own claim makes atomic. `cancel`
+/// is asked as in a run's final write ([`Error::Cancelled`]; the folder
+/// is then incomplete and has no marker, and the sweep replaces it when it
+/// runs the point again).
 pub(crate) fn write_run_folder(
     dir: &std::path::Path,
     sc: &Scenario,
@@ -864,12 +890,12 @@ pub(crate) fn write_run_folder(
     m: &Measured,
     state: &[u8],
     figure_format: FigureFormat,
+    cancel: &dyn Fn() -> bool,
 ) -> Result<()> {
     let mut summary = summarize(sc, backend, m);
     summary.ensemble_crc32 = crc32fast::hash(state);
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    // Cancellation is the sweep's, between points.
-    write_files(dir, sc, m, &summary, state, figure_format, &|| false)?;
+    write_files(dir, sc, m, &summary, state, figure_format, cancel)?;
     let marker = dir.join(crate::output::MARKER);
     let body = serde_json::json!({
         "kind": crate::output::OutputKind::Run,

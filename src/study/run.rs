@@ -27,9 +27,7 @@ use crate::engine::ensemble::Accumulator;
 use crate::engine::raster::Grid;
 use crate::error::{Error, Result};
 use crate::figure::FigureFormat;
-use crate::measure::analysis::analyse;
-use crate::measure::refraction::{Prediction, measure};
-use crate::observer::{Notice, Observer};
+use crate::observer::{Notice, Observer, Phase};
 use crate::output::{Claim, OutputKind, Summary, run_bytes};
 use crate::scenario::Scenario;
 use crate::study::checkpoint::{Checkpoint, RunSettings};
@@ -115,8 +113,9 @@ pub struct ResumeChoices {
 /// The options `shearzone resume OUT` runs with: each setting given in
 /// `given`, else the one the interrupted run saved in its checkpoint, else
 /// the default. The backend, adapter and device list go together: giving
-/// any of them replaces all three. A device list of the interrupted run
-/// that this machine does not have falls back to `auto`, with a notice.
+/// any of them replaces all three. A device list or an adapter filter of
+/// the interrupted run that this machine does not have falls back to
+/// `auto`, with a notice.
 pub fn resume_options(out: &Path, given: &ResumeChoices, obs: &dyn Observer) -> Result<RunOptions> {
     let stored = Checkpoint::at(crate::output::claim::sibling_of(out, "partial")).settings();
     let defaults = RunOptions::default();
@@ -146,26 +145,37 @@ pub fn resume_options(out: &Path, given: &ResumeChoices, obs: &dyn Observer) -> 
         engine.choice = BackendChoice::from_name(&s.backend).unwrap_or_default();
         engine.adapter = s.adapter.clone();
         engine.device_weights |= s.device_weights;
-        if let Some(list) = &s.devices {
-            let missing = match super::parse_devices(list) {
+        // The devices the run named, unless this machine lacks them: a
+        // device list, else an adapter filter (a list deals to its own
+        // adapters and ignores the filter).
+        let missing = match (&s.devices, &s.adapter) {
+            (Some(list), _) => match super::parse_devices(list) {
                 Ok(d) => super::devices_missing(&d).map_or_else(
                     || {
                         engine.devices = Some(d);
                         None
                     },
-                    Some,
+                    |why| {
+                        Some(format!(
+                            "--device {list}, which this machine cannot open ({why})"
+                        ))
+                    },
                 ),
-                Err(e) => Some(e.to_string()),
-            };
-            if let Some(why) = missing {
-                obs.notice(Notice::Info(format!(
-                    "resume: the interrupted run used --device {list}, which this machine \
-                     cannot open ({why}); resuming with --backend auto"
-                )));
-                engine.choice = BackendChoice::Auto;
-                engine.adapter = None;
-                engine.devices = None;
-            }
+                Err(e) => Some(format!(
+                    "--device {list}, which this machine cannot open ({e})"
+                )),
+            },
+            (None, Some(a)) if engine.choice != BackendChoice::Cpu => super::adapter_missing(a)
+                .map(|why| format!("--adapter {a}, which matches no adapter here ({why})")),
+            _ => None,
+        };
+        if let Some(what) = missing {
+            obs.notice(Notice::Info(format!(
+                "resume: the interrupted run used {what}; resuming with --backend auto"
+            )));
+            engine.choice = BackendChoice::Auto;
+            engine.adapter = None;
+            engine.devices = None;
         }
     }
     engine.threads = given.threads.unwrap_or(s.threads);
@@ -435,10 +445,18 @@ fn execute(
         },
     );
     obs.end();
+    let failure = match failure {
+        // Nothing new and nothing before: there is nothing to write.
+        Some(e) if stats.done == part.start => return Err(e),
+        f => f,
+    };
     // A stop asked for from here on is heard during the final write, which
     // then ends without touching OUT while the checkpoint keeps every
     // realization. A run already stopped writes its partial result (a
-    // second signal aborts at once).
+    // second signal aborts at once). The phase is announced first, so that
+    // a stop's message never says "keeping what is finished" for a stop
+    // that cancels the write.
+    obs.phase(Phase::WritingRun);
     let stopped_before = obs.cancelled();
     let cancel = || !stopped_before && obs.cancelled();
     // Whether the checkpoint holds `[part.start, stats.done)`, or why not.
@@ -446,12 +464,6 @@ fn execute(
         Ok(())
     } else {
         Err(Error::Runtime("not saved yet".into()))
-    };
-    let failure = match failure {
-        // Nothing new and nothing before: there is nothing to write.
-        Some(e) if stats.done == part.start => return Err(e),
-        Some(e) => Some(e),
-        None => None,
     };
     // Reserved fallibly: on failure the checkpoint saved last is kept.
     let state = acc.try_to_bytes()?;
@@ -467,14 +479,24 @@ fn execute(
             )));
         }
     }
-    let ensemble = acc.finish();
-    let model = Prediction::of(sc);
-    let m = Measured {
-        analysis: analyse(sc, &ensemble),
-        interface: measure(sc, &model, &ensemble),
-        prediction: model,
-        ensemble,
-        stats,
+    let done = stats.done;
+    let out = claim.out().to_path_buf();
+    let kept = |source: Error| Error::Kept {
+        realizations: done - part.start,
+        out: out.clone(),
+        checkpoint: ckpt.dir().to_path_buf(),
+        source: Box::new(source),
+    };
+    // The counts and the analysis' fields, reserved fallibly: out of
+    // memory here ends the run with OUT as it was and every realization in
+    // the checkpoint, like a stop during the write.
+    let m = match acc
+        .try_finish()
+        .and_then(|ensemble| super::measured(sc, ensemble, stats))
+    {
+        Ok(m) => m,
+        Err(e) if saved.is_ok() => return Err(kept(e)),
+        Err(e) => return Err(e),
     };
     let mut summary = summarize(sc, &super::BackendFacts::of(backend), &m);
     summary.error = failure.as_ref().map(ToString::to_string);
@@ -487,14 +509,6 @@ fn execute(
             m.ensemble.flagged.len()
         )));
     }
-    let done = m.stats.done;
-    let out = claim.out().to_path_buf();
-    let kept = |source: Error| Error::Kept {
-        realizations: done - part.start,
-        out: out.clone(),
-        checkpoint: ckpt.dir().to_path_buf(),
-        source: Box::new(source),
-    };
     // `--force` replaces a complete earlier result only with a complete
     // one: a run that stopped early keeps its state in the checkpoint.
     let failure = match failure {
