@@ -295,7 +295,8 @@ fn crossing_cells(lattice: &Lattice, grid: &Grid, s: &mut Scratch) -> (Vec<u32>,
         dropped += u32::from(c == DROPPED);
     }
     dropped_before[total] = dropped;
-    let cells: Vec<u32> = s.cells.iter().copied().filter(|&c| c != DROPPED).collect();
+    let mut cells = Vec::with_capacity(total - dropped as usize);
+    cells.extend(s.cells.iter().copied().filter(|&c| c != DROPPED));
     let offsets = (s.starts.iter().copied())
         .chain([total as u32])
         .map(|f| f - dropped_before[f as usize])

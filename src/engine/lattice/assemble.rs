@@ -23,19 +23,19 @@ const AXIS: u8 = 2;
 /// A bottom node other than the source: loses all its bonds.
 const DEAD: u8 = 4;
 
-/// Working arrays, kept between draws: the kept bonds and their costs are
-/// collected here and copied out at their final length, so that a lattice
-/// held ahead carries no spare capacity.
+/// Working arrays, kept between draws; the lattice's own arrays are made at
+/// their final length, so that a lattice held ahead carries no spare
+/// capacity.
 #[derive(Default)]
 pub(super) struct Scratch {
     flags: Vec<u8>,
+    /// A stencil's kept bonds (copied out at their final number).
     bonds: Vec<[u32; 2]>,
     /// `mark[w] == u` while the neighbours of `u` are collected and `w` has
     /// been seen: a marker instead of sorting a list with repeats.
     mark: Vec<u32>,
-    /// Each node's kept neighbours, unsorted, and their row offsets.
+    /// Each node's kept neighbours, unsorted (rows as in the CSR).
     rows: Vec<u32>,
-    row_offsets: Vec<u32>,
     /// Per node, the next free entry of its lower (neighbour < node) part.
     low: Vec<u32>,
     /// Per bond its midpoint and length (see [`costs`]).
@@ -161,7 +161,6 @@ fn second_neighbours(
         flags,
         mark,
         rows,
-        row_offsets,
         low,
         ..
     } = scratch;
@@ -173,8 +172,10 @@ fn second_neighbours(
     if rows.len() < visits {
         rows.resize(visits, 0);
     }
-    row_offsets.clear();
-    row_offsets.push(0);
+    // The rows' offsets are the CSR's: by symmetry a node keeps as many
+    // neighbours as there are nodes that keep it.
+    let mut offsets = Vec::with_capacity(n + 1);
+    offsets.push(0);
     let mut len = 0;
     // 1. Each node's kept neighbours, unsorted. A dead node keeps none, but
     //    still joins its neighbours as second neighbours of each other.
@@ -200,13 +201,12 @@ fn second_neighbours(
                 }
             }
         }
-        row_offsets.push(len as u32);
+        offsets.push(len as u32);
     }
     let rows = &rows[..len];
     // 2. The transpose: node u, visited in increasing order, is appended to
     //    the row of each of its neighbours. The relation is symmetric, so
     //    the rows keep their lengths and come out sorted.
-    let offsets = row_offsets.clone();
     let mut adj = vec![Adj { node: 0, bond: 0 }; len];
     low.clear();
     low.extend_from_slice(&offsets[..n]);

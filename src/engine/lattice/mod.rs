@@ -21,13 +21,13 @@
 //! - each bond is stored lower endpoint first (`z[a] <= z[b]`); the rasterizer
 //!   uses that orientation for crossing signs.
 //!
-//! A build runs in two stages, one file each: `families.rs` places the nodes
-//! of one family and names its candidate bonds (a stencil list, or the
-//! Delaunay graph whose first and second neighbours are the bonds), and
-//! `assemble.rs` turns them into the graph (sinks, the removals above, costs
-//! and CSR in one pass over the bonds). The scratch arrays of both stages
-//! are kept per thread between draws, so that a builder thread allocates
-//! only the lattice it returns. The bits of every lattice are frozen by a
+//! A build runs in two stages: `families.rs` places the nodes of one family
+//! and names its candidate bonds (a stencil list, or the Delaunay graph —
+//! `delaunay.rs` — whose first and second neighbours are the bonds), and
+//! `assemble.rs` turns them into the graph (sinks, the removals above, the
+//! CSR, the costs). The scratch arrays of both stages are kept per thread
+//! between draws; besides the lattice it returns, a build allocates only
+//! the triangulation's working arrays (inside delaunator). The bits of every lattice are frozen by a
 //! test (`frozen` below): positions, bonds, costs, CSR, sinks and crossing
 //! tables of draws 0–7 of every preset and every family.
 
