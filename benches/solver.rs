@@ -94,6 +94,44 @@ fn lattice_build(c: &mut Criterion) {
     g.finish();
 }
 
+/// The floor under an isotropic draw: the triangulation of a paper draw's
+/// points (refraction, 7 560 points) by the two Delaunay crates the builder
+/// uses — delaunator (its fast path, before the exactness certificate) and
+/// spade (the fallback, exact) — alone. A draw cannot cost less than the
+/// faster of them while the triangulation comes from a crate
+/// (docs/gpu.md §10.3).
+fn triangulation(c: &mut Criterion) {
+    use spade::{DelaunayTriangulation, Point2, Triangulation};
+    let sc = Scenario::preset("refraction", &[]).expect("valid preset");
+    let draws: Vec<Vec<[f64; 2]>> = (0..16).map(|i| Lattice::build(&sc, i).pos).collect();
+    let mut g = c.benchmark_group("lattice/triangulation");
+    if std::env::var_os("CI").is_some() {
+        g.sample_size(10);
+    }
+    let mut i = 0;
+    g.bench_function("delaunator", |b| {
+        b.iter(|| {
+            i += 1;
+            let points: Vec<delaunator::Point> = (draws[i % draws.len()].iter())
+                .map(|p| delaunator::Point { x: p[0], y: p[1] })
+                .collect();
+            delaunator::triangulate(&points).triangles.len()
+        })
+    });
+    g.bench_function("spade", |b| {
+        b.iter(|| {
+            i += 1;
+            let points: Vec<Point2<f64>> = (draws[i % draws.len()].iter())
+                .map(|p| Point2::new(p[0], p[1]))
+                .collect();
+            let t =
+                DelaunayTriangulation::<Point2<f64>>::bulk_load(points).expect("distinct points");
+            t.num_undirected_edges()
+        })
+    });
+    g.finish();
+}
+
 /// The cost of one checkpoint (accumulator to bytes, CRC-32, fsync of the
 /// state and the manifest) for the refraction preset at N = 10 000 and at
 /// N = 10⁶ (the largest N whose exits are stored): divide by the checkpoint
@@ -190,7 +228,14 @@ mod gpu_chunks {
 }
 
 #[cfg(feature = "gpu")]
-criterion_group!(benches, stages, lattice_build, checkpoint, gpu_chunks::gpu);
+criterion_group!(
+    benches,
+    stages,
+    lattice_build,
+    triangulation,
+    checkpoint,
+    gpu_chunks::gpu
+);
 #[cfg(not(feature = "gpu"))]
-criterion_group!(benches, stages, lattice_build, checkpoint);
+criterion_group!(benches, stages, lattice_build, triangulation, checkpoint);
 criterion_main!(benches);

@@ -791,6 +791,23 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
                 );
             }
         }
+        // What would let the device's bound bind, for the kernel as built.
+        for e in &r.variants[0].estimates {
+            if let Some(every) = e.redraw_every_to_unbind {
+                let device_us = e.latency_us.max(e.issue_us).max(e.dram_us).max(e.link_us);
+                say!(
+                    "kernel on {} with {} weights ({} memory): the lattice draws bind; lattice.redraw_every >= {every} would let the device's bound ({:.0} real./s) bind, at the price of fewer independent lattices per realization (docs/studies.md, width scaling)",
+                    e.device,
+                    if e.device_weights { "device" } else { "host" },
+                    if e.in_workgroup {
+                        "workgroup"
+                    } else {
+                        "storage"
+                    },
+                    1e6 / device_us.max(1e-12)
+                );
+            }
+        }
     }
     Ok(())
 }

@@ -403,6 +403,43 @@ fn bench_model_prints_the_twins_counts_and_an_estimate_per_device() {
     assert!(o.status.success());
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("kernel") && text.contains("h100") && text.contains("latency"));
+    // Draws that bind (a new one per realization) come with the
+    // `redraw_every` that would unbind them, in the table's text and the
+    // JSON, and only where the draws bind.
+    let args = [
+        "bench",
+        "--model",
+        "--preset",
+        "refraction",
+        "--set",
+        "lattice.redraw_every=1",
+        "--realizations",
+        "1",
+    ];
+    let o = shearzone(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("the lattice draws bind; lattice.redraw_every >= "),
+        "{text}"
+    );
+    let o = shearzone(&[&args[..], &["--json"]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+    for e in r["variants"][0]["estimates"].as_array().unwrap() {
+        let every = &e["redraw_every_to_unbind"];
+        match (
+            e["bound"].as_str().unwrap(),
+            e["device_weights"].as_bool().unwrap(),
+        ) {
+            // With device weights nothing else shares the host's threads.
+            ("lattice builds", true) => assert!(every.as_u64().unwrap() >= 2, "{e}"),
+            // With host weights, unless the weights alone bind the host.
+            ("lattice builds", false) => assert!(every.is_null() || every.as_u64().unwrap() >= 2),
+            _ => assert!(every.is_null(), "{e}"),
+        }
+    }
     // --host-threads scales the host's share: with host weights on one
     // thread the host binds, on 256 it does not.
     let host_rate = |threads: &str| -> f64 {

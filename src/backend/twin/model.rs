@@ -411,6 +411,11 @@ pub struct Estimate {
     pub host_us: f64,
     /// The lattice draws' part of `host_us` (µs per realization).
     pub build_us: f64,
+    /// When the lattice draws bind: the smallest `lattice.redraw_every` at
+    /// which they no longer do (the host's time per realization within the
+    /// largest of the other bounds), or `None` when they do not bind, or
+    /// when the host's weights alone already reach that bound.
+    pub redraw_every_to_unbind: Option<u64>,
     /// Which bound binds.
     pub bound: &'static str,
     /// The estimate, µs per realization.
@@ -586,6 +591,15 @@ pub fn estimate(
         .iter()
         .copied()
         .fold(("latency", 0.0), |a, b| if b.1 > a.1 { b } else { a });
+    // weights + 1 / (rate · R · threads) <= the device's bound, solved for R.
+    let device_bound = latency.max(issue).max(dram).max(link);
+    let redraw_every_to_unbind = match p.host.lattice_builds_per_s {
+        Some(r) if bound == "lattice builds" && device_bound > weights => {
+            let need = 1.0 / (r.max(1e-9) * threads * (device_bound - weights));
+            Some((need.ceil() as u64).max(p.redraw_every.max(1) + 1))
+        }
+        _ => None,
+    };
     Estimate {
         device: dev.name,
         device_weights,
@@ -600,6 +614,7 @@ pub fn estimate(
         link_us: link * 1e6,
         host_us: host * 1e6,
         build_us: build * 1e6,
+        redraw_every_to_unbind,
         bound,
         us_per_realization: t * 1e6,
         realizations_per_s: 1.0 / t.max(1e-30),
@@ -785,5 +800,54 @@ mod tests {
         let square = lattice_scenario(LatticeKind::Square8, 32, 32).unwrap();
         assert_eq!(lattice_build_thread_rate(&square, 0, 0.0), None);
         assert!(lattice_build_thread_rate(&sc, 1, 0.0).unwrap() > 0.0);
+    }
+
+    /// The `redraw_every` the model suggests when the draws bind is the
+    /// smallest that unbinds them: there the device's bound binds, one less
+    /// and the draws still do.
+    #[test]
+    fn the_suggested_redraw_every_is_the_smallest_that_unbinds_the_draws() {
+        let sc = Scenario::preset("refraction", &[]).unwrap();
+        let h100 = device("h100").unwrap();
+        // Host weights fast enough to leave the host link the device's bound.
+        let fast_weights = HostRates {
+            weights_per_s: 1e10,
+            lattice_builds_per_s: Some(20.0),
+        };
+        let slow = profile(
+            &sc,
+            1,
+            "kernel",
+            |l| TwinOptions::kernel(l, 2.0),
+            fast_weights,
+        );
+        for device_weights in [true, false] {
+            let e = estimate(&slow, h100, device_weights, true);
+            assert_eq!(e.bound, "lattice builds");
+            let r = e.redraw_every_to_unbind.expect("the draws bind");
+            let with = |redraw_every| {
+                let p = Profile {
+                    redraw_every,
+                    ..slow.clone()
+                };
+                estimate(&p, h100, device_weights, true)
+            };
+            assert_ne!(with(r).bound, "lattice builds", "{device_weights} {r}");
+            assert_eq!(with(r).redraw_every_to_unbind, None);
+            assert_eq!(with(r - 1).bound, "lattice builds", "{device_weights} {r}");
+        }
+        // Host weights that bind by themselves leave no such value.
+        let starved = Profile {
+            host: HostRates {
+                weights_per_s: 1e5,
+                lattice_builds_per_s: Some(1e-3),
+            },
+            ..slow.clone()
+        };
+        let e = estimate(&starved, h100, false, true);
+        assert_eq!(
+            (e.bound, e.redraw_every_to_unbind),
+            ("lattice builds", None)
+        );
     }
 }
