@@ -811,6 +811,80 @@ impl Scenario {
         self.resolved[self.material_at(y, z)].friction
     }
 
+    /// `friction_at(y, z) * pressure_at(y, z)` and the geometric factor at
+    /// each of `points` (y in the possibly mirrored frame), into `mu_p` and
+    /// `factor` (cleared first): the same operations, so the same bits, as
+    /// the per-point functions, evaluated region by region over all points
+    /// (a region's test is then one loop without a branch per region kind)
+    /// and with the pressure law and the geometry decided once. `ids` is
+    /// scratch for the material ids.
+    pub fn friction_pressure_at(
+        &self,
+        points: &[[f64; 2]],
+        ids: &mut Vec<usize>,
+        mu_p: &mut Vec<f64>,
+        factor: &mut Vec<f64>,
+    ) {
+        let sign = self.mirror_sign();
+        ids.clear();
+        ids.resize(points.len(), self.base_id);
+        for ((region, &rid), hp) in self
+            .layout
+            .regions
+            .iter()
+            .zip(&self.region_ids)
+            .zip(&self.half_planes)
+        {
+            match region {
+                &Region::HalfPlane { side, .. } => {
+                    let [s, c, k] = hp.expect("a half-plane has its terms");
+                    let above = side == Side::Above;
+                    for (id, &[y, z]) in ids.iter_mut().zip(points) {
+                        let g = (sign * y) * s + z * c - k;
+                        let inside = if above { g > 0.0 } else { g < 0.0 };
+                        *id = if inside { rid } else { *id };
+                    }
+                }
+                &Region::Layer {
+                    z_min_cm, z_max_cm, ..
+                } => {
+                    for (id, &[_, z]) in ids.iter_mut().zip(points) {
+                        let inside = z >= z_min_cm && z < z_max_cm;
+                        *id = if inside { rid } else { *id };
+                    }
+                }
+                Region::Polygon { vertices_cm, .. } => {
+                    for (id, &[y, z]) in ids.iter_mut().zip(points) {
+                        if crate::scenario::polygon::contains(vertices_cm, [sign * y, z]) {
+                            *id = rid;
+                        }
+                    }
+                }
+            }
+        }
+        mu_p.clear();
+        let scale = self.pressure.scale;
+        let friction = |id: usize| self.resolved[id].friction;
+        let pairs = ids.iter().zip(points);
+        match (self.pressure.law, self.common_density()) {
+            (PressureLaw::Uniform, _) => {
+                mu_p.extend(pairs.map(|(&id, _)| friction(id) * (scale * 1.0)))
+            }
+            (PressureLaw::Hydrostatic, Some(1.0)) => {
+                let h = self.cell.height_cm;
+                mu_p.extend(pairs.map(|(&id, p)| friction(id) * (scale * (h - p[1]))))
+            }
+            (PressureLaw::Hydrostatic, Some(rho)) => {
+                let h = self.cell.height_cm;
+                mu_p.extend(pairs.map(|(&id, p)| friction(id) * (scale * (rho * (h - p[1])))))
+            }
+            (PressureLaw::Hydrostatic, None) => mu_p
+                .extend(pairs.map(|(&id, p)| friction(id) * (scale * self.overburden(p[0], p[1])))),
+        }
+        factor.clear();
+        factor.extend(points.iter().map(|p| self.cell.geometric_factor(p[0])));
+    }
+
     /// Pressure at (y, z), y in the (possibly mirrored) frame.
     ///
     /// Uniform: `pressure.scale` (densities play no part). Hydrostatic: the
@@ -1809,6 +1883,48 @@ pub(crate) fn lattice_bytes(nodes: f64, kind: LatticeKind) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The batch evaluator of the lattice builder gives the per-point
+    /// functions' bits: every preset, and layers, mirrors, a uniform
+    /// pressure and densities that differ (the overburden integral).
+    #[test]
+    fn friction_pressure_at_gives_the_per_point_bits() {
+        use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
+        let layers = "layout.regions=[{ kind = \"layer\", material = \"corundum\", z_min_cm = 1.0, z_max_cm = 2.0 }, { kind = \"layer\", material = \"glass\", z_min_cm = 1.5, z_max_cm = 3.0 }]";
+        let mut cases: Vec<(&str, Vec<String>)> =
+            PRESETS.iter().map(|p| (p.0, Vec::new())).collect();
+        cases.extend([
+            ("refraction", vec![layers.to_string()]),
+            ("refraction", vec!["cell.mirror=true".to_string()]),
+            ("lens", vec!["cell.mirror=true".to_string()]),
+            ("refraction", vec!["pressure.law=\"uniform\"".to_string()]),
+            (
+                "deflection",
+                vec!["materials.corundum.density=1.6".to_string()],
+            ),
+        ]);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(9);
+        for (preset, sets) in cases {
+            let sc = Scenario::preset(preset, &sets).unwrap();
+            let (lo, hi) = sc.cell.y_range();
+            let h = sc.cell.height_cm;
+            let points: Vec<[f64; 2]> = (0..4000)
+                .map(|_| [rng.random_range(lo..hi), rng.random_range(0.0..h)])
+                .collect();
+            let (mut ids, mut mu_p, mut factor) = (Vec::new(), Vec::new(), Vec::new());
+            sc.friction_pressure_at(&points, &mut ids, &mut mu_p, &mut factor);
+            for (i, &[y, z]) in points.iter().enumerate() {
+                let want = sc.friction_at(y, z) * sc.pressure_at(y, z);
+                assert_eq!(
+                    mu_p[i].to_bits(),
+                    want.to_bits(),
+                    "{preset} {sets:?} at {y} {z}"
+                );
+                assert_eq!(ids[i], sc.material_at(y, z));
+                assert_eq!(factor[i].to_bits(), sc.cell.geometric_factor(y).to_bits());
+            }
+        }
+    }
 
     #[test]
     fn a_name_is_a_label_never_a_path() {

@@ -246,10 +246,11 @@ fn second_neighbours(
 
 /// The noise-free costs of `bonds` into `out` (cleared first), each
 /// c0 = μ p ℓ (× the axisymmetric factor) evaluated at the bond's midpoint,
-/// in two loops: the first computes each bond's midpoint and length (a
-/// square root and a division, independent between bonds, which the
-/// processor overlaps only in a short loop without unpredictable
-/// branches), the second the material, the pressure and the product. The
+/// in flat loops: each bond's midpoint and length (a square root and a
+/// division, independent between bonds, which the processor overlaps only
+/// in a short loop without unpredictable branches), then μ p and the
+/// factor at all midpoints ([`Scenario::friction_pressure_at`], region by
+/// region), then the product. The
 /// cost is symmetric in the bond's ends bit for bit (IEEE addition
 /// commutes, `hypot` takes magnitudes), so the stored orientation does not
 /// matter.
@@ -260,7 +261,15 @@ pub(super) fn costs(
     geometry: &mut Geometry,
     out: &mut Vec<f32>,
 ) {
-    let Geometry { mid, dy, dz, len } = geometry;
+    let Geometry {
+        mid,
+        dy,
+        dz,
+        len,
+        ids,
+        mu_p,
+        factor,
+    } = geometry;
     mid.clear();
     dy.clear();
     dz.clear();
@@ -273,14 +282,15 @@ pub(super) fn costs(
     len.clear();
     len.resize(bonds.len(), 0.0);
     hypot_lanes(dy, dz, len);
+    sc.friction_pressure_at(mid, ids, mu_p, factor);
     out.clear();
-    out.extend(mid.iter().zip(len.iter()).map(|(&[my, mz], &len)| {
-        let c0 =
-            (sc.friction_at(my, mz) * sc.pressure_at(my, mz) * len * sc.cell.geometric_factor(my))
-                as f32;
-        debug_assert!(c0 > 0.0, "bond cost must be positive");
-        c0
-    }));
+    out.extend(
+        (mu_p.iter().zip(len.iter()).zip(factor.iter())).map(|((&mu_p, &len), &factor)| {
+            let c0 = (mu_p * len * factor) as f32;
+            debug_assert!(c0 > 0.0, "bond cost must be positive");
+            c0
+        }),
+    );
 }
 
 /// The per-bond working arrays of [`costs`]: midpoints, the components of
@@ -292,6 +302,11 @@ pub(super) struct Geometry {
     dy: Vec<f64>,
     dz: Vec<f64>,
     len: Vec<f64>,
+    /// The material at each midpoint, μ p there and the geometric factor
+    /// ([`Scenario::friction_pressure_at`]).
+    ids: Vec<usize>,
+    mu_p: Vec<f64>,
+    factor: Vec<f64>,
 }
 
 /// `out[i] = hypot(x[i], y[i])`, bit for bit, for whole arrays: [`hypot`]'s
