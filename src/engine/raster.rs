@@ -222,8 +222,10 @@ const DROPPED: u32 = u32::MAX;
 /// bond mispredicts its exit about every other bond, which also throws away
 /// the two divisions in flight per crossing. The passes: each node's first
 /// row line, each bond's first crossing (a prefix sum of their counts),
-/// each crossing's bond (a scan), then every crossing's cell, and last the
-/// dropped crossings squeezed out and the offsets moved down by them.
+/// each crossing's bond (a scan), then every crossing's cell (blocks of
+/// [`BLOCK`] crossings gathered into small arrays and decided two at a time
+/// by [`Lanes::cells`]), and last the dropped crossings squeezed out and the
+/// offsets moved down by them.
 fn crossing_cells(lattice: &Lattice, grid: &Grid, s: &mut Scratch) -> (Vec<u32>, Vec<u32>) {
     // Per node, the first row whose line z_j lies at or above it: a bond
     // from z1 to z2 > z1 crosses the rows [row(z1), row(z2)) — the lines
@@ -267,24 +269,50 @@ fn crossing_cells(lattice: &Lattice, grid: &Grid, s: &mut Scratch) -> (Vec<u32>,
         count += *o;
         *o = count.wrapping_sub(1);
     }
-    // Every crossing's cell.
-    let mirrored = lattice.mirrored;
+    // Every crossing's cell, a block at a time: the lookups of a block's
+    // crossings (bond ends, row) into small arrays, then the arithmetic over
+    // the block with selects only, two crossings per instruction. A block
+    // stays in the first-level cache.
     s.cells.clear();
-    s.cells
-        .extend(s.owner[..total].iter().enumerate().map(|(i, &b)| {
-            let [a, c] = bonds[b as usize];
+    s.cells.resize(total, 0);
+    let mut lanes = Lanes::default();
+    let mut outside = false;
+    for (at, cells) in s.cells.chunks_mut(BLOCK).enumerate() {
+        let first = at * BLOCK;
+        for (l, i) in (first..first + cells.len()).enumerate() {
+            let b = s.owner[i] as usize;
+            let [a, c] = bonds[b];
             let (p, q) = (pos[a as usize], pos[c as usize]);
-            let j = rows[a as usize] + (i as u32 - s.starts[b as usize]);
-            let (z1, z2) = (p[1], q[1]);
+            let j = rows[a as usize] + (i as u32 - s.starts[b]);
+            lanes.y1[l] = p[0];
+            lanes.z1[l] = p[1];
+            lanes.lean[l] = q[0] - p[0];
+            lanes.rise[l] = q[1] - p[1];
+            lanes.zj[l] = grid.z_center(j as usize);
+            lanes.row[l] = j;
+        }
+        outside |= lanes.cells(grid, lattice.mirrored);
+        cells.copy_from_slice(&lanes.cell[..cells.len()]);
+    }
+    if outside {
+        // A crossing outside the range of the blocks' rounding (none on a
+        // lattice inside its cell): the scalar rule for every crossing.
+        let mirrored = lattice.mirrored;
+        for (i, cell) in s.cells.iter_mut().enumerate() {
+            let b = s.owner[i] as usize;
+            let [a, c] = bonds[b];
+            let (p, q) = (pos[a as usize], pos[c as usize]);
+            let j = rows[a as usize] + (i as u32 - s.starts[b]);
             let zj = grid.z_center(j as usize);
-            let y = p[0] + (zj - z1) * (q[0] - p[0]) / (z2 - z1);
+            let y = p[0] + (zj - p[1]) * (q[0] - p[0]) / (q[1] - p[1]);
             let k = first_cell_right(grid, y, q[0] - p[0], mirrored);
-            if k < grid.ny {
+            *cell = if k < grid.ny {
                 (j as usize * grid.ny + k) as u32
             } else {
                 DROPPED
-            }
-        }));
+            };
+        }
+    }
     // The dropped crossings squeezed out; each bond's offset moves down by
     // the number dropped before it.
     // (`owner` is done with and holds the counts.)
@@ -302,6 +330,108 @@ fn crossing_cells(lattice: &Lattice, grid: &Grid, s: &mut Scratch) -> (Vec<u32>,
         .map(|f| f - dropped_before[f as usize])
         .collect();
     (offsets, cells)
+}
+
+/// Crossings per block of [`crossing_cells`].
+const BLOCK: usize = 128;
+
+/// One block of crossings of bonds (lower end p, upper end q) with row
+/// lines j: p's y and z, the bond's lean q − p along y and rise along z,
+/// z_j and j; and the cells found.
+struct Lanes {
+    y1: [f64; BLOCK],
+    z1: [f64; BLOCK],
+    lean: [f64; BLOCK],
+    rise: [f64; BLOCK],
+    zj: [f64; BLOCK],
+    row: [u32; BLOCK],
+    /// Per crossing t, then k (see [`Lanes::cells`]).
+    k: [f64; BLOCK],
+    cell: [u32; BLOCK],
+}
+
+impl Default for Lanes {
+    /// A block of harmless crossings (the lanes past a short last block
+    /// keep whatever they held; their cells are not used).
+    fn default() -> Self {
+        Lanes {
+            y1: [0.0; BLOCK],
+            z1: [0.0; BLOCK],
+            lean: [0.0; BLOCK],
+            rise: [1.0; BLOCK],
+            zj: [0.0; BLOCK],
+            row: [0; BLOCK],
+            k: [0.0; BLOCK],
+            cell: [0; BLOCK],
+        }
+    }
+}
+
+impl Lanes {
+    /// `cell[l]`, the flat index of the first cell right of crossing l (or
+    /// [`DROPPED`]), as [`first_cell_right`] decides it: y = y1 + (z_j −
+    /// z1) · lean / rise, then the cell coordinate t = (y − y0)/dy − 0.5,
+    /// rounded by adding and subtracting 1.5 · 2⁵² (the nearest integer,
+    /// ties to even, exact for |t| < 2⁵¹) instead of the library's calls: a
+    /// tie lies within [`TIE`] of an integer, where the nearest integer is
+    /// `round`'s; otherwise the cell is ⌈t⌉, the nearest integer or one
+    /// more when that lies below t. Returns true, with the cells
+    /// unspecified, when some t lies outside that range or is NaN.
+    fn cells(&mut self, grid: &Grid, mirrored: bool) -> bool {
+        const SHIFT: f64 = 6_755_399_441_055_744.0;
+        const RANGE: f64 = 2_251_799_813_685_248.0;
+        let (ny, y0, dy) = (grid.ny as f64, grid.y0, grid.dy);
+        // Three loops, so that the first two hold f64 lanes only and the
+        // compiler vectorises them: t, then k, then the integer cells.
+        let t = &mut self.k;
+        let mut outside = 0u64;
+        let ends = self.y1.iter().zip(&self.z1);
+        let bond = self.lean.iter().zip(&self.rise);
+        for (((t, (&y1, &z1)), (&lean, &rise)), &zj) in
+            t.iter_mut().zip(ends).zip(bond).zip(&self.zj)
+        {
+            let y = y1 + (zj - z1) * lean / rise;
+            *t = (y - y0) / dy - 0.5;
+            // NaN is outside too.
+            let inside = t.abs() < RANGE;
+            outside |= u64::from(!inside);
+        }
+        // The centre on a vertical bond's crossing: right of the path in
+        // the unmirrored frame.
+        let vertical = if mirrored { 1.0 } else { 0.0 };
+        for (k, &lean) in t.iter_mut().zip(&self.lean) {
+            let t = *k;
+            let r = (t + SHIFT) - SHIFT;
+            let ceil = r + if r < t { 1.0 } else { 0.0 };
+            // Centre r on the crossing: judged just above the row line,
+            // where it is right of a bond leaning left (k = r).
+            let past = if lean < 0.0 {
+                0.0
+            } else if lean > 0.0 {
+                1.0
+            } else {
+                vertical
+            };
+            let k_ = if (t - r).abs() < TIE { r + past } else { ceil };
+            *k = if k_ < 0.0 {
+                0.0
+            } else if k_ < ny {
+                k_
+            } else {
+                ny
+            };
+        }
+        let width = grid.ny as u32;
+        for ((cell, &k), &row) in self.cell.iter_mut().zip(t.iter()).zip(&self.row) {
+            *cell = if k < ny {
+                // As `(row * ny + k) as u32` (the grid's cells fit a u32).
+                row.wrapping_mul(width).wrapping_add(k as u32)
+            } else {
+                DROPPED
+            };
+        }
+        outside != 0
+    }
 }
 
 /// `x.ceil()` without a library call (x86-64's baseline has no rounding
@@ -368,7 +498,68 @@ pub fn prefix_rows_into(diff: &[i64], ny: usize, out: &mut Vec<u64>) {
 
 #[cfg(test)]
 mod tests {
-    use super::{ceil, round};
+    use super::{BLOCK, DROPPED, Grid, Lanes, ceil, first_cell_right, round};
+
+    /// A block's vector arithmetic decides every crossing as
+    /// `first_cell_right` does: random crossings, ties on cell centres with
+    /// every lean (left, right, vertical, both frames), crossings left and
+    /// right of the grid; and a crossing out of its range is reported.
+    #[test]
+    fn a_blocks_cells_are_first_cell_rights() {
+        use rand::{RngExt, SeedableRng, rngs::Xoshiro256PlusPlus};
+        let grid = Grid {
+            ny: 40,
+            nz: 30,
+            dy: 0.1,
+            dz: 0.1,
+            y0: -2.0,
+        };
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(4);
+        for round in 0..200 {
+            let mirrored = round % 2 == 1;
+            let mut lanes = Lanes::default();
+            for l in 0..BLOCK {
+                let j = rng.random_range(0..grid.nz as u32);
+                let zj = grid.z_center(j as usize);
+                let z1 = zj - rng.random_range(0.0..0.1);
+                let rise = rng.random_range(1e-3..0.2);
+                let lean = [0.0, 0.05, -0.05, rng.random_range(-0.2..0.2)][l % 4];
+                // Half the crossings exactly on a centre (or off the grid).
+                let y = if l % 8 < 4 {
+                    grid.y_center(rng.random_range(0..grid.ny + 4)) - 0.2
+                } else {
+                    rng.random_range(-2.5..2.5)
+                };
+                // y1 such that the crossing lands at y (up to rounding, which
+                // the comparison below sees either way).
+                lanes.y1[l] = y - (zj - z1) * lean / rise;
+                lanes.z1[l] = z1;
+                lanes.lean[l] = lean;
+                lanes.rise[l] = rise;
+                lanes.zj[l] = zj;
+                lanes.row[l] = j;
+            }
+            let want: Vec<u32> = (0..BLOCK)
+                .map(|l| {
+                    let y =
+                        lanes.y1[l] + (lanes.zj[l] - lanes.z1[l]) * lanes.lean[l] / lanes.rise[l];
+                    let k = first_cell_right(&grid, y, lanes.lean[l], mirrored);
+                    if k < grid.ny {
+                        (lanes.row[l] as usize * grid.ny + k) as u32
+                    } else {
+                        DROPPED
+                    }
+                })
+                .collect();
+            assert!(!lanes.cells(&grid, mirrored));
+            assert_eq!(&lanes.cell[..], &want[..], "round {round}");
+        }
+        let mut lanes = Lanes::default();
+        lanes.y1[7] = 1e300;
+        assert!(lanes.cells(&grid, false), "out of range");
+        lanes.y1[7] = f64::NAN;
+        assert!(lanes.cells(&grid, false), "NaN");
+    }
 
     #[test]
     fn ceil_and_round_agree_with_the_library() {
