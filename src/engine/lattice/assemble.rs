@@ -270,14 +270,20 @@ pub(super) fn costs(
         mu_p,
         factor,
     } = geometry;
-    mid.clear();
-    dy.clear();
-    dz.clear();
-    for &[a, b] in bonds {
+    // Written in place (the arrays keep their length between draws).
+    mid.resize(bonds.len(), [0.0; 2]);
+    dy.resize(bonds.len(), 0.0);
+    dz.resize(bonds.len(), 0.0);
+    for (((&[a, b], mid), dy), dz) in bonds
+        .iter()
+        .zip(mid.iter_mut())
+        .zip(dy.iter_mut())
+        .zip(dz.iter_mut())
+    {
         let (pu, pv) = (pos[a as usize], pos[b as usize]);
-        mid.push([0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1])]);
-        dy.push(pv[0] - pu[0]);
-        dz.push(pv[1] - pu[1]);
+        *mid = [0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1])];
+        *dy = pv[0] - pu[0];
+        *dz = pv[1] - pu[1];
     }
     len.clear();
     len.resize(bonds.len(), 0.0);
