@@ -351,8 +351,9 @@ struct Lanes {
 }
 
 impl Default for Lanes {
-    /// A block of harmless crossings (the lanes past a short last block
-    /// keep whatever they held; their cells are not used).
+    /// A block of harmless crossings. The lanes past a short last block
+    /// keep what they held: a crossing of an earlier block (decided again,
+    /// the same way) or these defaults; their cells are not used.
     fn default() -> Self {
         Lanes {
             y1: [0.0; BLOCK],
@@ -515,8 +516,8 @@ mod tests {
             y0: -2.0,
         };
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(4);
-        for round in 0..200 {
-            let mirrored = round % 2 == 1;
+        for pass in 0..200 {
+            let mirrored = pass % 2 == 1;
             let mut lanes = Lanes::default();
             for l in 0..BLOCK {
                 let j = rng.random_range(0..grid.nz as u32);
@@ -552,7 +553,34 @@ mod tests {
                 })
                 .collect();
             assert!(!lanes.cells(&grid, mirrored));
-            assert_eq!(&lanes.cell[..], &want[..], "round {round}");
+            assert_eq!(&lanes.cell[..], &want[..], "pass {pass}");
+        }
+        // t exactly halfway between two integers (a grid whose spacing is a
+        // power of two): `round` and the nearest even integer differ there,
+        // and both must give the ceiling.
+        let grid = Grid {
+            ny: 40,
+            nz: 30,
+            dy: 0.125,
+            dz: 0.1,
+            y0: -2.5,
+        };
+        for mirrored in [false, true] {
+            let mut lanes = Lanes::default();
+            for l in 0..BLOCK {
+                // y on a cell boundary: t = (y - y0)/dy - 0.5 = c - 0.5.
+                lanes.y1[l] = grid.y0 + (l % (grid.ny + 1)) as f64 * grid.dy;
+                lanes.lean[l] = [0.0, 0.25, -0.25][l % 3];
+                lanes.zj[l] = lanes.z1[l];
+            }
+            let want: Vec<u32> = (0..BLOCK)
+                .map(|l| {
+                    let k = first_cell_right(&grid, lanes.y1[l], lanes.lean[l], mirrored);
+                    if k < grid.ny { k as u32 } else { DROPPED }
+                })
+                .collect();
+            assert!(!lanes.cells(&grid, mirrored));
+            assert_eq!(&lanes.cell[..], &want[..], "halfway, mirrored {mirrored}");
         }
         let mut lanes = Lanes::default();
         lanes.y1[7] = 1e300;

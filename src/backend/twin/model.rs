@@ -412,9 +412,10 @@ pub struct Estimate {
     /// The lattice draws' part of `host_us` (µs per realization).
     pub build_us: f64,
     /// When the lattice draws bind: the smallest `lattice.redraw_every` at
-    /// which they no longer do (the host's time per realization within the
-    /// largest of the other bounds), or `None` when they do not bind, or
-    /// when the host's weights alone already reach that bound.
+    /// which the host's time per realization (weights plus draws) fits
+    /// within the largest of the device's bounds (latency, issue, DRAM,
+    /// host link), so that the host no longer binds; `None` when the draws
+    /// do not bind, or when the host's weights alone exceed that bound.
     pub redraw_every_to_unbind: Option<u64>,
     /// Which bound binds.
     pub bound: &'static str,
@@ -591,12 +592,29 @@ pub fn estimate(
         .iter()
         .copied()
         .fold(("latency", 0.0), |a, b| if b.1 > a.1 { b } else { a });
-    // weights + 1 / (rate · R · threads) <= the device's bound, solved for R.
+    // weights + 1 / (rate · R · threads) <= the device's bound, solved for R,
+    // then settled with the expression of `build` itself, so that R is the
+    // smallest at which the host does not bind in this estimate.
     let device_bound = latency.max(issue).max(dram).max(link);
     let redraw_every_to_unbind = match p.host.lattice_builds_per_s {
         Some(r) if bound == "lattice builds" && device_bound > weights => {
+            let binds =
+                |every: u64| weights + 1.0 / (r.max(1e-9) * every as f64 * threads) > device_bound;
             let need = 1.0 / (r.max(1e-9) * threads * (device_bound - weights));
-            Some((need.ceil() as u64).max(p.redraw_every.max(1) + 1))
+            // Beyond 2⁵³ no realization count reaches a second draw.
+            if need.is_finite() && need < 9e15 {
+                let current = p.redraw_every.max(1);
+                let mut every = (need.ceil() as u64).max(current.saturating_add(1));
+                while binds(every) {
+                    every += 1;
+                }
+                while every - 1 > current && !binds(every - 1) {
+                    every -= 1;
+                }
+                Some(every)
+            } else {
+                None
+            }
         }
         _ => None,
     };

@@ -250,10 +250,9 @@ fn second_neighbours(
 /// division, independent between bonds, which the processor overlaps only
 /// in a short loop without unpredictable branches), then μ p and the
 /// factor at all midpoints ([`Scenario::friction_pressure_at`], region by
-/// region), then the product. The
-/// cost is symmetric in the bond's ends bit for bit (IEEE addition
-/// commutes, `hypot` takes magnitudes), so the stored orientation does not
-/// matter.
+/// region), then the product. The cost is symmetric in the bond's ends bit
+/// for bit (IEEE addition commutes, `hypot` takes magnitudes), so the
+/// stored orientation does not matter.
 pub(super) fn costs(
     sc: &Scenario,
     pos: &[[f64; 2]],
