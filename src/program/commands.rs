@@ -773,12 +773,8 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
                     "{:<16} {:<9} {:<8} {:<9} {:>4} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.0} {:<16}",
                     v.profile.label,
                     e.device,
-                    if e.device_weights { "device" } else { "host" },
-                    if e.in_workgroup {
-                        "workgroup"
-                    } else {
-                        "storage"
-                    },
+                    weights_label(e),
+                    memory_label(e),
                     e.resident_per_sm,
                     e.latency_us,
                     e.issue_us,
@@ -798,18 +794,28 @@ fn bench_model(a: &BenchArgs, configs: &[(String, Scenario)]) -> Result<()> {
                 say!(
                     "kernel on {} with {} weights ({} memory): the lattice draws bind; lattice.redraw_every >= {every} would let the device's bound ({:.0} real./s) bind, at the price of fewer independent lattices per realization (docs/studies.md, width scaling)",
                     e.device,
-                    if e.device_weights { "device" } else { "host" },
-                    if e.in_workgroup {
-                        "workgroup"
-                    } else {
-                        "storage"
-                    },
+                    weights_label(e),
+                    memory_label(e),
                     1e6 / device_us.max(1e-12)
                 );
             }
         }
     }
     Ok(())
+}
+
+/// Where an estimate's weights come from, as the model table names it.
+fn weights_label(e: &crate::backend::twin::model::Estimate) -> &'static str {
+    if e.device_weights { "device" } else { "host" }
+}
+
+/// Where an estimate keeps the distances, as the model table names it.
+fn memory_label(e: &crate::backend::twin::model::Estimate) -> &'static str {
+    if e.in_workgroup {
+        "workgroup"
+    } else {
+        "storage"
+    }
 }
 
 /// `--size WxH` in nodes.

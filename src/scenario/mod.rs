@@ -773,36 +773,22 @@ impl Scenario {
     pub fn material_at(&self, y: f64, z: f64) -> usize {
         let y = self.mirror_sign() * y;
         let mut id = self.base_id;
-        for ((region, &rid), hp) in self
-            .layout
-            .regions
-            .iter()
-            .zip(&self.region_ids)
-            .zip(&self.half_planes)
-        {
-            let inside = match region {
-                &Region::HalfPlane { side, .. } => {
-                    // half_plane_g with its point-free terms taken from
-                    // `half_planes`: the same operations, the same bits.
-                    let [s, c, k] = hp.expect("a half-plane has its terms");
-                    let g = y * s + z * c - k;
-                    match side {
-                        Side::Above => g > 0.0,
-                        Side::Below => g < 0.0,
-                    }
-                }
-                &Region::Layer {
-                    z_min_cm, z_max_cm, ..
-                } => z >= z_min_cm && z < z_max_cm,
-                Region::Polygon { vertices_cm, .. } => {
-                    crate::scenario::polygon::contains(vertices_cm, [y, z])
-                }
-            };
-            if inside {
+        for (region, rid, hp) in self.painted_regions() {
+            if region_contains(region, hp, y, z) {
                 id = rid;
             }
         }
         id
+    }
+
+    /// The layout's regions in painting order (later ones paint over
+    /// earlier ones), each with its material id and, for a half-plane, its
+    /// point-free terms.
+    fn painted_regions(&self) -> impl Iterator<Item = (&Region, usize, Option<[f64; 3]>)> {
+        (self.layout.regions.iter())
+            .zip(&self.region_ids)
+            .zip(&self.half_planes)
+            .map(|((region, &rid), &hp)| (region, rid, hp))
     }
 
     /// Friction coefficient at (y, z).
@@ -814,10 +800,9 @@ impl Scenario {
     /// `friction_at(y, z) * pressure_at(y, z)` and the geometric factor at
     /// each of `points` (y in the possibly mirrored frame), into `mu_p` and
     /// `factor` (cleared first): the same operations, so the same bits, as
-    /// the per-point functions, evaluated region by region over all points
-    /// (a region's test is then one loop without a branch per region kind)
-    /// and with the pressure law and the geometry decided once. `ids` is
-    /// scratch for the material ids.
+    /// the per-point functions, with the regions tested one at a time over
+    /// all points (a loop per region instead of a walk through the regions
+    /// per point). `ids` is scratch for the material ids.
     pub fn friction_pressure_at(
         &self,
         points: &[[f64; 2]],
@@ -828,40 +813,15 @@ impl Scenario {
         let sign = self.mirror_sign();
         ids.clear();
         ids.resize(points.len(), self.base_id);
-        for ((region, &rid), hp) in self
-            .layout
-            .regions
-            .iter()
-            .zip(&self.region_ids)
-            .zip(&self.half_planes)
-        {
-            match region {
-                &Region::HalfPlane { side, .. } => {
-                    let [s, c, k] = hp.expect("a half-plane has its terms");
-                    let above = side == Side::Above;
-                    for (id, &[y, z]) in ids.iter_mut().zip(points) {
-                        let g = (sign * y) * s + z * c - k;
-                        let inside = if above { g > 0.0 } else { g < 0.0 };
-                        *id = if inside { rid } else { *id };
-                    }
-                }
-                &Region::Layer {
-                    z_min_cm, z_max_cm, ..
-                } => {
-                    for (id, &[_, z]) in ids.iter_mut().zip(points) {
-                        let inside = z >= z_min_cm && z < z_max_cm;
-                        *id = if inside { rid } else { *id };
-                    }
-                }
-                Region::Polygon { vertices_cm, .. } => {
-                    for (id, &[y, z]) in ids.iter_mut().zip(points) {
-                        if crate::scenario::polygon::contains(vertices_cm, [sign * y, z]) {
-                            *id = rid;
-                        }
-                    }
+        for (region, rid, hp) in self.painted_regions() {
+            for (id, &[y, z]) in ids.iter_mut().zip(points) {
+                if region_contains(region, hp, sign * y, z) {
+                    *id = rid;
                 }
             }
         }
+        // μ p: `pressure_at`'s law, decided once for all points instead of
+        // once per point (the unit test below holds the two to the same bits).
         mu_p.clear();
         let scale = self.pressure.scale;
         let friction = |id: usize| self.resolved[id].friction;
@@ -1049,6 +1009,29 @@ impl Scenario {
 pub fn half_plane_g(phi_deg: f64, y_t: f64, h: f64, y: f64, z: f64) -> f64 {
     let (s, c) = phi_deg.to_radians().sin_cos();
     y * s + z * c - (h * c + y_t * s)
+}
+
+/// Whether (y, z), y in the unmirrored frame of the layout, lies in
+/// `region`; `hp` is a half-plane's point-free terms (`half_plane_g` with
+/// them taken out: the same operations, the same bits).
+#[inline]
+fn region_contains(region: &Region, hp: Option<[f64; 3]>, y: f64, z: f64) -> bool {
+    match region {
+        &Region::HalfPlane { side, .. } => {
+            let [s, c, k] = hp.expect("a half-plane has its terms");
+            let g = y * s + z * c - k;
+            match side {
+                Side::Above => g > 0.0,
+                Side::Below => g < 0.0,
+            }
+        }
+        &Region::Layer {
+            z_min_cm, z_max_cm, ..
+        } => z >= z_min_cm && z < z_max_cm,
+        Region::Polygon { vertices_cm, .. } => {
+            crate::scenario::polygon::contains(vertices_cm, [y, z])
+        }
+    }
 }
 
 /// The part of a half-plane interface inside the cell [−W/2, W/2] × [0, H].
